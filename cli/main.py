@@ -1,0 +1,107 @@
+"""``lrnav-geo``: the command group.
+
+Commands live one per module and are imported only when invoked, so ``lrnav-geo --help`` stays
+instant (no torch, no rasterio import). A :class:`~geonav.errors.GeonavError` becomes a one-line
+message and exit 1; bad usage exits 2 (click); a traceback is shown only with ``-v``.
+"""
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+
+import click
+
+from geonav import __version__
+
+#: command name -> (module under geonav_cli, one-line help shown by --help without importing it)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "rasterize": ("rasterize", "Burn vector labels into per-class masks on an image's grid."),
+    "dataset": ("dataset", "Build a Method A / Method B training set with disjoint splits."),
+    "train": ("train", "Train the reference CNN and calibrate it."),
+    "evaluate": ("evaluate", "Evaluate a model on a dataset split (thesis metrics)."),
+    "calibrate": ("calibrate", "Redo the Bayesian calibration of a model."),
+    "classify": ("classify", "Write probability (and cost) GeoTIFFs, block by block."),
+    "costmap": ("costmap", "Recompute a cost GeoTIFF from a probability GeoTIFF."),
+    "route": ("route", "Plan a least-cost route through waypoints."),
+    "estimate": ("estimate", "Time and energy of a route; does the battery suffice?"),
+    "demo": ("demo", "Run the whole pipeline on the bundled sample tiles."),
+}
+
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx):
+        return sorted(COMMANDS, key=list(COMMANDS).index)
+
+    def get_command(self, ctx, name):
+        if name not in COMMANDS:
+            return None
+        module_name, _ = COMMANDS[name]
+        try:
+            module = importlib.import_module(f"geonav_cli.{module_name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"geonav_cli.{module_name}":
+                return _unavailable(name)
+            raise
+        return module.command
+
+    def format_commands(self, ctx, formatter):
+        rows = [(name, help_) for name, (_, help_) in COMMANDS.items()]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
+
+def _unavailable(name: str) -> click.Command:
+    @click.command(name=name, help=COMMANDS[name][1] + " (not available in this build)")
+    def _cmd():
+        raise click.ClickException(f"'{name}' is not available in this build of lrnav-geo")
+    return _cmd
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="lrnav-geo")
+@click.option("-v", "--verbose", count=True, help="More logging; show tracebacks on errors.")
+@click.pass_context
+def group(ctx: click.Context, verbose: int) -> None:
+    """lrnav-geo: overhead imagery to navigation cost maps and robot routes.
+
+    Typical run: rasterize -> dataset -> train -> classify -> route. See docs/ for a user guide.
+    """
+    ctx.ensure_object(dict)
+    ctx.obj["verbose"] = verbose
+    level = logging.WARNING if verbose == 0 else (logging.INFO if verbose == 1 else logging.DEBUG)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("geonav").setLevel(level)
+
+
+def cli(argv=None) -> None:
+    """Console-script entry point: run the group, turning library errors into one line + exit 1."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    verbose = any(a in ("-v", "-vv", "--verbose") for a in args[:1]) or any(
+        a.startswith("-v") and set(a[1:]) == {"v"} for a in args[:1])
+    try:
+        group.main(args=args, prog_name="lrnav-geo", standalone_mode=False)
+    except click.exceptions.Abort:
+        click.echo("interrupted; finished outputs and cached blocks are kept, rerun to resume", err=True)
+        sys.exit(130)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except click.exceptions.Exit as exc:
+        sys.exit(exc.exit_code)
+    except KeyboardInterrupt:
+        click.echo("interrupted; finished outputs and cached blocks are kept, rerun to resume", err=True)
+        sys.exit(130)
+    except Exception as exc:  # noqa: BLE001 - the one place that turns errors into messages
+        from geonav.errors import GeonavError
+        if verbose:
+            raise
+        if isinstance(exc, GeonavError):
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(1)
+        click.echo(f"internal error: {type(exc).__name__}: {exc} (rerun with -v for the traceback, and report it)", err=True)
+        sys.exit(3)
+
+
+if __name__ == "__main__":
+    cli()

@@ -1,0 +1,87 @@
+"""Options and rendering shared by the commands (click decorators, progress bars, tables)."""
+from __future__ import annotations
+
+import contextlib
+import time
+from typing import Callable, Iterator, Sequence
+
+import click
+
+
+def class_options(f):
+    """--class-field/--classes/--label/--buffer-m/--all-touched, shared by rasterize and dataset."""
+    f = click.option("--all-touched", is_flag=True, help="Burn every pixel a polygon touches (default: pixel centres).")(f)
+    f = click.option("--buffer-field", default=None, help="Attribute holding a buffer width in metres for lines/points.")(f)
+    f = click.option("--buffer-m", type=float, default=None, help="Buffer width in metres for line and point labels (total width).")(f)
+    f = click.option("--label", "label_files", multiple=True, metavar="NAME=FILE",
+                     help="One vector file per class, e.g. --label building=buildings.gpkg (repeatable).")(f)
+    f = click.option("--classes", default=None, metavar="V=NAME,...",
+                     help="Value-to-name map for --class-field, in output order, e.g. 1=forest,2=water.")(f)
+    f = click.option("--class-field", default=None, help="Attribute field holding the class value.")(f)
+    f = click.option("--labels-crs", default=None, help="CRS to assume for a label layer that has none.")(f)
+    return f
+
+
+def raster_options(f):
+    f = click.option("--crs", "raster_crs", default=None, help="CRS to assume for a raster with none (e.g. EPSG:32633).")(f)
+    f = click.option("--bands", default=None, help="1-based bands to read, e.g. 1,2,3 or 1,2,3,4 for RGB+NIR.")(f)
+    return f
+
+
+class Progress:
+    """A tqdm bar behind the library's ``progress(done, total)`` callback protocol."""
+
+    def __init__(self, desc: str, unit: str = "it", scale: float = 1.0, unit_fmt: str | None = None) -> None:
+        self.desc = desc
+        self.unit = unit
+        self.scale = scale
+        self._bar = None
+
+    def __call__(self, done: float, total: float) -> None:
+        from tqdm import tqdm
+        if self._bar is None:
+            self._bar = tqdm(total=total * self.scale, desc=self.desc, unit=self.unit, unit_scale=False,
+                             dynamic_ncols=True, leave=False, disable=None,
+                             bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} {unit} [{elapsed}<{remaining}, {rate_fmt}]")
+        self._bar.n = done * self.scale
+        self._bar.refresh()
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+
+@contextlib.contextmanager
+def progress(desc: str, unit: str = "it", scale: float = 1.0) -> Iterator[Callable[[float, float], None]]:
+    p = Progress(desc, unit, scale)
+    try:
+        yield p
+    finally:
+        p.close()
+
+
+def echo_table(headers: Sequence[str], rows: Sequence[Sequence], *, title: str | None = None) -> None:
+    """Print a plain aligned table to stdout."""
+    cells = [[str(h) for h in headers]] + [[_fmt(v) for v in r] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(headers))]
+    if title:
+        click.echo(title)
+    for n, r in enumerate(cells):
+        click.echo("  ".join(c.rjust(w) if n and _numeric(c) else c.ljust(w) for c, w in zip(r, widths)).rstrip())
+        if n == 0:
+            click.echo("  ".join("-" * w for w in widths))
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4f}" if abs(v) < 1000 else f"{v:,.0f}"
+    return str(v)
+
+
+def _numeric(s: str) -> bool:
+    try:
+        float(s.replace(",", "").rstrip("%"))
+        return True
+    except ValueError:
+        return False

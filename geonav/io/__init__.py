@@ -1,0 +1,1 @@
+"""File I/O: the only layer that opens files (rasters, vectors, model and dataset files)."""

@@ -1,0 +1,193 @@
+"""Reading georeferenced rasters: one grid, one validity mask, windowed reads.
+
+Low-level functions take an *open* :class:`rasterio.DatasetReader`; :func:`open_raster` opens one and
+checks its georeference once at the boundary.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from dataclasses import dataclass
+from typing import Iterator, Sequence
+
+import numpy as np
+import rasterio
+from pyproj import CRS
+from rasterio.errors import RasterioIOError
+
+from geonav.errors import InputError, MissingCRS, RasterReadError, UnsupportedGeoreference
+from geonav.grid import RasterGrid, Window
+
+log = logging.getLogger(__name__)
+
+__all__ = ["RasterSource", "open_raster", "read_window", "parse_bands", "grid_of"]
+
+
+def parse_bands(text: str | Sequence[int] | None, count: int | None = None, *, path: str = "") -> tuple[int, ...] | None:
+    """Parse ``"1,2,3[,4]"`` into a tuple of 1-based band indexes (validated against ``count`` if given)."""
+    if text is None or text == "":
+        return None
+    if isinstance(text, str):
+        try:
+            bands = tuple(int(b) for b in text.replace(" ", "").split(","))
+        except ValueError:
+            raise InputError(f"--bands {text!r} is not a comma-separated list of band numbers; use e.g. --bands 1,2,3") from None
+    else:
+        bands = tuple(int(b) for b in text)
+    if not bands:
+        raise InputError("--bands is empty; use e.g. --bands 1,2,3")
+    if count is not None:
+        bad = [b for b in bands if b < 1 or b > count]
+        if bad:
+            raise InputError(f"{path or 'raster'} has {count} band(s); band(s) {bad} do not exist; pick --bands from 1..{count}")
+    return bands
+
+
+@dataclass(frozen=True)
+class RasterSource:
+    """An open raster with its checked grid and the bands to read.
+
+    ``dataset`` is the open rasterio dataset; close it with :meth:`close` or use :func:`open_raster`
+    as a context manager.
+    """
+
+    path: str
+    dataset: "rasterio.io.DatasetReader"
+    grid: RasterGrid
+    bands: tuple[int, ...]
+
+    @property
+    def count(self) -> int:
+        return len(self.bands)
+
+    @property
+    def band_names(self) -> tuple[str, ...]:
+        d = self.dataset.descriptions
+        ci = self.dataset.colorinterp
+        out = []
+        for b in self.bands:
+            name = d[b - 1] or (ci[b - 1].name if ci and ci[b - 1] is not None else f"band{b}")
+            out.append(str(name))
+        return tuple(out)
+
+    def read(self, window: Window | None = None, *, boundless: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Read ``(C, H, W)`` pixels and the ``(H, W)`` validity mask of a window (see :func:`read_window`)."""
+        return read_window(self.dataset, window or self.grid.full_window(), bands=self.bands, boundless=boundless)
+
+    def close(self) -> None:
+        self.dataset.close()
+
+
+def grid_of(dataset, *, path: str = "", crs_override: str | CRS | None = None) -> RasterGrid:
+    """Build and check the :class:`RasterGrid` of an open dataset.
+
+    Raises
+    ------
+    MissingCRS
+        The raster has no CRS and none was supplied.
+    UnsupportedGeoreference
+        GCP-only, rotated or otherwise not north-up.
+    """
+    name = path or dataset.name
+    gcps, _ = dataset.gcps
+    if crs_override is not None:
+        try:
+            crs = CRS.from_user_input(crs_override)
+        except Exception:
+            raise InputError(f"--crs {crs_override!r} is not a CRS pyproj understands; use e.g. --crs EPSG:32633") from None
+    elif dataset.crs is not None:
+        crs = CRS.from_user_input(dataset.crs.to_wkt())
+    elif gcps:
+        crs = None
+    else:
+        raise MissingCRS(f"{name} has no CRS; pass --crs EPSG:xxxx (e.g. for a JPEG with a world file) or fix the file with gdal_edit.py -a_srs")
+    t = dataset.transform
+    if gcps and (t.is_identity or crs is None):
+        raise UnsupportedGeoreference(
+            f"{name} is georeferenced only by {len(gcps)} GCPs; warp it to a grid first: gdalwarp -r bilinear {os.path.basename(name)} warped.tif")
+    if t.is_identity and dataset.crs is None and crs_override is None:
+        raise MissingCRS(f"{name} has no georeference; pass --crs and give it a world file, or fix the file")
+    if t.b != 0 or t.d != 0:
+        raise UnsupportedGeoreference(
+            f"{name} is rotated or sheared; warp it north-up first: gdalwarp -r bilinear {os.path.basename(name)} north_up.tif")
+    return RasterGrid(dataset.height, dataset.width, t, crs)
+
+
+@contextlib.contextmanager
+def open_raster(path: str | os.PathLike, *, bands: str | Sequence[int] | None = None,
+                crs: str | CRS | None = None) -> Iterator[RasterSource]:
+    """Open any GDAL raster (GeoTIFF, COG, VRT, ...) and check its georeference.
+
+    Parameters
+    ----------
+    path : path-like
+        The raster file.
+    bands : "1,2,3" or sequence of int, optional
+        1-based bands to read; default all bands except an alpha band.
+    crs : CRS-like, optional
+        CRS to assume when the file has none (e.g. a JPEG with a world file).
+
+    Raises
+    ------
+    RasterReadError, MissingCRS, UnsupportedGeoreference, InputError
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path) and "://" not in path and not path.startswith("/vsi"):
+        raise RasterReadError(f"{path}: no such file; check the path")
+    try:
+        ds = rasterio.open(path)
+    except RasterioIOError as exc:
+        raise RasterReadError(f"{path}: GDAL cannot open it as a raster ({_first_line(exc)}); check that it is an image GDAL reads (gdalinfo {path})") from None
+    try:
+        grid = grid_of(ds, path=path, crs_override=crs)
+        chosen = parse_bands(bands, ds.count, path=path)
+        if chosen is None:
+            ci = ds.colorinterp
+            chosen = tuple(i + 1 for i in range(ds.count)
+                           if not (ci and ci[i] == rasterio.enums.ColorInterp.alpha))
+        src = RasterSource(path=path, dataset=ds, grid=grid, bands=chosen)
+    except BaseException:
+        ds.close()
+        raise
+    try:
+        yield src
+    finally:
+        ds.close()
+
+
+def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Read pixels and the validity mask of a window of an open dataset.
+
+    The validity mask combines band nodata values, internal/external masks and an alpha band (GDAL's
+    mask flags, via ``read_masks``): a pixel is valid only if it is valid in every requested band.
+    Parts of the window outside the raster are invalid (filled with 0) when ``boundless``.
+
+    Returns
+    -------
+    pixels : ndarray, shape (C, H, W), the dataset's dtype
+    valid : ndarray of bool, shape (H, W)
+    """
+    bands = list(bands)
+    H, W = dataset.height, dataset.width
+    inner = window.intersection(Window(0, 0, H, W))
+    out = np.zeros((len(bands), window.height, window.width), dtype=dataset.dtypes[bands[0] - 1])
+    valid = np.zeros((window.height, window.width), dtype=bool)
+    if inner.height == 0 or inner.width == 0:
+        return out, valid
+    if not boundless and inner != window:
+        raise InputError(f"window {window} extends outside the raster ({H}x{W})")
+    try:
+        data = dataset.read(bands, window=inner.to_rasterio())
+        masks = dataset.read_masks(bands, window=inner.to_rasterio())
+    except RasterioIOError as exc:
+        raise RasterReadError(f"{dataset.name}: read failed at {inner} ({_first_line(exc)}); the file may be truncated") from None
+    r0 = inner.row_off - window.row_off
+    c0 = inner.col_off - window.col_off
+    out[:, r0:r0 + inner.height, c0:c0 + inner.width] = data
+    valid[r0:r0 + inner.height, c0:c0 + inner.width] = np.all(masks > 0, axis=0)
+    return out, valid
+
+
+def _first_line(exc: BaseException) -> str:
+    return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__

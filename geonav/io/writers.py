@@ -1,0 +1,159 @@
+"""Atomic, tiled, compressed GeoTIFF writing, window by window.
+
+Every output is written to a temporary name beside the target and renamed only when complete, so an
+interrupted run never leaves a half-written file at the target path.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import uuid
+from typing import Iterator, Sequence
+
+import numpy as np
+import rasterio
+import rasterio.shutil
+from rasterio.enums import Resampling
+
+from geonav.errors import InputError
+from geonav.grid import RasterGrid, Window
+
+__all__ = ["atomic_path", "GeoTiffWriter", "write_geotiff"]
+
+
+@contextlib.contextmanager
+def atomic_path(target: str | os.PathLike) -> Iterator[str]:
+    """Yield a temporary path beside ``target``; rename it onto ``target`` only if the block succeeds.
+
+    The temporary name ends in ``.tmp.<ext>`` so GDAL still picks the right driver, and is removed on
+    any failure (including KeyboardInterrupt).
+    """
+    target = os.fspath(target)
+    parent = os.path.dirname(os.path.abspath(target))
+    if not os.path.isdir(parent):
+        raise InputError(f"{target}: output folder {parent} does not exist; create it first")
+    base, ext = os.path.splitext(os.path.basename(target))
+    tmp = os.path.join(parent, f".{base}.{uuid.uuid4().hex[:8]}.tmp{ext}")
+    try:
+        yield tmp
+        os.replace(tmp, target)
+    finally:
+        for leftover in (tmp, tmp + ".aux.xml", tmp + ".ovr"):
+            if os.path.exists(leftover):
+                os.remove(leftover)
+    aux = target + ".aux.xml"
+    if os.path.exists(aux) and os.path.getmtime(aux) < os.path.getmtime(target):
+        os.remove(aux)  # a stale sidecar from an earlier file would override the new metadata
+
+
+class GeoTiffWriter:
+    """Write a multi-band GeoTIFF window by window on a :class:`RasterGrid`.
+
+    Use as a context manager; the file appears at ``path`` only when the ``with`` block ends without
+    error. Tiled (``block_px``), DEFLATE-compressed with a predictor, band descriptions set, optional
+    overviews, and, with ``cog=True``, rewritten as a Cloud-Optimized GeoTIFF.
+    """
+
+    def __init__(self, path: str | os.PathLike, grid: RasterGrid, *, count: int, dtype: str,
+                 nodata: float | int | None = None, band_names: Sequence[str] | None = None,
+                 block_px: int = 256, overviews: bool = False, cog: bool = False,
+                 tags: dict | None = None, band_tags: Sequence[dict] | None = None,
+                 scales: Sequence[float] | None = None, offsets: Sequence[float] | None = None,
+                 overview_resampling: Resampling = Resampling.average) -> None:
+        if band_names is not None and len(band_names) != count:
+            raise InputError(f"{len(band_names)} band names given for {count} bands")
+        self.path = os.fspath(path)
+        self.grid = grid
+        self.count = count
+        self.dtype = np.dtype(dtype).name
+        self.nodata = nodata
+        self.band_names = list(band_names) if band_names else None
+        self.block_px = block_px
+        self.overviews = overviews or cog
+        self.cog = cog
+        self.tags = tags or {}
+        self.band_tags = band_tags
+        self.scales = scales
+        self.offsets = offsets
+        self.overview_resampling = overview_resampling
+        self._atomic = None
+        self._ds = None
+
+    def profile(self) -> dict:
+        kind = np.dtype(self.dtype).kind
+        predictor = 3 if kind == "f" else 2
+        tiled = self.grid.height >= 16 and self.grid.width >= 16
+        prof = dict(driver="GTiff", height=self.grid.height, width=self.grid.width, count=self.count,
+                    dtype=self.dtype, crs=self.grid.crs.to_wkt(), transform=self.grid.transform,
+                    compress="deflate", predictor=predictor, BIGTIFF="IF_SAFER")
+        if tiled:
+            bs = max(16, min(self.block_px, 512) // 16 * 16)
+            prof.update(tiled=True, blockxsize=bs, blockysize=bs)
+        if self.nodata is not None:
+            prof["nodata"] = self.nodata
+        return prof
+
+    def __enter__(self) -> "GeoTiffWriter":
+        self._atomic = atomic_path(self.path)
+        tmp = self._atomic.__enter__()
+        self._tmp = tmp
+        self._ds = rasterio.open(tmp, "w", **self.profile())
+        if self.band_names:
+            for i, name in enumerate(self.band_names, start=1):
+                self._ds.set_band_description(i, name)
+        if self.tags:
+            self._ds.update_tags(**{k: str(v) for k, v in self.tags.items()})
+        if self.band_tags:
+            for i, t in enumerate(self.band_tags, start=1):
+                self._ds.update_tags(i, **{k: str(v) for k, v in t.items()})
+        if self.scales is not None:
+            self._ds.scales = tuple(self.scales)
+        if self.offsets is not None:
+            self._ds.offsets = tuple(self.offsets)
+        return self
+
+    def write(self, data: np.ndarray, window: Window | None = None) -> None:
+        """Write ``(C, h, w)`` (or ``(h, w)`` for one band) at ``window`` (default: whole grid)."""
+        if data.ndim == 2:
+            data = data[None]
+        if data.shape[0] != self.count:
+            raise InputError(f"writing {data.shape[0]} bands into a {self.count}-band file")
+        window = window or self.grid.full_window()
+        self._ds.write(data.astype(self.dtype, copy=False), window=window.to_rasterio())
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        try:
+            if exc_type is None and self.overviews:
+                factors = _overview_factors(self.grid.height, self.grid.width)
+                if factors:
+                    self._ds.build_overviews(factors, self.overview_resampling)
+                    self._ds.update_tags(ns="rio_overview", resampling=self.overview_resampling.name)
+        finally:
+            self._ds.close()
+        if exc_type is None and self.cog:
+            cog_tmp = self._tmp + ".cog.tif"
+            try:
+                rasterio.shutil.copy(self._tmp, cog_tmp, driver="COG", compress="DEFLATE",
+                                     predictor="YES", blocksize=max(16, min(self.block_px, 512) // 16 * 16),
+                                     overviews="FORCE_USE_EXISTING", BIGTIFF="IF_SAFER")
+                os.replace(cog_tmp, self._tmp)
+            finally:
+                if os.path.exists(cog_tmp):
+                    os.remove(cog_tmp)
+        return bool(self._atomic.__exit__(exc_type, exc, tb))
+
+
+def _overview_factors(height: int, width: int, min_px: int = 256) -> list[int]:
+    factors, f = [], 2
+    while max(height, width) / f >= min_px / 2 and f <= 1024:
+        factors.append(f)
+        f *= 2
+    return factors
+
+
+def write_geotiff(path: str | os.PathLike, data: np.ndarray, grid: RasterGrid, **kwargs) -> None:
+    """Write a whole ``(C, H, W)`` array atomically (see :class:`GeoTiffWriter` for options)."""
+    if data.ndim == 2:
+        data = data[None]
+    with GeoTiffWriter(path, grid, count=data.shape[0], dtype=data.dtype.name, **kwargs) as w:
+        w.write(data)

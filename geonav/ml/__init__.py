@@ -1,0 +1,1 @@
+"""The classifier: the only layer that imports torch."""

@@ -1,0 +1,1 @@
+"""One function per user task, chaining io, ml and core."""
