@@ -98,8 +98,8 @@ class RasterGrid:
     @property
     def bounds(self) -> tuple[float, float, float, float]:
         """``(left, bottom, right, top)`` in CRS units."""
-        x0, y0 = self.transform * (0, 0)
-        x1, y1 = self.transform * (self.width, self.height)
+        x0, y0 = self.transform @ (0, 0)
+        x1, y1 = self.transform @ (self.width, self.height)
         return (min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1))
 
     def full_window(self) -> Window:
@@ -107,7 +107,7 @@ class RasterGrid:
 
     def window_grid(self, window: Window) -> "RasterGrid":
         """The grid of a sub-window (which may extend past this grid)."""
-        t = self.transform * Affine.translation(window.col_off, window.row_off)
+        t = self.transform @ Affine.translation(window.col_off, window.row_off)
         return RasterGrid(window.height, window.width, t, self.crs)
 
     def decimated(self, step_px: int, offset_px: float = 0.0) -> "RasterGrid":
@@ -116,7 +116,7 @@ class RasterGrid:
         h = (self.height - 1 - int(offset_px)) // step_px + 1 if self.height > offset_px else 0
         w = (self.width - 1 - int(offset_px)) // step_px + 1 if self.width > offset_px else 0
         centre0 = offset_px + 0.5 - step_px / 2.0
-        t = self.transform * Affine.translation(centre0, centre0) * Affine.scale(step_px)
+        t = self.transform @ Affine.translation(centre0, centre0) @ Affine.scale(step_px)
         return RasterGrid(max(h, 1), max(w, 1), t, self.crs)
 
     # --- coordinates ---------------------------------------------------------------------------
