@@ -1,0 +1,88 @@
+"""The class-mask GeoTIFF written by ``lrnav-geo rasterize``, and reading it back.
+
+File layout: the image's exact grid; one uint8 band per class in class order (1 = class present,
+0 = absent), each band's description set to the class name; a last band described ``labelled``
+(1 where any class covers the pixel). Pixels where the image has no data are :data:`MASK_NODATA` (255)
+in every band. Tiled, DEFLATE-compressed, written atomically.
+
+API: :func:`write_masks_tif` ``(path, label_masks, grid)`` and :func:`read_masks_tif`
+``(path) -> (LabelMasks, RasterGrid)``.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from geonav.core.masks import LabelMasks
+from geonav.errors import InputError
+from geonav.grid import RasterGrid
+from geonav.io.writers import GeoTiffWriter
+
+__all__ = ["MASK_NODATA", "LABELLED_BAND", "write_masks_tif", "read_masks_tif", "masks_to_bands"]
+
+#: value of image-nodata pixels in every band of a mask file
+MASK_NODATA = 255
+#: description of the last band
+LABELLED_BAND = "labelled"
+
+
+def masks_to_bands(label_masks: LabelMasks) -> np.ndarray:
+    """(K+1, H, W) uint8: class bands then ``labelled``; :data:`MASK_NODATA` where the image is invalid."""
+    k = len(label_masks.class_names)
+    bands = np.empty((k + 1,) + label_masks.shape, dtype=np.uint8)
+    bands[:k] = label_masks.masks
+    bands[k] = label_masks.labelled
+    bands[:, ~label_masks.valid] = MASK_NODATA
+    return bands
+
+
+def write_masks_tif(path: str | os.PathLike, label_masks: LabelMasks, grid: RasterGrid, *,
+                    tags: dict | None = None) -> None:
+    """Write ``label_masks`` as a mask GeoTIFF on ``grid`` (atomic; see the module docstring).
+
+    Raises
+    ------
+    InputError
+        The masks do not match the grid, or a class is named ``labelled``.
+    """
+    if label_masks.shape != grid.shape:
+        raise InputError(f"masks {label_masks.shape} do not match the grid {grid.shape}")
+    if LABELLED_BAND in label_masks.class_names:
+        raise InputError(f"class name {LABELLED_BAND!r} is reserved for the last band of {os.fspath(path)}; "
+                         f"rename that class")
+    names = list(label_masks.class_names) + [LABELLED_BAND]
+    all_tags = {"LRNAV_CLASSES": ",".join(label_masks.class_names), "LRNAV_KIND": "label-masks"}
+    all_tags.update(tags or {})
+    with GeoTiffWriter(path, grid, count=len(names), dtype="uint8", nodata=MASK_NODATA,
+                       band_names=names, tags=all_tags) as w:
+        w.write(masks_to_bands(label_masks))
+
+
+def read_masks_tif(path: str | os.PathLike) -> tuple[LabelMasks, RasterGrid]:
+    """Read a mask GeoTIFF written by :func:`write_masks_tif`.
+
+    Class names come from the band descriptions; the last band must be ``labelled``. Pixels equal to
+    :data:`MASK_NODATA` are invalid (``LabelMasks.valid`` False, no class).
+
+    Raises
+    ------
+    RasterReadError, InputError
+        Not readable, or not a mask file (no ``labelled`` last band, values other than 0/1/255).
+    """
+    from geonav.io.rasters import open_raster
+    path = os.fspath(path)
+    with open_raster(path) as src:
+        desc = src.dataset.descriptions
+        if src.dataset.count < 2 or desc[-1] != LABELLED_BAND:
+            raise InputError(f"{path} is not a mask file from 'lrnav-geo rasterize' (its last band is not "
+                             f"described {LABELLED_BAND!r}); rasterize the labels first")
+        names = tuple(d or f"class{i + 1}" for i, d in enumerate(desc[:-1]))
+        data = src.dataset.read()
+        grid = src.grid
+    bad = (data != 0) & (data != 1) & (data != MASK_NODATA)
+    if bad.any():
+        raise InputError(f"{path} holds values other than 0, 1 and {MASK_NODATA}; it is not a mask file")
+    valid = ~(data == MASK_NODATA).any(axis=0)
+    masks = (data[:-1] == 1) & valid[None]
+    return LabelMasks(masks=masks, class_names=names, valid=valid), grid

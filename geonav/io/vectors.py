@@ -1,0 +1,337 @@
+"""Reading vector labels (Shapefile, GeoPackage, GeoJSON, ...) into a :class:`LabelSet` on a grid's CRS.
+
+API
+---
+``read_labels(grid, *, path=None, class_field=None, classes=None, label_files=(), buffer_m=None,
+buffer_field=None, labels_crs=None) -> LabelSet``
+
+Two ways to say classes (they may be combined; class order = order given):
+
+(a) one file + ``class_field`` + ``classes`` (``"1=forest,2=water"`` or ``[("1", "forest"), ...]``).
+    Values match as text *and* as numbers: ``"1"``, ``1`` and ``1.0`` are the same value. Several values
+    may map to one name (``1=veg,5=veg``). Features whose value is not in the map are skipped.
+(b) one file per class: ``label_files=["building=buildings.gpkg", ...]`` or ``[("building", path)]``.
+
+Lines and points are buffered to polygons of total width ``buffer_m`` metres, or of the width in the
+attribute ``buffer_field`` (metres); polygons are kept as they are. Buffering happens in a metric CRS (the
+raster's when projected, else a local azimuthal equidistant one). Labels are reprojected to ``grid.crs``
+with pyproj unless their CRS is equivalent (an ESRI-style WKT of the same CRS is recognised: no
+reprojection, no warning). The returned geometries are in ``grid.crs``; burn them with
+:func:`geonav.core.masks.burn_labels`.
+
+Raises :class:`~geonav.errors.VectorReadError` (unreadable file), :class:`~geonav.errors.MissingCRS`
+(layer without CRS: pass ``labels_crs``), :class:`~geonav.errors.ClassNameError` (unknown field or value;
+the message lists what exists), :class:`~geonav.errors.ExtentError` (labels do not overlap the raster;
+both bounds printed), :class:`~geonav.errors.InputError` (bad class map, missing buffer width).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+from typing import Iterable, Sequence
+
+import numpy as np
+import shapely
+from pyproj import CRS, Transformer
+
+from geonav.core.masks import LabelSet
+from geonav.errors import ClassNameError, ExtentError, InputError, MissingCRS, VectorReadError
+from geonav.grid import RasterGrid
+
+log = logging.getLogger(__name__)
+
+__all__ = ["LabelSet", "read_labels", "parse_class_map", "parse_label_files", "same_crs", "read_layer"]
+
+_POLYGONAL = {shapely.GeometryType.POLYGON, shapely.GeometryType.MULTIPOLYGON}
+
+
+def parse_class_map(text: str | Sequence[tuple[object, str]] | None) -> list[tuple[str, str]]:
+    """``"1=forest,2=water"`` -> ``[("1", "forest"), ("2", "water")]`` (order kept).
+
+    Raises
+    ------
+    InputError
+        An item is not ``VALUE=NAME``.
+    """
+    if text is None:
+        return []
+    if not isinstance(text, str):
+        return [(str(v), str(n)) for v, n in text]
+    pairs = []
+    for item in (p.strip() for p in text.split(",")):
+        if not item:
+            continue
+        value, sep, name = item.partition("=")
+        if not sep or not value.strip() or not name.strip():
+            raise InputError(f"--classes item {item!r} is not VALUE=NAME; use e.g. --classes 1=forest,2=water")
+        pairs.append((value.strip(), name.strip()))
+    if not pairs:
+        raise InputError(f"--classes {text!r} is empty; use e.g. --classes 1=forest,2=water")
+    return pairs
+
+
+def parse_label_files(items: Iterable[str | tuple[str, str | os.PathLike]]) -> list[tuple[str, str]]:
+    """``["building=b.gpkg"]`` -> ``[("building", "b.gpkg")]``.
+
+    Raises
+    ------
+    InputError
+        An item is not ``NAME=FILE``.
+    """
+    out = []
+    for item in items:
+        if isinstance(item, str):
+            name, sep, path = item.partition("=")
+            if not sep or not name.strip() or not path.strip():
+                raise InputError(f"--label {item!r} is not NAME=FILE; use e.g. --label building=buildings.gpkg")
+            out.append((name.strip(), path.strip()))
+        else:
+            out.append((str(item[0]), os.fspath(item[1])))
+    return out
+
+
+def same_crs(a: CRS, b: CRS) -> bool:
+    """True when two CRSs describe the same system (ESRI vs OGC WKT, axis order ignored)."""
+    if a == b:
+        return True
+    try:
+        if a.equals(b, ignore_axis_order=True):
+            return True
+    except TypeError:  # very old pyproj
+        pass
+    ea, eb = a.to_epsg(), b.to_epsg()
+    return ea is not None and ea == eb
+
+
+def read_layer(path: str | os.PathLike, *, columns: Sequence[str] | None = None, labels_crs=None):
+    """Read one vector layer: ``(geometries ndarray, attribute DataFrame, CRS, field names)``.
+
+    Raises
+    ------
+    VectorReadError, MissingCRS, InputError
+    """
+    import pyogrio
+    path = os.fspath(path)
+    if not os.path.exists(path) and "://" not in path and not path.startswith("/vsi"):
+        raise VectorReadError(f"{path}: no such file; check the path")
+    try:
+        info = pyogrio.read_info(path)
+        df = pyogrio.read_dataframe(path, columns=list(columns) if columns is not None else None)
+    except Exception as exc:  # pyogrio raises DataSourceError and friends
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise VectorReadError(f"{path}: cannot read it as a vector layer ({msg}); check that ogrinfo {path} works") from None
+    fields = [str(f) for f in info["fields"]]
+    file_crs = df.crs
+    if file_crs is None:
+        if labels_crs is None:
+            raise MissingCRS(f"{path} has no CRS; pass --labels-crs EPSG:xxxx or fix the file")
+        crs = _parse_crs(labels_crs, "--labels-crs")
+    else:
+        crs = CRS.from_user_input(file_crs)
+        if labels_crs is not None and not same_crs(crs, _parse_crs(labels_crs, "--labels-crs")):
+            log.warning("%s declares its own CRS (%s); --labels-crs %s is ignored", path, crs.name, labels_crs)
+    geoms = np.asarray(df.geometry.values, dtype=object) if "geometry" in df else np.empty(0, dtype=object)
+    attrs = df.drop(columns="geometry") if "geometry" in df else df
+    return geoms, attrs, crs, fields
+
+
+def read_labels(grid: RasterGrid, *, path: str | os.PathLike | None = None, class_field: str | None = None,
+                classes: str | Sequence[tuple[object, str]] | None = None,
+                label_files: Iterable[str | tuple[str, str | os.PathLike]] = (),
+                buffer_m: float | None = None, buffer_field: str | None = None,
+                labels_crs: str | CRS | None = None, require_overlap: bool = True) -> LabelSet:
+    """Read vector labels into a :class:`LabelSet` in ``grid.crs`` (see the module docstring).
+
+    Parameters
+    ----------
+    grid : RasterGrid
+        The raster the labels belong to; its CRS is the output CRS, its bounds the overlap check.
+    path, class_field, classes
+        Way (a): one file, the attribute holding class values, and the value->name map.
+    label_files
+        Way (b): ``NAME=FILE`` items, one file per class.
+    buffer_m : float, optional
+        Total width in metres for line and point features.
+    buffer_field : str, optional
+        Attribute holding the total width in metres per feature (overrides ``buffer_m`` where set).
+    labels_crs : CRS-like, optional
+        CRS to assume for a layer that has none.
+    require_overlap : bool
+        Raise :class:`ExtentError` when no label overlaps the raster.
+
+    Returns
+    -------
+    LabelSet
+        Classes in the order given; geometries in ``grid.crs``.
+
+    Raises
+    ------
+    VectorReadError, MissingCRS, ClassNameError, ExtentError, InputError
+    """
+    if buffer_m is not None and (not math.isfinite(buffer_m) or buffer_m <= 0):
+        raise InputError(f"--buffer-m {buffer_m} must be a positive width in metres")
+    pairs = parse_class_map(classes)
+    files = parse_label_files(label_files)
+    if path is None and not files:
+        raise InputError("no labels given; pass a LABELS file with --class-field/--classes, or --label NAME=FILE")
+    if path is not None and (class_field is None or not pairs):
+        raise InputError(f"{path}: say which attribute holds the classes and what they mean, "
+                         f"e.g. --class-field Cinqclasses --classes 1=forest,2=water")
+    if path is None and (class_field is not None or pairs):
+        raise InputError("--class-field/--classes need a LABELS file; or use --label NAME=FILE per class")
+    per_class: dict[str, list[np.ndarray]] = {}
+    sources: dict[str, list[str]] = {}
+    if path is not None:
+        for name, geoms, src in _read_by_field(path, class_field, pairs, grid, buffer_m=buffer_m,
+                                               buffer_field=buffer_field, labels_crs=labels_crs):
+            per_class.setdefault(name, []).append(geoms)
+            sources.setdefault(name, []).append(src)
+    for name, fpath in files:
+        geoms, attrs, crs, fields = read_layer(fpath, labels_crs=labels_crs)
+        widths = _widths(fpath, attrs, fields, len(geoms), buffer_m, buffer_field)
+        per_class.setdefault(name, []).append(_to_grid_polygons(geoms, widths, crs, grid, fpath))
+        sources.setdefault(name, []).append(os.fspath(fpath))
+    names = tuple(per_class)
+    label_set = LabelSet(class_names=names,
+                         geometries=tuple(np.concatenate(per_class[n]) if per_class[n] else np.empty(0, object)
+                                          for n in names),
+                         crs=grid.crs, sources=tuple("; ".join(sources[n]) for n in names))
+    for n, c in zip(names, label_set.counts):
+        log.info("class %s: %d polygon(s) from %s", n, c, "; ".join(sources[n]))
+    if require_overlap:
+        _check_overlap(label_set, grid, [os.fspath(path)] if path is not None else [p for _, p in files])
+    return label_set
+
+
+# --- internals ------------------------------------------------------------------------------------
+def _read_by_field(path, class_field, pairs, grid, *, buffer_m, buffer_field, labels_crs):
+    geoms, attrs, crs, fields = read_layer(path, labels_crs=labels_crs)
+    if class_field not in attrs.columns:
+        raise ClassNameError(f"{path} has no field {class_field!r}; fields are: {', '.join(fields)}; "
+                             f"pass one of them to --class-field")
+    keys = np.array([_value_key(v) for v in attrs[class_field].tolist()], dtype=object)
+    found = sorted({k for k in keys if k is not None}, key=_sort_key)
+    widths = _widths(path, attrs, fields, len(geoms), buffer_m, buffer_field)
+    polys = _to_grid_polygons(geoms, widths, crs, grid, path, per_feature=True)
+    wanted = {}
+    for value, name in pairs:
+        key = _value_key(value)
+        if key not in found:
+            raise ClassNameError(f"{path} field {class_field!r} has no value {value!r}; values found: "
+                                 f"{', '.join(found)}; fix --classes")
+        wanted[key] = name
+    skipped = int(sum(1 for k in keys if k not in wanted))
+    if skipped:
+        log.info("%s: %d feature(s) with %s values not in --classes are skipped", path, skipped, class_field)
+    for value, name in pairs:
+        sel = polys[(keys == _value_key(value))]
+        sel = sel[~(shapely.is_missing(sel) | shapely.is_empty(sel))] if sel.size else sel
+        yield name, sel, f"{os.fspath(path)} {class_field}={value}"
+
+
+def _value_key(v) -> str | None:
+    """Canonical text of a class value: "1", 1 and 1.0 all give "1"; other text is stripped."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return None
+    if isinstance(v, (bool, np.bool_)):
+        return str(int(v))
+    s = str(v).strip()
+    try:
+        f = float(s)
+    except ValueError:
+        return s
+    if math.isfinite(f) and f == int(f):
+        return str(int(f))
+    return repr(f)
+
+
+def _sort_key(k: str):
+    try:
+        return (0, float(k), k)
+    except ValueError:
+        return (1, 0.0, k)
+
+
+def _widths(path, attrs, fields, n, buffer_m, buffer_field) -> np.ndarray:
+    """Per-feature total buffer width in metres (NaN where none is given)."""
+    widths = np.full(n, np.nan if buffer_m is None else float(buffer_m))
+    if buffer_field is not None:
+        if buffer_field not in attrs.columns:
+            raise InputError(f"{path} has no field {buffer_field!r} for --buffer-field; fields are: "
+                             f"{', '.join(fields)}")
+        try:
+            w = np.asarray(attrs[buffer_field].astype("float64").to_numpy(na_value=np.nan), dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(f"{path} field {buffer_field!r} is not numeric; --buffer-field needs widths in metres") from None
+        widths = np.where(np.isfinite(w), w, widths)
+    return widths
+
+
+def _to_grid_polygons(geoms: np.ndarray, widths_m: np.ndarray, crs: CRS, grid: RasterGrid, path,
+                      *, per_feature: bool = False) -> np.ndarray:
+    """Reproject to ``grid.crs`` and buffer lines/points; keeps one entry per feature if ``per_feature``."""
+    geoms = np.asarray(geoms, dtype=object)
+    if not same_crs(crs, grid.crs):
+        log.info("%s: reprojecting labels from %s to %s", path, crs.name, grid.crs.name)
+        tr = Transformer.from_crs(crs, grid.crs, always_xy=True)
+        geoms = _transform(geoms, tr)
+    types = shapely.get_type_id(geoms)
+    ok = ~(shapely.is_missing(geoms) | shapely.is_empty(geoms))
+    needs = ok & ~np.isin(types, [int(t) for t in _POLYGONAL])
+    if needs.any():
+        w = widths_m[needs]
+        bad = ~(np.isfinite(w) & (w > 0))
+        if bad.any():
+            raise InputError(f"{path} has {int(needs.sum())} line/point feature(s) ({int(bad.sum())} without a "
+                             f"positive width); pass --buffer-m WIDTH or --buffer-field FIELD (metres)")
+        geoms = geoms.copy()
+        geoms[needs] = _buffer_m(geoms[needs], w / 2.0, grid.crs)
+    # keep only the polygonal parts (a buffered collection may hold polygons and lines)
+    invalid = ok & ~shapely.is_valid(geoms)
+    if invalid.any():
+        log.warning("%s: %d invalid polygon(s) repaired with make_valid", path, int(invalid.sum()))
+        geoms = geoms.copy()
+        geoms[invalid] = shapely.make_valid(geoms[invalid])
+    if per_feature:
+        return geoms
+    return geoms[ok]
+
+
+def _transform(geoms: np.ndarray, tr: Transformer) -> np.ndarray:
+    def f(xy: np.ndarray) -> np.ndarray:
+        x, y = tr.transform(xy[:, 0], xy[:, 1])
+        return np.column_stack([x, y])
+    return shapely.transform(geoms, f)
+
+
+def _buffer_m(geoms: np.ndarray, radius_m: np.ndarray, crs: CRS) -> np.ndarray:
+    """Buffer geometries in ``crs`` by ``radius_m`` metres, via a local metric CRS if needed."""
+    if crs.is_projected:
+        unit = crs.axis_info[0].unit_conversion_factor or 1.0
+        return shapely.buffer(geoms, radius_m / unit)
+    b = shapely.bounds(geoms)
+    lon0 = float(np.nanmean((b[:, 0] + b[:, 2]) / 2)); lat0 = float(np.nanmean((b[:, 1] + b[:, 3]) / 2))
+    local = CRS.from_proj4(f"+proj=aeqd +lat_0={lat0} +lon_0={lon0} +datum=WGS84 +units=m")
+    fwd = Transformer.from_crs(crs, local, always_xy=True)
+    back = Transformer.from_crs(local, crs, always_xy=True)
+    return _transform(shapely.buffer(_transform(geoms, fwd), radius_m), back)
+
+
+def _parse_crs(value, option: str) -> CRS:
+    try:
+        return CRS.from_user_input(value)
+    except Exception:
+        raise InputError(f"{option} {value!r} is not a CRS pyproj understands; use e.g. {option} EPSG:2953") from None
+
+
+def _check_overlap(labels: LabelSet, grid: RasterGrid, paths: list[str]) -> None:
+    lb = labels.bounds
+    gb = grid.bounds
+    fmt = lambda b: "(" + ", ".join(f"{v:.1f}" for v in b) + ")"  # noqa: E731
+    if any(math.isnan(v) for v in lb):
+        raise ExtentError(f"{', '.join(paths)}: no label polygons for the requested classes; check --classes / the files")
+    overlap = lb[0] < gb[2] and lb[2] > gb[0] and lb[1] < gb[3] and lb[3] > gb[1]
+    if not overlap:
+        raise ExtentError(f"{', '.join(paths)}: labels do not overlap the raster; label bounds {fmt(lb)}, raster "
+                          f"bounds {fmt(gb)} (both in the raster CRS {grid.crs.name}); check the files or --labels-crs")
