@@ -1,0 +1,49 @@
+"""``lrnav-geo rasterize``: burn vector labels into per-class masks on an image's grid."""
+from __future__ import annotations
+
+import click
+
+from geonav_cli.options import class_options, echo_table, progress, raster_options
+
+
+@click.command(name="rasterize")
+@click.argument("image", type=click.Path(dir_okay=False))
+@click.argument("labels", required=False, type=click.Path(dir_okay=False))
+@class_options
+@raster_options
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Mask GeoTIFF to write: one uint8 band per class, last band 'labelled'.")
+@click.option("--quicklook", type=click.Path(dir_okay=False), default=None,
+              help="Also write a PNG of the image with the masks coloured.")
+def command(image, labels, labels_crs, class_field, classes, label_files, buffer_m, buffer_field,
+            all_touched, bands, raster_crs, output, quicklook):
+    """Burn vector LABELS into class masks on the grid of IMAGE.
+
+    Classes come either from one LABELS file with an attribute field
+
+      lrnav-geo rasterize image.tif labels.gpkg --class-field Cinqclasses
+      --classes 1=forest,2=water,3=road,4=building -o masks.tif
+
+    or from one file per class (LABELS omitted)
+
+      lrnav-geo rasterize image.tif --label building=buildings.gpkg -o masks.tif
+
+    The output has the image's exact grid, one band per class in the order given (band description =
+    class name, 1 = present), a last band 'labelled', and 255 where the image has no data.
+    """
+    from geonav.pipeline.rasterize import rasterize_labels
+
+    with progress("burning classes", unit="class") as cb:
+        summary = rasterize_labels(image, output, labels_path=labels, class_field=class_field, classes=classes,
+                                   label_files=label_files, buffer_m=buffer_m, buffer_field=buffer_field,
+                                   labels_crs=labels_crs, all_touched=all_touched, bands=bands,
+                                   crs=raster_crs, quicklook_path=quicklook, progress=cb)
+    g = summary.grid
+    epsg = g.crs.to_epsg()
+    click.echo(f"wrote {summary.out_path}: {g.height}x{g.width} px, {g.res[0]:g} m, "
+               f"{'EPSG:%d' % epsg if epsg else g.crs.name}, bands {', '.join(summary.class_names)}, labelled")
+    echo_table(["class", "polygons", "pixels", "fraction"], summary.table_rows(),
+               title=f"pixel fractions of {summary.valid_pixels} valid pixels"
+                     + (" (all touched)" if all_touched else " (pixel centres)"))
+    if summary.quicklook_path:
+        click.echo(f"quicklook: {summary.quicklook_path}")
