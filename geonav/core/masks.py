@@ -243,7 +243,7 @@ def _touched_near_boundary(geom, t, rows: np.ndarray, cols: np.ndarray) -> np.nd
 
     The boundary is densified to quarter-pixel steps; every pixel it crosses then holds a vertex or
     neighbours a vertex's pixel, so only those 3x3 neighbourhoods are tested exactly with
-    :func:`shapely.intersects` against pixel boxes.
+    against pixel boxes (their interiors must meet, as in GDAL).
     """
     h, w = len(rows), len(cols)
     hit = np.zeros((h, w), dtype=bool)
@@ -268,5 +268,6 @@ def _touched_near_boundary(geom, t, rows: np.ndarray, cols: np.ndarray) -> np.nd
     x0 = t.c + t.a * cols[ci]; x1 = x0 + t.a
     y0 = t.f + t.e * rows[ri]; y1 = y0 + t.e
     boxes = shapely.box(np.minimum(x0, x1), np.minimum(y0, y1), np.maximum(x0, x1), np.maximum(y0, y1))
-    hit[ri, ci] = shapely.intersects(geom, boxes)
+    # interiors must meet (DE-9IM T********): a pixel that only touches the outline is not burned, as in GDAL
+    hit[ri, ci] = shapely.relate_pattern(geom, boxes, "T********")
     return hit
