@@ -1,0 +1,122 @@
+"""``lrnav-geo dataset``: build a Method A / Method B training set with spatially disjoint splits."""
+from __future__ import annotations
+
+import os
+
+import click
+
+from geonav_cli.options import class_options, echo_table, progress, raster_options
+
+
+@click.command(name="dataset")
+@click.argument("image", type=click.Path(dir_okay=False))
+@click.argument("labels", required=False, type=click.Path(dir_okay=False))
+@class_options
+@raster_options
+@click.option("--masks", "masks_file", default=None, type=click.Path(dir_okay=False),
+              help="A masks GeoTIFF from 'lrnav-geo rasterize' for IMAGE, instead of vector LABELS.")
+@click.option("--image", "more_images", multiple=True, type=click.Path(dir_okay=False), metavar="IMAGE2",
+              help="Another image labelled by the same LABELS / --label files (repeatable).")
+@click.option("--pair", "pairs", multiple=True, nargs=2, type=click.Path(dir_okay=False), metavar="IMAGE2 LABELS2",
+              help="Another image with its own labels: a vector file or a masks GeoTIFF (repeatable).")
+@click.option("--method", type=click.Choice(["A", "B", "a", "b"]), default="A", show_default=True,
+              help="A: presence of each class in the patch; B: class of the centre pixel.")
+@click.option("--count", type=int, default=30000, show_default=True, help="Patches in all splits together.")
+@click.option("--split", "split_text", default="halves", show_default=True,
+              help="halves (top/bottom), halves:lr, blocks:B (B x B px checkerboard) or images.")
+@click.option("--test-share", type=float, default=0.3, show_default=True,
+              help="Share of blocks/images for testing (halves: always the second half).")
+@click.option("--calibration-share", type=float, default=0.15, show_default=True,
+              help="Share of the non-test part held out for calibration.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random choice.")
+@click.option("--patch-px", type=int, default=29, show_default=True, help="Patch edge P in pixels (odd, >= 5).")
+@click.option("--min-pixels", type=int, default=100, show_default=True,
+              help="Method A: pixels a class must cover to be present (1..min-1 = ambiguous, discarded).")
+@click.option("--unlabelled", default="absent", show_default=True, metavar="absent|discard:X",
+              help="Method A: unlabelled pixels mean absence of every class, or discard patches with more than X % unlabelled.")
+@click.option("--background", default=None, metavar="NAME",
+              help="Method B: keep centres no label covers as a class NAME (e.g. other) instead of discarding them.")
+@click.option("--balance", type=float, default=None, metavar="SHARE",
+              help="Method A: each class present on at least SHARE of the patches (e.g. 0.2), where possible.")
+@click.option("--max-nodata", type=float, default=0.0, show_default=True,
+              help="Largest share of nodata pixels tolerated in a patch.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Training set to write (.npz).")
+@click.option("--quicklook", default=None, type=click.Path(dir_okay=False),
+              help="PNG of splits and sampled centres (default: OUTPUT with .png).")
+@click.option("--no-quicklook", is_flag=True, help="Do not write the quicklook PNG.")
+def command(image, labels, labels_crs, class_field, classes, label_files, buffer_m, buffer_field, all_touched,
+            bands, raster_crs, masks_file, more_images, pairs, method, count, split_text, test_share,
+            calibration_share, seed, patch_px, min_pixels, unlabelled, background, balance, max_nodata, output,
+            quicklook, no_quicklook):
+    """Cut a training set of P x P patches from IMAGE and its LABELS.
+
+    Method A (presence, tolerant of sloppy labels):
+
+      lrnav-geo dataset 22978945_15.tif buildings_22978945_15.gpkg --class-field class
+      --classes 1=building --method A --split halves -o train_a.npz
+
+    Method B (centre pixel, pixel-precise maps), with unlabelled centres as a class:
+
+      lrnav-geo dataset 22978945_15.tif buildings_22978945_15.gpkg --class-field class
+      --classes 1=building --method B --background other -o train_b.npz
+
+    Several images: --image IMAGE2 (same labels) or --pair IMAGE2 LABELS2 (own labels). LABELS may
+    be a masks GeoTIFF from 'lrnav-geo rasterize' (or use --masks). Train, test and calibration
+    patches never share a pixel.
+    """
+    from geonav.core.splits import SplitSpec
+    from geonav.errors import InputError
+    from geonav.pipeline.dataset import ClassOptions, DatasetConfig, ImagePair, make_dataset
+
+    if masks_file is not None:
+        if labels is not None:
+            raise InputError(f"give either LABELS ({labels}) or --masks ({masks_file}), not both")
+        labels = masks_file
+    if labels is None and not label_files:
+        raise InputError(f"no labels for {image}: pass LABELS (vector file or masks GeoTIFF), --masks or --label NAME=FILE")
+    if more_images and labels is not None and labels.lower().endswith((".tif", ".tiff", ".vrt")):
+        raise InputError(f"--image shares the labels of {image}, but {labels} is a masks GeoTIFF of that image's grid; "
+                         "use --pair IMAGE2 MASKS2 instead")
+    all_pairs = [ImagePair(image, labels)] + [ImagePair(i, labels) for i in more_images] + [ImagePair(i, l) for i, l in pairs]
+    opts = ClassOptions(class_field=class_field, classes=classes, label_files=tuple(label_files), buffer_m=buffer_m,
+                        buffer_field=buffer_field, labels_crs=labels_crs, all_touched=all_touched)
+    cfg = DatasetConfig(method=method, count=count,
+                        split=SplitSpec.parse(split_text, test_share=test_share, calibration_share=calibration_share),
+                        seed=seed, patch_px=patch_px, min_pixels=min_pixels, unlabelled=unlabelled,
+                        background=background, balance=balance, max_nodata=max_nodata, bands=bands,
+                        raster_crs=raster_crs)
+    if no_quicklook:
+        quicklook = None
+    elif quicklook is None:
+        quicklook = os.path.splitext(output)[0] + ".png"
+    with progress("reading and sampling", unit="step") as cb:
+        build = make_dataset(all_pairs, opts, cfg, output, quicklook=quicklook, progress=cb)
+    _report(build, output, quicklook)
+
+
+def _report(build, output: str, quicklook: str | None) -> None:
+    from geonav.core.splits import SPLIT_NAMES
+
+    ts = build.training_set
+    counts = ts.meta["counts"]
+    names = ts.class_names
+    click.echo(f"wrote {output}: {len(ts)} patches of {ts.patch_px}x{ts.patch_px} px, {ts.patches.shape[1]} band(s), "
+               f"Method {ts.method}, {len(ts.meta['images'])} image(s)")
+    what = "present" if ts.method == "A" else "centre class"
+    rows = []
+    for s in SPLIT_NAMES:
+        n = counts["sampled"][s]
+        cells = [f"{v} ({v / n:.0%})" if n else "0" for v in (counts["per_class"][s][k] for k in names)]
+        rows.append([s, n, counts["possible"][s], *cells])
+    echo_table(["split", "patches", "possible", *names], rows, title=f"patches per split (per class: {what})")
+    cand = max(1, counts["candidates"])
+    rows = [[reason, n, f"{n / cand:.1%}"] for reason, n in counts["discarded"].items()]
+    total = sum(counts["discarded"].values())
+    rows.append(["all reasons", total, f"{total / cand:.1%}"])
+    rows.append(["eligible (kept)", counts["eligible"], f"{counts['eligible'] / cand:.1%}"])
+    echo_table(["discarded because", "candidates", "share"], rows,
+               title=f"{counts['candidates']} candidate patches (every centre whose patch lies inside an image)")
+    for note in counts["notes"]:
+        click.echo(f"warning: {note}", err=True)
+    if quicklook:
+        click.echo(f"quicklook: {quicklook}")

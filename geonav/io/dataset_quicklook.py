@@ -1,0 +1,88 @@
+"""Quicklook PNG of a training set: split regions and sampled patch centres over the images.
+
+Train regions are tinted green, test red, calibration blue; the centre of each sampled patch is a
+dot (train yellow, test white, calibration cyan). Several images are laid side by side, left to right in
+``image_id`` order. Drawing goes through :func:`geonav.io.quicklook.save_quicklook`.
+"""
+from __future__ import annotations
+
+import os
+from typing import Sequence
+
+import numpy as np
+
+from geonav.io.datasetfile import TrainingSet
+from geonav.io.quicklook import preview_step, save_quicklook
+
+__all__ = ["SPLIT_COLORS", "save_dataset_quicklook"]
+
+#: split code -> (region tint, centre dot) colours
+SPLIT_COLORS = {0: ((40, 200, 40), (255, 255, 0)), 1: ((230, 40, 40), (255, 255, 255)), 2: ((40, 90, 240), (0, 255, 255))}
+_GAP_PX = 6
+
+
+def save_dataset_quicklook(path: str | os.PathLike, images: Sequence[np.ndarray], valid: Sequence[np.ndarray],
+                           regions: Sequence[np.ndarray], ts: TrainingSet, *, max_side_px: int = 1200) -> None:
+    """Write the quicklook PNG (atomically).
+
+    Parameters
+    ----------
+    path : path-like
+        Output ``.png``.
+    images : sequence of ndarray of uint8, shape (C, H, W)
+        The images, in ``image_id`` order (the first three bands are shown; one band is shown grey).
+    valid : sequence of ndarray of bool, shape (H, W)
+    regions : sequence of ndarray of int8, shape (H, W)
+        Split region of each pixel (0 train, 1 test, 2 calibration).
+    ts : TrainingSet
+        Its ``rows``, ``cols``, ``image_id`` and ``split`` are drawn.
+    max_side_px : int
+        Each image is decimated so its longer side is at most this.
+    """
+    step = max(preview_step(im.shape[1], im.shape[2], max_side_px) for im in images)
+    tiles = [np.ascontiguousarray(_rgb(im)[:, ::step, ::step]) for im in images]
+    height = max(t.shape[1] for t in tiles)
+    width = sum(t.shape[2] for t in tiles) + _GAP_PX * (len(tiles) - 1)
+    rgb = np.full((3, height, width), 255, dtype=np.uint8)
+    invalid = np.zeros((height, width), dtype=bool)
+    tint = {s: np.zeros((height, width), dtype=bool) for s in SPLIT_COLORS}
+    dots = {s: np.zeros((height, width), dtype=bool) for s in SPLIT_COLORS}
+    x0 = 0
+    for i, tile in enumerate(tiles):
+        h, w = tile.shape[1:]
+        rgb[:, :h, x0:x0 + w] = tile
+        invalid[:h, x0:x0 + w] = ~valid[i][::step, ::step]
+        reg = regions[i][::step, ::step]
+        for s in SPLIT_COLORS:
+            tint[s][:h, x0:x0 + w] = reg == s
+        sel = ts.image_id == i
+        r = np.minimum(ts.rows[sel] // step, h - 1)
+        c = np.minimum(ts.cols[sel] // step, w - 1) + x0
+        for s in SPLIT_COLORS:
+            m = ts.split[sel] == s
+            dots[s][r[m], c[m]] = True
+        x0 += w + _GAP_PX
+    overlays = [(tint[s], SPLIT_COLORS[s][0], 0.25) for s in SPLIT_COLORS]
+    overlays += [(_dilate(dots[s]), SPLIT_COLORS[s][1], 1.0) for s in SPLIT_COLORS]
+    n = {s: int(np.count_nonzero(ts.split == s)) for s in SPLIT_COLORS}
+    legend = [(f"train ({n[0]})", SPLIT_COLORS[0][0]), (f"test ({n[1]})", SPLIT_COLORS[1][0]),
+              (f"calibration ({n[2]})", SPLIT_COLORS[2][0])]
+    title = f"Method {ts.method}, {len(ts)} patches of {ts.patch_px} px, classes {', '.join(ts.class_names)}"
+    save_quicklook(path, rgb, overlays, legend=legend, title=title, invalid=invalid)
+
+
+def _rgb(image: np.ndarray) -> np.ndarray:
+    if image.shape[0] >= 3:
+        return image[:3]
+    return np.repeat(image[:1], 3, axis=0)
+
+
+def _dilate(mask: np.ndarray) -> np.ndarray:
+    """Grow each dot to a 3x3 square so it stays visible."""
+    out = mask.copy()
+    out[1:] |= mask[:-1]
+    out[:-1] |= mask[1:]
+    grown = out.copy()
+    grown[:, 1:] |= out[:, :-1]
+    grown[:, :-1] |= out[:, 1:]
+    return grown

@@ -1,0 +1,327 @@
+"""``dataset``: images + labels -> a Method A / Method B training set with disjoint splits.
+
+Chains, per image: :func:`geonav.io.rasters.open_raster` (pixels, validity),
+:func:`geonav.io.vectors.read_labels` + :func:`geonav.core.masks.burn_labels` (or
+:func:`geonav.io.maskfile.read_masks_tif` for a masks GeoTIFF from ``rasterize``),
+:func:`geonav.core.splits.split_regions` and the rules of :mod:`geonav.core.sampling`; then, over all
+images, :mod:`geonav.core.selection` draws the patches, :func:`geonav.core.patches.cut_patches` cuts
+them, and :func:`geonav.io.datasetfile.write_dataset` writes the file. One
+``numpy.random.Generator(seed)`` drives every random choice, in a fixed order, so the same inputs
+and seed give a byte-identical file.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import re
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+import geonav
+from geonav.core.masks import burn_labels
+from geonav.core.patches import band_stats, cut_patches
+from geonav.core.sampling import (REASONS_A, REASONS_B, Candidates, candidates_method_a, candidates_method_b,
+                                  check_patch_px)
+from geonav.core.selection import Selection, select_method_a, select_method_b
+from geonav.core.splits import SPLIT_NAMES, SplitSpec, assign_image_splits, split_regions
+from geonav.errors import ClassNameError, InputError
+from geonav.grid import RasterGrid
+from geonav.io.datasetfile import FORMAT, VERSION, TrainingSet, write_dataset
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ImagePair", "ClassOptions", "DatasetConfig", "DatasetBuild", "build_dataset", "make_dataset",
+           "is_mask_file"]
+
+ProgressFn = Callable[[float, float], None]
+_MASK_EXT = (".tif", ".tiff", ".vrt")
+
+
+def is_mask_file(path: str | os.PathLike) -> bool:
+    """True if ``path`` names a raster (taken as a masks GeoTIFF from ``rasterize``), not vector labels."""
+    return os.fspath(path).lower().endswith(_MASK_EXT)
+
+
+@dataclass(frozen=True)
+class ImagePair:
+    """One image and its labels: a vector file (read with the class options), a masks GeoTIFF
+    (``rasterize`` output), or None (the ``--label NAME=FILE`` files of the class options)."""
+
+    image: str
+    labels: str | None = None
+
+
+@dataclass(frozen=True)
+class ClassOptions:
+    """The class options shared with ``rasterize`` (see :func:`geonav.io.vectors.read_labels`)."""
+
+    class_field: str | None = None
+    classes: str | None = None
+    label_files: tuple[str, ...] = ()
+    buffer_m: float | None = None
+    buffer_field: str | None = None
+    labels_crs: str | None = None
+    all_touched: bool = False
+
+    @property
+    def given(self) -> bool:
+        return bool(self.class_field or self.classes or self.label_files)
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """How to build the set; validates itself.
+
+    ``unlabelled`` is ``"absent"`` (unlabelled pixels count as absence of every class) or
+    ``"discard:X"`` (Method A: discard patches with more than X % unlabelled pixels).
+    ``background`` (Method B) names a class for centres no label covers. ``balance`` (Method A) is
+    the least share of patches on which each class is present. ``max_nodata`` is the largest share of
+    nodata pixels tolerated in a patch.
+    """
+
+    method: str = "A"
+    count: int = 30000
+    split: SplitSpec = field(default_factory=lambda: SplitSpec("halves"))
+    seed: int = 0
+    patch_px: int = 29
+    min_pixels: int = 100
+    unlabelled: str = "absent"
+    background: str | None = None
+    balance: float | None = None
+    max_nodata: float = 0.0
+    bands: str | None = None
+    raster_crs: str | None = None
+
+    def __post_init__(self) -> None:
+        method = str(self.method).upper()
+        if method not in ("A", "B"):
+            raise InputError(f"--method {self.method!r} is unknown; use A (presence) or B (centre pixel)")
+        object.__setattr__(self, "method", method)
+        check_patch_px(self.patch_px)
+        if int(self.count) < 1:
+            raise InputError(f"--count {self.count} must be a positive number of patches, e.g. --count 30000")
+        self.unlabelled_share  # validates
+        if self.background is not None and method != "B":
+            raise InputError("--background names a class for Method B centres; with --method A use --unlabelled")
+        if self.balance is not None and method != "A":
+            raise InputError("--balance is for Method A; Method B sets are always balanced (equal count per class)")
+        if method == "B" and self.unlabelled != "absent":
+            raise InputError("--unlabelled discard:X is for Method B meaningless (unlabelled centres are always "
+                             "discarded); use --background NAME to keep them as a class")
+
+    @property
+    def unlabelled_share(self) -> float | None:
+        """None for ``absent``, else the share (0..1) of ``discard:X``."""
+        if self.unlabelled == "absent":
+            return None
+        m = re.fullmatch(r"discard:(\d+(?:\.\d*)?)%?", str(self.unlabelled).strip())
+        if m is None or not 0.0 <= float(m.group(1)) < 100.0:
+            raise InputError(f"--unlabelled {self.unlabelled!r} is not understood; use 'absent' (fully labelled scenes) "
+                             "or 'discard:X' with X a percentage below 100, e.g. discard:20")
+        return float(m.group(1)) / 100.0
+
+
+@dataclass
+class DatasetBuild:
+    """What :func:`build_dataset` produced: the set, and per image what the quicklook needs."""
+
+    training_set: TrainingSet
+    images: list[np.ndarray]      # (C, H, W) uint8 per image
+    valid: list[np.ndarray]       # (H, W) bool per image
+    regions: list[np.ndarray]     # (H, W) int8 split region per image
+    notes: list[str]
+
+    @property
+    def counts(self) -> dict:
+        return self.training_set.meta["counts"]
+
+
+@dataclass
+class _Loaded:
+    path: str
+    labels: str
+    grid: RasterGrid
+    pixels: np.ndarray
+    valid: np.ndarray
+    masks: np.ndarray
+    class_names: tuple[str, ...]
+    band_names: tuple[str, ...]
+    bands: tuple[int, ...]
+
+
+def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
+    from geonav.io.maskfile import read_masks_tif
+    from geonav.io.rasters import open_raster
+    from geonav.io.vectors import read_labels
+
+    with open_raster(pair.image, bands=cfg.bands, crs=cfg.raster_crs) as src:
+        grid = src.grid
+        if grid.height < cfg.patch_px or grid.width < cfg.patch_px:
+            raise InputError(f"{pair.image} is {grid.height}x{grid.width} px, smaller than one {cfg.patch_px}x{cfg.patch_px} "
+                             "patch; use a smaller --patch-px or a larger image")
+        if src.dataset.dtypes[src.bands[0] - 1] != "uint8":
+            raise InputError(f"{pair.image} is {src.dataset.dtypes[src.bands[0] - 1]}, but patches are stored as uint8; "
+                             f"convert it first, e.g. gdal_translate -ot Byte -scale {pair.image} image8.tif")
+        pixels, valid = src.read()
+        band_names, bands = src.band_names, src.bands
+    if pair.labels is not None and is_mask_file(pair.labels):
+        if opts.given:
+            raise InputError(f"{pair.labels} is a masks GeoTIFF that defines its own classes; drop --class-field/--classes/--label "
+                             "or give the vector labels instead")
+        lm, mgrid = read_masks_tif(pair.labels)
+        if not mgrid.same_as(grid):
+            raise InputError(f"{pair.labels} ({mgrid!r}) is not on the grid of {pair.image} ({grid!r}); "
+                             f"rasterize the labels on this image: lrnav-geo rasterize {pair.image} LABELS -o masks.tif")
+        valid = valid & lm.valid
+        masks = lm.masks & valid[None]
+        names = lm.class_names
+    else:
+        labels = read_labels(grid, path=pair.labels, class_field=opts.class_field, classes=opts.classes,
+                             label_files=opts.label_files, buffer_m=opts.buffer_m, buffer_field=opts.buffer_field,
+                             labels_crs=opts.labels_crs)
+        lm = burn_labels(labels, grid, all_touched=opts.all_touched, valid=valid)
+        masks, names = lm.masks, lm.class_names
+    labels_desc = pair.labels if pair.labels is not None else "; ".join(opts.label_files)
+    return _Loaded(os.fspath(pair.image), os.fspath(labels_desc), grid, pixels, valid, masks, tuple(names),
+                   tuple(band_names), tuple(bands))
+
+
+def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetConfig, *,
+                  progress: ProgressFn | None = None) -> DatasetBuild:
+    """Build a training set in memory (see the module docstring for the chain).
+
+    Parameters
+    ----------
+    pairs : sequence of ImagePair
+        One or more images with their labels; ``image_id`` follows this order.
+    opts : ClassOptions
+        Class options applied to vector labels.
+    cfg : DatasetConfig
+    progress : callable(done, total), optional
+        Called after each image is loaded and ruled (``total`` = number of images + 1 for sampling).
+
+    Raises
+    ------
+    InputError, ClassNameError, RasterReadError, VectorReadError, ...
+        Bad options or inputs; ``--count`` above what the data can give (the message says how many).
+    """
+    if not pairs:
+        raise InputError("no image given; pass IMAGE LABELS")
+    rng = np.random.default_rng(int(cfg.seed))
+    image_splits = assign_image_splits(len(pairs), cfg.split, rng=rng) if cfg.split.kind == "images" else None
+    loaded: list[_Loaded] = []
+    cands: list[Candidates] = []
+    regions: list[np.ndarray] = []
+    total = len(pairs) + 1
+    for i, pair in enumerate(pairs):
+        item = _load(pair, opts, cfg)
+        if loaded and item.class_names != loaded[0].class_names:
+            raise ClassNameError(f"{item.labels} has classes {list(item.class_names)} but {loaded[0].labels} has "
+                                 f"{list(loaded[0].class_names)}; every image needs the same classes in the same order")
+        if loaded and item.pixels.shape[0] != loaded[0].pixels.shape[0]:
+            raise InputError(f"{item.path} gives {item.pixels.shape[0]} bands but {loaded[0].path} gives "
+                             f"{loaded[0].pixels.shape[0]}; pick the same --bands for every image")
+        region = split_regions(item.grid.shape, cfg.split, rng=rng,
+                               image_split=None if image_splits is None else int(image_splits[i]))
+        if cfg.method == "A":
+            c = candidates_method_a(item.masks, item.valid, region, patch_px=cfg.patch_px, min_pixels=cfg.min_pixels,
+                                    unlabelled_max_share=cfg.unlabelled_share, max_nodata_share=cfg.max_nodata,
+                                    image_id=i)
+        else:
+            c = candidates_method_b(item.masks, item.valid, region, patch_px=cfg.patch_px,
+                                    background=cfg.background is not None, max_nodata_share=cfg.max_nodata, image_id=i)
+        log.info("%s: %d candidates, %d eligible, discarded %s", item.path, c.n_candidates, c.n_eligible, c.discarded)
+        loaded.append(item)
+        cands.append(c)
+        regions.append(region)
+        if progress is not None:
+            progress(i + 1, total)
+    class_names = loaded[0].class_names
+    empty = [n for k, n in enumerate(class_names) if not any(item.masks[k].any() for item in loaded)]
+    if empty:
+        raise ClassNameError(f"class(es) {', '.join(repr(n) for n in empty)} cover no pixel of "
+                             f"{', '.join(item.path for item in loaded)}; drop them from --classes or check the labels")
+    if cfg.method == "B" and cfg.background is not None:
+        if cfg.background in class_names:
+            raise ClassNameError(f"--background {cfg.background!r} is already a class name; pick another, e.g. other")
+        class_names = class_names + (cfg.background,)
+    if cfg.method == "A":
+        sel = select_method_a(cands, int(cfg.count), rng=rng, class_names=class_names, balance=cfg.balance)
+    else:
+        sel = select_method_b(cands, int(cfg.count), rng=rng, class_names=class_names)
+    ts = _assemble(sel, loaded, cands, class_names, cfg, image_splits)
+    for note in sel.notes:
+        log.warning(note)
+    if progress is not None:
+        progress(total, total)
+    return DatasetBuild(ts, [x.pixels for x in loaded], [x.valid for x in loaded], regions, list(sel.notes))
+
+
+def _assemble(sel: Selection, loaded: list[_Loaded], cands: list[Candidates], class_names: tuple[str, ...],
+              cfg: DatasetConfig, image_splits: np.ndarray | None) -> TrainingSet:
+    n, p = sel.rows.size, cfg.patch_px
+    c = loaded[0].pixels.shape[0]
+    patches = np.empty((n, c, p, p), dtype=np.uint8)
+    x = np.empty(n)
+    y = np.empty(n)
+    for i, item in enumerate(loaded):
+        idx = np.flatnonzero(sel.image_id == i)
+        patches[idx] = cut_patches(item.pixels, sel.rows[idx], sel.cols[idx], p)
+        x[idx], y[idx] = item.grid.xy(sel.rows[idx], sel.cols[idx])
+    mean, std = band_stats(patches[sel.split == 0])
+    reasons = REASONS_A if cfg.method == "A" else REASONS_B
+    discarded = {r: int(sum(cd.discarded.get(r, 0) for cd in cands)) for r in reasons}
+    if cfg.method == "A" and cfg.unlabelled_share is None:
+        discarded.pop("unlabelled")
+    per_class = {s: {k: int(np.count_nonzero(sel.targets[sel.split == code, j] > 0)) for j, k in enumerate(class_names)}
+                 for code, s in enumerate(SPLIT_NAMES)}
+    counts = {
+        "candidates": int(sum(cd.n_candidates for cd in cands)),
+        "discarded": discarded,
+        "eligible": int(sum(cd.n_eligible for cd in cands)),
+        "possible": sel.possible,
+        "sampled": {s: int(np.count_nonzero(sel.split == code)) for code, s in enumerate(SPLIT_NAMES)},
+        "per_class": per_class,
+        "per_image": [{"candidates": cd.n_candidates, "eligible": cd.n_eligible, "discarded": cd.discarded} for cd in cands],
+        "notes": list(sel.notes),
+    }
+    images = [{"image": os.path.abspath(item.path), "labels": os.path.abspath(item.labels) if item.labels else None,
+               "crs_wkt": item.grid.crs.to_wkt(), "transform": list(item.grid.transform)[:6],
+               "pixel_size": list(item.grid.res), "height": item.grid.height, "width": item.grid.width,
+               "split": None if image_splits is None else int(image_splits[i])}
+              for i, item in enumerate(loaded)]
+    meta = {
+        "format": FORMAT, "version": VERSION, "geonav_version": geonav.__version__,
+        "method": cfg.method, "class_names": list(class_names), "background": cfg.background,
+        "patch_px": p, "min_pixels": cfg.min_pixels if cfg.method == "A" else None,
+        "unlabelled": cfg.unlabelled, "max_nodata": cfg.max_nodata, "balance": cfg.balance,
+        "bands": list(loaded[0].bands), "band_names": list(loaded[0].band_names),
+        "mean": [float(v) for v in mean], "std": [float(v) for v in std],
+        "images": images, "split": cfg.split.describe(), "seed": int(cfg.seed),
+        "count_requested": int(cfg.count), "counts": counts,
+    }
+    return TrainingSet(patches=patches, targets=sel.targets, rows=sel.rows.astype(np.int32),
+                       cols=sel.cols.astype(np.int32), x=x, y=y, image_id=sel.image_id.astype(np.int32),
+                       split=sel.split.astype(np.int8), meta=meta)
+
+
+def make_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetConfig, output: str | os.PathLike, *,
+                 quicklook: str | os.PathLike | None = None, progress: ProgressFn | None = None) -> DatasetBuild:
+    """Build the set, write it to ``output`` (atomic) and, if asked, a quicklook PNG.
+
+    Raises
+    ------
+    InputError
+        As :func:`build_dataset`, or an output folder that does not exist.
+    """
+    output = os.fspath(output)
+    if not os.path.isdir(os.path.dirname(os.path.abspath(output))):
+        raise InputError(f"{output}: output folder does not exist; create it first")
+    build = build_dataset(pairs, opts, cfg, progress=progress)
+    write_dataset(output, build.training_set)
+    if quicklook is not None:
+        from geonav.io.dataset_quicklook import save_dataset_quicklook
+        save_dataset_quicklook(quicklook, build.images, build.valid, build.regions, build.training_set)
+    return build
