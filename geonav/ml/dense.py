@@ -1,0 +1,168 @@
+"""Fully convolutional evaluation of the reference CNN: dense (every pixel) and fast (stride 4, the SDNN).
+
+Both are built from the weights of a :class:`~geonav.ml.model.ReferenceCNN` and equal the patch network
+applied to cut-out windows up to float32 rounding.
+
+**Fast** (the natural stride ``S = s*s = 4``): conv1 and conv2 keep their stride 2, the 100-unit layer
+becomes an ``n x n`` convolution (``n = 5``) over conv2's maps and the output layer a 1 x 1 convolution.
+
+**Dense** (stride 1): conv1 at stride 1 and conv2 with dilation 2 are evaluated once per pixel; the
+100-unit layer - 94 % of the work - would be a 5 x 5 convolution with dilation 4, a shape CPU kernels
+run poorly. Instead conv2's output is split into its ``S x S = 16`` stride-4 phases (a pure re-indexing)
+and the 100-unit layer runs as *one undilated* convolution over a batch of 16 phase maps, which oneDNN
+evaluates as a large, cache-blocked GEMM; the 16 outputs interleave back into the dense map.
+
+Scale factors of the scaled tanh ``1.7159 tanh(2x/3)`` are folded into the weights, so each
+activation is a bare in-place ``tanh``. Every call evaluates one compute tile of a fixed shape; the
+results therefore never depend on how a raster is cut into blocks.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from geonav.errors import InputError, ModelFileError
+from geonav.ml.model import TANH_A, TANH_S, ReferenceCNN
+
+__all__ = ["TileNet", "resolve_device", "bundle_fingerprint", "DEFAULT_TILE_PX"]
+
+#: compute tile side in output pixels, per mode (dense: 128 x 128 input pixels; fast: 64 x 64 outputs = 256 x 256 px)
+DEFAULT_TILE_PX = {"dense": 128, "fast": 64}
+
+
+def resolve_device(device: str) -> torch.device:
+    """``"auto"`` -> CUDA if available else CPU; ``"cpu"``; ``"cuda"`` (refused when absent)."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise InputError("--device cuda: no CUDA device is available to torch; use --device cpu or auto")
+    if device not in ("cpu", "cuda"):
+        raise InputError(f"--device {device!r} is unknown; use auto, cpu or cuda")
+    return torch.device(device)
+
+
+class TileNet:
+    """The reference CNN as a fully convolutional network over fixed-size tiles.
+
+    Parameters
+    ----------
+    net : ReferenceCNN
+        The patch network whose weights are used (not modified).
+    mode : {"dense", "fast"}
+    tile_px : int
+        Output tile side; a multiple of 4. The input tile side is ``tile_input_px``.
+    device : torch.device or str
+
+    Raises
+    ------
+    ModelFileError
+        If the architecture's patch size does not match its layers exactly, or its stride is not 2.
+    """
+
+    def __init__(self, net: ReferenceCNN, *, mode: str, tile_px: int, device: torch.device | str = "cpu") -> None:
+        arch = net.arch
+        k, s, n = arch.kernel_px, arch.stride, arch.conv2_out_px
+        self.step_px = s * s
+        exact_p = (n - 1) * self.step_px + (k - 1) * s + k
+        if s != 2 or arch.patch_px != exact_p:
+            raise ModelFileError(f"network with patch {arch.patch_px} px, kernel {k}, stride {s} cannot be "
+                                 f"evaluated densely (needs stride 2 and patch {exact_p} px)")
+        if mode not in ("dense", "fast"):
+            raise InputError(f"mode {mode!r} is unknown; use dense or fast")
+        if tile_px % self.step_px:
+            raise InputError(f"tile of {tile_px} px must be a multiple of {self.step_px}")
+        self.mode, self.tile_px, self.k, self.s, self.n = mode, tile_px, k, s, n
+        self.patch_px = arch.patch_px
+        self.n_classes = arch.n_classes
+        self.in_channels = arch.in_channels
+        self.device = torch.device(device)
+        a, g = TANH_A, TANH_S
+        with torch.no_grad():
+            sd = {name: p.detach().to(torch.float32).cpu().clone() for name, p in net.state_dict().items()}
+            # layer l computes tanh(g * (W_l (a * t_{l-1}) + b_l)) with t the bare tanh of the layer below
+            w1, b1 = sd["conv1.weight"] * g, sd["conv1.bias"] * g
+            w2, b2 = sd["conv2.weight"] * (g * a), sd["conv2.bias"] * g
+            w3 = sd["fc1.weight"].reshape(arch.hidden, arch.conv2_maps, n, n) * (g * a)
+            b3 = sd["fc1.bias"] * g
+            w4 = sd["fc2.weight"].reshape(arch.n_classes, arch.hidden, 1, 1) * (g * a)
+            b4 = sd["fc2.bias"] * g
+        cl = torch.channels_last
+        dev = self.device
+        self._w = [w.to(dev).contiguous(memory_format=cl) for w in (w1, w2, w3, w4)]
+        self._b = [b.to(dev).contiguous() for b in (b1, b2, b3, b4)]
+
+    @property
+    def tile_input_px(self) -> int:
+        """Input side of one tile: ``step * (tile - 1) + P`` (fast) or ``tile + P - 1`` (dense)."""
+        st = 1 if self.mode == "dense" else self.step_px
+        return st * (self.tile_px - 1) + self.patch_px
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Raw network outputs of one tile.
+
+        Parameters
+        ----------
+        x : ndarray, float32, shape (C, tile_input_px, tile_input_px)
+            Normalised input pixels.
+
+        Returns
+        -------
+        ndarray, float32, shape (K, tile_px, tile_px)
+            Raw outputs (about -1.7..1.7) for the windows whose top-left input pixel is ``(step*i, step*j)``
+            (fast) or ``(i, j)`` (dense), i.e. centred ``P//2`` pixels further.
+        """
+        t_in = self.tile_input_px
+        if x.shape != (self.in_channels, t_in, t_in):
+            raise InputError(f"tile input has shape {x.shape}, expected {(self.in_channels, t_in, t_in)}")
+        with torch.inference_mode():
+            xt = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)).to(self.device)[None]
+            xt = xt.contiguous(memory_format=torch.channels_last)
+            out = self._dense(xt) if self.mode == "dense" else self._fast(xt)
+            return out.mul_(TANH_A).cpu().numpy()
+
+    # --- the two evaluations ------------------------------------------------------------------
+    def _fast(self, x: torch.Tensor) -> torch.Tensor:
+        (w1, w2, w3, w4), (b1, b2, b3, b4) = self._w, self._b
+        h = F.conv2d(x, w1, b1, stride=self.s).tanh_()
+        h = F.conv2d(h, w2, b2, stride=self.s).tanh_()
+        h = F.conv2d(h, w3, b3).tanh_()
+        return F.conv2d(h, w4, b4).tanh_()[0].contiguous()
+
+    def _dense(self, x: torch.Tensor) -> torch.Tensor:
+        (w1, w2, w3, w4), (b1, b2, b3, b4) = self._w, self._b
+        S, T = self.step_px, self.tile_px
+        h = F.conv2d(x, w1, b1).tanh_()
+        h = F.conv2d(h, w2, b2, dilation=self.s).tanh_()          # (1, 50, T + (n-1)S, same)
+        c, side = h.shape[1], h.shape[2] // S                      # side = T/S + n - 1
+        # stride-S phases: phase (a, b) holds conv2 outputs at rows a + S*i, cols b + S*j
+        ph = h[0].reshape(c, side, S, side, S).permute(2, 4, 0, 1, 3).reshape(S * S, c, side, side)
+        ph = ph.contiguous(memory_format=torch.channels_last)
+        h = F.conv2d(ph, w3, b3).tanh_()                           # (S*S, 100, T/S, T/S)
+        h = F.conv2d(h, w4, b4).tanh_()                            # (S*S, K, T/S, T/S)
+        k = h.shape[1]
+        # interleave: dense (r, c) = phase (r % S, c % S) at (r // S, c // S)
+        return h.reshape(S, S, k, T // S, T // S).permute(2, 3, 0, 4, 1).reshape(k, T, T).contiguous()
+
+
+def bundle_fingerprint(bundle) -> str:
+    """A hex digest identifying everything that determines a model's probabilities.
+
+    Covers the weights (bit-exact), architecture, class names, method, bands, normalisation and
+    calibration tables.
+    """
+    h = hashlib.sha256(b"lrnav-model-v1")
+    for name, p in sorted(bundle.net.state_dict().items()):
+        h.update(name.encode())
+        h.update(p.detach().to(torch.float32).cpu().contiguous().numpy().tobytes())
+    cal = bundle.calibration
+    cal_d = cal.to_dict() if cal is not None and hasattr(cal, "to_dict") else repr(cal)
+    meta = {"arch": bundle.net.arch.to_dict(), "classes": list(bundle.class_names), "method": bundle.method,
+            "bands": list(bundle.bands), "calibration": cal_d}
+    h.update(json.dumps(meta, sort_keys=True, default=str).encode())
+    h.update(np.asarray(bundle.mean, dtype=np.float64).tobytes())
+    h.update(np.asarray(bundle.std, dtype=np.float64).tobytes())
+    return h.hexdigest()

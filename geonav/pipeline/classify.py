@@ -1,0 +1,360 @@
+"""Classify an image block by block: probability (and cost) GeoTIFFs in bounded memory.
+
+Per block: read the input window with a halo of ``P//2`` pixels (boundless), normalise, evaluate the
+network densely or at stride 4 on fixed-size compute tiles (:mod:`geonav.ml.dense`), calibrate, mask
+every output whose window touches invalid input, derive the cost, write. Reads run one block ahead
+and writes one block behind in two I/O threads while torch computes. A block is a picklable
+:class:`BlockTask` (windows + image path + bands + mode) evaluated by a :class:`BlockEngine` (the
+model), so a Dask runner or the planner's on-demand classification can reuse both.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from geonav.config import CostProfile
+from geonav.core.blocks import ModeGeometry, output_grid, plan_block_windows, window_valid
+from geonav.core.calibration import raw_to_unit
+from geonav.core.cost import UINT8_NODATA, UINT8_SCALE, cost_from_probability, dequantize_probability, quantize_probability
+from geonav.errors import InputError
+from geonav.grid import RasterGrid, Window
+from geonav.io.rasters import RasterSource, open_raster, read_window
+from geonav.ml.bundle import ModelBundle
+from geonav.pipeline.cache import DEFAULT_CACHE_LIMIT_BYTES, BlockCache, block_key
+
+log = logging.getLogger(__name__)
+
+__all__ = ["BlockTask", "BlockEngine", "ClassifyResult", "plan_tasks", "classify_image", "open_image_for"]
+
+Progress = Callable[[float, float], None]
+
+
+@dataclass(frozen=True)
+class BlockTask:
+    """One block of output: what to read and where to write (picklable, no model inside).
+
+    Attributes
+    ----------
+    index : int
+        Position in the row-major block order.
+    window : Window
+        Output pixels written (clipped to the output grid).
+    padded : Window
+        ``window`` extended to whole compute tiles (what is computed).
+    in_window : Window
+        Input pixels read for ``padded``, halo included (boundless: may extend past the image).
+    geometry : ModeGeometry
+    image_path : str
+    bands : tuple of int
+        1-based input bands in the model's channel order.
+    """
+
+    index: int
+    window: Window
+    padded: Window
+    in_window: Window
+    geometry: ModeGeometry
+    image_path: str
+    bands: tuple[int, ...]
+
+    def read(self, dataset) -> tuple[np.ndarray, np.ndarray]:
+        """``(pixels (C, h, w), valid (h, w))`` of ``in_window`` from an open dataset."""
+        return read_window(dataset, self.in_window, bands=self.bands, boundless=True)
+
+
+def plan_tasks(grid: RasterGrid, geometry: ModeGeometry, *, block_px: int, image_path: str,
+               bands: tuple[int, ...]) -> tuple[RasterGrid, list[BlockTask]]:
+    """Output grid and row-major block tasks for an input grid (see :mod:`geonav.core.blocks`)."""
+    out = output_grid(grid, geometry)
+    tasks = [BlockTask(i, w, p, geometry.input_window(p), geometry, image_path, tuple(bands))
+             for i, (w, p) in enumerate(plan_block_windows(out.height, out.width, block_px=block_px,
+                                                           tile_px=geometry.tile_px))]
+    return out, tasks
+
+
+class BlockEngine:
+    """A model ready to turn a block's pixels into calibrated probabilities.
+
+    Parameters
+    ----------
+    bundle : ModelBundle
+    mode : {"dense", "fast"}
+    device : {"auto", "cpu", "cuda"}
+    tile_px : int, optional
+        Compute tile side (default per mode from :data:`geonav.ml.dense.DEFAULT_TILE_PX`). Output bytes
+        depend on it, so it is part of the cache key.
+    """
+
+    def __init__(self, bundle: ModelBundle, *, mode: str = "dense", device: str = "auto",
+                 tile_px: int | None = None) -> None:
+        from geonav.ml.dense import DEFAULT_TILE_PX, TileNet, bundle_fingerprint, resolve_device
+        self.bundle = bundle
+        tile_px = tile_px or DEFAULT_TILE_PX.get(mode, 128)
+        self.geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
+        self.net = TileNet(bundle.net, mode=mode, tile_px=tile_px, device=resolve_device(device))
+        self.fingerprint = bundle_fingerprint(bundle)
+        self.mean = np.asarray(bundle.mean, dtype=np.float32).reshape(-1, 1, 1)
+        self.inv_std = (1.0 / np.asarray(bundle.std, dtype=np.float32)).reshape(-1, 1, 1)
+        self.blocks_computed = 0
+
+    def compute(self, task: BlockTask, pixels: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Calibrated probabilities of one block.
+
+        Parameters
+        ----------
+        task : BlockTask
+        pixels : ndarray, shape (C, h_in, w_in)
+            Raw input pixels of ``task.in_window``.
+        valid : ndarray of bool, shape (h_in, w_in)
+
+        Returns
+        -------
+        ndarray, float32, shape (K, task.window.height, task.window.width)
+            Probabilities in [0, 1]; NaN where the output's window touches invalid input.
+        """
+        g = self.geometry
+        T, s, tin = g.tile_px, g.step_px, self.net.tile_input_px
+        x = (pixels.astype(np.float32) - self.mean) * self.inv_std
+        x[:, ~valid] = 0.0
+        ph, pw = task.padded.height, task.padded.width
+        raw = np.empty((self.bundle.n_classes, ph, pw), dtype=np.float32)
+        for r in range(0, ph, T):
+            for c in range(0, pw, T):
+                tile = x[:, s * r:s * r + tin, s * c:s * c + tin]
+                raw[:, r:r + T, c:c + T] = self.net(tile)
+        h, w = task.window.height, task.window.width
+        raw = raw[:, :h, :w]
+        ok = window_valid(valid, patch_px=g.patch_px, step_px=s)[:h, :w]
+        cal = self.bundle.calibration
+        probs = cal.apply(raw, axis=0) if cal is not None else raw_to_unit(raw).astype(np.float32)
+        probs = np.ascontiguousarray(probs, dtype=np.float32)
+        probs[:, ~ok] = np.nan
+        self.blocks_computed += 1
+        return probs
+
+
+@dataclass
+class ClassifyResult:
+    """What :func:`classify_image` wrote and how it went."""
+
+    probs_path: str
+    grid: RasterGrid
+    class_names: tuple[str, ...]
+    mode: str
+    cost_path: str | None = None
+    qml_path: str | None = None
+    quicklook_path: str | None = None
+    n_blocks: int = 0
+    computed_blocks: int = 0
+    cached_blocks: int = 0
+    corrupt_blocks: int = 0
+    area_km2: float = 0.0
+    seconds: float = 0.0
+    cost_range: tuple[float, float] | None = None
+    timings: dict = field(default_factory=dict)
+
+
+def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: str | None = None):
+    """Open an image and check it fits the model (bands present, CRS, size >= P).
+
+    Returns the :func:`geonav.io.rasters.open_raster` context manager reading the model's bands.
+
+    Raises
+    ------
+    InputError, MissingCRS, RasterReadError
+    """
+    import rasterio
+    path = os.fspath(image_path)
+    with open_raster(path, crs=crs) as src:
+        count, grid = src.dataset.count, src.grid
+        ci = src.dataset.colorinterp
+    need = max(bundle.bands)
+    if need > count:
+        raise InputError(f"{path} has {count} band(s) but the model reads bands {list(bundle.bands)}; "
+                         f"classify an image with the model's {len(bundle.bands)} bands (e.g. RGB)")
+    alpha = [b for b in bundle.bands if ci and ci[b - 1] == rasterio.enums.ColorInterp.alpha]
+    if alpha:
+        raise InputError(f"{path}: model band(s) {alpha} are the image's alpha band; use an image whose bands "
+                         f"match the model's {list(bundle.bands)}")
+    if grid.height < bundle.patch_px or grid.width < bundle.patch_px:
+        raise InputError(f"{path} is {grid.height}x{grid.width} px, smaller than the model's "
+                         f"{bundle.patch_px}x{bundle.patch_px} window; use a larger image")
+    return open_raster(path, bands=bundle.bands, crs=crs)
+
+
+def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_path: str | os.PathLike, *,
+                   mode: str = "dense", block_px: int = 512, dtype: str = "float32",
+                   cost_path: str | os.PathLike | None = None, cost_profile: CostProfile | None = None,
+                   cache_dir: str | os.PathLike | None = None,
+                   cache_limit_bytes: int = DEFAULT_CACHE_LIMIT_BYTES, device: str = "auto",
+                   crs: str | None = None, tile_px: int | None = None, quicklook: bool = True,
+                   progress: Progress | None = None, engine: BlockEngine | None = None) -> ClassifyResult:
+    """Write the probability GeoTIFF (and optionally the cost GeoTIFF) of an image.
+
+    Parameters
+    ----------
+    bundle : ModelBundle
+        The model (see :func:`geonav.io.modelfile.load_model`).
+    image_path : path-like
+        Input raster; must have the model's bands and a CRS.
+    probs_path : path-like
+        Output probability GeoTIFF: one band per class (descriptions = class names), ``float32``
+        probabilities with NaN nodata, or ``uint8`` 0..254 (scale 1/254, nodata 255).
+    mode : {"dense", "fast"}
+        Every pixel, or stride 4 on a 4x coarser grid (each output pixel centred on its window).
+    block_px : int
+        Block side in output pixels (rounded up to whole compute tiles); memory scales with it.
+    dtype : {"float32", "uint8"}
+    cost_path : path-like, optional
+        Also write float32 cost per metre (NaN nodata), a ``.qml`` style beside it and a quicklook PNG.
+    cost_profile : CostProfile, optional
+        Weights per class name, ``c_unknown``, ``c_min``; required with ``cost_path``.
+    cache_dir : path-like, optional
+        Block cache folder: finished blocks are reused by later (or resumed) runs.
+    device : {"auto", "cpu", "cuda"}
+    progress : callable(done, total), optional
+        Called after each block with the output area done and total in km².
+    engine : BlockEngine, optional
+        Reuse an engine already built for ``bundle`` and ``mode``.
+
+    Returns
+    -------
+    ClassifyResult
+
+    Raises
+    ------
+    InputError, MissingCRS, RasterReadError, ConfigError, CacheError
+        Bands, CRS or size do not fit the model; bad options; unusable cache folder.
+    """
+    from geonav.io.writers import GeoTiffWriter
+
+    t_start = time.perf_counter()
+    if dtype not in ("float32", "uint8"):
+        raise InputError(f"--dtype {dtype!r} is unknown; use float32 or uint8")
+    if cost_path is not None and cost_profile is None:
+        raise InputError("--cost needs a mission profile with class weights; pass --profile mission.toml")
+    weights = (cost_profile.weights_for(bundle.class_names, source=f"the model ({', '.join(bundle.class_names)})")
+               if cost_profile is not None and cost_path is not None else None)
+    probs_path = os.fspath(probs_path)
+    if engine is None or engine.bundle is not bundle or engine.geometry.mode != mode:
+        engine = BlockEngine(bundle, mode=mode, device=device, tile_px=tile_px)
+    cache = BlockCache(cache_dir, limit_bytes=cache_limit_bytes) if cache_dir is not None else None
+    computed0 = engine.blocks_computed
+    with open_image_for(bundle, image_path, crs=crs) as src:
+        out_grid, tasks = plan_tasks(src.grid, engine.geometry, block_px=block_px,
+                                     image_path=src.path, bands=src.bands)
+        area_km2 = out_grid.pixel_area_m2() * out_grid.height * out_grid.width / 1e6
+        names = tuple(bundle.class_names)
+        tags = {"lrnav_model": engine.fingerprint[:16], "lrnav_mode": mode, "lrnav_method": bundle.method,
+                "lrnav_classes": ",".join(names), "lrnav_patch_px": bundle.patch_px}
+        if dtype == "uint8":
+            pw = GeoTiffWriter(probs_path, out_grid, count=len(names), dtype="uint8", nodata=UINT8_NODATA,
+                               band_names=names, block_px=512, cog=True, tags=tags,
+                               scales=[UINT8_SCALE] * len(names), offsets=[0.0] * len(names))
+        else:
+            pw = GeoTiffWriter(probs_path, out_grid, count=len(names), dtype="float32", nodata=float("nan"),
+                               band_names=names, block_px=512, cog=True, tags=tags)
+        cw = None
+        if weights is not None:
+            ctags = dict(tags, lrnav_c_unknown=cost_profile.c_unknown, lrnav_c_min=cost_profile.c_min,
+                         lrnav_weights=",".join(f"{n}={w:g}" for n, w in zip(names, weights)))
+            cw = GeoTiffWriter(cost_path, out_grid, count=1, dtype="float32", nodata=float("nan"),
+                               band_names=["cost_per_m"], block_px=512, cog=True, tags=ctags)
+        stats = _run_blocks(engine, tasks, src, pw, cw, weights, cost_profile, cache, dtype, progress, area_km2)
+    result = ClassifyResult(probs_path=probs_path, grid=out_grid, class_names=names, mode=mode,
+                            n_blocks=len(tasks), computed_blocks=engine.blocks_computed - computed0,
+                            cached_blocks=len(tasks) - (engine.blocks_computed - computed0),
+                            corrupt_blocks=cache.stats.corrupt if cache else 0, area_km2=area_km2,
+                            timings=stats)
+    if cw is not None:
+        result.cost_path = os.fspath(cost_path)
+        lo, hi = stats["cost_min"], stats["cost_max"]
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            lo, hi = cost_profile.c_min, cost_profile.c_unknown + float(np.sum(np.maximum(weights, 0)))
+        result.cost_range = (lo, hi)
+        from geonav.io.qml import write_cost_qml
+        result.qml_path = write_cost_qml(result.cost_path, vmin=lo, vmax=hi)
+        if quicklook:
+            from geonav.io.qml import write_cost_quicklook
+            result.quicklook_path = write_cost_quicklook(result.cost_path, vmin=lo, vmax=hi)
+    result.seconds = time.perf_counter() - t_start
+    log.info("classified %.3f km2 in %.1f s (%d blocks, %d from cache)", area_km2, result.seconds,
+             result.n_blocks, result.cached_blocks)
+    return result
+
+
+def _run_blocks(engine: BlockEngine, tasks: list[BlockTask], src: RasterSource, pw, cw, weights,
+                cost_profile, cache: BlockCache | None, dtype: str, progress: Progress | None,
+                area_km2: float) -> dict:
+    """The block loop: reads one ahead and writes one behind in I/O threads while the main thread computes."""
+    n_px_total = sum(t.window.height * t.window.width for t in tasks)
+    stats = {"compute_s": 0.0, "cost_min": math.inf, "cost_max": -math.inf}
+    shape_of = lambda t: (engine.bundle.n_classes, t.window.height, t.window.width)  # noqa: E731
+
+    def read(task: BlockTask):
+        pixels, valid = task.read(src.dataset)
+        key = cached = None
+        if cache is not None:
+            import hashlib
+            h = hashlib.sha256(pixels.tobytes())
+            h.update(np.packbits(valid).tobytes())
+            h.update(str((pixels.dtype.str, pixels.shape)).encode())
+            key = block_key(model_fp=engine.fingerprint, input_fp=h.hexdigest(), window=task.window,
+                            mode=engine.geometry.mode, tile_px=engine.geometry.tile_px)
+            cached = cache.get(key, shape=shape_of(task))
+        return pixels, valid, key, cached
+
+    def write(task: BlockTask, probs: np.ndarray, key: str | None, fresh: bool) -> None:
+        if fresh and cache is not None:
+            cache.put(key, probs)
+        stored = quantize_probability(probs) if dtype == "uint8" else probs
+        pw.write(stored, task.window)
+        if cw is not None:
+            p = dequantize_probability(stored) if dtype == "uint8" else probs
+            cost = cost_from_probability(p, weights, cost_profile.c_unknown, cost_profile.c_min)
+            if np.any(~np.isnan(cost)):
+                stats["cost_min"] = min(stats["cost_min"], float(np.nanmin(cost)))
+                stats["cost_max"] = max(stats["cost_max"], float(np.nanmax(cost)))
+            cw.write(cost[None], task.window)
+
+    with pw, (cw if cw is not None else _Null()), ThreadPoolExecutor(1, "lrnav-read") as rpool, \
+            ThreadPoolExecutor(1, "lrnav-write") as wpool:
+        reads: list[Future] = [rpool.submit(read, t) for t in tasks[:2]]
+        pending: Future | None = None
+        done_px = 0
+        for i, task in enumerate(tasks):
+            pixels, valid, key, cached = reads[i].result()
+            reads[i] = None  # type: ignore[call-overload]  # free the block's input
+            if i + 2 < len(tasks):
+                reads.append(rpool.submit(read, tasks[i + 2]))
+            if cached is None:
+                t0 = time.perf_counter()
+                probs = engine.compute(task, pixels, valid)
+                stats["compute_s"] += time.perf_counter() - t0
+            else:
+                probs = cached
+            del pixels, valid
+            if pending is not None:
+                pending.result()  # at most one block waiting to be written; surfaces write errors
+            pending = wpool.submit(write, task, probs, key, cached is None)
+            done_px += task.window.height * task.window.width
+            if progress is not None:
+                progress(area_km2 * done_px / n_px_total, area_km2)
+        if pending is not None:
+            pending.result()
+    return stats
+
+
+class _Null:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
