@@ -8,13 +8,15 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import warnings
 from dataclasses import dataclass
 from typing import Iterator, Sequence
 
 import numpy as np
 import rasterio
 from pyproj import CRS
-from rasterio.errors import RasterioIOError
+from rasterio.enums import MaskFlags
+from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 
 from geonav.errors import InputError, MissingCRS, RasterReadError, UnsupportedGeoreference
 from geonav.grid import RasterGrid, Window
@@ -108,6 +110,11 @@ def grid_of(dataset, *, path: str = "", crs_override: str | CRS | None = None) -
             f"{name} is georeferenced only by {len(gcps)} GCPs; warp it to a grid first: gdalwarp -r bilinear {os.path.basename(name)} warped.tif")
     if t.is_identity and dataset.crs is None and crs_override is None:
         raise MissingCRS(f"{name} has no georeference; pass --crs and give it a world file, or fix the file")
+    if t.is_identity and dataset.crs is None:
+        raise UnsupportedGeoreference(
+            f"{name} has no geotransform (no world file found), so --crs alone cannot place it; add a world file "
+            f"beside it (e.g. .wld/.jgw/.pgw) or georeference it: gdal_translate -a_ullr ULX ULY LRX LRY -a_srs "
+            f"{crs_override} {os.path.basename(name)} georef.tif")
     if t.b != 0 or t.d != 0:
         raise UnsupportedGeoreference(
             f"{name} is rotated or sheared; warp it north-up first: gdalwarp -r bilinear {os.path.basename(name)} north_up.tif")
@@ -136,7 +143,10 @@ def open_raster(path: str | os.PathLike, *, bands: str | Sequence[int] | None = 
     if not os.path.exists(path) and "://" not in path and not path.startswith("/vsi"):
         raise RasterReadError(f"{path}: no such file; check the path")
     try:
-        ds = rasterio.open(path)
+        with warnings.catch_warnings():
+            # we check the georeference ourselves and raise a clear error; GDAL's warning would be noise
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            ds = rasterio.open(path)
     except RasterioIOError as exc:
         raise RasterReadError(f"{path}: GDAL cannot open it as a raster ({_first_line(exc)}); check that it is an image GDAL reads (gdalinfo {path})") from None
     try:
@@ -160,7 +170,8 @@ def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: boo
     """Read pixels and the validity mask of a window of an open dataset.
 
     The validity mask combines band nodata values, internal/external masks and an alpha band (GDAL's
-    mask flags, via ``read_masks``): a pixel is valid only if it is valid in every requested band.
+    mask flags, via ``read_masks``): a pixel is invalid where an internal/external mask or alpha says so,
+    or where *every* requested band holds its nodata value (as rasterio's ``dataset_mask``).
     Parts of the window outside the raster are invalid (filled with 0) when ``boundless``.
 
     Returns
@@ -185,8 +196,26 @@ def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: boo
     r0 = inner.row_off - window.row_off
     c0 = inner.col_off - window.col_off
     out[:, r0:r0 + inner.height, c0:c0 + inner.width] = data
-    valid[r0:r0 + inner.height, c0:c0 + inner.width] = np.all(masks > 0, axis=0)
+    valid[r0:r0 + inner.height, c0:c0 + inner.width] = _combine_masks(dataset, bands, masks)
     return out, valid
+
+
+def _combine_masks(dataset, bands: Sequence[int], masks: np.ndarray) -> np.ndarray:
+    """One (h, w) validity from per-band GDAL masks.
+
+    Bands masked by a *nodata value* are combined like rasterio's ``dataset_mask``: a pixel is nodata
+    only where every such band holds the nodata value (an RGB pixel with red = 255 and nodata 255 is a
+    saturated pixel, not a hole). Internal/external masks and alpha are per-dataset and must all be valid.
+    """
+    flags = dataset.mask_flag_enums
+    by_value = np.array([MaskFlags.nodata in flags[b - 1] for b in bands], dtype=bool)
+    ok = masks > 0
+    valid = np.ones(masks.shape[1:], dtype=bool)
+    if (~by_value).any():
+        valid &= ok[~by_value].all(axis=0)
+    if by_value.any():
+        valid &= ok[by_value].any(axis=0)
+    return valid
 
 
 def _first_line(exc: BaseException) -> str:
