@@ -19,7 +19,8 @@ from geonav.errors import InputError
 from geonav.grid import RasterGrid
 from geonav.io.writers import GeoTiffWriter
 
-__all__ = ["MASK_NODATA", "LABELLED_BAND", "write_masks_tif", "read_masks_tif", "masks_to_bands"]
+__all__ = ["MASK_NODATA", "LABELLED_BAND", "write_masks_tif", "read_masks_tif", "masks_to_bands",
+           "check_mask_target"]
 
 #: value of image-nodata pixels in every band of a mask file
 MASK_NODATA = 255
@@ -48,15 +49,29 @@ def write_masks_tif(path: str | os.PathLike, label_masks: LabelMasks, grid: Rast
     """
     if label_masks.shape != grid.shape:
         raise InputError(f"masks {label_masks.shape} do not match the grid {grid.shape}")
-    if LABELLED_BAND in label_masks.class_names:
-        raise InputError(f"class name {LABELLED_BAND!r} is reserved for the last band of {os.fspath(path)}; "
-                         f"rename that class")
+    check_mask_target(path, label_masks.class_names)
     names = list(label_masks.class_names) + [LABELLED_BAND]
     all_tags = {"LRNAV_CLASSES": ",".join(label_masks.class_names), "LRNAV_KIND": "label-masks"}
     all_tags.update(tags or {})
     with GeoTiffWriter(path, grid, count=len(names), dtype="uint8", nodata=MASK_NODATA,
                        band_names=names, tags=all_tags) as w:
         w.write(masks_to_bands(label_masks))
+
+
+def check_mask_target(path: str | os.PathLike, class_names) -> None:
+    """Refuse early what :func:`write_masks_tif` would refuse late: a class named ``labelled``, a
+    missing output folder.
+
+    Raises
+    ------
+    InputError
+    """
+    if LABELLED_BAND in tuple(class_names):
+        raise InputError(f"class name {LABELLED_BAND!r} is reserved for the last band of {os.fspath(path)}; "
+                         f"rename that class")
+    parent = os.path.dirname(os.path.abspath(os.fspath(path)))
+    if not os.path.isdir(parent):
+        raise InputError(f"{os.fspath(path)}: output folder {parent} does not exist; create it first")
 
 
 def read_masks_tif(path: str | os.PathLike) -> tuple[LabelMasks, RasterGrid]:

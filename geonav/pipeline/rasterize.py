@@ -15,7 +15,7 @@ import numpy as np
 
 from geonav.core.masks import LabelMasks, burn_labels
 from geonav.grid import RasterGrid, Window
-from geonav.io.maskfile import write_masks_tif
+from geonav.io.maskfile import check_mask_target, write_masks_tif
 from geonav.io.rasters import RasterSource, open_raster
 from geonav.io.vectors import read_labels
 
@@ -106,11 +106,13 @@ def rasterize_labels(image_path: str | os.PathLike, out_path: str | os.PathLike,
     if os.path.abspath(out_path) == os.path.abspath(image_path):
         from geonav.errors import InputError
         raise InputError(f"-o {out_path} would overwrite the input image; choose another output name")
+    check_mask_target(out_path, ())
     with open_raster(image_path, bands=bands, crs=crs) as src:
         grid = src.grid
         label_set = read_labels(grid, path=labels_path, class_field=class_field, classes=classes,
                                 label_files=label_files, buffer_m=buffer_m, buffer_field=buffer_field,
                                 labels_crs=labels_crs)
+        check_mask_target(out_path, label_set.class_names)
         valid = image_validity(src)
         masks = burn_labels(label_set, grid, all_touched=all_touched, valid=valid, progress=progress)
         write_masks_tif(out_path, masks, grid, tags={"LRNAV_SOURCE_IMAGE": os.path.basename(image_path),
