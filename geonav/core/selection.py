@@ -122,10 +122,11 @@ def _balanced_a(rng: np.random.Generator, pool: np.ndarray, present: np.ndarray,
     k_feat = n_feat - int(np.count_nonzero(chosen))
     if k_feat > 0:
         chosen[rest_feat if k_feat >= rest_feat.size else rng.choice(rest_feat, size=k_feat, replace=False)] = True
-    rest = np.flatnonzero(~chosen)  # featureless, plus feature patches if those ran short
-    k_rest = n - int(np.count_nonzero(chosen))
-    if k_rest > 0:
-        chosen[rest if k_rest >= rest.size else rng.choice(rest, size=k_rest, replace=False)] = True
+    for rest in (featureless & ~chosen, ~chosen):  # featureless first, then whatever is left if those ran short
+        k_rest = n - int(np.count_nonzero(chosen))
+        rest = np.flatnonzero(rest)
+        if k_rest > 0 and rest.size:
+            chosen[rest if k_rest >= rest.size else rng.choice(rest, size=k_rest, replace=False)] = True
     return pool[np.flatnonzero(chosen)]
 
 
@@ -179,7 +180,8 @@ def select_method_b(cands: list[Candidates], count: int, *, rng: np.random.Gener
     """Draw a balanced Method B set: the same number of patches per class in each split.
 
     ``count // K`` patches per class are shared among splits in proportion to the rarest class's
-    eligible centres in each split.
+    eligible centres in each split. The train split must hold every class; a test or calibration
+    split that lacks a class entirely gets the others only (a note says so).
 
     Parameters
     ----------
@@ -201,25 +203,26 @@ def select_method_b(cands: list[Candidates], count: int, *, rng: np.random.Gener
     image_id, rows, cols, split, cls = _pool(cands)
     per = np.zeros((3, k), dtype=np.int64)
     np.add.at(per, (split.astype(np.int64), cls.astype(np.int64)), 1)
-    rarest = per.min(axis=1)
-    possible = {s: int(k * r) for s, r in zip(_SPLITS, rarest)} | {"total": int(k * rarest.sum())}
+    # per-class quota capacity of each split: its rarest class, ignoring classes it lacks entirely
+    cap = np.array([row[row > 0].min() if (row > 0).any() else 0 for row in per], dtype=np.int64)
+    possible = {s: int(k * c) for s, c in zip(_SPLITS, cap)} | {"total": int(k * cap.sum())}
     notes: list[str] = []
-    if rarest[0] == 0:
+    if (per[0] == 0).any():
         missing = [class_names[j] for j in range(k) if per[0, j] == 0]
         raise InputError(f"class(es) {', '.join(missing)} have no eligible centre pixel in the train split, so a balanced "
                          "Method B set is impossible; drop them from --classes, add images or choose another --split")
-    for s in (1, 2):
-        if rarest[s] == 0 and per[s].sum() > 0:
-            missing = [class_names[j] for j in range(k) if per[s, j] == 0]
-            notes.append(f"{_SPLITS[s]}: no patch, because {', '.join(missing)} have no eligible centre there")
     if count > possible["total"]:
         j = int(np.argmin(per.sum(axis=0)))
         raise _too_many(count, possible, f"; the rarest class '{class_names[j]}' has {int(per[:, j].sum())} eligible centres")
     if count % k:
         notes.append(f"--count {count} is not a multiple of {k} classes: {count - count % k} patches drawn")
     picked = []
-    for s, n_cls in enumerate(allocate(count // k, rarest)):
-        in_split = [_choose(rng, np.flatnonzero((split == s) & (cls == j)), int(n_cls)) for j in range(k)]
+    for s, quota in enumerate(allocate(count // k, cap)):
+        in_split = [_choose(rng, np.flatnonzero((split == s) & (cls == j)), int(quota)) for j in range(k)]
+        short = [class_names[j] for j in range(k) if in_split[j].size < quota]
+        if short:
+            notes.append(f"{_SPLITS[s]}: no patch of {', '.join(short)}, which have no eligible centre there "
+                         f"(the other classes have {int(quota)} each)")
         picked.append(np.sort(np.concatenate(in_split)))
     idx = np.concatenate(picked)
     targets = np.full((idx.size, k), -1.0, dtype=np.float32)

@@ -253,7 +253,7 @@ def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetCo
         sel = select_method_b(cands, int(cfg.count), rng=rng, class_names=class_names)
     ts = _assemble(sel, loaded, cands, class_names, cfg, image_splits)
     for note in sel.notes:
-        log.warning(note)
+        log.info(note)
     if progress is not None:
         progress(total, total)
     return DatasetBuild(ts, [x.pixels for x in loaded], [x.valid for x in loaded], regions, list(sel.notes))
