@@ -233,17 +233,17 @@ def burn_geometries(geometries: Sequence, grid: RasterGrid, *, all_touched: bool
         X, Y = np.meshgrid(xs, ys)
         hit = shapely.contains_xy(g, X, Y)
         if all_touched:
-            hit |= _touched_near_boundary(g, t, rows, cols)
+            hit |= _touched_near_boundary(g, t, rows, cols, skip=hit)
         out[r0[i]:r1[i] + 1, c0[i]:c1[i] + 1] |= hit
     return out
 
 
-def _touched_near_boundary(geom, t, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+def _touched_near_boundary(geom, t, rows: np.ndarray, cols: np.ndarray, skip: np.ndarray) -> np.ndarray:
     """Pixels of the (rows x cols) block whose square touches ``geom``'s boundary.
 
     The boundary is densified to quarter-pixel steps; every pixel it crosses then holds a vertex or
     neighbours a vertex's pixel, so only those 3x3 neighbourhoods are tested exactly with
-    against pixel boxes (their interiors must meet, as in GDAL).
+    against pixel boxes (their interiors must meet, as in GDAL). Pixels in ``skip`` are not tested.
     """
     h, w = len(rows), len(cols)
     hit = np.zeros((h, w), dtype=bool)
@@ -261,7 +261,7 @@ def _touched_near_boundary(geom, t, rows: np.ndarray, cols: np.ndarray) -> np.nd
         for dc in (-1, 0, 1):
             rr = np.clip(vr + dr, 0, h + 1); cc = np.clip(vc + dc, 0, w + 1)
             cand[rr, cc] = True
-    cand = cand[1:-1, 1:-1]
+    cand = cand[1:-1, 1:-1] & ~skip  # pixels already burned by their centre need no exact test
     ri, ci = np.nonzero(cand)
     if ri.size == 0:
         return hit
