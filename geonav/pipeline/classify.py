@@ -263,10 +263,8 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
                                band_names=names, block_px=512, cog=True, tags=tags)
         cw = None
         if weights is not None:
-            ctags = dict(tags, lrnav_c_unknown=cost_profile.c_unknown, lrnav_c_min=cost_profile.c_min,
-                         lrnav_weights=",".join(f"{n}={w:g}" for n, w in zip(names, weights)))
-            cw = GeoTiffWriter(cost_path, out_grid, count=1, dtype="float32", nodata=float("nan"),
-                               band_names=["cost_per_m"], block_px=512, cog=True, tags=ctags)
+            from geonav.pipeline.costmap import open_cost_writer
+            cw = open_cost_writer(cost_path, out_grid, cost_profile, names, weights)
         stats = _run_blocks(engine, tasks, src, pw, cw, weights, cost_profile, cache, dtype, progress, area_km2)
     result = ClassifyResult(probs_path=probs_path, grid=out_grid, class_names=names, mode=mode,
                             n_blocks=len(tasks), computed_blocks=engine.blocks_computed - computed0,
@@ -274,16 +272,10 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
                             corrupt_blocks=cache.stats.corrupt if cache else 0, area_km2=area_km2,
                             timings=stats)
     if cw is not None:
+        from geonav.pipeline.costmap import write_cost_extras
         result.cost_path = os.fspath(cost_path)
-        lo, hi = stats["cost_min"], stats["cost_max"]
-        if not (math.isfinite(lo) and math.isfinite(hi)):
-            lo, hi = cost_profile.c_min, cost_profile.c_unknown + float(np.sum(np.maximum(weights, 0)))
-        result.cost_range = (lo, hi)
-        from geonav.io.qml import write_cost_qml
-        result.qml_path = write_cost_qml(result.cost_path, vmin=lo, vmax=hi)
-        if quicklook:
-            from geonav.io.qml import write_cost_quicklook
-            result.quicklook_path = write_cost_quicklook(result.cost_path, vmin=lo, vmax=hi)
+        result.cost_range, result.qml_path, result.quicklook_path = write_cost_extras(
+            result.cost_path, stats["cost_min"], stats["cost_max"], cost_profile, weights, quicklook=quicklook)
     result.seconds = time.perf_counter() - t_start
     log.info("classified %.3f km2 in %.1f s (%d blocks, %d from cache)", area_km2, result.seconds,
              result.n_blocks, result.cached_blocks)

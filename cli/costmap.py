@@ -1,0 +1,34 @@
+"""``lrnav-geo costmap``: recompute a cost GeoTIFF from a probability GeoTIFF (no CNN)."""
+from __future__ import annotations
+
+import click
+
+from geonav_cli.options import progress
+
+
+@click.command(name="costmap")
+@click.argument("probs", type=click.Path(dir_okay=False))
+@click.option("--profile", type=click.Path(dir_okay=False), default=None,
+              help="Mission profile TOML with [cost.weights] per class (default: the thesis's urban weights).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Cost GeoTIFF to write (float32 cost per metre, NaN nodata), .qml and .png beside it.")
+@click.option("--block", "block_px", type=int, default=512, show_default=True, help="Block side in pixels.")
+@click.option("--no-quicklook", is_flag=True, help="Do not write the quicklook PNG.")
+def command(probs, profile, output, block_px, no_quicklook):
+    """Recompute the cost of PROBS (written by 'lrnav-geo classify') with a mission profile.
+
+      lrnav-geo costmap probs.tif --profile mission.toml -o cost.tif
+
+    Class names come from the band descriptions; changing weights does not re-run the classifier.
+    """
+    from geonav.config import load_profile
+    from geonav.pipeline.costmap import recompute_cost
+
+    cost_profile = load_profile(profile).cost
+    with progress("cost", unit="km²") as cb:
+        res = recompute_cost(probs, output, cost_profile, block_px=block_px, quicklook=not no_quicklook,
+                             progress=cb)
+    lo, hi = res.cost_range
+    click.echo(f"wrote {res.cost_path}: cost per metre {lo:.4g}..{hi:.4g} from classes "
+               f"{', '.join(f'{n}={w:g}' for n, w in zip(res.class_names, res.weights))}, style {res.qml_path}"
+               + (f", quicklook {res.quicklook_path}" if res.quicklook_path else ""))
