@@ -5,7 +5,7 @@ import pytest
 from geonav.core.sampling import candidates_method_a, candidates_method_b, check_patch_px
 from geonav.core.selection import allocate, select_method_a, select_method_b
 from geonav.core.splits import (CALIBRATION, TEST, TRAIN, SplitSpec, assign_image_splits, footprint_split,
-                                split_regions, window_sums)
+                                split_regions, window_sums, window_sums_numpy)
 from geonav.errors import InputError
 
 
@@ -170,3 +170,11 @@ def test_bad_patch_px(p):
 def test_image_smaller_than_patch():
     with pytest.raises(InputError, match="smaller than one 29x29 patch"):
         candidates_method_a(np.zeros((1, 20, 40), bool), np.ones((20, 40), bool), np.zeros((20, 40), np.int8))
+
+
+@pytest.mark.parametrize("shape,p", [((30, 41), 5), ((29, 29), 29), ((50, 17), 1), ((64, 64), 13)])
+def test_window_sums_kernel_equals_summed_area_table(shape, p):
+    m = np.random.default_rng(p).random(shape) > 0.6
+    got = window_sums(m, p)
+    assert got.dtype == np.int32 and (got == window_sums_numpy(m, p)).all()
+    assert got[0, 0] == m[:p, :p].sum() and got[-1, -1] == m[-p:, -p:].sum()

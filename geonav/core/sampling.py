@@ -120,15 +120,15 @@ def _common(masks: np.ndarray, valid: np.ndarray, region: np.ndarray, patch_px: 
     cascade = _Cascade(split.shape, reasons)
     cascade.drop("split_gap", split == GAP)
     limit = int(np.floor(max_nodata_share * p * p))
-    cascade.drop("nodata", window_sums(~valid.astype(bool), p) > limit)
+    cascade.drop("nodata", window_sums(~np.asarray(valid, dtype=bool), p) > limit)
     return cascade, split
 
 
 def _finish(cascade: _Cascade, split: np.ndarray, labels: np.ndarray, patch_px: int, image_id: int) -> Candidates:
     half = patch_px // 2
-    top, left = np.nonzero(cascade.keep)
     flat = np.flatnonzero(cascade.keep)
-    lab = labels.reshape(labels.shape[0], -1)[:, flat].T if labels.ndim == 3 else labels.reshape(-1)[flat]
+    top, left = np.divmod(flat, split.shape[1])
+    lab = labels.reshape(-1, labels.shape[2])[flat] if labels.ndim == 3 else labels.reshape(-1)[flat]
     return Candidates(image_id=int(image_id), rows=(top + half).astype(np.int32), cols=(left + half).astype(np.int32),
                       split=split.reshape(-1)[flat].astype(np.int8), labels=np.ascontiguousarray(lab),
                       n_candidates=int(split.size), discarded=cascade.discarded)
@@ -181,12 +181,12 @@ def candidates_method_a(masks: np.ndarray, valid: np.ndarray, region: np.ndarray
             raise InputError(f"--unlabelled discard:{unlabelled_max_share * 100:g} must be a percentage in [0, 100), e.g. discard:20")
         known = masks.any(axis=0) if labelled is None else labelled.astype(bool)
         cascade.drop("unlabelled", window_sums(~known, p) > int(np.floor(unlabelled_max_share * p * p)))
-    present = np.empty((masks.shape[0],) + split.shape, dtype=bool)
+    present = np.empty(split.shape + (masks.shape[0],), dtype=bool)  # (H', W', K): rows gather contiguously
     ambiguous = np.zeros(split.shape, dtype=bool)
     for k in range(masks.shape[0]):
-        counts = window_sums(masks[k].astype(bool, copy=False), p)
-        present[k] = counts >= min_pixels
-        ambiguous |= (counts > 0) & ~present[k]
+        counts = window_sums(masks[k], p)
+        present[..., k] = counts >= min_pixels
+        ambiguous |= (counts > 0) & (counts < min_pixels)
     cascade.drop("ambiguous", ambiguous)
     return _finish(cascade, split, present, p, image_id)
 

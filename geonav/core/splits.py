@@ -27,12 +27,13 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from geonav.errors import InputError
 
 __all__ = ["TRAIN", "TEST", "CALIBRATION", "SPLIT_NAMES", "SplitSpec", "split_regions",
-           "assign_image_splits", "footprint_split", "window_sums"]
+           "assign_image_splits", "footprint_split", "window_sums", "window_sums_numpy"]
 
 TRAIN, TEST, CALIBRATION = 0, 1, 2
 #: split code -> name, in code order
@@ -182,26 +183,66 @@ def split_regions(shape: tuple[int, int], spec: SplitSpec, *, rng: np.random.Gen
 
 
 def window_sums(mask: np.ndarray, patch_px: int) -> np.ndarray:
-    """Number of true pixels in every ``P x P`` window, by a summed-area table.
+    """Number of true pixels in every ``P x P`` window (a running box sum, O(H*W) whatever ``P``).
 
     Parameters
     ----------
     mask : ndarray of bool or uint8, shape (H, W)
     patch_px : int
-        Window edge ``P``.
+        Window edge ``P``; ``P <= min(H, W)``.
 
     Returns
     -------
     ndarray of int32, shape (H - P + 1, W - P + 1)
         Element ``[i, j]`` counts the window whose top-left pixel is ``(i, j)``, i.e. centred on
         ``(i + P // 2, j + P // 2)``.
+
+    Notes
+    -----
+    Equivalent to differencing a summed-area table, ``S[i+P, j+P] - S[i, j+P] - S[i+P, j] + S[i, j]``
+    (see :func:`window_sums_numpy`), computed by a compiled kernel in one pass: per output row, the
+    column sums over the ``P`` rows are updated by one added and one removed row, then slid across.
     """
+    mask = np.ascontiguousarray(mask)
+    if mask.dtype != np.bool_:
+        mask = mask != 0
+    p = int(patch_px)
+    if not 1 <= p <= min(mask.shape):
+        raise InputError(f"window {p} px does not fit a {mask.shape[0]}x{mask.shape[1]} mask")
+    return _window_sums_kernel(mask.view(np.uint8), p)
+
+
+def window_sums_numpy(mask: np.ndarray, patch_px: int) -> np.ndarray:
+    """Reference implementation of :func:`window_sums` with a numpy summed-area table (slower)."""
     h, w = mask.shape
     p = int(patch_px)
     sat = np.zeros((h + 1, w + 1), dtype=np.int32)
     np.cumsum(mask, axis=0, dtype=np.int32, out=sat[1:, 1:])
     np.cumsum(sat[1:, 1:], axis=1, dtype=np.int32, out=sat[1:, 1:])
     return sat[p:, p:] - sat[:-p, p:] - sat[p:, :-p] + sat[:-p, :-p]
+
+
+@numba.njit(cache=True, nogil=True)
+def _window_sums_kernel(mask: np.ndarray, p: int) -> np.ndarray:  # pragma: no cover - compiled
+    h, w = mask.shape
+    oh, ow = h - p + 1, w - p + 1
+    out = np.empty((oh, ow), dtype=np.int32)
+    col = np.zeros(w, dtype=np.int32)
+    for r in range(p):
+        for c in range(w):
+            col[c] += mask[r, c]
+    for i in range(oh):
+        if i > 0:
+            for c in range(w):
+                col[c] += mask[i + p - 1, c] - mask[i - 1, c]
+        acc = 0
+        for c in range(p):
+            acc += col[c]
+        out[i, 0] = acc
+        for j in range(1, ow):
+            acc += col[j + p - 1] - col[j - 1]
+            out[i, j] = acc
+    return out
 
 
 def footprint_split(region: np.ndarray, patch_px: int) -> np.ndarray:
