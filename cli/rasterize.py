@@ -19,14 +19,14 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
             all_touched, bands, raster_crs, output, quicklook):
     """Burn vector LABELS into class masks on the grid of IMAGE.
 
-    Classes come either from one LABELS file with an attribute field
+    Classes come either from one LABELS file with an attribute field, or from one file per class
+    (LABELS omitted):
 
-      lrnav-geo rasterize image.tif labels.gpkg --class-field Cinqclasses
-      --classes 1=forest,2=water,3=road,4=building -o masks.tif
-
-    or from one file per class (LABELS omitted)
-
-      lrnav-geo rasterize image.tif --label building=buildings.gpkg -o masks.tif
+    \b
+      lrnav-geo rasterize image.tif labels.gpkg --class-field Cinqclasses \\
+          --classes 1=forest,2=water,3=road,4=building -o masks.tif
+      lrnav-geo rasterize image.tif --label building=buildings.gpkg \\
+          --label road=roads.shp --buffer-m 6 -o masks.tif
 
     The output has the image's exact grid, one band per class in the order given (band description =
     class name, 1 = present), a last band 'labelled', and 255 where the image has no data.
