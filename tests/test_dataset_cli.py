@@ -171,3 +171,25 @@ def test_option_refusals(tmp_path, run_cli):
     assert "discard:X" in _one_line_error(run_cli, *MA, "--unlabelled", "maybe", "-o", tmp_path / "x.npz")
     assert "two or more" in _one_line_error(run_cli, *MA, "--split", "images", "-o", tmp_path / "x.npz")
     assert "Method B" in _one_line_error(run_cli, *MA, "--method", "B", "--balance", "0.2", "-o", tmp_path / "x.npz")
+
+
+def test_nodata_patches_discarded_or_tolerated(tmp_path, run_cli, make_geotiff):
+    data = np.full((3, 80, 80), 100, np.uint8)
+    data[:, 40:50, 40:50] = 0  # a 10x10 nodata hole
+    img = make_geotiff(data, res=1.0, origin=(500000.0, 6000000.0), nodata=0)
+    labels = tmp_path / "l.geojson"
+    gpd.GeoDataFrame({"cls": ["1"]}, geometry=[box(500005, 5999925, 500030, 5999995)],
+                     crs="EPSG:32633").to_file(labels, driver="GeoJSON")
+    # one 200-px block covers the image; with seed 0 it is drawn for training, so no split_gap discards
+    args = [img, labels, "--class-field", "cls", "--classes", "1=field", "--split", "blocks:200", "--seed", "0",
+            "--count", "50", "--no-quicklook"]
+    assert run_cli("dataset", *args, "-o", tmp_path / "strict.npz")[0] == 0
+    assert run_cli("dataset", *args, "--max-nodata", "0.2", "-o", tmp_path / "loose.npz")[0] == 0
+    strict, loose = (read_dataset(tmp_path / f"{n}.npz") for n in ("strict", "loose"))
+    centres = np.arange(14, 66)
+    overlap = np.clip(np.minimum(centres + 14, 49) - np.maximum(centres - 14, 40) + 1, 0, None)  # per axis
+    hole_px = overlap[:, None] * overlap[None, :]
+    assert strict.meta["counts"]["discarded"]["split_gap"] == 0
+    assert strict.meta["counts"]["discarded"]["nodata"] == np.count_nonzero(hole_px > 0) == 38 * 38
+    assert loose.meta["counts"]["discarded"]["nodata"] == np.count_nonzero(hole_px > int(0.2 * 29 * 29))
+    assert not (hole_px[strict.rows - 14, strict.cols - 14] > 0).any()

@@ -179,9 +179,10 @@ def select_method_b(cands: list[Candidates], count: int, *, rng: np.random.Gener
                     class_names: tuple[str, ...]) -> Selection:
     """Draw a balanced Method B set: the same number of patches per class in each split.
 
-    ``count // K`` patches per class are shared among splits in proportion to the rarest class's
-    eligible centres in each split. The train split must hold every class; a test or calibration
-    split that lacks a class entirely gets the others only (a note says so).
+    Each split gets ``count`` patches in proportion to what it can give (its rarest class's eligible
+    centres times its number of classes), as the same number per class. The train split must hold
+    every class; a test or calibration split that lacks a class entirely gets the others only (a note
+    says so). Rounding to equal class counts may give a few patches less than ``count``.
 
     Parameters
     ----------
@@ -203,9 +204,11 @@ def select_method_b(cands: list[Candidates], count: int, *, rng: np.random.Gener
     image_id, rows, cols, split, cls = _pool(cands)
     per = np.zeros((3, k), dtype=np.int64)
     np.add.at(per, (split.astype(np.int64), cls.astype(np.int64)), 1)
-    # per-class quota capacity of each split: its rarest class, ignoring classes it lacks entirely
+    # a split can give `cap` patches of each class it holds (its rarest one), `k_in` classes in all
+    k_in = (per > 0).sum(axis=1)
     cap = np.array([row[row > 0].min() if (row > 0).any() else 0 for row in per], dtype=np.int64)
-    possible = {s: int(k * c) for s, c in zip(_SPLITS, cap)} | {"total": int(k * cap.sum())}
+    possible = {s: int(n * c) for s, n, c in zip(_SPLITS, k_in, cap)}
+    possible["total"] = int(sum(possible.values()))
     notes: list[str] = []
     if (per[0] == 0).any():
         missing = [class_names[j] for j in range(k) if per[0, j] == 0]
@@ -214,17 +217,21 @@ def select_method_b(cands: list[Candidates], count: int, *, rng: np.random.Gener
     if count > possible["total"]:
         j = int(np.argmin(per.sum(axis=0)))
         raise _too_many(count, possible, f"; the rarest class '{class_names[j]}' has {int(per[:, j].sum())} eligible centres")
-    if count % k:
-        notes.append(f"--count {count} is not a multiple of {k} classes: {count - count % k} patches drawn")
     picked = []
-    for s, quota in enumerate(allocate(count // k, cap)):
-        in_split = [_choose(rng, np.flatnonzero((split == s) & (cls == j)), int(quota)) for j in range(k)]
-        short = [class_names[j] for j in range(k) if in_split[j].size < quota]
-        if short:
+    for s, n_s in enumerate(allocate(count, k_in * cap)):
+        if k_in[s] == 0:
+            continue
+        quota = int(n_s) // int(k_in[s])
+        in_split = [_choose(rng, np.flatnonzero((split == s) & (cls == j)), quota) if per[s, j] else
+                    np.empty(0, np.int64) for j in range(k)]
+        if k_in[s] < k:
+            short = [class_names[j] for j in range(k) if per[s, j] == 0]
             notes.append(f"{_SPLITS[s]}: no patch of {', '.join(short)}, which have no eligible centre there "
-                         f"(the other classes have {int(quota)} each)")
+                         f"(the other classes have {quota} each)")
         picked.append(np.sort(np.concatenate(in_split)))
     idx = np.concatenate(picked)
+    if idx.size < count:
+        notes.append(f"--count {count}: {idx.size} patches drawn, to keep the classes of each split equal in number")
     targets = np.full((idx.size, k), -1.0, dtype=np.float32)
     targets[np.arange(idx.size), cls[idx]] = 1.0
     return Selection(image_id[idx], rows[idx], cols[idx], split[idx], targets, possible, notes)
