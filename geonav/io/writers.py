@@ -97,6 +97,16 @@ class GeoTiffWriter:
         self._atomic = atomic_path(self.path)
         tmp = self._atomic.__enter__()
         self._tmp = tmp
+        try:
+            self._open(tmp)
+        except BaseException as exc:  # the temporary must not outlive a failed start
+            if self._ds is not None:
+                self._ds.close()
+            self._atomic.__exit__(type(exc), exc, exc.__traceback__)
+            raise
+        return self
+
+    def _open(self, tmp: str) -> None:
         self._ds = rasterio.open(tmp, "w", **self.profile())
         if self.band_names:
             for i, name in enumerate(self.band_names, start=1):
@@ -110,7 +120,6 @@ class GeoTiffWriter:
             self._ds.scales = tuple(self.scales)
         if self.offsets is not None:
             self._ds.offsets = tuple(self.offsets)
-        return self
 
     def write(self, data: np.ndarray, window: Window | None = None) -> None:
         """Write ``(C, h, w)`` (or ``(h, w)`` for one band) at ``window`` (default: whole grid)."""
@@ -122,15 +131,26 @@ class GeoTiffWriter:
         self._ds.write(data.astype(self.dtype, copy=False), window=window.to_rasterio())
 
     def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None:
+            try:
+                self._finish()
+            except BaseException as fin_exc:  # a failure while finishing must still remove the temporary
+                self._atomic.__exit__(type(fin_exc), fin_exc, fin_exc.__traceback__)
+                raise
+        else:
+            self._ds.close()
+        return bool(self._atomic.__exit__(exc_type, exc, tb))
+
+    def _finish(self) -> None:
         try:
-            if exc_type is None and self.overviews:
+            if self.overviews:
                 factors = _overview_factors(self.grid.height, self.grid.width)
                 if factors:
                     self._ds.build_overviews(factors, self.overview_resampling)
                     self._ds.update_tags(ns="rio_overview", resampling=self.overview_resampling.name)
         finally:
             self._ds.close()
-        if exc_type is None and self.cog:
+        if self.cog:
             cog_tmp = self._tmp + ".cog.tif"
             try:
                 rasterio.shutil.copy(self._tmp, cog_tmp, driver="COG", compress="DEFLATE",
@@ -140,7 +160,6 @@ class GeoTiffWriter:
             finally:
                 if os.path.exists(cog_tmp):
                     os.remove(cog_tmp)
-        return bool(self._atomic.__exit__(exc_type, exc, tb))
 
 
 def _overview_factors(height: int, width: int, min_px: int = 256) -> list[int]:
