@@ -188,3 +188,40 @@ def test_read_masks_tif_refuses_a_plain_image():
 def test_help_mentions_both_ways(run_cli):
     code, out, _ = run_cli("rasterize", "--help")
     assert code == 0 and "--class-field" in out and "--label" in out and "--quicklook" in out
+
+
+def test_crs_options_and_line_buffers_through_the_cli(run_cli, make_geotiff, tmp_path):
+    # an image without CRS (given with --crs), labels without CRS (given with --labels-crs), a 4 m track
+    img = make_geotiff(np.full((3, 40, 40), 90, np.uint8), crs=None, res=1.0, origin=(500000.0, 6000040.0))
+    tracks = tmp_path / "tracks.shp"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        gpd.GeoDataFrame({"w": [4.0]}, geometry=[shapely.LineString([(500005, 6000020), (500035, 6000020)])],
+                         crs=None).to_file(tracks)
+    out = tmp_path / "m.tif"
+    args = ("rasterize", img, "--label", f"track={tracks}", "-o", out)
+    code, _, err = run_cli(*args, "--buffer-m", "4")
+    assert code == 1 and "--crs" in err
+    code, _, err = run_cli(*args, "--buffer-m", "4", "--crs", "EPSG:32633")
+    assert code == 1 and "tracks.shp has no CRS; pass --labels-crs" in err
+    for extra in (("--buffer-m", "4"), ("--buffer-field", "w")):
+        code, stdout, err = run_cli(*args, *extra, "--crs", "EPSG:32633", "--labels-crs", "EPSG:32633")
+        assert code == 0, err
+        masks, grid = read_masks_tif(out)
+        assert grid.crs.to_epsg() == 32633
+        rows, cols = np.nonzero(masks.masks[0])
+        assert set(rows) == {18, 19, 20, 21}                  # 4 m wide around y = 6000020
+        assert cols.min() in (3, 4) and cols.max() in (35, 36)  # round caps of radius 2 m
+
+
+def test_read_masks_tif_keeps_nodata_as_invalid(run_cli, make_geotiff, tmp_path):
+    data = np.full((3, 10, 10), 50, np.uint8)
+    data[:, :, :3] = 0
+    img = make_geotiff(data, nodata=0, res=1.0, origin=(500000.0, 6000010.0))
+    lab = tmp_path / "a.geojson"
+    gpd.GeoDataFrame({"k": [1]}, geometry=[shapely.box(500000, 6000000, 500010, 6000005)], crs=32633).to_file(lab)
+    out = tmp_path / "m.tif"
+    assert run_cli("rasterize", img, lab, "--class-field", "k", "--classes", "1=a", "-o", out)[0] == 0
+    masks, _ = read_masks_tif(out)
+    assert not masks.valid[:, :3].any() and masks.valid[:, 3:].all()
+    assert masks.masks[0].sum() == 5 * 7 and masks.fractions()["a"] == pytest.approx(0.5)
