@@ -1,0 +1,81 @@
+"""Training throughput of geonav.ml.train against a plain torch SGD loop, measured in the same run.
+
+Usage: ``.venv/bin/python benchmarks/bench_train.py [--patterns 16000] [--epochs 2] [--threads 2]``
+
+The plain loop is the textbook one: a float32 tensor of already-normalised patches, a random
+permutation per epoch, ``F.mse_loss`` and ``torch.optim.SGD``. Ours gathers uint8 batches,
+normalises them on the fly, and (SDLM) re-estimates the diagonal Hessian on 500 patterns before every
+epoch; its time includes that. Each configuration runs twice, interleaved with the baseline, and the
+best of the two is kept (the machine is shared). Test-split evaluation is excluded from both (ours
+measures it separately and reports only training time as patterns/s).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from geonav.ml.model import Architecture, ReferenceCNN  # noqa: E402
+from geonav.ml.train import TrainConfig, train_network  # noqa: E402
+
+
+def plain_sgd(x: torch.Tensor, t: torch.Tensor, batch: int, epochs: int) -> float:
+    torch.manual_seed(0)
+    net = ReferenceCNN(Architecture())
+    opt = torch.optim.SGD(net.parameters(), lr=0.01)
+    n = x.shape[0]
+    t0 = time.perf_counter()
+    for _ in range(epochs):
+        perm = torch.randperm(n)
+        for i in range(0, n, batch):
+            idx = perm[i:i + batch]
+            loss = F.mse_loss(net(x[idx]), t[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    return n * epochs / (time.perf_counter() - t0)
+
+
+def ours(x8: np.ndarray, t: np.ndarray, batch: int, epochs: int, optimizer: str) -> float:
+    net = ReferenceCNN(Architecture())
+    cfg = TrainConfig(epochs=epochs, optimizer=optimizer, batch=batch, patience=epochs + 1, device="cpu")
+    res = train_network(net, x8, t, x8[:256], t[:256], mean=np.full(3, 128.0), std=np.full(3, 50.0), config=cfg)
+    return res.patterns_per_s
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--patterns", type=int, default=16000)
+    ap.add_argument("--epochs", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(0)
+    x8 = rng.integers(0, 256, size=(args.patterns, 3, 29, 29), dtype=np.uint8)
+    t = np.where(rng.random((args.patterns, 4)) < 0.5, 1.0, -1.0).astype(np.float32)
+    xf = (torch.from_numpy(x8).float() - 128.0) / 50.0
+    tf = torch.from_numpy(t)
+    rows = []
+    for batch in (64, 256):
+        for opt in ("sdlm", "adam"):
+            base, mine = [], []
+            for _ in range(2):
+                base.append(plain_sgd(xf, tf, batch, args.epochs))
+                mine.append(ours(x8, t, batch, args.epochs, opt))
+            rows.append((batch, opt, max(base), max(mine), max(mine) / max(base)))
+    print(f"training throughput, {args.patterns} patterns x {args.epochs} epochs, {args.threads} threads, "
+          f"torch {torch.__version__}")
+    print(f"{'batch':>5}  {'ours':<5}  {'plain SGD p/s':>13}  {'ours p/s':>9}  {'ratio':>5}")
+    for batch, opt, b, m, r in rows:
+        print(f"{batch:>5}  {opt:<5}  {b:>13,.0f}  {m:>9,.0f}  {r:>5.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,39 @@
+"""``lrnav-geo calibrate``: redo the Bayesian calibration of a model on a training set's calibration split."""
+from __future__ import annotations
+
+import click
+
+
+@click.command(name="calibrate")
+@click.argument("model", type=click.Path(dir_okay=False))
+@click.argument("dataset", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
+              help="Write the recalibrated model here (default: update MODEL in place, atomically).")
+@click.option("--method", type=click.Choice(["bayes", "cdf"]), default="bayes", show_default=True,
+              help="bayes: posterior from smoothed class densities; cdf: the thesis's product of CDFs.")
+@click.option("--bins", type=int, default=64, show_default=True, help="Lookup-table points over the output range.")
+@click.option("--split", type=click.Choice(["calibration", "test", "train"]), default="calibration",
+              show_default=True, help="Split of DATASET to fit on.")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
+def command(model, dataset, output, method, bins, split, device):
+    """Refit the calibration tables of MODEL on DATASET and report ECE / Brier on its test split.
+
+      lrnav-geo calibrate model.lrnav ma.npz
+      lrnav-geo calibrate model.lrnav satellite.npz -o model-sat.lrnav
+    """
+    from geonav.pipeline.evaluate import calibrate_model
+
+    bundle, before, after = calibrate_model(model, dataset, output=output, method=method, bins=bins,
+                                            split=split, device=device)
+    target = output or model
+    click.echo(f"calibrated {target} on the {split} split of {dataset} ({bundle.calibration.n_samples} patterns, "
+               f"{method}); prior " + ", ".join(f"{n} {p:.3f}" for n, p in zip(bundle.class_names, bundle.calibration.prior)))
+    if after is not None:
+        from geonav_cli.options import echo_table
+        rows = []
+        for k, name in enumerate(bundle.class_names):
+            old = "-" if before.ece is None else f"{before.ece[k]:.4f}"
+            rows.append([name, f"{before.ece_raw[k]:.4f}", old, f"{after.ece[k]:.4f}", f"{before.brier_raw[k]:.4f}",
+                         f"{after.brier[k]:.4f}"])
+        echo_table(["class", "ECE raw", "ECE old cal", "ECE new cal", "Brier raw", "Brier new cal"], rows,
+                   title=f"test split ({after.report.n_patterns} patterns)")

@@ -1,0 +1,68 @@
+"""``lrnav-geo train``: train the reference CNN on a training set, calibrate it, write one model file."""
+from __future__ import annotations
+
+import click
+
+from geonav_cli.options import progress
+
+
+@click.command(name="train")
+@click.argument("dataset", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Model file to write (.lrnav).")
+@click.option("--epochs", type=int, default=20, show_default=True, help="Maximum epochs (early stop on the test split).")
+@click.option("--optimizer", type=click.Choice(["sdlm", "adam", "sgd"]), default="sdlm", show_default=True,
+              help="sdlm: stochastic diagonal Levenberg-Marquardt (per-weight steps); adam; plain sgd.")
+@click.option("--batch", type=int, default=64, show_default=True, help="Mini-batch size.")
+@click.option("--lr", type=float, default=None, help="Learning rate (default: sdlm 0.01, adam 0.001, sgd 0.01).")
+@click.option("--lr-decay", type=float, default=0.9, show_default=True, help="Learning-rate factor per epoch.")
+@click.option("--patience", type=int, default=4, show_default=True,
+              help="Stop after this many epochs without a lower test loss; the best epoch is kept.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of weights, shuffling and Hessian samples.")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
+@click.option("--threads", type=int, default=2, show_default=True, help="torch CPU threads.")
+@click.option("--init", "init_model", type=click.Path(dir_okay=False), default=None,
+              help="Start from this model file (fine-tune / resume); classes, bands and patch size must match.")
+@click.option("--width", type=float, default=1.0, show_default=True,
+              help="Scale the layer widths of a new network (0.5 halves, 2 doubles).")
+@click.option("--calibration", type=click.Choice(["bayes", "cdf"]), default="bayes", show_default=True,
+              help="Calibration fitted on the calibration split at the end.")
+@click.option("--json", "json_file", type=click.Path(dir_okay=False), default=None,
+              help="Also write the training report (history, test metrics) as JSON.")
+def command(dataset, output, epochs, optimizer, batch, lr, lr_decay, patience, seed, device, threads,
+            init_model, width, calibration, json_file):
+    """Train on DATASET (from 'lrnav-geo dataset') and write a calibrated model file.
+
+      lrnav-geo train ma.npz -o ma.lrnav --epochs 20 --optimizer sdlm --batch 64 --seed 0
+      lrnav-geo train sat.npz -o sat.lrnav --init ma.lrnav --epochs 5
+
+    Prints one line per epoch (training loss, test loss, combined test rate, patterns/s), then the
+    test-split evaluation table (see 'lrnav-geo evaluate').
+    """
+    from geonav.errors import InputError
+    from geonav.io.reports import write_json
+    from geonav.ml.train import TrainConfig
+    from geonav.pipeline.train import train_model
+    from geonav_cli.evaluate import render_evaluation
+
+    if threads < 1:
+        raise InputError(f"--threads {threads} must be >= 1")
+    cfg = TrainConfig(epochs=epochs, optimizer=optimizer, batch=batch, lr=lr, lr_decay=lr_decay,
+                      patience=patience, seed=seed, device=device, threads=threads)
+
+    def on_epoch(rec: dict) -> None:
+        click.echo(f"epoch {rec['epoch']:>2}/{epochs}  loss {rec['loss']:.4f}  test loss {rec['test_loss']:.4f}  "
+                   f"test rate {100 * rec['test_rate']:.1f}%  lr {rec['lr']:.2g}  "
+                   f"{rec['patterns_per_s']:,.0f} patterns/s", err=True)
+
+    with progress("train", unit="patterns") as cb:
+        res = train_model(dataset, output, config=cfg, init=init_model, width=width, calibration=calibration,
+                          progress=cb, on_epoch=on_epoch)
+    stop = f", stopped early after {len(res.history)}" if res.stopped_early else ""
+    click.echo(f"wrote {output}: best epoch {res.best_epoch} of {epochs}{stop}, "
+               f"{res.patterns_per_s:,.0f} patterns/s, {res.seconds:.0f} s")
+    for note in res.notes:
+        click.echo(f"note: {note}")
+    render_evaluation(res.evaluation)
+    if json_file:
+        write_json(json_file, res.bundle.meta)
+        click.echo(f"wrote {json_file}")

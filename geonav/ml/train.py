@@ -1,0 +1,273 @@
+"""Training loop of the reference CNN: MSE against +-1 targets, SDLM / Adam / SGD, early stopping.
+
+Inputs are uint8 patches ``(N, C, P, P)``; each mini-batch is gathered from a seeded per-epoch
+permutation and normalised on the fly, ``(pixel - mean) / std`` with the training split's per-band
+statistics, so no float copy of the whole set is made. The loss is the per-pattern
+``1/2 * sum_k (y_k - t_k)^2`` averaged over the batch. The learning rate is multiplied by
+``lr_decay`` after every epoch. SDLM (default) re-estimates the diagonal Hessian on
+``hessian_patterns`` random training patterns before each epoch. After every epoch the test split's
+loss and combined rate are measured; training stops after ``patience`` epochs without a lower test
+loss and the best epoch's weights are returned.
+
+Randomness (initial weights, permutations, Hessian samples) comes only from a ``torch.Generator``
+seeded with ``config.seed``: on CPU two runs with the same seed give identical weights.
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from geonav.errors import InputError
+from geonav.ml.model import ReferenceCNN
+from geonav.ml.sdlm import SDLM, diagonal_hessian
+
+__all__ = ["TrainConfig", "TrainResult", "train_network", "init_weights", "resolve_device", "Normaliser"]
+
+log = logging.getLogger(__name__)
+
+OPTIMIZERS = ("sdlm", "adam", "sgd")
+DEFAULT_LR = {"sdlm": 0.01, "adam": 1e-3, "sgd": 0.01}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training settings (all keyword, validated on creation).
+
+    ``lr=None`` picks the optimiser's default (SDLM 0.01, Adam 1e-3, SGD 0.01). ``epoch_fraction``
+    below 1 makes every epoch see only that share of the (shuffled) training split: used to build
+    deliberately weak models.
+    """
+
+    epochs: int = 20
+    optimizer: str = "sdlm"
+    batch: int = 64
+    lr: float | None = None
+    lr_decay: float = 0.9
+    mu: float = 0.1
+    hessian_patterns: int = 500
+    patience: int = 4
+    seed: int = 0
+    device: str = "auto"
+    threads: int = 2
+    epoch_fraction: float = 1.0
+    momentum: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.optimizer not in OPTIMIZERS:
+            raise InputError(f"optimizer {self.optimizer!r} is unknown; use one of {', '.join(OPTIMIZERS)}")
+        if self.epochs < 1 or self.batch < 1 or self.hessian_patterns < 1 or self.patience < 1:
+            raise InputError(f"epochs, batch, hessian patterns and patience must be >= 1, got {self.epochs}, "
+                             f"{self.batch}, {self.hessian_patterns}, {self.patience}")
+        if self.lr is not None and not self.lr > 0:
+            raise InputError(f"learning rate must be > 0, got {self.lr}")
+        if not 0 < self.lr_decay <= 1 or not 0 < self.epoch_fraction <= 1 or self.mu <= 0:
+            raise InputError(f"need 0 < lr_decay <= 1, 0 < epoch_fraction <= 1 and mu > 0, got "
+                             f"{self.lr_decay}, {self.epoch_fraction}, {self.mu}")
+
+    @property
+    def learning_rate(self) -> float:
+        return self.lr if self.lr is not None else DEFAULT_LR[self.optimizer]
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["lr"] = self.learning_rate
+        return d
+
+
+@dataclass
+class TrainResult:
+    """Outcome of :func:`train_network`: the best epoch's network and the per-epoch history."""
+
+    net: ReferenceCNN
+    history: list[dict] = field(default_factory=list)
+    best_epoch: int = 0
+    stopped_early: bool = False
+    patterns_per_s: float = 0.0
+
+
+def resolve_device(name: str) -> torch.device:
+    """``"auto"`` -> cuda if available else cpu; otherwise the named device.
+
+    Raises
+    ------
+    InputError
+        If the device is unknown or not available.
+    """
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise InputError(f"device {name!r} is unknown; use auto, cpu or cuda") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"device {name!r} requested but no CUDA GPU is available; use --device cpu")
+    return dev
+
+
+class Normaliser:
+    """``(pixel - mean) / std`` per channel, uint8 in, float32 out, on a device."""
+
+    def __init__(self, mean: np.ndarray, std: np.ndarray, device: torch.device) -> None:
+        mean = np.asarray(mean, dtype=np.float32)
+        std = np.asarray(std, dtype=np.float32)
+        if np.any(~np.isfinite(std)) or np.any(std <= 0):
+            raise InputError(f"band standard deviations must be > 0, got {std.tolist()}")
+        self.mean = torch.as_tensor(mean, device=device).view(1, -1, 1, 1)
+        self.inv_std = torch.as_tensor(1.0 / std, device=device).view(1, -1, 1, 1)
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return (x.float() - self.mean).mul_(self.inv_std)
+
+
+def init_weights(net: nn.Module, generator: torch.Generator) -> None:
+    """LeCun initialisation: weights N(0, 1/fan_in), biases 0, drawn from ``generator`` (CPU)."""
+    with torch.no_grad():
+        for m in net.modules():
+            if isinstance(m, (nn.Conv2d, nn.Linear)):
+                fan_in = m.weight[0].numel()
+                w = torch.randn(m.weight.shape, generator=generator) / fan_in ** 0.5
+                m.weight.copy_(w.to(m.weight.device))
+                m.bias.zero_()
+
+
+def _optimizer(net: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
+    lr = cfg.learning_rate
+    if cfg.optimizer == "sdlm":
+        return SDLM(net.parameters(), lr=lr, mu=cfg.mu)
+    if cfg.optimizer == "adam":
+        return torch.optim.Adam(net.parameters(), lr=lr, foreach=True)
+    return torch.optim.SGD(net.parameters(), lr=lr, momentum=cfg.momentum, foreach=True)
+
+
+@torch.no_grad()
+def _evaluate(net: ReferenceCNN, x: torch.Tensor, t: torch.Tensor, norm: Normaliser,
+              batch: int = 2048) -> tuple[float, float]:
+    """Mean per-pattern loss and combined classification rate of a split."""
+    net.eval()
+    loss = 0.0
+    right = 0
+    for i in range(0, x.shape[0], batch):
+        y = net(norm(x[i:i + batch]))
+        tb = t[i:i + batch]
+        loss += 0.5 * float(((y - tb) ** 2).sum())
+        right += int(((y > 0) == (tb > 0)).all(1).sum())
+    net.train()
+    n = max(int(x.shape[0]), 1)
+    return loss / n, right / n
+
+
+def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, test_x: np.ndarray,
+                  test_t: np.ndarray, *, mean: np.ndarray, std: np.ndarray, config: TrainConfig,
+                  init: bool = True, progress: Callable[[float, float], None] | None = None,
+                  on_epoch: Callable[[dict], None] | None = None) -> TrainResult:
+    """Train ``net`` in place and return the best epoch's weights.
+
+    Parameters
+    ----------
+    net : ReferenceCNN
+        The network; its weights are re-initialised from the seed unless ``init=False`` (fine-tuning).
+    train_x, test_x : ndarray of uint8, shape (N, C, P, P)
+        Patches of the training and test (early-stopping) splits.
+    train_t, test_t : ndarray of float32, shape (N, K)
+        Targets +1 / -1.
+    mean, std : ndarray, shape (C,)
+        Normalisation of raw pixel values (the training split's band statistics).
+    config : TrainConfig
+    init : bool
+        Initialise the weights from ``config.seed`` (False keeps the given weights).
+    progress : callable(done, total), optional
+        Called after every batch with training patterns done / planned over all epochs.
+    on_epoch : callable(dict), optional
+        Called after every epoch with ``epoch, loss, test_loss, test_rate, lr, patterns_per_s, seconds``.
+
+    Returns
+    -------
+    TrainResult
+
+    Raises
+    ------
+    InputError
+        If the arrays do not fit the network or a split is empty.
+    """
+    a = net.arch
+    for name, x, t in (("train", train_x, train_t), ("test", test_x, test_t)):
+        if x.ndim != 4 or x.shape[1:] != (a.in_channels, a.patch_px, a.patch_px) or t.shape != (x.shape[0], a.n_classes):
+            raise InputError(f"{name} split has patches {x.shape} and targets {t.shape}; the network expects "
+                             f"(N, {a.in_channels}, {a.patch_px}, {a.patch_px}) and (N, {a.n_classes})")
+        if x.shape[0] == 0:
+            raise InputError(f"the {name} split is empty; rebuild the dataset with patterns in every split")
+    cfg = config
+    dev = resolve_device(cfg.device)
+    if dev.type == "cpu" and cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    net.to(dev).train()
+    if init:
+        init_weights(net, gen)
+    norm = Normaliser(mean, std, dev)
+    xt = torch.as_tensor(np.ascontiguousarray(train_x), device=dev)
+    tt = torch.as_tensor(np.asarray(train_t, dtype=np.float32), device=dev)
+    xv = torch.as_tensor(np.ascontiguousarray(test_x), device=dev)
+    tv = torch.as_tensor(np.asarray(test_t, dtype=np.float32), device=dev)
+    opt = _optimizer(net, cfg)
+    n = xt.shape[0]
+    per_epoch = max(1, int(round(n * cfg.epoch_fraction)))
+    total = per_epoch * cfg.epochs
+    best_loss, _ = _evaluate(net, xv, tv, norm) if not init else (float("inf"), 0.0)
+    best_state = copy.deepcopy(net.state_dict())
+    result = TrainResult(net=net)
+    bad, done, train_time, train_seen = 0, 0, 0.0, 0
+    for epoch in range(1, cfg.epochs + 1):
+        lr = cfg.learning_rate * cfg.lr_decay ** (epoch - 1)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        perm = torch.randperm(n, generator=gen).to(dev)
+        t0 = time.perf_counter()
+        if isinstance(opt, SDLM):
+            opt.set_hessian(diagonal_hessian(net, norm(xt[perm[:cfg.hessian_patterns]])))
+        running = torch.zeros((), device=dev)
+        stop = per_epoch
+        for i in range(0, stop, cfg.batch):
+            idx = perm[i:min(i + cfg.batch, stop)]
+            y = net(norm(xt[idx]))
+            loss = 0.5 * ((y - tt[idx]) ** 2).sum() / idx.shape[0]
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            b = idx.shape[0]
+            running += loss.detach() * b
+            done += b
+            if progress is not None:
+                progress(done, total)
+        if dev.type == "cuda":
+            torch.cuda.synchronize()
+        secs = time.perf_counter() - t0
+        train_time += secs
+        train_seen += stop
+        test_loss, test_rate = _evaluate(net, xv, tv, norm)
+        rec = {"epoch": epoch, "loss": float(running) / stop, "test_loss": test_loss, "test_rate": test_rate,
+               "lr": lr, "patterns_per_s": stop / secs, "seconds": secs}
+        result.history.append(rec)
+        log.info("epoch %d: loss %.4f, test loss %.4f, test rate %.4f, %.0f patterns/s",
+                 epoch, rec["loss"], test_loss, test_rate, rec["patterns_per_s"])
+        if on_epoch is not None:
+            on_epoch(rec)
+        if test_loss < best_loss:
+            best_loss, bad, result.best_epoch = test_loss, 0, epoch
+            best_state = copy.deepcopy(net.state_dict())
+        else:
+            bad += 1
+            if bad >= cfg.patience:
+                result.stopped_early = epoch < cfg.epochs
+                break
+    net.load_state_dict(best_state)
+    net.eval()
+    result.patterns_per_s = train_seen / train_time if train_time > 0 else 0.0
+    return result

@@ -1,0 +1,170 @@
+"""``lrnav-geo evaluate`` and ``lrnav-geo calibrate``: thesis metrics and (re)calibration of a model file."""
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, replace
+import numpy as np
+
+from geonav.core.calibration import (Calibration, brier_score, expected_calibration_error, fit_calibration,
+                                     raw_to_unit)
+from geonav.core.metrics import classification_report
+from geonav.errors import DatasetError
+from geonav.io.datasetfile import TrainingSet, read_dataset
+from geonav.io.modelfile import check_dataset_fit, load_model, save_model
+from geonav.ml.bundle import ModelBundle
+from geonav.ml.evaluate import raw_outputs
+
+__all__ = ["Evaluation", "evaluate_bundle", "evaluate_model", "calibrate_bundle", "calibrate_model",
+           "load_split"]
+
+log = logging.getLogger(__name__)
+
+SPLITS = ("train", "test", "calibration")
+
+
+@dataclass
+class Evaluation:
+    """Metrics of one model on one split (see :meth:`to_dict` for the JSON layout)."""
+
+    split: str
+    report: object
+    ece_raw: np.ndarray
+    brier_raw: np.ndarray
+    ece: np.ndarray | None
+    brier: np.ndarray | None
+    mean_abs_from_prior: np.ndarray | None
+    dataset: str = ""
+    model: str = ""
+
+    def to_dict(self) -> dict:
+        def lst(a):
+            return None if a is None else [float(v) for v in a]
+        return {"model": self.model, "dataset": self.dataset, "split": self.split, **self.report.to_dict(),
+                "ece_before": lst(self.ece_raw), "brier_before": lst(self.brier_raw),
+                "ece_after": lst(self.ece), "brier_after": lst(self.brier),
+                "mean_abs_p_minus_prior": lst(self.mean_abs_from_prior)}
+
+
+def load_split(path: str | os.PathLike, split: str, *, bundle: ModelBundle | None = None,
+               ts: TrainingSet | None = None) -> TrainingSet:
+    """Read a training set and return one split, checked against ``bundle`` if given.
+
+    Raises
+    ------
+    DatasetError
+        Unknown split name, or the split is empty.
+    ModelFileError
+        If the dataset's classes, bands, patch size or method do not fit the model.
+    """
+    if split not in SPLITS:
+        raise DatasetError(f"split {split!r} is unknown; use one of {', '.join(SPLITS)}")
+    ts = ts if ts is not None else read_dataset(path)
+    if bundle is not None:
+        check_dataset_fit(bundle, class_names=ts.class_names, bands=ts.meta["bands"], patch_px=ts.patch_px,
+                          method=ts.method, path=path)
+    part = ts.select(split)
+    if len(part) == 0:
+        raise DatasetError(f"{os.fspath(path)} has no patterns in the {split} split; choose another --split "
+                           f"or rebuild it with a non-zero share for that split")
+    return part
+
+
+def evaluate_bundle(bundle: ModelBundle, part: TrainingSet, *, split: str = "test", device: str = "auto",
+                    ece_bins: int = 15, raw: np.ndarray | None = None) -> Evaluation:
+    """Thesis metrics, ECE and Brier (before and after calibration) of ``bundle`` on ``part``.
+
+    Parameters
+    ----------
+    bundle : ModelBundle
+    part : TrainingSet
+        One split of a training set.
+    raw : ndarray (N, K), optional
+        Precomputed raw outputs (skips the forward pass).
+    """
+    if raw is None:
+        raw = raw_outputs(bundle.net, part.patches, mean=bundle.mean, std=bundle.std, device=device)
+    t = part.targets
+    report = classification_report(raw, t, class_names=bundle.class_names, method=bundle.method)
+    p_raw = raw_to_unit(raw)
+    ece = brier = dist = None
+    if bundle.calibration is not None:
+        p = bundle.calibration.apply(raw, axis=1)
+        ece = expected_calibration_error(p, t, bins=ece_bins)
+        brier = brier_score(p, t)
+        dist = np.abs(p - bundle.calibration.prior[None, :]).mean(axis=0)
+    return Evaluation(split=split, report=report, ece_raw=expected_calibration_error(p_raw, t, bins=ece_bins),
+                      brier_raw=brier_score(p_raw, t), ece=ece, brier=brier, mean_abs_from_prior=dist)
+
+
+def evaluate_model(model: str | os.PathLike, dataset: str | os.PathLike, *, split: str = "test",
+                   device: str = "auto") -> Evaluation:
+    """Load a model file and evaluate it on one split of a training set.
+
+    Raises
+    ------
+    ModelFileError, DatasetError
+        Unreadable files, or a dataset that does not fit the model.
+    """
+    bundle = load_model(model)
+    part = load_split(dataset, split, bundle=bundle)
+    ev = evaluate_bundle(bundle, part, split=split, device=device)
+    ev.model, ev.dataset = os.fspath(model), os.fspath(dataset)
+    return ev
+
+
+def calibrate_bundle(bundle: ModelBundle, part: TrainingSet, *, method: str = "bayes", bins: int = 64,
+                     device: str = "auto", source: str = "") -> Calibration:
+    """Fit a calibration of ``bundle`` on a split (normally the calibration split).
+
+    Raises
+    ------
+    DatasetError
+        If a class is never present or never absent in the split.
+    """
+    present = (part.targets > 0).sum(axis=0)
+    for name, cnt in zip(bundle.class_names, present):
+        if cnt == 0 or cnt == len(part):
+            state = "never present" if cnt == 0 else "never absent"
+            raise DatasetError(f"{source}: class {name!r} is {state} in the calibration split ({len(part)} "
+                               f"patterns), so its posterior cannot be estimated; rebuild the dataset with a "
+                               f"larger --calibration-share")
+    raw = raw_outputs(bundle.net, part.patches, mean=bundle.mean, std=bundle.std, device=device)
+    return fit_calibration(raw, part.targets, method=method, bins=bins)
+
+
+def calibrate_model(model: str | os.PathLike, dataset: str | os.PathLike, *, output: str | os.PathLike | None = None,
+                    method: str = "bayes", bins: int = 64, split: str = "calibration",
+                    device: str = "auto") -> tuple[ModelBundle, Evaluation | None, Evaluation | None]:
+    """Redo the calibration of a model file and write it (in place unless ``output`` is given).
+
+    Returns
+    -------
+    (bundle, before, after)
+        The recalibrated bundle and its test-split evaluation before and after (None when the dataset
+        has no test split).
+    """
+    bundle = load_model(model)
+    ts = read_dataset(dataset)
+    part = load_split(dataset, split, bundle=bundle, ts=ts)
+    test = ts.select("test")
+    before = after = None
+    raw_test = None
+    if len(test):
+        raw_test = raw_outputs(bundle.net, test.patches, mean=bundle.mean, std=bundle.std, device=device)
+        before = evaluate_bundle(bundle, test, device=device, raw=raw_test)
+    calib = calibrate_bundle(bundle, part, method=method, bins=bins, device=device, source=os.fspath(dataset))
+    meta = dict(bundle.meta)
+    meta["calibration"] = {"dataset": os.path.abspath(os.fspath(dataset)), "split": split, "method": method,
+                           "bins": bins, "patterns": len(part)}
+    bundle = replace(bundle, calibration=calib, meta=meta)
+    if raw_test is not None:
+        after = evaluate_bundle(bundle, test, device=device, raw=raw_test)
+        report = dict(meta.get("training") or {})
+        report["ece_after"] = [float(v) for v in after.ece]
+        report["brier_after"] = [float(v) for v in after.brier]
+        meta["training"] = report
+    save_model(output if output is not None else model, bundle)
+    log.info("calibrated %s on %d %s patterns (%s)", model, len(part), split, method)
+    return bundle, before, after
+
