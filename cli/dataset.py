@@ -52,11 +52,13 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
 
     Method A (presence, tolerant of sloppy labels):
 
+    \b
       lrnav-geo dataset 22978945_15.tif buildings_22978945_15.gpkg --class-field class
       --classes 1=building --method A --split halves -o train_a.npz
 
     Method B (centre pixel, pixel-precise maps), with unlabelled centres as a class:
 
+    \b
       lrnav-geo dataset 22978945_15.tif buildings_22978945_15.gpkg --class-field class
       --classes 1=building --method B --background other -o train_b.npz
 

@@ -105,18 +105,37 @@ def test_same_seed_identical_bytes_other_seed_differs(tmp_path, run_cli):
     assert not (tmp_path / "a.png").exists()
 
 
-def test_masks_geotiff_gives_same_set_as_vector_labels(tmp_path, run_cli):
-    masks = tmp_path / "masks.tif"
-    code, _, err = run_cli("rasterize", NB1, NB_LABELS, "--class-field", "Cinqclasses", "--classes", NB_CLASSES,
-                           "-o", masks)
-    assert code == 0, err
-    common = ["--method", "A", "--count", "400", "--no-quicklook"]
-    assert run_cli("dataset", NB1, "--masks", masks, *common, "-o", tmp_path / "m.npz")[0] == 0
-    assert run_cli("dataset", NB1, NB_LABELS, "--class-field", "Cinqclasses", "--classes", NB_CLASSES, *common,
-                   "-o", tmp_path / "v.npz")[0] == 0
+def test_masks_geotiff_and_pair_give_same_set_as_vector_labels(tmp_path, run_cli):
+    for name, image in (("m1.tif", NB1), ("m2.tif", NB2)):
+        code, _, err = run_cli("rasterize", image, NB_LABELS, "--class-field", "Cinqclasses", "--classes", NB_CLASSES,
+                               "-o", tmp_path / name)
+        assert code == 0, err
+    common = ["--method", "A", "--count", "600", "--split", "images", "--no-quicklook"]
+    assert run_cli("dataset", NB1, "--masks", tmp_path / "m1.tif", "--pair", NB2, tmp_path / "m2.tif", *common,
+                   "-o", tmp_path / "m.npz")[0] == 0
+    assert run_cli("dataset", *NB, *common, "-o", tmp_path / "v.npz")[0] == 0
     m, v = read_dataset(tmp_path / "m.npz"), read_dataset(tmp_path / "v.npz")
     assert m.class_names == v.class_names
     assert np.array_equal(m.rows, v.rows) and np.array_equal(m.targets, v.targets)
+    assert np.array_equal(m.image_id, v.image_id) and np.array_equal(m.patches, v.patches)
+    # images split: one whole test image; the other trains, with a calibration strip at its bottom
+    codes = [im["split"] for im in m.meta["images"]]
+    assert sorted(codes) == [-1, 1]
+    test_img = codes.index(1)
+    assert (m.split[m.image_id == test_img] == 1).all() and set(m.split[m.image_id != test_img]) == {0, 2}
+    msg = _one_line_error(run_cli, NB1, "--masks", tmp_path / "m1.tif", "--classes", "1=forest", "-o", tmp_path / "x.npz")
+    assert "masks GeoTIFF" in msg
+    msg = _one_line_error(run_cli, NB2, "--masks", tmp_path / "m1.tif", "-o", tmp_path / "x.npz")
+    assert "not on the grid" in msg
+
+
+def test_unlabelled_discard_mode(tmp_path, run_cli):
+    out = tmp_path / "d.npz"
+    code, stdout, err = run_cli("dataset", *NB, "--unlabelled", "discard:50", "--count", "300", "--no-quicklook",
+                                "-o", out)
+    assert code == 0, err
+    d = read_dataset(out).meta["counts"]["discarded"]
+    assert d["unlabelled"] > 0 and "unlabelled" in stdout
 
 
 # --- refusals: exit 1, one line on stderr ------------------------------------------------------------
