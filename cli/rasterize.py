@@ -33,7 +33,7 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
     """
     from geonav.pipeline.rasterize import rasterize_labels
 
-    with progress("burning classes", unit="class") as cb:
+    with progress("burning labels", unit="block") as cb:
         summary = rasterize_labels(image, output, labels_path=labels, class_field=class_field, classes=classes,
                                    label_files=label_files, buffer_m=buffer_m, buffer_field=buffer_field,
                                    labels_crs=labels_crs, all_touched=all_touched, bands=bands,

@@ -225,3 +225,21 @@ def test_read_masks_tif_keeps_nodata_as_invalid(run_cli, make_geotiff, tmp_path)
     masks, _ = read_masks_tif(out)
     assert not masks.valid[:, :3].any() and masks.valid[:, 3:].all()
     assert masks.masks[0].sum() == 5 * 7 and masks.fractions()["a"] == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("all_touched", [False, True])
+def test_block_by_block_equals_whole_image(tmp_path, monkeypatch, all_touched):
+    from geonav.pipeline import rasterize as pr
+    monkeypatch.setattr(pr, "QUICKLOOK_PX", 300)  # preview step 4 on the 1182 px wide tile
+    outs = {}
+    for block in (50, 4096):  # 50 -> 48 (a multiple of the preview step), blocks cut through buildings
+        out, ql = tmp_path / f"m{block}.tif", tmp_path / f"m{block}.png"
+        s = pr.rasterize_labels(MA_IMAGE, out, label_files=[f"building={MA_LABELS}"], all_touched=all_touched,
+                                quicklook_path=ql, block_px=block)
+        with rasterio.open(out) as ds:
+            outs[block] = (ds.read(), s.fractions, np.asarray(__import__("PIL.Image").Image.open(ql)))
+    a, b = outs[50], outs[4096]
+    np.testing.assert_array_equal(a[0], b[0])
+    assert a[1] == b[1]
+    np.testing.assert_array_equal(a[2][18:], b[2][18:])  # below the title strip (file names differ)
+    assert a[2].shape == (18 + 226, 296, 3)

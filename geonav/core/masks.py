@@ -3,7 +3,8 @@
 API
 ---
 - :class:`LabelSet` — class names in output order and, per class, an object array of shapely polygons
-  already in the grid's CRS (built from files by :func:`geonav.io.vectors.read_labels`).
+  already in the grid's CRS (built from files by :func:`geonav.io.vectors.read_labels`);
+  :meth:`LabelSet.subset_bbox` picks the polygons of one block.
 - :func:`burn_labels` ``(labels, grid, *, all_touched=False, valid=None) -> LabelMasks``.
 - :class:`LabelMasks` — ``masks`` (K, H, W) bool in class order, ``class_names``, ``labelled`` (H, W)
   = any class, ``overspecified`` (H, W) = two or more classes, ``unlabelled`` = valid and no class,
@@ -17,6 +18,7 @@ prepared geometry, so cost grows with the labelled area, not with the number of 
 """
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
@@ -78,6 +80,20 @@ class LabelSet:
     def counts(self) -> tuple[int, ...]:
         """Number of geometries per class."""
         return tuple(len(g) for g in self.geometries)
+
+    @functools.cached_property
+    def _trees(self) -> tuple[shapely.STRtree, ...]:
+        return tuple(shapely.STRtree(g) for g in self.geometries)
+
+    def subset_bbox(self, bounds: tuple[float, float, float, float]) -> "LabelSet":
+        """The geometries whose envelope meets ``bounds = (minx, miny, maxx, maxy)`` (an STRtree query).
+
+        Used for block-by-block burning: ``burn_labels(labels.subset_bbox(g.bounds), g)`` on a block grid
+        ``g`` gives the same pixels as burning everything.
+        """
+        box = shapely.box(*bounds)
+        geoms = tuple(g[np.sort(tree.query(box))] for g, tree in zip(self.geometries, self._trees))
+        return LabelSet(self.class_names, geoms, crs=self.crs, sources=self.sources)
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:

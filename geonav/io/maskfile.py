@@ -5,8 +5,8 @@ File layout: the image's exact grid; one uint8 band per class in class order (1 
 (1 where any class covers the pixel). Pixels where the image has no data are :data:`MASK_NODATA` (255)
 in every band. Tiled, DEFLATE-compressed, written atomically.
 
-API: :func:`write_masks_tif` ``(path, label_masks, grid)`` and :func:`read_masks_tif`
-``(path) -> (LabelMasks, RasterGrid)``.
+API: :func:`write_masks_tif` ``(path, label_masks, grid)``, :class:`MaskWriter` (the same, block by
+block) and :func:`read_masks_tif` ``(path) -> (LabelMasks, RasterGrid)``.
 """
 from __future__ import annotations
 
@@ -16,10 +16,10 @@ import numpy as np
 
 from geonav.core.masks import LabelMasks
 from geonav.errors import InputError
-from geonav.grid import RasterGrid
+from geonav.grid import RasterGrid, Window
 from geonav.io.writers import GeoTiffWriter
 
-__all__ = ["MASK_NODATA", "LABELLED_BAND", "write_masks_tif", "read_masks_tif", "masks_to_bands",
+__all__ = ["MASK_NODATA", "LABELLED_BAND", "MaskWriter", "write_masks_tif", "read_masks_tif", "masks_to_bands",
            "check_mask_target"]
 
 #: value of image-nodata pixels in every band of a mask file
@@ -38,6 +38,40 @@ def masks_to_bands(label_masks: LabelMasks) -> np.ndarray:
     return bands
 
 
+class MaskWriter:
+    """Write a mask GeoTIFF block by block: ``with MaskWriter(path, grid, names) as w: w.write(masks, window)``.
+
+    The file appears at ``path`` only when the ``with`` block ends without error (atomic).
+
+    Raises
+    ------
+    InputError
+        A class is named ``labelled``, the output folder does not exist, or a block does not match.
+    """
+
+    def __init__(self, path: str | os.PathLike, grid: RasterGrid, class_names, *, tags: dict | None = None) -> None:
+        check_mask_target(path, class_names)
+        self.class_names = tuple(class_names)
+        all_tags = {"LRNAV_CLASSES": ",".join(self.class_names), "LRNAV_KIND": "label-masks"}
+        all_tags.update(tags or {})
+        self._writer = GeoTiffWriter(path, grid, count=len(self.class_names) + 1, dtype="uint8",
+                                     nodata=MASK_NODATA, band_names=list(self.class_names) + [LABELLED_BAND],
+                                     tags=all_tags)
+
+    def __enter__(self) -> "MaskWriter":
+        self._writer.__enter__()
+        return self
+
+    def write(self, label_masks: LabelMasks, window: Window | None = None) -> None:
+        """Write the masks of one block (``window`` default: the whole grid)."""
+        if label_masks.class_names != self.class_names:
+            raise InputError(f"block classes {label_masks.class_names} differ from the file's {self.class_names}")
+        self._writer.write(masks_to_bands(label_masks), window)
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        return self._writer.__exit__(exc_type, exc, tb)
+
+
 def write_masks_tif(path: str | os.PathLike, label_masks: LabelMasks, grid: RasterGrid, *,
                     tags: dict | None = None) -> None:
     """Write ``label_masks`` as a mask GeoTIFF on ``grid`` (atomic; see the module docstring).
@@ -49,13 +83,8 @@ def write_masks_tif(path: str | os.PathLike, label_masks: LabelMasks, grid: Rast
     """
     if label_masks.shape != grid.shape:
         raise InputError(f"masks {label_masks.shape} do not match the grid {grid.shape}")
-    check_mask_target(path, label_masks.class_names)
-    names = list(label_masks.class_names) + [LABELLED_BAND]
-    all_tags = {"LRNAV_CLASSES": ",".join(label_masks.class_names), "LRNAV_KIND": "label-masks"}
-    all_tags.update(tags or {})
-    with GeoTiffWriter(path, grid, count=len(names), dtype="uint8", nodata=MASK_NODATA,
-                       band_names=names, tags=all_tags) as w:
-        w.write(masks_to_bands(label_masks))
+    with MaskWriter(path, grid, label_masks.class_names, tags=tags) as w:
+        w.write(label_masks)
 
 
 def check_mask_target(path: str | os.PathLike, class_names) -> None:

@@ -1,8 +1,9 @@
 """``rasterize``: vector labels -> per-class mask GeoTIFF on an image's grid (+ optional quicklook PNG).
 
 Chains :func:`geonav.io.rasters.open_raster` (grid, validity), :func:`geonav.io.vectors.read_labels`
-(labels in the raster CRS), :func:`geonav.core.masks.burn_labels` (masks) and
-:func:`geonav.io.maskfile.write_masks_tif` (atomic, tiled, compressed output).
+(labels in the raster CRS), :func:`geonav.core.masks.burn_labels` (masks, block by block, each block
+burning only the polygons its STRtree query returns) and :class:`geonav.io.maskfile.MaskWriter` (atomic,
+tiled, compressed output). Memory is bounded by the block size, not the image size.
 """
 from __future__ import annotations
 
@@ -13,17 +14,22 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from geonav.core.masks import LabelMasks, burn_labels
+from geonav.core.masks import burn_labels
+from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
-from geonav.io.maskfile import check_mask_target, write_masks_tif
+from geonav.io.maskfile import MaskWriter, check_mask_target
+from geonav.io.quicklook import class_colors, preview_step, read_preview, save_quicklook
 from geonav.io.rasters import RasterSource, open_raster
 from geonav.io.vectors import read_labels
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RasterizeSummary", "rasterize_labels", "image_validity"]
+__all__ = ["RasterizeSummary", "rasterize_labels", "image_validity", "block_windows", "QUICKLOOK_PX"]
 
 ProgressFn = Callable[[float, float], None]
+
+#: longer side of the quicklook PNG, in pixels
+QUICKLOOK_PX = 1500
 
 
 @dataclass(frozen=True)
@@ -62,6 +68,12 @@ def image_validity(source: RasterSource, *, strip_px: int = 512) -> np.ndarray:
     return valid
 
 
+def block_windows(grid: RasterGrid, block_px: int) -> list[Window]:
+    """Row-major ``block_px`` x ``block_px`` windows covering ``grid`` (the last ones clipped)."""
+    return [Window(r, c, min(block_px, grid.height - r), min(block_px, grid.width - c))
+            for r in range(0, grid.height, block_px) for c in range(0, grid.width, block_px)]
+
+
 def rasterize_labels(image_path: str | os.PathLike, out_path: str | os.PathLike, *,
                      labels_path: str | os.PathLike | None = None, class_field: str | None = None,
                      classes: str | Sequence[tuple[object, str]] | None = None,
@@ -69,8 +81,11 @@ def rasterize_labels(image_path: str | os.PathLike, out_path: str | os.PathLike,
                      buffer_field: str | None = None, labels_crs: str | None = None,
                      all_touched: bool = False, bands: str | Sequence[int] | None = None,
                      crs: str | None = None, quicklook_path: str | os.PathLike | None = None,
-                     progress: ProgressFn | None = None) -> RasterizeSummary:
+                     block_px: int = 1024, progress: ProgressFn | None = None) -> RasterizeSummary:
     """Burn vector labels onto the grid of ``image_path`` and write the mask GeoTIFF ``out_path``.
+
+    Works block by block (memory bounded by ``block_px``, whatever the image size); the result is
+    pixel-identical to burning the whole image at once.
 
     Parameters
     ----------
@@ -89,8 +104,10 @@ def rasterize_labels(image_path: str | os.PathLike, out_path: str | os.PathLike,
         CRS to assume for a raster without one.
     quicklook_path : path-like, optional
         Also write a PNG of the image with the masks coloured.
+    block_px : int
+        Block side in pixels.
     progress : callable(done, total), optional
-        Called after each class is burned.
+        Called after each block.
 
     Returns
     -------
@@ -104,40 +121,66 @@ def rasterize_labels(image_path: str | os.PathLike, out_path: str | os.PathLike,
     image_path = os.fspath(image_path)
     out_path = os.fspath(out_path)
     if os.path.abspath(out_path) == os.path.abspath(image_path):
-        from geonav.errors import InputError
         raise InputError(f"-o {out_path} would overwrite the input image; choose another output name")
+    if block_px < 16:
+        raise InputError(f"block size {block_px} px is too small; use at least 16")
     check_mask_target(out_path, ())
     with open_raster(image_path, bands=bands, crs=crs) as src:
         grid = src.grid
         label_set = read_labels(grid, path=labels_path, class_field=class_field, classes=classes,
                                 label_files=label_files, buffer_m=buffer_m, buffer_field=buffer_field,
                                 labels_crs=labels_crs)
-        check_mask_target(out_path, label_set.class_names)
-        valid = image_validity(src)
-        masks = burn_labels(label_set, grid, all_touched=all_touched, valid=valid, progress=progress)
-        write_masks_tif(out_path, masks, grid, tags={"LRNAV_SOURCE_IMAGE": os.path.basename(image_path),
-                                                     "LRNAV_ALL_TOUCHED": str(bool(all_touched))})
-        log.info("wrote %s (%d classes + labelled, %s)", out_path, len(masks.class_names), grid)
+        k = len(label_set.class_names)
+        step = preview_step(grid.height, grid.width, QUICKLOOK_PX) if quicklook_path is not None else 1
+        block_px = max(step, block_px // step * step)  # blocks start on preview rows/cols
+        preview = None
         if quicklook_path is not None:
-            write_mask_quicklook(quicklook_path, src, masks, title=os.path.basename(out_path))
-    n_valid = int(valid.sum())
-    fr = masks.fractions()
-    pixels = {n: int(masks.masks[k].sum()) for k, n in enumerate(masks.class_names)}
-    pixels["unlabelled"] = int(masks.unlabelled.sum())
-    pixels["overspecified"] = int((masks.overspecified & masks.valid).sum())
-    return RasterizeSummary(out_path=out_path, grid=grid, class_names=masks.class_names,
-                            polygons=label_set.counts, pixels=pixels, fractions=fr, valid_pixels=n_valid,
+            preview = np.zeros((k + 1, -(-grid.height // step), -(-grid.width // step)), dtype=bool)
+        pixels = np.zeros(k + 2, dtype=np.int64)  # classes, unlabelled, overspecified
+        n_valid = 0
+        windows = block_windows(grid, block_px)
+        tags = {"LRNAV_SOURCE_IMAGE": os.path.basename(image_path), "LRNAV_ALL_TOUCHED": str(bool(all_touched))}
+        with MaskWriter(out_path, grid, label_set.class_names, tags=tags) as writer:
+            for i, win in enumerate(windows):
+                sub_grid = grid.window_grid(win)
+                _, valid = src.read(win, boundless=False)
+                masks = burn_labels(label_set.subset_bbox(sub_grid.bounds), sub_grid, all_touched=all_touched,
+                                    valid=valid)
+                writer.write(masks, win)
+                over = masks.overspecified & valid
+                pixels[:k] += masks.masks.reshape(k, -1).sum(axis=1)
+                pixels[k] += int(masks.unlabelled.sum())
+                pixels[k + 1] += int(over.sum())
+                n_valid += int(valid.sum())
+                if preview is not None:
+                    r, c = win.row_off // step, win.col_off // step
+                    m = masks.masks[:, ::step, ::step]
+                    preview[:k, r:r + m.shape[1], c:c + m.shape[2]] = m
+                    preview[k, r:r + m.shape[1], c:c + m.shape[2]] = over[::step, ::step]
+                if progress is not None:
+                    progress(i + 1, len(windows))
+        log.info("wrote %s (%d classes + labelled, %s)", out_path, k, grid)
+        if quicklook_path is not None:
+            write_mask_quicklook(quicklook_path, src, label_set.class_names, preview[:k], preview[k],
+                                 title=os.path.basename(out_path))
+    names = label_set.class_names + ("unlabelled", "overspecified")
+    denom = max(n_valid, 1)
+    return RasterizeSummary(out_path=out_path, grid=grid, class_names=label_set.class_names,
+                            polygons=label_set.counts, pixels={n: int(p) for n, p in zip(names, pixels)},
+                            fractions={n: float(p) / denom for n, p in zip(names, pixels)}, valid_pixels=n_valid,
                             quicklook_path=os.fspath(quicklook_path) if quicklook_path is not None else None)
 
 
-def write_mask_quicklook(path: str | os.PathLike, source: RasterSource, masks: LabelMasks, *,
-                         title: str | None = None, max_side_px: int = 1500) -> None:
-    """PNG of the image with each class blended in its colour and over-specified pixels in magenta."""
-    from geonav.io.quicklook import class_colors, read_preview, save_quicklook
-    rgb, valid, step = read_preview(source, max_side_px=max_side_px)
-    colors = class_colors(masks.class_names)
-    overlays = [(m[::step, ::step], c, 0.45) for m, c in zip(masks.masks, colors)]
-    over = masks.overspecified[::step, ::step]
-    overlays.append((over, (255, 0, 255), 0.7))
-    legend = list(zip(masks.class_names, colors)) + [("over-specified", (255, 0, 255))]
+def write_mask_quicklook(path: str | os.PathLike, source: RasterSource, class_names: Sequence[str],
+                         masks: np.ndarray, overspecified: np.ndarray, *, title: str | None = None) -> None:
+    """PNG of the image with each class blended in its colour and over-specified pixels in magenta.
+
+    ``masks`` (K, h, w) and ``overspecified`` (h, w) are on the preview grid of
+    :func:`geonav.io.quicklook.read_preview` with ``max_side_px=QUICKLOOK_PX``.
+    """
+    rgb, valid, _ = read_preview(source, max_side_px=QUICKLOOK_PX)
+    colors = class_colors(class_names)
+    overlays = [(m, c, 0.45) for m, c in zip(masks, colors)]
+    overlays.append((overspecified, (255, 0, 255), 0.7))
+    legend = list(zip(class_names, colors)) + [("over-specified", (255, 0, 255))]
     save_quicklook(path, rgb, overlays, legend=legend, title=title, invalid=~valid)
