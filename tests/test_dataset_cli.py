@@ -190,6 +190,7 @@ def test_option_refusals(tmp_path, run_cli):
     assert "discard:X" in _one_line_error(run_cli, *MA, "--unlabelled", "maybe", "-o", tmp_path / "x.npz")
     assert "two or more" in _one_line_error(run_cli, *MA, "--split", "images", "-o", tmp_path / "x.npz")
     assert "Method B" in _one_line_error(run_cli, *MA, "--method", "B", "--balance", "0.2", "-o", tmp_path / "x.npz")
+    assert "--background other" in _one_line_error(run_cli, *MA, "--method", "B", "-o", tmp_path / "x.npz")
 
 
 def test_nodata_patches_discarded_or_tolerated(tmp_path, run_cli, make_geotiff):

@@ -1,8 +1,8 @@
 """Where to cut training patches: Method A (presence) and Method B (centre pixel) rules, and sampling.
 
 Candidates are all centres whose ``P x P`` patch lies fully inside the image. Every rule is a count
-over the patch footprint, taken for all candidates at once from summed-area tables
-(:func:`geonav.core.splits.window_sums`): no loop over patches or pixels.
+over the patch footprint, taken for all candidates at once by running box sums (equivalent to
+summed-area tables, :func:`geonav.core.splits.window_sums`): no Python loop over patches or pixels.
 
 Each candidate is kept or discarded for the first reason that applies, in this order:
 

@@ -32,7 +32,8 @@ Rows are ordered by split, then image, then row, then column. ``meta`` keys:
 - ``bands`` (1-based band numbers read, C of them), ``band_names``, ``mean`` / ``std`` (C floats:
   per-band mean and standard deviation of the raw pixel values of the *train* split; normalise as
   ``(patch - mean) / std``).
-- ``images``: one entry per ``image_id``: ``image`` and ``labels`` (absolute paths), ``crs_wkt``,
+- ``images``: one entry per ``image_id``: ``image`` (absolute path), ``labels`` (absolute path of
+  the labels file or masks GeoTIFF, or the ``--label NAME=FILE`` items as given), ``crs_wkt``,
   ``transform`` (6 GDAL-order affine coefficients a, b, c, d, e, f), ``pixel_size`` [x, y],
   ``height``, ``width``, ``split`` (images split: the image's split code; else null).
 - ``split``: ``kind`` (halves, blocks, images), ``axis``, ``block_px``, ``test_share``,

@@ -108,8 +108,8 @@ class DatasetConfig:
         if self.balance is not None and method != "A":
             raise InputError("--balance is for Method A; Method B sets are always balanced (equal count per class)")
         if method == "B" and self.unlabelled != "absent":
-            raise InputError("--unlabelled discard:X is for Method B meaningless (unlabelled centres are always "
-                             "discarded); use --background NAME to keep them as a class")
+            raise InputError("--unlabelled applies to Method A; Method B always discards unlabelled centres, "
+                             "or keeps them as a class with --background NAME")
 
     @property
     def unlabelled_share(self) -> float | None:
@@ -183,8 +183,8 @@ def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
                              labels_crs=opts.labels_crs)
         lm = burn_labels(labels, grid, all_touched=opts.all_touched, valid=valid)
         masks, names = lm.masks, lm.class_names
-    labels_desc = pair.labels if pair.labels is not None else "; ".join(opts.label_files)
-    return _Loaded(os.fspath(pair.image), os.fspath(labels_desc), grid, pixels, valid, masks, tuple(names),
+    labels_desc = os.path.abspath(pair.labels) if pair.labels is not None else "; ".join(opts.label_files)
+    return _Loaded(os.fspath(pair.image), labels_desc, grid, pixels, valid, masks, tuple(names),
                    tuple(band_names), tuple(bands))
 
 
@@ -247,6 +247,9 @@ def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetCo
         if cfg.background in class_names:
             raise ClassNameError(f"--background {cfg.background!r} is already a class name; pick another, e.g. other")
         class_names = class_names + (cfg.background,)
+    if cfg.method == "B" and len(class_names) < 2:
+        raise ClassNameError(f"Method B needs two or more classes, got only {list(class_names)}; add a class for the "
+                             "unlabelled rest with --background other, or use --method A")
     if cfg.method == "A":
         sel = select_method_a(cands, int(cfg.count), rng=rng, class_names=class_names, balance=cfg.balance)
     else:
@@ -287,7 +290,7 @@ def _assemble(sel: Selection, loaded: list[_Loaded], cands: list[Candidates], cl
         "per_image": [{"candidates": cd.n_candidates, "eligible": cd.n_eligible, "discarded": cd.discarded} for cd in cands],
         "notes": list(sel.notes),
     }
-    images = [{"image": os.path.abspath(item.path), "labels": os.path.abspath(item.labels) if item.labels else None,
+    images = [{"image": os.path.abspath(item.path), "labels": item.labels,
                "crs_wkt": item.grid.crs.to_wkt(), "transform": list(item.grid.transform)[:6],
                "pixel_size": list(item.grid.res), "height": item.grid.height, "width": item.grid.width,
                "split": None if image_splits is None else int(image_splits[i])}
