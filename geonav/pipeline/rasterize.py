@@ -37,7 +37,8 @@ class RasterizeSummary:
     """What :func:`rasterize_labels` wrote, and the pixel fractions it measured.
 
     ``fractions`` are fractions of *valid* image pixels: one entry per class in order, then
-    ``unlabelled`` and ``overspecified``; ``pixels`` the matching pixel counts.
+    ``unlabelled`` and ``overspecified``; ``pixels`` the matching pixel counts; ``polygons`` the number
+    of label features per class whose envelope meets the image.
     """
 
     out_path: str
@@ -166,7 +167,7 @@ def rasterize_labels(image_path: str | os.PathLike, out_path: str | os.PathLike,
     names = label_set.class_names + ("unlabelled", "overspecified")
     denom = max(n_valid, 1)
     return RasterizeSummary(out_path=out_path, grid=grid, class_names=label_set.class_names,
-                            polygons=label_set.counts, pixels={n: int(p) for n, p in zip(names, pixels)},
+                            polygons=label_set.subset_bbox(grid.bounds).counts, pixels={n: int(p) for n, p in zip(names, pixels)},
                             fractions={n: float(p) / denom for n, p in zip(names, pixels)}, valid_pixels=n_valid,
                             quicklook_path=os.fspath(quicklook_path) if quicklook_path is not None else None)
 
