@@ -239,6 +239,11 @@ def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetCo
         if progress is not None:
             progress(i + 1, total)
     class_names = loaded[0].class_names
+    if len(loaded) > 1:
+        for item in loaded:
+            lacking = [n for k, n in enumerate(class_names) if not item.masks[k].any()]
+            if lacking:
+                log.warning("%s: class(es) %s cover no pixel of this image", item.path, ", ".join(lacking))
     empty = [n for k, n in enumerate(class_names) if not any(item.masks[k].any() for item in loaded)]
     if empty:
         raise ClassNameError(f"class(es) {', '.join(repr(n) for n in empty)} cover no pixel of "
