@@ -255,35 +255,34 @@ def burn_geometries(geometries: Sequence, grid: RasterGrid, *, all_touched: bool
 
 
 def _touched_near_boundary(geom, t, rows: np.ndarray, cols: np.ndarray, skip: np.ndarray) -> np.ndarray:
-    """Pixels of the (rows x cols) block whose square touches ``geom``'s boundary.
+    """Pixels of the (rows x cols) block whose square overlaps ``geom`` along its outline.
 
-    The boundary is densified to quarter-pixel steps; every pixel it crosses then holds a vertex or
-    neighbours a vertex's pixel, so only those 3x3 neighbourhoods are tested exactly with
-    against pixel boxes (their interiors must meet, as in GDAL). Pixels in ``skip`` are not tested.
+    The outline is densified to quarter-pixel steps; every pixel it crosses then holds a vertex or
+    neighbours a vertex's pixel, so only those 3x3 neighbourhoods are tested exactly against pixel boxes.
+    A pixel counts when its interior meets the polygon's (intersects and does not merely touch), as in
+    GDAL: a pixel that only shares an edge or a corner with the polygon is not burned. Pixels in ``skip``
+    (already burned by their centre) are not tested.
     """
     h, w = len(rows), len(cols)
     hit = np.zeros((h, w), dtype=bool)
     step = 0.25 * min(abs(t.a), abs(t.e))
-    boundary = shapely.segmentize(shapely.boundary(geom), step)
-    xy = shapely.get_coordinates(boundary)
+    xy = shapely.get_coordinates(shapely.segmentize(shapely.boundary(geom), step))
     if xy.size == 0:
         return hit
     vc = np.floor((xy[:, 0] - t.c) / t.a).astype(np.int64) - cols[0]
     vr = np.floor((xy[:, 1] - t.f) / t.e).astype(np.int64) - rows[0]
-    cand = np.zeros((h + 2, w + 2), dtype=bool)
     ok = (vr >= -1) & (vr <= h) & (vc >= -1) & (vc <= w)
-    vr, vc = vr[ok] + 1, vc[ok] + 1
+    vr, vc = vr[ok] + 2, vc[ok] + 2          # into a frame padded by 2: neighbours never fall off
+    cand = np.zeros((h + 4, w + 4), dtype=bool)
     for dr in (-1, 0, 1):
         for dc in (-1, 0, 1):
-            rr = np.clip(vr + dr, 0, h + 1); cc = np.clip(vc + dc, 0, w + 1)
-            cand[rr, cc] = True
-    cand = cand[1:-1, 1:-1] & ~skip  # pixels already burned by their centre need no exact test
+            cand[vr + dr, vc + dc] = True
+    cand = cand[2:h + 2, 2:w + 2] & ~skip
     ri, ci = np.nonzero(cand)
     if ri.size == 0:
         return hit
     x0 = t.c + t.a * cols[ci]; x1 = x0 + t.a
     y0 = t.f + t.e * rows[ri]; y1 = y0 + t.e
     boxes = shapely.box(np.minimum(x0, x1), np.minimum(y0, y1), np.maximum(x0, x1), np.maximum(y0, y1))
-    # interiors must meet (DE-9IM T********): a pixel that only touches the outline is not burned, as in GDAL
-    hit[ri, ci] = shapely.relate_pattern(geom, boxes, "T********")
+    hit[ri, ci] = shapely.intersects(geom, boxes) & ~shapely.touches(geom, boxes)
     return hit
