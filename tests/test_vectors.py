@@ -197,3 +197,26 @@ def test_parsers():
             parse_class_map(bad)
     with pytest.raises(InputError, match="NAME=FILE"):
         parse_label_files(["buildings.gpkg"])
+
+
+def test_multi_layer_file_reads_the_first_layer_without_a_python_warning(tmp_path, caplog):
+    grid = _grid_of(NB1)
+    p = tmp_path / "two_layers.gpkg"
+    gdf = gpd.read_file(NB_LABELS)
+    gdf.to_file(p, layer="labels")
+    gdf.iloc[:1].to_file(p, layer="other")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ls = read_labels(grid, path=p, class_field="Cinqclasses", classes=NB_CLASSES)
+    assert ls.counts == (7, 3, 4, 28)
+    assert any("2 layers" in r.getMessage() for r in caplog.records)
+
+
+def test_bad_labels_crs_text(tmp_path):
+    gdf = gpd.read_file(NB_LABELS)
+    p = tmp_path / "nocrs.gpkg"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        gdf.set_crs(None, allow_override=True).to_file(p)
+    with pytest.raises(InputError, match="--labels-crs 'EPSG:nope'"):
+        read_labels(_grid_of(NB1), path=p, class_field="Cinqclasses", classes=NB_CLASSES, labels_crs="EPSG:nope")

@@ -116,8 +116,13 @@ def read_layer(path: str | os.PathLike, *, columns: Sequence[str] | None = None,
     if not os.path.exists(path) and "://" not in path and not path.startswith("/vsi"):
         raise VectorReadError(f"{path}: no such file; check the path")
     try:
-        info = pyogrio.read_info(path)
-        df = pyogrio.read_dataframe(path, columns=list(columns) if columns is not None else None)
+        layers = pyogrio.list_layers(path)
+        layer = str(layers[0][0]) if len(layers) else None
+        if len(layers) > 1:
+            log.warning("%s holds %d layers (%s); reading the first, %r", path, len(layers),
+                        ", ".join(str(x[0]) for x in layers), layer)
+        info = pyogrio.read_info(path, layer=layer)
+        df = pyogrio.read_dataframe(path, layer=layer, columns=list(columns) if columns is not None else None)
     except Exception as exc:  # pyogrio raises DataSourceError and friends
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise VectorReadError(f"{path}: cannot read it as a vector layer ({msg}); check that ogrinfo {path} works") from None
