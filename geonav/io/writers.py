@@ -59,7 +59,10 @@ class GeoTiffWriter:
                  block_px: int = 256, overviews: bool = False, cog: bool = False,
                  tags: dict | None = None, band_tags: Sequence[dict] | None = None,
                  scales: Sequence[float] | None = None, offsets: Sequence[float] | None = None,
-                 overview_resampling: Resampling = Resampling.average) -> None:
+                 overview_resampling: Resampling = Resampling.average,
+                 compress: str = "deflate", level: int | None = None) -> None:
+        if compress.lower() not in ("deflate", "zstd", "lzw"):
+            raise InputError(f"compression {compress!r} is not supported; use deflate, zstd or lzw")
         if band_names is not None and len(band_names) != count:
             raise InputError(f"{len(band_names)} band names given for {count} bands")
         self.path = os.fspath(path)
@@ -76,6 +79,8 @@ class GeoTiffWriter:
         self.scales = scales
         self.offsets = offsets
         self.overview_resampling = overview_resampling
+        self.compress = compress.lower()
+        self.level = level
         self._atomic = None
         self._ds = None
 
@@ -85,7 +90,12 @@ class GeoTiffWriter:
         tiled = self.grid.height >= 16 and self.grid.width >= 16
         prof = dict(driver="GTiff", height=self.grid.height, width=self.grid.width, count=self.count,
                     dtype=self.dtype, crs=self.grid.crs.to_wkt(), transform=self.grid.transform,
-                    compress="deflate", predictor=predictor, BIGTIFF="IF_SAFER")
+                    compress=self.compress, predictor=predictor, BIGTIFF="IF_SAFER")
+        if self.cog:
+            # the intermediate is rewritten by the COG driver: compress it cheaply, compress once for real
+            prof.update(compress="zstd", zstd_level=1)
+        elif self.level is not None and self.compress in ("deflate", "zstd"):
+            prof["zlevel" if self.compress == "deflate" else "zstd_level"] = self.level
         if tiled:
             bs = max(16, min(self.block_px, 512) // 16 * 16)
             prof.update(tiled=True, blockxsize=bs, blockysize=bs)
@@ -153,8 +163,9 @@ class GeoTiffWriter:
         if self.cog:
             cog_tmp = self._tmp + ".cog.tif"
             try:
-                rasterio.shutil.copy(self._tmp, cog_tmp, driver="COG", compress="DEFLATE",
-                                     predictor="YES", blocksize=max(16, min(self.block_px, 512) // 16 * 16),
+                level = {} if self.level is None else {"level": self.level}
+                rasterio.shutil.copy(self._tmp, cog_tmp, driver="COG", compress=self.compress.upper(),
+                                     predictor="YES", **level, blocksize=max(16, min(self.block_px, 512) // 16 * 16),
                                      overviews="FORCE_USE_EXISTING", BIGTIFF="IF_SAFER")
                 os.replace(cog_tmp, self._tmp)
             finally:
