@@ -101,13 +101,16 @@ class TileNet:
         st = 1 if self.mode == "dense" else self.step_px
         return st * (self.tile_px - 1) + self.patch_px
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
+    def __call__(self, x: np.ndarray, *, mean: np.ndarray | None = None,
+                 inv_std: np.ndarray | None = None) -> np.ndarray:
         """Raw network outputs of one tile.
 
         Parameters
         ----------
-        x : ndarray, float32, shape (C, tile_input_px, tile_input_px)
-            Normalised input pixels.
+        x : ndarray, shape (C, tile_input_px, tile_input_px), any real dtype
+            Input pixels; normalised here as ``(x - mean) * inv_std`` when those are given.
+        mean, inv_std : ndarray, shape (C,), optional
+            Per-channel normalisation.
 
         Returns
         -------
@@ -119,8 +122,11 @@ class TileNet:
         if x.shape != (self.in_channels, t_in, t_in):
             raise InputError(f"tile input has shape {x.shape}, expected {(self.in_channels, t_in, t_in)}")
         with torch.inference_mode():
-            xt = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)).to(self.device)[None]
-            xt = xt.contiguous(memory_format=torch.channels_last)
+            xt = torch.from_numpy(np.ascontiguousarray(x)).to(self.device, torch.float32)
+            if mean is not None:
+                xt = xt.sub_(torch.from_numpy(np.asarray(mean, np.float32)).to(self.device).view(-1, 1, 1))
+                xt = xt.mul_(torch.from_numpy(np.asarray(inv_std, np.float32)).to(self.device).view(-1, 1, 1))
+            xt = xt[None].contiguous(memory_format=torch.channels_last)
             out = self._dense(xt) if self.mode == "dense" else self._fast(xt)
             return out.mul_(TANH_A).cpu().numpy()
 

@@ -100,8 +100,8 @@ class BlockEngine:
         self.geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
         self.net = TileNet(bundle.net, mode=mode, tile_px=tile_px, device=resolve_device(device))
         self.fingerprint = bundle_fingerprint(bundle)
-        self.mean = np.asarray(bundle.mean, dtype=np.float32).reshape(-1, 1, 1)
-        self.inv_std = (1.0 / np.asarray(bundle.std, dtype=np.float32)).reshape(-1, 1, 1)
+        self.mean = np.asarray(bundle.mean, dtype=np.float32)
+        self.inv_std = (1.0 / np.asarray(bundle.std, dtype=np.float32)).astype(np.float32)
         self.blocks_computed = 0
 
     def compute(self, task: BlockTask, pixels: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -121,21 +121,23 @@ class BlockEngine:
         """
         g = self.geometry
         T, s, tin = g.tile_px, g.step_px, self.net.tile_input_px
-        x = (pixels.astype(np.float32) - self.mean) * self.inv_std
-        x[:, ~valid] = 0.0
+        x = pixels
+        if x.dtype.kind == "f":  # NaN/inf at nodata: only masked outputs see them, but keep kernels finite
+            x = np.where(valid, x, 0).astype(x.dtype, copy=False)
         ph, pw = task.padded.height, task.padded.width
         raw = np.empty((self.bundle.n_classes, ph, pw), dtype=np.float32)
         for r in range(0, ph, T):
             for c in range(0, pw, T):
                 tile = x[:, s * r:s * r + tin, s * c:s * c + tin]
-                raw[:, r:r + T, c:c + T] = self.net(tile)
+                raw[:, r:r + T, c:c + T] = self.net(tile, mean=self.mean, inv_std=self.inv_std)
         h, w = task.window.height, task.window.width
         raw = raw[:, :h, :w]
-        ok = window_valid(valid, patch_px=g.patch_px, step_px=s)[:h, :w]
+        ok = None if valid.all() else window_valid(valid, patch_px=g.patch_px, step_px=s)[:h, :w]
         cal = self.bundle.calibration
         probs = cal.apply(raw, axis=0) if cal is not None else raw_to_unit(raw).astype(np.float32)
         probs = np.ascontiguousarray(probs, dtype=np.float32)
-        probs[:, ~ok] = np.nan
+        if ok is not None:
+            probs[:, ~ok] = np.nan
         self.blocks_computed += 1
         return probs
 
@@ -175,10 +177,8 @@ def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: s
     with open_raster(path, crs=crs) as src:
         count, grid = src.dataset.count, src.grid
         ci = src.dataset.colorinterp
-    need = max(bundle.bands)
-    if need > count:
-        raise InputError(f"{path} has {count} band(s) but the model reads bands {list(bundle.bands)}; "
-                         f"classify an image with the model's {len(bundle.bands)} bands (e.g. RGB)")
+    from geonav.io.modelfile import check_bands
+    check_bands(bundle, count, path)
     alpha = [b for b in bundle.bands if ci and ci[b - 1] == rasterio.enums.ColorInterp.alpha]
     if alpha:
         raise InputError(f"{path}: model band(s) {alpha} are the image's alpha band; use an image whose bands "
@@ -195,6 +195,7 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
                    cache_dir: str | os.PathLike | None = None,
                    cache_limit_bytes: int = DEFAULT_CACHE_LIMIT_BYTES, device: str = "auto",
                    crs: str | None = None, tile_px: int | None = None, quicklook: bool = True,
+                   compress: str = "deflate", level: int | None = None,
                    progress: Progress | None = None, engine: BlockEngine | None = None) -> ClassifyResult:
     """Write the probability GeoTIFF (and optionally the cost GeoTIFF) of an image.
 
@@ -219,6 +220,9 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
     cache_dir : path-like, optional
         Block cache folder: finished blocks are reused by later (or resumed) runs.
     device : {"auto", "cpu", "cuda"}
+    compress, level : str, int, optional
+        GeoTIFF compression of the outputs (``deflate``, ``zstd`` or ``lzw``) and its level (GDAL's default
+        when None). Always with a predictor.
     progress : callable(done, total), optional
         Called after each block with the output area done and total in km².
     engine : BlockEngine, optional
@@ -256,15 +260,15 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
                 "lrnav_classes": ",".join(names), "lrnav_patch_px": bundle.patch_px}
         if dtype == "uint8":
             pw = GeoTiffWriter(probs_path, out_grid, count=len(names), dtype="uint8", nodata=UINT8_NODATA,
-                               band_names=names, block_px=512, cog=True, tags=tags,
+                               band_names=names, block_px=512, cog=True, tags=tags, compress=compress, level=level,
                                scales=[UINT8_SCALE] * len(names), offsets=[0.0] * len(names))
         else:
             pw = GeoTiffWriter(probs_path, out_grid, count=len(names), dtype="float32", nodata=float("nan"),
-                               band_names=names, block_px=512, cog=True, tags=tags)
+                               band_names=names, block_px=512, cog=True, tags=tags, compress=compress, level=level)
         cw = None
         if weights is not None:
             from geonav.pipeline.costmap import open_cost_writer
-            cw = open_cost_writer(cost_path, out_grid, cost_profile, names, weights)
+            cw = open_cost_writer(cost_path, out_grid, cost_profile, names, weights, compress=compress, level=level)
         stats = _run_blocks(engine, tasks, src, pw, cw, weights, cost_profile, cache, dtype, progress, area_km2)
     result = ClassifyResult(probs_path=probs_path, grid=out_grid, class_names=names, mode=mode,
                             n_blocks=len(tasks), computed_blocks=engine.blocks_computed - computed0,

@@ -50,11 +50,13 @@ def cost_tags(profile: CostProfile, names: tuple[str, ...], weights: np.ndarray)
 
 
 def open_cost_writer(path: str | os.PathLike, grid: RasterGrid, profile: CostProfile,
-                     names: tuple[str, ...], weights: np.ndarray):
+                     names: tuple[str, ...], weights: np.ndarray, *, compress: str = "deflate",
+                     level: int | None = None):
     """A :class:`~geonav.io.writers.GeoTiffWriter` for a float32 cost raster (NaN nodata, COG)."""
     from geonav.io.writers import GeoTiffWriter
     return GeoTiffWriter(path, grid, count=1, dtype="float32", nodata=float("nan"), band_names=["cost_per_m"],
-                         block_px=512, cog=True, tags=cost_tags(profile, names, weights))
+                         block_px=512, cog=True, tags=cost_tags(profile, names, weights), compress=compress,
+                         level=level)
 
 
 def write_cost_extras(cost_path: str, lo: float, hi: float, profile: CostProfile, weights: np.ndarray, *,
