@@ -10,8 +10,8 @@ frequencies, and Bayes' theorem gives
 
 B_k is stored as a lookup table over the output range, made monotone non-decreasing by isotonic
 regression (pool-adjacent-violators, weighted by how many outputs fall in each bin), and applied with
-``np.interp``. Where the calibration split has no outputs at all the table falls back towards the
-prior (a pseudo-count of one uniform observation per class), so an untrained output range is *not*
+``np.interp``. Where the calibration split has no outputs at all the table falls back to the prior
+(one pseudo-pattern spread uniformly over the range, shared by the priors), so an untrained output range is *not*
 read as confident.
 
 The ``"cdf"`` variant is the thesis's cumulative-distribution form: with F1, F0 the empirical CDFs of
@@ -205,18 +205,18 @@ def _bayes_table(pos: np.ndarray, neg: np.ndarray, pi1: float, lo: float, hi: fl
     fine = bins * _FINE_PER_BIN
     width = (hi - lo) / fine
     centres = lo + (np.arange(fine) + 0.5) * width
-    dens = []
+    counts = []
     for sample in (pos, neg):
         h = bandwidth if bandwidth is not None else _silverman(sample)
         h = max(h, (hi - lo) / (bins - 1))
         hist = np.histogram(sample, bins=fine, range=(lo, hi))[0].astype(np.float64)
-        smooth = _gauss_smooth(hist, h / width)
-        smooth = (smooth + 1.0 / fine) / (sample.size + 1.0)  # pseudo-count: one uniform observation
-        dens.append(smooth)
-    p1, p0 = dens
-    post_fine = pi1 * p1 / (pi1 * p1 + (1.0 - pi1) * p0)
-    weight = pi1 * p1 + (1.0 - pi1) * p0
-    post_fine = _isotonic(post_fine, weight)
+        counts.append(_gauss_smooth(hist, h / width))  # smoothed counts: n_c * p(x | c) * width
+    c1, c0 = counts
+    # Bayes with the split's priors: pi_c p(x|c) is proportional to the smoothed count of class c.
+    # One pseudo-pattern spread uniformly, shared by the priors, pulls empty regions to the prior.
+    pseudo = 1.0 / fine
+    post_fine = (c1 + pi1 * pseudo) / (c1 + c0 + pseudo)
+    post_fine = _isotonic(post_fine, c1 + c0 + pseudo)
     grid = np.linspace(lo, hi, bins)
     return np.interp(grid, centres, post_fine)
 

@@ -13,8 +13,9 @@ approximation, off-diagonal terms dropped), in one batched pass over the sample:
     d2E/dw_ij^2  = sum over patterns/positions of  d2E/da_i^2 * x_j^2
     d2E/dx_j^2   = sum_i w_ij^2 * d2E/da_i^2           (back to the layer below)
 
-For the two fully connected layers this is the exact Gauss-Newton diagonal; for the shared-weight
-convolutions it drops the cross terms between positions, as LeCun does. The backward products use
+For the two fully connected layers this is the exact Gauss-Newton diagonal (every path from one of
+their weights to an output is unique); for the convolutions it drops the cross terms between paths
+that fan out through several units (and positions of a shared weight) and meet again, as LeCun does. The backward products use
 the same convolution kernels as autograd (``torch.nn.grad.conv2d_weight`` / ``conv2d_input``) applied
 to squared activations and squared weights.
 """
