@@ -1,0 +1,460 @@
+"""Exact least-cost grid search: A* with a coarse-grid lower bound and a bucket queue (numba).
+
+Cost model (the metric of scikit-image's ``MCP_Geometric``): the edge between 8-neighbours ``u, v``
+costs ``step_m * (c_u + c_v) / 2``, where ``step_m`` is the step length in metres (``dx``, ``dy`` or
+``sqrt(dx² + dy²)``). Between rows, ``dx`` is the mean of the spanned rows' ``dx`` and ``dy`` the
+centre-to-centre distance (``dy_r/2 + dy_r'/2``); this is how geographic rasters, whose ``dx``
+shrinks with latitude, are handled. With ``connectivity=16`` knight moves ``(±1, ±2)`` and ``(±2, ±1)``
+are added; the straight segment of a knight move crosses exactly four cells, a quarter of its
+length in each, so it costs ``step_m * (c_u + c_a + c_b + c_v) / 4`` (the line integral of the
+piecewise-constant cost field, as the 8-neighbour rule is) and is blocked if any of the four is.
+
+Non-finite costs (``inf``, ``NaN``) are impassable. Costs must be > 0.
+
+The search is exact. Its heuristic is the larger of ``c_lo × straight-line metres`` and a coarse
+lower bound ``H``: the grid is cut into ``k × k`` blocks; ``m'`` is the minimum cost over each block
+and its 8 neighbour blocks (two rings for 16-connectivity). Cut any path into segments that each
+move ``k`` pixels in Chebyshev distance from their first pixel: every cell of a segment lies in the
+3×3 blocks around the segment's first block, so the segment costs at least ``k · d · m'`` (``d``: the
+shortest step), and consecutive segment starts lie in 8-neighbouring blocks. ``H(block)``, a
+Dijkstra over blocks from the blocks next to the goal, is therefore a lower bound of the true
+cost-to-go. It is admissible but not consistent, so the search re-opens nodes when their cost
+improves (label-correcting) and stops only when the queue's lower bound reaches the goal's cost:
+the result is the optimum. The queue is a ring of buckets of width ``d · c_lo`` (the smallest edge
+cost), so a push and a pop are O(1).
+
+State per window pixel: ``g`` float64 (8 bytes) + parent direction uint8 (1 byte) + a padded float32
+copy of the cost (4 bytes) = 13 bytes; the queue holds 20-byte entries for the frontier only.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from geonav.errors import InputError, NoRouteError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["SearchResult", "search", "DIRECTIONS_8", "DIRECTIONS_16"]
+
+#: (drow, dcol) of the moves; the index is the parent-direction code.
+DIRECTIONS_8 = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+DIRECTIONS_16 = DIRECTIONS_8 + ((1, 2), (2, 1), (2, -1), (1, -2), (-1, -2), (-2, -1), (-2, 1), (-1, 2))
+_NO_PARENT = 255
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Outcome of :func:`search`.
+
+    path : ndarray of int64, shape (n, 2) — ``(row, col)`` from start to goal (empty when not reached).
+    cost : float — sum of edge costs along ``path`` (cost-per-metre × metres); ``inf`` when not reached.
+    expanded : int — node expansions (re-openings included).
+    certified : bool — no cheaper route can leave the window through an ``open_sides`` border.
+    state_bytes : int — peak bytes of search state (``g``, parents, queue).
+    """
+
+    path: np.ndarray
+    cost: float
+    expanded: int
+    certified: bool
+    state_bytes: int
+
+    @property
+    def reached(self) -> bool:
+        return self.path.shape[0] > 0
+
+
+def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
+           dx_m: np.ndarray | float = 1.0, dy_m: np.ndarray | float = 1.0, connectivity: int = 8,
+           block_px: int = 2, c_floor: float | None = None,
+           open_sides: tuple[bool, bool, bool, bool] = (False, False, False, False)) -> SearchResult:
+    """Least-cost route between two cells of a cost grid (exact; see the module docstring).
+
+    Parameters
+    ----------
+    cost : ndarray, shape (H, W), float
+        Cost per metre; ``inf``/``NaN`` cells are impassable. Finite costs must be > 0.
+    start, goal : (row, col)
+        Cells in the grid; both must be passable.
+    dx_m, dy_m : float or ndarray of shape (H,)
+        East-west / north-south length in metres of one pixel step, per row.
+    connectivity : {8, 16}
+        8 neighbours, or 8 plus the 8 knight moves.
+    block_px : int
+        Block size ``k`` of the coarse lower bound (a power of two; 2 is the tightest, larger is cheaper).
+    c_floor : float, optional
+        A lower bound of the cost outside this grid, used only with ``open_sides`` (the grid is a
+        window of a larger raster). Default: the smallest finite cost in ``cost``.
+    open_sides : (top, bottom, left, right)
+        Sides of the grid beyond which the raster continues. A route that could be cheaper by leaving
+        the window through such a side leaves ``certified=False``: read a larger window and retry.
+
+    Returns
+    -------
+    SearchResult
+
+    Raises
+    ------
+    InputError
+        Bad shapes, non-positive costs, a start or goal outside the grid or on an impassable cell.
+    NoRouteError
+        The goal is unreachable and no open side was touched.
+    """
+    cost = np.asarray(cost)
+    if cost.ndim != 2 or cost.size == 0:
+        raise InputError(f"cost grid must be a non-empty 2-D array, got shape {cost.shape}")
+    cost = np.ascontiguousarray(cost, dtype=np.float32)
+    H, W = cost.shape
+    if connectivity not in (8, 16):
+        raise InputError(f"connectivity {connectivity!r} is not supported; use 8 or 16")
+    if block_px < 2 or block_px & (block_px - 1):
+        raise InputError(f"block_px {block_px!r} must be a power of two >= 2")
+    dx = _per_row(dx_m, H, "dx_m")
+    dy = _per_row(dy_m, H, "dy_m")
+    finite = np.isfinite(cost)
+    if not finite.any():
+        raise NoRouteError("goal unreachable: every cell of the cost grid is impassable")
+    c_lo = float(cost[finite].min())
+    if c_lo <= 0:
+        raise InputError(f"cost grid has values <= 0 (smallest {c_lo:g}); A* needs a positive cost floor, "
+                         "raise it (e.g. the profile's c_min) or mark the cells as nodata")
+    if c_floor is not None:
+        if not (c_floor > 0 and math.isfinite(c_floor)):
+            raise InputError(f"c_floor = {c_floor!r}; it must be a finite number > 0")
+        c_lo = min(c_lo, float(c_floor))
+    for name, (r, c) in (("start", start), ("goal", goal)):
+        if not (0 <= r < H and 0 <= c < W):
+            raise InputError(f"{name} cell ({r}, {c}) is outside the {H}x{W} grid")
+        if not finite[r, c]:
+            raise InputError(f"{name} cell ({r}, {c}) is impassable (cost {cost[r, c]})")
+    dirs = np.array(DIRECTIONS_16 if connectivity == 16 else DIRECTIONS_8, dtype=np.int64)
+    lens = _step_lengths(dx, dy, dirs)
+    d_lo = float(min(dx.min(), dy.min()))
+    hblock = _coarse_bound(cost, finite, goal, block_px, d_lo, c_lo, ring=2 if connectivity == 16 else 1,
+                           open_sides=open_sides)
+    w_min = d_lo * c_lo
+    c_hi = float(cost[finite].max())
+    w_max = float(lens.max()) * c_hi
+    jump = w_max * 2.0 + block_px * d_lo * c_hi * (2 if connectivity == 16 else 1)
+    ring = 1 << max(4, int(math.ceil(math.log2(jump / w_min + 4))))
+    width = w_min
+    if ring > (1 << 22):  # extreme cost ratios: wider buckets (still exact, more re-openings)
+        ring = 1 << 22
+        width = jump / (ring - 4)
+    P = 2 if connectivity == 16 else 1
+    Wp = W + 2 * P
+    padded = np.full((H + 2 * P, Wp), np.inf, dtype=np.float32)
+    padded[P:P + H, P:P + W] = np.where(finite, cost, np.float32(np.inf))
+    s = (start[0] + P) * Wp + start[1] + P
+    t = (goal[0] + P) * Wp + goal[1] + P
+    open_arr = np.array(open_sides, dtype=np.bool_)
+    g = np.full(padded.size, np.inf, dtype=np.float64)
+    parent = np.full(padded.size, _NO_PARENT, dtype=np.uint8)
+    expanded, border_f, pool_peak = _astar_kernel(
+        padded.ravel(), H, W, P, s, t, dirs, lens, hblock, block_px.bit_length() - 1,
+        c_lo, dx.min(), dy.min(), goal[0], goal[1], width, ring, open_arr, g, parent)
+    state_bytes = g.nbytes + parent.nbytes + padded.nbytes + ring * 4 + pool_peak * 20 + hblock.nbytes
+    if not math.isfinite(g[t]):
+        if math.isfinite(border_f):
+            return SearchResult(np.empty((0, 2), np.int64), math.inf, int(expanded), False, state_bytes)
+        raise NoRouteError(f"goal unreachable: no passable connection from start {tuple(start)} to goal {tuple(goal)}")
+    flat = _trace(parent, dirs, s, t, Wp)
+    rr, cc = np.divmod(flat, Wp)
+    path = np.stack([rr - P, cc - P], axis=1).astype(np.int64)
+    total = float(g[t])
+    return SearchResult(path, total, int(expanded), bool(border_f >= total * (1 - 1e-12)), state_bytes)
+
+
+def _per_row(v, H: int, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64)
+    a = np.full(H, float(a)) if a.ndim == 0 else a
+    if a.shape != (H,):
+        raise InputError(f"{name} must be a number or an array of {H} per-row lengths, got shape {a.shape}")
+    if not (np.all(np.isfinite(a)) and np.all(a > 0)):
+        raise InputError(f"{name} must be finite and > 0 metres")
+    return np.ascontiguousarray(a)
+
+
+def _step_lengths(dx: np.ndarray, dy: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """Length in metres of each move from each row: shape (n_dirs, H); 0 where the move leaves the grid."""
+    H = dx.shape[0]
+    out = np.zeros((dirs.shape[0], H))
+    rows = np.arange(H)
+    for i, (dr, dc) in enumerate(dirs):
+        r2 = rows + dr
+        ok = (r2 >= 0) & (r2 < H)
+        r2c = np.clip(r2, 0, H - 1)
+        if dr == 0:
+            ddx, ddy = dx * abs(dc), np.zeros(H)
+        else:
+            lo, hi = np.minimum(rows, r2c), np.maximum(rows, r2c)
+            span = [np.clip(lo + j, 0, H - 1) for j in range(abs(dr) + 1)]
+            ddx = np.mean([dx[s] for s in span], axis=0) * abs(dc)
+            ddy = (dy[lo] + dy[hi]) / 2 + sum(dy[s] for s in span[1:-1])
+        out[i] = np.where(ok, np.hypot(ddx, ddy), 0.0)
+    return out
+
+
+def _coarse_bound(cost, finite, goal, k, d_lo, c_lo, *, ring, open_sides) -> np.ndarray:
+    """Per-block lower bound ``H`` of the cost to the goal (padded by one block on every side)."""
+    H, W = cost.shape
+    hb, wb = -(-H // k), -(-W // k)
+    padded = np.full((hb * k, wb * k), np.inf, dtype=np.float32)
+    padded[:H, :W] = np.where(finite, cost, np.inf)
+    bmin = padded.reshape(hb, k, wb, k).min(axis=(1, 3))
+    # one ring of virtual blocks beyond open sides, at the outside cost floor
+    m = np.full((hb + 2, wb + 2), np.inf, dtype=np.float64)
+    m[1:-1, 1:-1] = bmin
+    top, bottom, left, right = open_sides
+    if top:
+        m[0, :] = c_lo
+    if bottom:
+        m[-1, :] = c_lo
+    if left:
+        m[:, 0] = c_lo
+    if right:
+        m[:, -1] = c_lo
+    dil = m.copy()
+    for _ in range(ring):
+        p = np.pad(dil, 1, constant_values=np.inf)
+        dil = np.minimum.reduce([p[1 + a:p.shape[0] - 1 + a, 1 + b:p.shape[1] - 1 + b]
+                                 for a in (-1, 0, 1) for b in (-1, 0, 1)])
+    gb = (goal[0] // k + 1, goal[1] // k + 1)
+    hb_ = _block_dijkstra(m, dil * (k * d_lo), gb[0], gb[1])
+    return (hb_ * (1.0 - 1e-6)).astype(np.float32)  # float32, rounded down: stays a lower bound
+
+
+@nb.njit(cache=True)
+def _block_dijkstra(m, weight, gr, gc):
+    hb, wb = m.shape
+    n = hb * wb
+    dist = np.full(n, np.inf)
+    heap_k = np.empty(n * 8 + 16)
+    heap_v = np.empty(n * 8 + 16, dtype=np.int64)
+    size = 0
+    for a in range(-1, 2):
+        for b in range(-1, 2):
+            r, c = gr + a, gc + b
+            if 0 <= r < hb and 0 <= c < wb:
+                dist[r * wb + c] = 0.0
+                heap_k[size] = 0.0
+                heap_v[size] = r * wb + c
+                size += 1
+    while size > 0:
+        key = heap_k[0]
+        u = heap_v[0]
+        size -= 1
+        lk, lv = heap_k[size], heap_v[size]
+        i = 0
+        while True:
+            ch = 2 * i + 1
+            if ch >= size:
+                break
+            if ch + 1 < size and heap_k[ch + 1] < heap_k[ch]:
+                ch += 1
+            if heap_k[ch] >= lk:
+                break
+            heap_k[i] = heap_k[ch]
+            heap_v[i] = heap_v[ch]
+            i = ch
+        heap_k[i] = lk
+        heap_v[i] = lv
+        if key > dist[u]:
+            continue
+        ur, uc = u // wb, u % wb
+        for a in range(-1, 2):
+            for b in range(-1, 2):
+                r, c = ur + a, uc + b
+                if (a == 0 and b == 0) or r < 0 or r >= hb or c < 0 or c >= wb:
+                    continue
+                v = r * wb + c
+                if not (m[r, c] < np.inf):  # a walk's blocks hold passable cells
+                    continue
+                nd = key + weight[r, c]
+                if nd < dist[v]:
+                    dist[v] = nd
+                    i = size
+                    size += 1
+                    while i > 0:
+                        p = (i - 1) // 2
+                        if heap_k[p] <= nd:
+                            break
+                        heap_k[i] = heap_k[p]
+                        heap_v[i] = heap_v[p]
+                        i = p
+                    heap_k[i] = nd
+                    heap_v[i] = v
+    return dist.reshape(hb, wb)
+
+
+@nb.njit(cache=True, inline="always")
+def _heur(r, c, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc):
+    h = hblock[(r >> shift) + 1, (c >> shift) + 1]
+    e2 = c_lo2 * (((r - gr) * dy_lo) ** 2 + ((c - gc) * dx_lo) ** 2)
+    if h * h >= e2:
+        return h
+    return math.sqrt(e2)
+
+
+@nb.njit(cache=True)
+def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, dy_lo, gr, gc,
+                  width, ring, open_sides, g, parent):
+    """Bucket-queue A* on a grid padded by ``P`` impassable cells (flat indices are padded)."""
+    Wp = W + 2 * P
+    nd = dirs.shape[0]
+    off = np.empty(nd, dtype=np.int64)
+    mid1 = np.zeros(nd, dtype=np.int64)
+    mid2 = np.zeros(nd, dtype=np.int64)
+    for d in range(nd):
+        dr, dc = dirs[d, 0], dirs[d, 1]
+        off[d] = dr * Wp + dc
+        if d >= 8:
+            if dr == 1 or dr == -1:
+                mid1[d] = dc // 2
+                mid2[d] = dr * Wp + dc // 2
+            else:
+                mid1[d] = (dr // 2) * Wp
+                mid2[d] = (dr // 2) * Wp + dc
+    c_lo2 = c_lo * c_lo
+    mask = ring - 1
+    head = np.full(ring, -1, dtype=np.int32)
+    cap = 1 << 16
+    p_node = np.empty(cap, dtype=np.int32)
+    p_next = np.empty(cap, dtype=np.int32)
+    p_b = np.empty(cap, dtype=np.int32)
+    p_g = np.empty(cap, dtype=np.float64)
+    free = -1
+    border_f = np.inf
+    inv_w = 1.0 / width
+    sr, sc = s // Wp - P, s % Wp - P
+    f0 = _heur(sr, sc, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc)
+    if not (f0 < np.inf):  # the coarse bound already proves the goal unreachable
+        return 0, np.inf, 0
+    g[s] = 0.0
+    cur = int(f0 * inv_w)
+    p_node[0] = s
+    p_g[0] = 0.0
+    p_b[0] = cur
+    p_next[0] = -1
+    head[cur & mask] = 0
+    used = 1
+    count = 1
+    expanded = 0
+    top, bottom, left, right = open_sides[0], open_sides[1], open_sides[2], open_sides[3]
+    while count > 0:
+        if cur * width >= g[t]:
+            break
+        slot = cur & mask
+        while head[slot] != -1:
+            e = head[slot]
+            head[slot] = p_next[e]
+            u = p_node[e]
+            gu = p_g[e]
+            eb = p_b[e]
+            p_next[e] = free
+            free = e
+            count -= 1
+            if gu != g[u]:
+                continue
+            if eb > cur:  # parked beyond the ring: move it on
+                nb_ = eb if eb - cur < ring - 1 else cur + ring - 1
+                e2 = free
+                free = p_next[e2]
+                p_node[e2] = u
+                p_g[e2] = gu
+                p_b[e2] = eb
+                p_next[e2] = head[nb_ & mask]
+                head[nb_ & mask] = e2
+                count += 1
+                continue
+            if gu >= g[t]:
+                continue
+            expanded += 1
+            ur = u // Wp - P
+            uc = u % Wp - P
+            cu = np.float64(cost[u])
+            for d in range(nd):
+                v = u + off[d]
+                cv = cost[v]
+                if not (cv < np.inf):
+                    continue
+                if d < 8:
+                    w = lens[d, ur] * (cu + cv) * 0.5
+                else:
+                    a = cost[u + mid1[d]]
+                    b = cost[u + mid2[d]]
+                    if not (a < np.inf and b < np.inf):
+                        continue
+                    w = lens[d, ur] * (cu + np.float64(a) + b + cv) * 0.25
+                ng = gu + w
+                if ng < g[v]:
+                    g[v] = ng
+                    parent[v] = d
+                    vr = ur + dirs[d, 0]
+                    vc = uc + dirs[d, 1]
+                    fv = ng + _heur(vr, vc, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc)
+                    if (top and vr == 0) or (bottom and vr == H - 1) or (left and vc == 0) or \
+                            (right and vc == W - 1):
+                        if fv < border_f:
+                            border_f = fv
+                    if fv >= g[t] or not (fv < np.inf):
+                        continue
+                    b = int(fv * inv_w)
+                    if b < cur:
+                        b = cur
+                    if free != -1:
+                        e2 = free
+                        free = p_next[e2]
+                    else:
+                        if used == cap:
+                            ncap = cap * 2
+                            q = np.empty(ncap, dtype=np.int32)
+                            q[:cap] = p_node
+                            p_node = q
+                            q = np.empty(ncap, dtype=np.int32)
+                            q[:cap] = p_next
+                            p_next = q
+                            q = np.empty(ncap, dtype=np.int32)
+                            q[:cap] = p_b
+                            p_b = q
+                            qg = np.empty(ncap, dtype=np.float64)
+                            qg[:cap] = p_g
+                            p_g = qg
+                            cap = ncap
+                        e2 = used
+                        used += 1
+                    p_node[e2] = v
+                    p_g[e2] = ng
+                    p_b[e2] = b
+                    sb = b if b - cur < ring - 1 else cur + ring - 1
+                    p_next[e2] = head[sb & mask]
+                    head[sb & mask] = e2
+                    count += 1
+        cur += 1
+    return expanded, border_f, used
+
+
+@nb.njit(cache=True)
+def _trace(parent, dirs, s, t, W):
+    n = 0
+    v = t
+    while v != s:
+        d = parent[v]
+        v = v - (dirs[d, 0] * W + dirs[d, 1])
+        n += 1
+    out = np.empty(n + 1, dtype=np.int64)
+    v = t
+    i = n
+    while True:
+        out[i] = v
+        if v == s:
+            break
+        d = parent[v]
+        v = v - (dirs[d, 0] * W + dirs[d, 1])
+        i -= 1
+    return out
