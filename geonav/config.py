@@ -23,6 +23,8 @@ Example ``mission.toml``::
     energy_kj_per_m = [0.2, 1.0]
     battery_kwh = 2.0
     reserve = 0.2
+    unknown_band = 0.1       # low-confidence ground: cost within ±10 % of c_unknown
+    high_cost_per_m = 45.0   # high-cost ground: cost per metre >= 45
 """
 from __future__ import annotations
 
@@ -87,8 +89,16 @@ class MobilityProfile:
     energy_kj_per_m: tuple[float, ...] = (0.2, 1.0)
     battery_kwh: float = 2.0
     reserve: float = 0.2
+    #: route share "over low-confidence ground": mean step cost within ±unknown_band × c_unknown of c_unknown
+    unknown_band: float = 0.1
+    #: route share "over high-cost ground": mean step cost >= high_cost_per_m
+    high_cost_per_m: float = 45.0
 
     def __post_init__(self) -> None:
+        if not (0 <= self.unknown_band < 1):
+            raise ConfigError(f"profile [mobility] unknown_band = {self.unknown_band}; use a share in [0, 1)")
+        if not (self.high_cost_per_m > 0 and math.isfinite(self.high_cost_per_m)):
+            raise ConfigError(f"profile [mobility] high_cost_per_m = {self.high_cost_per_m}; use a cost > 0")
         for xs, ys, name in ((self.speed_cost, self.speed_m_s, "speed"),
                              (self.energy_cost, self.energy_kj_per_m, "energy")):
             object.__setattr__(self, f"{name}_cost", tuple(float(x) for x in xs))
