@@ -1,0 +1,68 @@
+"""``lrnav-geo route``: least-cost route through waypoints on a cost GeoTIFF, as GeoJSON."""
+from __future__ import annotations
+
+import click
+
+from geonav_cli.options import echo_table, progress
+
+
+@click.command(name="route")
+@click.argument("cost", type=click.Path(dir_okay=False))
+@click.option("--start", default=None, metavar="X,Y", help="Start point in --crs (lon,lat by default).")
+@click.option("--via", multiple=True, metavar="X,Y", help="Via point, in visiting order (repeatable).")
+@click.option("--goal", default=None, metavar="X,Y", help="Goal point in --crs.")
+@click.option("--crs", default="EPSG:4326", show_default=True, help="CRS of --start/--via/--goal.")
+@click.option("--points", type=click.Path(dir_okay=False), default=None,
+              help="Point file with the waypoints instead of --start/--via/--goal.")
+@click.option("--order-field", default=None, help="Field of --points giving the visiting order.")
+@click.option("--exclude", multiple=True, type=click.Path(dir_okay=False),
+              help="Vector file of exclusion zones, any CRS (repeatable); never entered.")
+@click.option("--safety", multiple=True, type=click.Path(dir_okay=False),
+              help="Vector file of safety zones (repeatable); travel only inside their union.")
+@click.option("--zones-crs", default=None, help="CRS to assume for zone/point files without one.")
+@click.option("--margin-m", type=float, default=0.0, show_default=True,
+              help="Soft margin around exclusion zones, metres: cost up to x2 near them.")
+@click.option("--profile", type=click.Path(dir_okay=False), default=None,
+              help="Mission profile TOML (c_unknown, speeds, energy, battery).")
+@click.option("--connectivity", type=click.Choice(["8", "16"]), default="8", show_default=True,
+              help="8 neighbours, or 16 (adds knight moves: less grid bias).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Route GeoJSON to write (EPSG:4326).")
+@click.option("--gpkg", type=click.Path(dir_okay=False), default=None,
+              help="Also write the route as a GeoPackage in the raster CRS.")
+def command(cost, start, via, goal, crs, points, order_field, exclude, safety, zones_crs, margin_m, profile,
+            connectivity, output, gpkg):
+    """Plan the least-cost route on COST (cost per metre) through the waypoints.
+
+    \b
+      lrnav-geo route cost.tif --start -66.651,45.951 --goal -66.648,45.949 \\
+          --exclude lake.gpkg --margin-m 20 --profile mission.toml -o route.geojson
+
+    Nodata, inf/NaN pixels and exclusion zones are never entered. The route is exact (the least cost
+    under the step-length x mean-cost metric). One LineString per leg plus the whole route, with
+    length_m, cost, time_s, energy_kj and the shares over low-confidence and high-cost ground.
+    """
+    from geonav.pipeline.route import parse_xy, route_on_raster
+
+    s = parse_xy(start, "--start") if start is not None else None
+    g = parse_xy(goal, "--goal") if goal is not None else None
+    v = [parse_xy(x, "--via") for x in via]
+    with progress("routing", unit="leg") as cb:
+        summary = route_on_raster(cost, start=s, goal=g, via=v, crs=crs, points=points, order_field=order_field,
+                                  exclude=exclude, safety=safety, zones_crs=zones_crs, margin_m=margin_m,
+                                  profile=profile, connectivity=int(connectivity), out=output, gpkg=gpkg,
+                                  progress=cb)
+    render_route(summary, title=f"wrote {summary.out_path}" + (f" and {summary.gpkg_path}" if summary.gpkg_path else ""))
+
+
+def render_route(summary, *, title: str) -> None:
+    r = summary.route
+    rows = [[lg.index, lg.length_m, lg.cost, lg.time_s / 60.0, lg.energy_kj, f"{lg.share_low_confidence:.1%}",
+             f"{lg.share_high_cost:.1%}"] for lg in r.legs]
+    p = r.properties()
+    rows.append(["all", p["length_m"], p["cost"], p["time_s"] / 60.0, p["energy_kj"],
+                 f"{p['share_low_confidence']:.1%}", f"{p['share_high_cost']:.1%}"])
+    echo_table(["leg", "length_m", "cost", "time_min", "energy_kj", "low_conf", "high_cost"], rows, title=title)
+    verdict = "suffices" if r.battery_ok else "DOES NOT suffice"
+    click.echo(f"battery: {r.total('energy_kj'):.1f} kJ needed of {r.usable_kj:.1f} kJ usable "
+               f"({r.battery_kj:.0f} kJ minus reserve): {verdict}")

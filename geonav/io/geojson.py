@@ -1,0 +1,129 @@
+"""Route files: RFC 7946 GeoJSON (EPSG:4326 lon/lat) and, optionally, a GeoPackage in the raster CRS.
+
+The FeatureCollection holds one ``LineString`` per leg (``"leg": 1, 2, ...``) and one for the whole route
+(``"leg": "all"``), vertices at pixel centres. Properties: ``length_m``, ``cost``, ``time_s``,
+``energy_kj``, ``leg``, ``share_low_confidence``, ``share_high_cost`` (+ battery fields on the whole
+route). A foreign member ``"lrnav"`` records the cost raster, its CRS, the connectivity and profile.
+Both files are written atomically.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+from typing import Any
+
+import numpy as np
+from pyproj import CRS, Transformer
+
+from geonav.core.route import Route
+from geonav.errors import InputError, VectorReadError
+from geonav.grid import RasterGrid
+from geonav.io.writers import atomic_path
+
+log = logging.getLogger(__name__)
+
+__all__ = ["route_feature_collection", "write_route", "read_route", "RouteFile"]
+
+_WGS84 = CRS.from_epsg(4326)
+
+
+def route_feature_collection(route: Route, grid: RasterGrid, *, meta: dict | None = None) -> dict:
+    """The route as a GeoJSON FeatureCollection dict (lon/lat, 9 decimals ≈ 0.1 mm)."""
+    to_ll = Transformer.from_crs(grid.crs, _WGS84, always_xy=True)
+    feats = []
+    for lg in route.legs:
+        feats.append(_feature(lg.rows, lg.cols, lg.properties(), grid, to_ll))
+    feats.append(_feature(route.rows, route.cols, route.properties(), grid, to_ll))
+    fc: dict[str, Any] = {"type": "FeatureCollection", "features": feats}
+    if meta:
+        fc["lrnav"] = meta
+    return fc
+
+
+def _feature(rows, cols, props, grid: RasterGrid, to_ll: Transformer) -> dict:
+    x, y = grid.xy(rows, cols)
+    lon, lat = to_ll.transform(x, y)
+    coords = [[round(float(a), 9), round(float(b), 9)] for a, b in zip(lon, lat)]
+    if len(coords) == 1:  # start == goal: a degenerate but valid LineString needs two positions
+        coords = coords * 2
+    return {"type": "Feature", "geometry": {"type": "LineString", "coordinates": coords}, "properties": props}
+
+
+def write_route(path: str | os.PathLike, route: Route, grid: RasterGrid, *, meta: dict | None = None,
+                gpkg: str | os.PathLike | None = None) -> dict:
+    """Write the route GeoJSON (and optionally a GeoPackage in the raster CRS); returns the dict written.
+
+    Raises
+    ------
+    InputError
+        The output folder does not exist.
+    """
+    fc = route_feature_collection(route, grid, meta=meta)
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(fc, f, indent=1)
+    if gpkg is not None:
+        import geopandas as gpd
+        import shapely
+        lines, props = [], []
+        for rows, cols, p in [(lg.rows, lg.cols, lg.properties()) for lg in route.legs] + \
+                [(route.rows, route.cols, route.properties())]:
+            x, y = grid.xy(rows, cols)
+            xy = np.column_stack([x, y])
+            lines.append(shapely.linestrings(xy if len(xy) > 1 else np.vstack([xy, xy])))
+            props.append({**p, "leg": str(p["leg"])})
+        gdf = gpd.GeoDataFrame(props, geometry=lines, crs=grid.crs.to_wkt())
+        with atomic_path(gpkg) as tmp:
+            gdf.to_file(tmp, driver="GPKG", layer="route")
+    return fc
+
+
+class RouteFile:
+    """A route read back: per-leg lon/lat vertex arrays and properties."""
+
+    def __init__(self, path: str, legs: list[tuple[np.ndarray, dict]], whole: tuple[np.ndarray, dict] | None,
+                 meta: dict) -> None:
+        self.path = path
+        self.legs = legs
+        self.whole = whole
+        self.meta = meta
+
+
+def read_route(path: str | os.PathLike) -> RouteFile:
+    """Read a route GeoJSON written by :func:`write_route` (or any LineString FeatureCollection).
+
+    Raises
+    ------
+    VectorReadError
+        Not a file, not JSON, or no LineString features.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise VectorReadError(f"{path}: no such route file; check the path (write one with lrnav-geo route)")
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise VectorReadError(f"{path}: not a GeoJSON file ({type(exc).__name__}); give a route written by lrnav-geo route") from None
+    feats = data.get("features") if isinstance(data, dict) else None
+    if not isinstance(feats, list):
+        raise VectorReadError(f"{path}: not a GeoJSON FeatureCollection; give a route written by lrnav-geo route")
+    legs, whole = [], None
+    for ft in feats:
+        geom = (ft or {}).get("geometry") or {}
+        if geom.get("type") != "LineString":
+            continue
+        xy = np.asarray(geom.get("coordinates"), dtype=np.float64)
+        if xy.ndim != 2 or xy.shape[1] < 2:
+            raise VectorReadError(f"{path}: a LineString has malformed coordinates")
+        props = dict(ft.get("properties") or {})
+        if props.get("leg") == "all":
+            whole = (xy[:, :2], props)
+        else:
+            legs.append((xy[:, :2], props))
+    if not legs and whole is not None:
+        legs = [whole]
+    if not legs:
+        raise InputError(f"{path}: no LineString features; give a route written by lrnav-geo route")
+    return RouteFile(path, legs, whole, dict(data.get("lrnav") or {}))

@@ -1,0 +1,298 @@
+"""``route`` and ``estimate``: a cost GeoTIFF + waypoints + zones -> route GeoJSON with time and energy.
+
+:func:`route_on_raster` is the one call the CLI (and the demo) makes to plan a route;
+:func:`estimate_route` re-measures a written route on a cost raster with a (possibly different) profile.
+
+Chains :func:`geonav.io.rasters.open_raster` (windowed reads of the cost raster),
+:func:`geonav.io.zonefile.read_zones` (zones in the raster CRS), :func:`geonav.core.zones.rasterize_zones`
+and :func:`geonav.core.zones.apply_zones` (per window), :func:`geonav.core.route.plan_route` (exact search
+per leg, windows grown on demand) and :func:`geonav.io.geojson.write_route`.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+from pyproj import CRS, Transformer
+
+from geonav.config import MissionProfile, load_profile
+from geonav.core.route import CostPatch, Leg, Route, measure_path, plan_route
+from geonav.core.zones import ZoneMasks, apply_zones, rasterize_zones
+from geonav.errors import ExtentError, InputError
+from geonav.grid import RasterGrid, Window
+from geonav.io.geojson import read_route, write_route
+from geonav.io.rasters import open_raster, read_window
+from geonav.io.zonefile import read_zones
+
+log = logging.getLogger(__name__)
+
+__all__ = ["RouteSummary", "route_on_raster", "estimate_route", "parse_xy", "read_points"]
+
+ProgressFn = Callable[[float, float], None]
+
+
+@dataclass(frozen=True)
+class RouteSummary:
+    """What :func:`route_on_raster` / :func:`estimate_route` computed (and wrote, if ``out_path``)."""
+
+    route: Route
+    grid: RasterGrid
+    waypoint_names: tuple[str, ...]
+    out_path: str | None = None
+    gpkg_path: str | None = None
+    read_px: int = 0
+
+
+def parse_xy(text: str, option: str) -> tuple[float, float]:
+    """``"X,Y"`` -> ``(x, y)``; refuse anything else, naming the option."""
+    parts = str(text).replace(" ", "").split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        x, y = float(parts[0]), float(parts[1])
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError
+    except ValueError:
+        raise InputError(f"{option} {text!r} is not X,Y; give two numbers in --crs order, e.g. {option} -66.65,45.95 "
+                         "(lon,lat for EPSG:4326)") from None
+    return x, y
+
+
+def read_points(path: str | os.PathLike, order_field: str, *, points_crs=None) -> tuple[list[tuple[float, float]], CRS, list[str]]:
+    """Waypoints from a point file ordered by ``order_field`` (ascending): ``(xy list, crs, names)``."""
+    from geonav.io.vectors import read_layer
+    import shapely
+    path = os.fspath(path)
+    geoms, attrs, crs, fields = read_layer(path, labels_crs=points_crs)
+    if order_field not in fields:
+        raise InputError(f"{path} has no field {order_field!r}; its fields are {fields}; pass --order-field FIELD")
+    types = shapely.get_type_id(geoms)
+    if geoms.size < 2 or not np.all(types == 0):
+        raise InputError(f"{path}: waypoints must be at least two Point features (found {geoms.size} feature(s) "
+                         f"of types {sorted(set(shapely.get_type_id(geoms).tolist()))}); give a point layer")
+    try:
+        order = np.asarray(attrs[order_field], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{path}: field {order_field!r} must hold numbers (the visiting order)") from None
+    if np.isnan(order).any() or len(set(order.tolist())) != order.size:
+        raise InputError(f"{path}: field {order_field!r} has empty or repeated values; give each point its own order number")
+    idx = np.argsort(order, kind="stable")
+    xy = [(float(shapely.get_x(geoms[i])), float(shapely.get_y(geoms[i]))) for i in idx]
+    names = [f"point {order_field}={order[i]:g}" for i in idx]
+    return xy, crs, names
+
+
+def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] | None = None,
+                    goal: tuple[float, float] | None = None, via: Sequence[tuple[float, float]] = (),
+                    crs: str | CRS = "EPSG:4326", points: str | os.PathLike | None = None,
+                    order_field: str | None = None, exclude: Sequence[str | os.PathLike] = (),
+                    safety: Sequence[str | os.PathLike] = (), zones_crs=None, margin_m: float = 0.0,
+                    profile: str | os.PathLike | MissionProfile | None = None, connectivity: int = 8,
+                    out: str | os.PathLike | None = None, gpkg: str | os.PathLike | None = None,
+                    max_full_px: int = 16_000_000, progress: ProgressFn | None = None) -> RouteSummary:
+    """Plan the least-cost route through waypoints on a cost GeoTIFF and write it as GeoJSON.
+
+    Parameters
+    ----------
+    cost_path : path-like
+        Float cost-per-metre GeoTIFF; nodata, ``inf`` and ``NaN`` pixels are impassable.
+    start, goal, via : (x, y) in ``crs``
+        Waypoints (``via`` in visiting order). Alternatively ``points`` + ``order_field``.
+    crs : CRS-like
+        CRS of ``start``/``goal``/``via`` (default EPSG:4326, x = lon, y = lat).
+    points, order_field : path-like, str
+        A point file whose features, sorted by ``order_field``, are start, vias, goal.
+    exclude, safety : sequence of path-like
+        Vector files of exclusion zones (never entered) and safety zones (travel only inside their union).
+    zones_crs : CRS-like, optional
+        CRS to assume for zone or point files that have none.
+    margin_m : float
+        Soft margin around exclusion zones, metres (cost raised there; see :mod:`geonav.core.zones`).
+    profile : path-like or MissionProfile, optional
+        Mission profile: ``c_unknown``, ``c_min`` (the cost floor) and mobility (time, energy, battery).
+    connectivity : {8, 16}
+    out, gpkg : path-like, optional
+        Route GeoJSON (EPSG:4326) and optional GeoPackage (raster CRS), written atomically.
+    max_full_px : int
+        Rasters up to this size are read whole; larger ones in windows grown around each leg.
+
+    Returns
+    -------
+    RouteSummary
+
+    Raises
+    ------
+    InputError
+        Bad points (outside the raster, on impassable ground, in an exclusion zone, outside the safety
+        zones), bad options. The message names the point and the reason.
+    NoRouteError
+        ``goal unreachable: blocked by ...``.
+    RasterReadError, VectorReadError, MissingCRS, ConfigError
+    """
+    prof = profile if isinstance(profile, MissionProfile) else load_profile(profile)
+    if connectivity not in (8, 16):
+        raise InputError(f"--connectivity {connectivity!r}; use 8 or 16")
+    cost_path = os.fspath(cost_path)
+    if points is not None:
+        if start is not None or goal is not None or via:
+            raise InputError("give either --points FILE --order-field F or --start/--via/--goal, not both")
+        if not order_field:
+            raise InputError(f"--points {points} needs --order-field FIELD (the visiting order)")
+        xy, pts_crs, names = read_points(points, order_field, points_crs=zones_crs)
+    else:
+        if start is None or goal is None:
+            raise InputError("a route needs --start X,Y and --goal X,Y (or --points FILE --order-field F)")
+        xy = [tuple(start)] + [tuple(v) for v in via] + [tuple(goal)]
+        names = ([f"start {_fmt_xy(start)}"] + [f"via {i + 1} {_fmt_xy(v)}" for i, v in enumerate(via)]
+                 + [f"goal {_fmt_xy(goal)}"])
+        try:
+            pts_crs = CRS.from_user_input(crs)
+        except Exception:
+            raise InputError(f"--crs {crs!r} is not a CRS pyproj understands; use e.g. --crs EPSG:4326") from None
+    with open_raster(cost_path, bands=[1]) as src:
+        grid = src.grid
+        excl = _zones(exclude, grid, "exclusion", zones_crs)
+        safe = _zones(safety, grid, "safety", zones_crs)
+        read_px = [0]
+
+        def load(win: Window) -> CostPatch:
+            read_px[0] += win.height * win.width
+            return _patch(src, cost_path, win, excl, safe, margin_m)
+
+        cells = _to_cells(xy, pts_crs, grid, names, cost_path, load)
+        c_floor = _cost_floor(src.dataset, prof.cost.c_min)
+        route = plan_route(grid, cells, load, names=names, connectivity=connectivity, c_floor=c_floor,
+                           mobility=prof.mobility, c_unknown=prof.cost.c_unknown, max_full_px=max_full_px,
+                           progress=progress)
+    meta = {"cost_raster": os.path.basename(cost_path), "raster_crs": _crs_name(grid.crs),
+            "connectivity": connectivity, "profile": prof.source, "waypoints": names,
+            "exclude": [os.path.basename(os.fspath(p)) for p in exclude],
+            "safety": [os.path.basename(os.fspath(p)) for p in safety], "margin_m": margin_m}
+    if out is not None:
+        write_route(out, route, grid, meta=meta, gpkg=gpkg)
+    return RouteSummary(route, grid, tuple(names), os.fspath(out) if out else None,
+                        os.fspath(gpkg) if gpkg else None, read_px[0])
+
+
+def estimate_route(route_path: str | os.PathLike, cost_path: str | os.PathLike, *,
+                   profile: str | os.PathLike | MissionProfile | None = None,
+                   out: str | os.PathLike | None = None) -> RouteSummary:
+    """Time, energy and battery check of a written route on a cost raster, with a mission profile.
+
+    Reads only the windows the legs cover. Optionally writes the route again with the new numbers.
+
+    Raises
+    ------
+    VectorReadError, InputError
+        Not a route file, or the route does not lie on this raster's pixel centres.
+    ExtentError
+        The route leaves the raster.
+    """
+    prof = profile if isinstance(profile, MissionProfile) else load_profile(profile)
+    rf = read_route(route_path)
+    cost_path = os.fspath(cost_path)
+    legs: list[Leg] = []
+    with open_raster(cost_path, bands=[1]) as src:
+        grid = src.grid
+        tr = Transformer.from_crs(CRS.from_epsg(4326), grid.crs, always_xy=True)
+        for i, (lonlat, props) in enumerate(rf.legs):
+            x, y = tr.transform(lonlat[:, 0], lonlat[:, 1])
+            rows, cols = grid.rowcol(x, y)
+            if not np.all(grid.contains_rowcol(rows, cols)):
+                raise ExtentError(f"{route_path}: leg {i + 1} leaves the cost raster {cost_path}; "
+                                  "estimate it on the raster it was planned on")
+            keep = np.ones(rows.size, dtype=bool)
+            keep[1:] = (np.diff(rows) != 0) | (np.diff(cols) != 0)
+            rows, cols = rows[keep], cols[keep]
+            win = Window(max(rows.min() - 2, 0), max(cols.min() - 2, 0), 0, 0)
+            win = Window(win.row_off, win.col_off, min(rows.max() + 3, grid.height) - win.row_off,
+                         min(cols.max() + 3, grid.width) - win.col_off)
+            data, valid = read_window(src.dataset, win, bands=[1])
+            c = np.where(valid, data[0].astype(np.float32), np.float32(np.inf))
+            dx, dy = grid.step_lengths_m()
+            sl = slice(win.row_off, win.row_off + win.height)
+            try:
+                leg = measure_path(c, rows - win.row_off, cols - win.col_off, dx_m=dx[sl], dy_m=dy[sl],
+                                   mobility=prof.mobility, c_unknown=prof.cost.c_unknown,
+                                   index=int(props.get("leg", i + 1)) if str(props.get("leg", "")).isdigit() else i + 1,
+                                   row_off=win.row_off, col_off=win.col_off)
+            except InputError as exc:
+                raise InputError(f"{route_path} on {cost_path}: {exc}") from None
+            legs.append(leg)
+    battery = prof.mobility.battery_kwh * 3600.0
+    route = Route(tuple(legs), battery, battery * (1 - prof.mobility.reserve))
+    if out is not None:
+        meta = dict(rf.meta)
+        meta["profile"] = prof.source
+        write_route(out, route, grid, meta=meta)
+    return RouteSummary(route, grid, tuple(), os.fspath(out) if out else None)
+
+
+# --- helpers -------------------------------------------------------------------------------------
+def _zones(paths, grid: RasterGrid, kind: str, zones_crs) -> np.ndarray | None:
+    if not paths:
+        return None
+    return np.concatenate([read_zones(p, grid, kind=kind, zones_crs=zones_crs) for p in paths])
+
+
+def _patch(src, cost_path: str, win: Window, excl, safe, margin_m: float) -> CostPatch:
+    data, valid = read_window(src.dataset, win, bands=[1])
+    raw = data[0].astype(np.float32)
+    ground = ~valid | ~np.isfinite(raw)
+    bad = ~ground & (raw <= 0)
+    if bad.any():
+        raise InputError(f"{cost_path}: {int(bad.sum())} pixel(s) have cost <= 0 (smallest {float(raw[bad].min()):g}); "
+                         "costs must be > 0 per metre: rebuild it with lrnav-geo costmap (which applies c_min) or set them to nodata")
+    raw[ground] = np.inf
+    wgrid = src.grid.window_grid(win)
+    zones = rasterize_zones(wgrid, exclude=excl, safety=safe)
+    cost = apply_zones(raw, zones, grid=wgrid, margin_m=margin_m)
+    return CostPatch(cost, ground, zones.excluded, zones.outside_safety, raw)
+
+
+def _to_cells(xy, pts_crs: CRS, grid: RasterGrid, names, cost_path: str, load) -> list[tuple[int, int]]:
+    tr = Transformer.from_crs(pts_crs, grid.crs, always_xy=True)
+    cells = []
+    for (x, y), name in zip(xy, names):
+        gx, gy = tr.transform(x, y)
+        r, c = grid.rowcol(gx, gy)
+        r, c = int(r), int(c)
+        if not (math.isfinite(gx) and math.isfinite(gy)) or not grid.contains_rowcol(r, c):
+            b = grid.bounds
+            raise ExtentError(f"{name} is outside the cost raster {cost_path} (raster bounds {tuple(round(v, 1) for v in b)} "
+                              f"in {_crs_name(grid.crs)}; the point is ({gx:.1f}, {gy:.1f}) there); check --crs and the x,y order")
+        p = load(Window(r, c, 1, 1))
+        if p.ground_blocked[0, 0]:
+            raise InputError(f"{name} is on nodata or impassable ground of {cost_path} (pixel row {r}, col {c}); move it")
+        if p.excluded[0, 0]:
+            raise InputError(f"{name} is inside an exclusion zone (pixel row {r}, col {c} touches it); move it out of the zone")
+        if p.outside_safety[0, 0]:
+            raise InputError(f"{name} is outside the safety zones (pixel row {r}, col {c} is not wholly inside them); move it inside")
+        cells.append((r, c))
+    return cells
+
+
+def _cost_floor(dataset, c_min: float) -> float:
+    """Lower bound of the raster's costs outside a read window: the profile's cost floor ``c_min``, or the
+    raster's recorded minimum (``STATISTICS_MINIMUM``) if that is lower."""
+    floor = float(c_min)
+    try:
+        tag = dataset.tags(1).get("STATISTICS_MINIMUM")
+        if tag is not None and 0 < float(tag) < floor:
+            floor = float(tag)
+    except (ValueError, TypeError):
+        pass
+    return floor
+
+
+def _crs_name(crs: CRS) -> str:
+    epsg = crs.to_epsg()
+    return f"EPSG:{epsg}" if epsg else crs.name
+
+
+def _fmt_xy(p) -> str:
+    return f"({p[0]:.6g}, {p[1]:.6g})"
