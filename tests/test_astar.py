@@ -1,0 +1,183 @@
+"""The exact router: optimality against scikit-image MCP_Geometric and an explicit graph, properties."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+from skimage.graph import MCP_Geometric
+
+from geonav.config import MobilityProfile
+from geonav.core.astar import DIRECTIONS_16, DIRECTIONS_8, search, _step_lengths
+from geonav.core.route import measure_path
+from geonav.errors import InputError, NoRouteError
+
+
+def _grid(seed: int, h: int, w: int, p_block: float, blocky: bool = False) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    if blocky:
+        b = rng.uniform(1, 51, (h // 5 + 1, w // 5 + 1))
+        c = np.kron(b, np.ones((5, 5)))[:h, :w]
+    else:
+        c = rng.uniform(0.5, 20.0, (h, w))
+    c[rng.random((h, w)) < p_block] = np.inf
+    c[rng.random((h, w)) < p_block / 4] = np.nan
+    return c.astype(np.float32)
+
+
+def _mcp_cost(c: np.ndarray, s, t, dy=1.0, dx=1.0) -> float:
+    arr = np.where(np.isfinite(c), c, np.inf).astype(np.float64)
+    m = MCP_Geometric(arr, fully_connected=True, sampling=(dy, dx))
+    cum, _ = m.find_costs([s], [t])
+    return float(cum[t])
+
+
+def _graph_cost(c: np.ndarray, s, t, dx, dy, connectivity) -> float:
+    """Reference: explicit graph with the documented edge costs, scipy Dijkstra."""
+    H, W = c.shape
+    dirs = np.array(DIRECTIONS_16 if connectivity == 16 else DIRECTIONS_8)
+    lens = _step_lengths(dx, dy, dirs)
+    src, dst, wts = [], [], []
+    for r in range(H):
+        for q in range(W):
+            if not np.isfinite(c[r, q]):
+                continue
+            for d, (a, b) in enumerate(dirs):
+                r2, q2 = r + a, q + b
+                if not (0 <= r2 < H and 0 <= q2 < W) or not np.isfinite(c[r2, q2]):
+                    continue
+                if d < 8:
+                    mean = (float(c[r, q]) + float(c[r2, q2])) / 2
+                else:
+                    m1 = c[r, q + b // 2] if abs(a) == 1 else c[r + a // 2, q]
+                    m2 = c[r2, q + b // 2] if abs(a) == 1 else c[r + a // 2, q2]
+                    if not (np.isfinite(m1) and np.isfinite(m2)):
+                        continue
+                    mean = (float(c[r, q]) + float(m1) + float(m2) + float(c[r2, q2])) / 4
+                src.append(r * W + q); dst.append(r2 * W + q2); wts.append(lens[d, r] * mean)
+    g = coo_matrix((wts, (src, dst)), shape=(H * W, H * W)).tocsr()
+    return float(dijkstra(g, indices=s[0] * W + s[1])[t[0] * W + t[1]])
+
+
+def _pick(c, rng):
+    ok = np.argwhere(np.isfinite(c))
+    i, j = rng.choice(len(ok), 2)
+    return tuple(map(int, ok[i])), tuple(map(int, ok[j]))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10**6), h=st.integers(2, 30), w=st.integers(2, 30),
+       p_block=st.sampled_from([0.0, 0.15, 0.35]), blocky=st.booleans(), k=st.sampled_from([2, 4, 8]),
+       aniso=st.sampled_from([(1.0, 1.0), (0.5, 2.0), (3.0, 1.0)]))
+def test_optimal_like_mcp_geometric(seed, h, w, p_block, blocky, k, aniso):
+    c = _grid(seed, h, w, p_block, blocky)
+    if np.isfinite(c).sum() < 2:
+        return
+    s, t = _pick(c, np.random.default_rng(seed))
+    dy, dx = aniso
+    ref = _mcp_cost(c, s, t, dy=dy, dx=dx)
+    if not math.isfinite(ref):
+        with pytest.raises(NoRouteError, match="goal unreachable"):
+            search(c, s, t, dx_m=dx, dy_m=dy, block_px=k)
+        return
+    res = search(c, s, t, dx_m=dx, dy_m=dy, block_px=k)
+    assert res.cost == pytest.approx(ref, rel=1e-6)
+    assert tuple(res.path[0]) == s and tuple(res.path[-1]) == t
+    leg = measure_path(c, res.path[:, 0], res.path[:, 1], dx_m=np.full(h, dx), dy_m=np.full(h, dy),
+                       mobility=MobilityProfile(), c_unknown=30.0)
+    assert leg.cost == pytest.approx(res.cost, rel=1e-9)  # the returned path really costs that
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10**6), h=st.integers(3, 14), w=st.integers(3, 14),
+       p_block=st.sampled_from([0.0, 0.2]), connectivity=st.sampled_from([8, 16]))
+def test_optimal_on_explicit_graph_with_per_row_lengths(seed, h, w, p_block, connectivity):
+    """16-connectivity and geographic-style per-row dx against an explicit scipy graph."""
+    c = _grid(seed, h, w, p_block)
+    if np.isfinite(c).sum() < 2:
+        return
+    s, t = _pick(c, np.random.default_rng(seed + 1))
+    dx = np.linspace(1.0, 0.6, h)  # dx shrinking with latitude
+    dy = np.full(h, 1.1)
+    ref = _graph_cost(c, s, t, dx, dy, connectivity)
+    if not math.isfinite(ref):
+        with pytest.raises(NoRouteError):
+            search(c, s, t, dx_m=dx, dy_m=dy, connectivity=connectivity)
+        return
+    res = search(c, s, t, dx_m=dx, dy_m=dy, connectivity=connectivity)
+    assert res.cost == pytest.approx(ref, rel=1e-9)
+
+
+def test_uniform_cost_length_is_octile_distance():
+    c = np.full((40, 60), 2.5, np.float32)
+    res = search(c, (3, 5), (30, 50), dx_m=1.0, dy_m=1.0)
+    dr, dc = 27, 45
+    octile = max(dr, dc) + (math.sqrt(2) - 1) * min(dr, dc)
+    assert res.cost == pytest.approx(2.5 * octile, rel=1e-12)
+    steps = np.diff(res.path, axis=0)
+    length = np.hypot(steps[:, 0], steps[:, 1]).sum()
+    assert length == pytest.approx(octile, rel=1e-12)
+
+
+def test_sixteen_connectivity_is_shorter_off_axis():
+    c = np.ones((30, 30), np.float32)
+    r8 = search(c, (0, 0), (10, 20))
+    r16 = search(c, (0, 0), (10, 20), connectivity=16)
+    assert r16.cost < r8.cost
+    assert r16.cost == pytest.approx(10 * math.sqrt(5), rel=1e-12)  # ten knight moves on a straight line
+
+
+def test_wall_raises_no_route():
+    c = np.ones((20, 20), np.float32)
+    c[:, 9] = np.inf
+    with pytest.raises(NoRouteError, match="goal unreachable"):
+        search(c, (5, 2), (5, 17))
+    c[7, 9] = np.nan
+    with pytest.raises(NoRouteError):
+        search(c, (5, 2), (5, 17))
+    c[7, 9] = 1.0  # one gap: a route, through the gap
+    res = search(c, (5, 2), (5, 17))
+    assert [7, 9] in res.path.tolist()
+
+
+def test_forward_equals_backward():
+    c = _grid(3, 40, 40, 0.2, blocky=True)
+    s, t = _pick(c, np.random.default_rng(7))
+    try:
+        a = search(c, s, t).cost
+    except NoRouteError:
+        with pytest.raises(NoRouteError):
+            search(c, t, s)
+        return
+    assert search(c, t, s).cost == pytest.approx(a, rel=1e-9)
+
+
+def test_window_certificate_detects_a_cheaper_detour():
+    """A cheap corridor outside a window: searching the window alone must not claim optimality."""
+    c = np.full((40, 40), 50.0, np.float32)
+    c[2, :] = 1.0
+    c[2:20, 5] = 1.0
+    c[2:20, 34] = 1.0
+    full = search(c, (19, 5), (19, 34))
+    win = search(c[10:, :], (9, 5), (9, 34), c_floor=1.0, open_sides=(True, False, False, False))
+    assert not win.certified and win.cost > full.cost
+    assert full.certified
+
+
+def test_memory_per_pixel_and_bad_inputs():
+    c = np.ones((200, 200), np.float32)
+    res = search(c, (0, 0), (199, 199))
+    assert res.state_bytes / c.size <= 16
+    with pytest.raises(InputError, match="<= 0"):
+        search(np.zeros((3, 3), np.float32), (0, 0), (2, 2))
+    c[0, 0] = np.inf
+    with pytest.raises(InputError, match="start cell .* impassable"):
+        search(c, (0, 0), (5, 5))
+    with pytest.raises(InputError, match="outside"):
+        search(c, (1, 1), (500, 5))
+    with pytest.raises(InputError, match="connectivity"):
+        search(c, (1, 1), (5, 5), connectivity=4)
