@@ -39,12 +39,15 @@ class CostPatch:
     cost : float32 (h, w) — cost per metre, ``inf`` where impassable for any reason.
     ground_blocked, excluded, outside_safety : bool (h, w) — why: nodata/impassable in the raster,
     inside or touching an exclusion zone, not wholly inside the safety zones.
+    raw : float32 (h, w), optional — the raster's own cost (no zones, no soft margin); legs are measured
+    on it, so time and energy do not depend on routing preferences. Default: ``cost``.
     """
 
     cost: np.ndarray
     ground_blocked: np.ndarray
     excluded: np.ndarray
     outside_safety: np.ndarray
+    raw: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -242,7 +245,8 @@ def plan_route(grid: RasterGrid, waypoints: Sequence[tuple[int, int]], load: Cal
             margin *= 2
         if not res.reached:
             raise NoRouteError(_unreachable_message(patch, la, lb, names[i], names[i + 1], i))
-        leg = measure_path(patch.cost if patch.raw is None else patch.raw, res.path[:, 0], res.path[:, 1], dx_m=dx_all[sl], dy_m=dy_all[sl],
+        measured_on = patch.cost if patch.raw is None else patch.raw
+        leg = measure_path(measured_on, res.path[:, 0], res.path[:, 1], dx_m=dx_all[sl], dy_m=dy_all[sl],
                            mobility=mobility, c_unknown=c_unknown, index=i + 1, row_off=win.row_off,
                            col_off=win.col_off)
         legs.append(dataclasses.replace(leg, window=win, expanded=res.expanded))

@@ -1,0 +1,108 @@
+"""Zones on the cost grid: exact pixel rules, soft margin, and routes that respect them."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+from affine import Affine
+
+from geonav.core.route import CostPatch, plan_route
+from geonav.core.zones import apply_zones, covered_pixels, rasterize_zones, touched_pixels
+from geonav.grid import RasterGrid
+
+GRID5 = RasterGrid(5, 5, Affine(1, 0, 0, 0, -1, 5), "EPSG:32633")  # pixel (r, c) spans x c..c+1, y 4-r..5-r
+
+
+def test_exclusion_blocks_every_touching_pixel():
+    # the square covering exactly pixels rows 1-2, cols 1-2: its outline touches the ring around them
+    sq = shapely.box(1, 2, 3, 4)
+    expected = np.array([[1, 1, 1, 1, 0],
+                         [1, 1, 1, 1, 0],
+                         [1, 1, 1, 1, 0],
+                         [1, 1, 1, 1, 0],
+                         [0, 0, 0, 0, 0]], bool)
+    assert np.array_equal(touched_pixels(sq, GRID5), expected)
+    # a tiny polygon inside one pixel blocks that pixel only
+    tiny = shapely.box(3.4, 0.4, 3.6, 0.6)
+    out = touched_pixels(tiny, GRID5)
+    assert out.sum() == 1 and out[4, 3]
+
+
+def test_safety_allows_only_wholly_covered_pixels():
+    sq = shapely.box(1, 2, 3, 4)
+    expected = np.zeros((5, 5), bool)
+    expected[1:3, 1:3] = True
+    assert np.array_equal(covered_pixels(sq, GRID5), expected)
+    z = rasterize_zones(GRID5, safety=[shapely.box(0.5, 0.5, 4.5, 4.5)])
+    assert np.array_equal(~z.outside_safety, np.pad(np.ones((3, 3), bool), 1))
+
+
+@pytest.mark.parametrize("which", ["touched", "covered"])
+def test_tiled_classification_equals_per_pixel_shapely(which):
+    grid = RasterGrid(90, 130, Affine(0.5, 0, 100, 0, -0.5, 200), "EPSG:32633")
+    poly = shapely.Polygon([(103, 195), (160, 190), (150, 160), (120, 170), (104, 156)]).buffer(2.3)
+    poly = poly.difference(shapely.Point(130, 180).buffer(5))
+    fn = touched_pixels if which == "touched" else covered_pixels
+    got = fn(poly, grid)
+    rr, cc = np.indices(grid.shape)
+    x0, y0 = 100 + 0.5 * cc, 200 - 0.5 * rr
+    boxes = shapely.box(x0, y0 - 0.5, x0 + 0.5, y0)
+    ref = shapely.intersects(poly, boxes) if which == "touched" else shapely.covers(poly, boxes)
+    assert np.array_equal(got, ref)
+    assert got.sum() > 1000
+
+
+def test_soft_margin_raises_cost_near_exclusions_only():
+    grid = RasterGrid(40, 40, Affine(2, 0, 0, 0, -2, 80), "EPSG:32633")  # 2 m pixels
+    z = rasterize_zones(grid, exclude=[shapely.box(38.5, 38.5, 41.5, 41.5)])
+    cost = np.full((40, 40), 3.0, np.float32)
+    out = apply_zones(cost, z, grid=grid, margin_m=10.0)
+    assert np.isinf(out[z.excluded]).all()
+    # blocked pixels are rows 19-20, cols 19-20; (20, 21) is 2 m from (20, 20), (20, 22) 4 m
+    assert out[20, 21] == pytest.approx(3.0 * (1 + (1 - 2 / 10)))
+    assert out[20, 22] == pytest.approx(3.0 * (1 + (1 - 4 / 10)))
+    assert np.all(out[:, :10] == 3.0) and out[0, 0] == 3.0  # far away: unchanged
+    assert np.all(apply_zones(cost, z, grid=grid)[~z.excluded] == 3.0)
+
+
+def _loader(cost, grid, excl=None, safe=None, reads=None):
+    def load(win):
+        if reads is not None:
+            reads.append(win)
+        wg = grid.window_grid(win)
+        z = rasterize_zones(wg, exclude=excl, safety=safe)
+        raw = cost[win.slices]
+        return CostPatch(apply_zones(raw, z, grid=wg), ~np.isfinite(raw), z.excluded, z.outside_safety, raw)
+    return load
+
+
+def test_route_respects_zones_and_visits_waypoints_in_order():
+    rng = np.random.default_rng(5)
+    grid = RasterGrid(80, 80, Affine(1, 0, 0, 0, -1, 80), "EPSG:32633")
+    cost = rng.uniform(1, 10, (80, 80)).astype(np.float32)
+    lake = shapely.Point(40, 40).buffer(15)          # right across the straight line
+    safe = shapely.box(2, 2, 78, 78)
+    pts = [(70, 10), (10, 40), (70, 70)]              # row, col
+    route = plan_route(grid, pts, _loader(cost, grid, [lake], [safe]))
+    rows, cols = route.rows, route.cols
+    x0, y0 = cols.astype(float), 80.0 - rows
+    boxes = shapely.box(x0, y0 - 1, x0 + 1, y0)
+    assert not shapely.intersects(lake, boxes).any()           # no route pixel touches the lake
+    assert shapely.covers(safe, boxes).all()                   # all inside the safety zone
+    assert [tuple(p) for p in np.column_stack([rows, cols])[[0, len(route.legs[0].rows) - 1, -1]]] == pts
+    assert len(route.legs) == 2 and route.legs[0].rows[-1] == 10 and route.legs[1].rows[0] == 10
+    free = plan_route(grid, pts, _loader(cost, grid))
+    assert free.total("cost") < route.total("cost")
+
+
+def test_windowed_plan_equals_whole_and_reads_less():
+    rng = np.random.default_rng(2)
+    b = rng.uniform(1, 40, (40, 40))
+    cost = np.kron(b, np.ones((10, 10))).astype(np.float32)   # 400 x 400
+    grid = RasterGrid(400, 400, Affine(1, 0, 0, 0, -1, 400), "EPSG:32633")
+    pts = [(150, 160), (200, 230)]
+    whole = plan_route(grid, pts, _loader(cost, grid))
+    reads = []
+    win = plan_route(grid, pts, _loader(cost, grid, reads=reads), max_full_px=1000, c_floor=1.0, margin_px=8)
+    assert win.total("cost") == pytest.approx(whole.total("cost"), rel=1e-9)
+    assert max(w.height * w.width for w in reads) < 400 * 400
