@@ -57,11 +57,14 @@ def command(cost, start, via, goal, crs, points, order_field, exclude, safety, z
 
 def render_route(summary, *, title: str) -> None:
     r = summary.route
-    rows = [[lg.index, lg.length_m, lg.cost, lg.time_s / 60.0, lg.energy_kj, f"{lg.share_low_confidence:.1%}",
-             f"{lg.share_high_cost:.1%}"] for lg in r.legs]
-    p = r.properties()
-    rows.append(["all", p["length_m"], p["cost"], p["time_s"] / 60.0, p["energy_kj"],
-                 f"{p['share_low_confidence']:.1%}", f"{p['share_high_cost']:.1%}"])
+    def row(name, length_m, cost, time_s, energy_kj, low, high):
+        return [name, f"{length_m:.2f}", f"{cost:.2f}", f"{time_s / 60.0:.2f}", f"{energy_kj:.2f}",
+                f"{low:.1%}", f"{high:.1%}"]
+
+    rows = [row(lg.index, lg.length_m, lg.cost, lg.time_s, lg.energy_kj, lg.share_low_confidence,
+                lg.share_high_cost) for lg in r.legs]
+    rows.append(row("all", r.total("length_m"), r.total("cost"), r.total("time_s"), r.total("energy_kj"),
+                    r.share("share_low_confidence"), r.share("share_high_cost")))
     echo_table(["leg", "length_m", "cost", "time_min", "energy_kj", "low_conf", "high_cost"], rows, title=title)
     verdict = "suffices" if r.battery_ok else "DOES NOT suffice"
     click.echo(f"battery: {r.total('energy_kj'):.1f} kJ needed of {r.usable_kj:.1f} kJ usable "

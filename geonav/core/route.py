@@ -67,7 +67,7 @@ class Leg:
     expanded: int = 0
 
     def properties(self) -> dict:
-        return {"leg": self.index, "length_m": round(self.length_m, 3), "cost": round(self.cost, 3),
+        return {"leg": self.index, "name": f"leg {self.index}", "length_m": round(self.length_m, 3), "cost": round(self.cost, 3),
                 "time_s": round(self.time_s, 2), "energy_kj": round(self.energy_kj, 3),
                 "share_low_confidence": round(self.share_low_confidence, 4),
                 "share_high_cost": round(self.share_high_cost, 4)}
@@ -102,7 +102,7 @@ class Route:
         return self.total("energy_kj") <= self.usable_kj
 
     def properties(self) -> dict:
-        return {"leg": "all", "length_m": round(self.total("length_m"), 3), "cost": round(self.total("cost"), 3),
+        return {"leg": 0, "name": "route", "length_m": round(self.total("length_m"), 3), "cost": round(self.total("cost"), 3),
                 "time_s": round(self.total("time_s"), 2), "energy_kj": round(self.total("energy_kj"), 3),
                 "share_low_confidence": round(self.share("share_low_confidence"), 4),
                 "share_high_cost": round(self.share("share_high_cost"), 4),

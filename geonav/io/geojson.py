@@ -1,7 +1,7 @@
 """Route files: RFC 7946 GeoJSON (EPSG:4326 lon/lat) and, optionally, a GeoPackage in the raster CRS.
 
-The FeatureCollection holds one ``LineString`` per leg (``"leg": 1, 2, ...``) and one for the whole route
-(``"leg": "all"``), vertices at pixel centres. Properties: ``length_m``, ``cost``, ``time_s``,
+The FeatureCollection holds one ``LineString`` per leg (``"leg": 1, 2, ...``, ``"name": "leg 1"``) and one for the
+whole route (``"leg": 0``, ``"name": "route"``), vertices at pixel centres. Properties: ``length_m``, ``cost``, ``time_s``,
 ``energy_kj``, ``leg``, ``share_low_confidence``, ``share_high_cost`` (+ battery fields on the whole
 route). A foreign member ``"lrnav"`` records the cost raster, its CRS, the connectivity and profile.
 Both files are written atomically.
@@ -72,7 +72,7 @@ def write_route(path: str | os.PathLike, route: Route, grid: RasterGrid, *, meta
             x, y = grid.xy(rows, cols)
             xy = np.column_stack([x, y])
             lines.append(shapely.linestrings(xy if len(xy) > 1 else np.vstack([xy, xy])))
-            props.append({**p, "leg": str(p["leg"])})
+            props.append(dict(p))
         gdf = gpd.GeoDataFrame(props, geometry=lines, crs=grid.crs.to_wkt())
         with atomic_path(gpkg) as tmp:
             gdf.to_file(tmp, driver="GPKG", layer="route")
@@ -118,7 +118,7 @@ def read_route(path: str | os.PathLike) -> RouteFile:
         if xy.ndim != 2 or xy.shape[1] < 2:
             raise VectorReadError(f"{path}: a LineString has malformed coordinates")
         props = dict(ft.get("properties") or {})
-        if props.get("leg") == "all":
+        if props.get("leg") in (0, "0", "all") or props.get("name") == "route":
             whole = (xy[:, :2], props)
         else:
             legs.append((xy[:, :2], props))
