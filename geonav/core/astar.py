@@ -116,10 +116,10 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
         raise InputError(f"block_px {block_px!r} must be a power of two >= 2")
     dx = _per_row(dx_m, H, "dx_m")
     dy = _per_row(dy_m, H, "dy_m")
-    finite = np.isfinite(cost)
-    if not finite.any():
+    P = 2 if connectivity == 16 else 1
+    padded, bmin, c_lo, c_hi, n_ok = _prepare(cost, P, block_px)
+    if n_ok == 0:
         raise NoRouteError("goal unreachable: every cell of the cost grid is impassable")
-    c_lo = float(cost[finite].min())
     if c_lo <= 0:
         raise InputError(f"cost grid has values <= 0 (smallest {c_lo:g}); A* needs a positive cost floor, "
                          "raise it (e.g. the profile's c_min) or mark the cells as nodata")
@@ -130,15 +130,14 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     for name, (r, c) in (("start", start), ("goal", goal)):
         if not (0 <= r < H and 0 <= c < W):
             raise InputError(f"{name} cell ({r}, {c}) is outside the {H}x{W} grid")
-        if not finite[r, c]:
+        if not np.isfinite(cost[r, c]):
             raise InputError(f"{name} cell ({r}, {c}) is impassable (cost {cost[r, c]})")
     dirs = np.array(DIRECTIONS_16 if connectivity == 16 else DIRECTIONS_8, dtype=np.int64)
     lens = _step_lengths(dx, dy, dirs)
     d_lo = float(min(dx.min(), dy.min()))
-    hblock = _coarse_bound(cost, finite, goal, block_px, d_lo, c_lo, ring=2 if connectivity == 16 else 1,
+    hblock = _coarse_bound(bmin, goal, block_px, d_lo, c_lo, ring=2 if connectivity == 16 else 1,
                            open_sides=open_sides)
     w_min = d_lo * c_lo
-    c_hi = float(cost[finite].max())
     w_max = float(lens.max()) * c_hi
     jump = w_max * 2.0 + block_px * d_lo * c_hi * (2 if connectivity == 16 else 1)
     ring = 1 << max(4, int(math.ceil(math.log2(jump / w_min + 4))))
@@ -146,18 +145,23 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     if ring > (1 << 22):  # extreme cost ratios: wider buckets (still exact, more re-openings)
         ring = 1 << 22
         width = jump / (ring - 4)
-    P = 2 if connectivity == 16 else 1
     Wp = W + 2 * P
-    padded = np.full((H + 2 * P, Wp), np.inf, dtype=np.float32)
-    padded[P:P + H, P:P + W] = np.where(finite, cost, np.float32(np.inf))
     s = (start[0] + P) * Wp + start[1] + P
     t = (goal[0] + P) * Wp + goal[1] + P
     open_arr = np.array(open_sides, dtype=np.bool_)
-    g = np.full(padded.size, np.inf, dtype=np.float64)
-    parent = np.full(padded.size, _NO_PARENT, dtype=np.uint8)
-    expanded, border_f, pool_peak = _astar_kernel(
-        padded.ravel(), H, W, P, s, t, dirs, lens, hblock, block_px.bit_length() - 1,
-        c_lo, dx.min(), dy.min(), goal[0], goal[1], width, ring, open_arr, g, parent)
+    g = np.empty(padded.size, dtype=np.float64)
+    parent = np.empty(padded.size, dtype=np.uint8)
+    cap = max(1 << 16, 16 * (H + W))
+    while True:
+        g.fill(np.inf)
+        parent.fill(_NO_PARENT)
+        expanded, border_f, pool_peak = _astar_kernel(
+            padded.ravel(), H, W, P, s, t, dirs, lens, hblock, block_px.bit_length() - 1,
+            c_lo, dx.min(), dy.min(), goal[0], goal[1], width, ring, open_arr, g, parent, cap)
+        if expanded >= 0:
+            break
+        cap *= 4
+        log.debug("search queue full; retrying with %d entries", cap)
     state_bytes = g.nbytes + parent.nbytes + padded.nbytes + ring * 4 + pool_peak * 20 + hblock.nbytes
     if not math.isfinite(g[t]):
         if math.isfinite(border_f):
@@ -200,13 +204,37 @@ def _step_lengths(dx: np.ndarray, dy: np.ndarray, dirs: np.ndarray) -> np.ndarra
     return out
 
 
-def _coarse_bound(cost, finite, goal, k, d_lo, c_lo, *, ring, open_sides) -> np.ndarray:
-    """Per-block lower bound ``H`` of the cost to the goal (padded by one block on every side)."""
+@nb.njit(cache=True)
+def _prepare(cost, P, k):
+    """One pass: the cost padded by ``P`` impassable cells (non-finite -> inf), per-block minima of
+    ``k x k`` blocks, smallest and largest finite cost, number of finite cells."""
     H, W = cost.shape
-    hb, wb = -(-H // k), -(-W // k)
-    padded = np.full((hb * k, wb * k), np.inf, dtype=np.float32)
-    padded[:H, :W] = np.where(finite, cost, np.inf)
-    bmin = padded.reshape(hb, k, wb, k).min(axis=(1, 3))
+    padded = np.full((H + 2 * P, W + 2 * P), np.inf, dtype=np.float32)
+    hb, wb = (H + k - 1) // k, (W + k - 1) // k
+    bmin = np.full((hb, wb), np.inf, dtype=np.float64)
+    lo = np.inf
+    hi = -np.inf
+    n = 0
+    for r in range(H):
+        br = r // k
+        for c in range(W):
+            v = cost[r, c]
+            if v < np.inf and v > -np.inf:
+                padded[r + P, c + P] = v
+                n += 1
+                if v < lo:
+                    lo = v
+                if v > hi:
+                    hi = v
+                bc = c // k
+                if v < bmin[br, bc]:
+                    bmin[br, bc] = v
+    return padded, bmin, lo, hi, n
+
+
+def _coarse_bound(bmin, goal, k, d_lo, c_lo, *, ring, open_sides) -> np.ndarray:
+    """Per-block lower bound ``H`` of the cost to the goal (padded by one block on every side)."""
+    hb, wb = bmin.shape
     # one ring of virtual blocks beyond open sides, at the outside cost floor
     m = np.full((hb + 2, wb + 2), np.inf, dtype=np.float64)
     m[1:-1, 1:-1] = bmin
@@ -220,76 +248,118 @@ def _coarse_bound(cost, finite, goal, k, d_lo, c_lo, *, ring, open_sides) -> np.
     if right:
         m[:, -1] = c_lo
     dil = m.copy()
-    for _ in range(ring):
-        p = np.pad(dil, 1, constant_values=np.inf)
-        dil = np.minimum.reduce([p[1 + a:p.shape[0] - 1 + a, 1 + b:p.shape[1] - 1 + b]
-                                 for a in (-1, 0, 1) for b in (-1, 0, 1)])
+    for _ in range(ring):  # 3x3 minimum filter, separable, inf outside
+        t = dil.copy()
+        np.minimum(t[1:], dil[:-1], out=t[1:])
+        np.minimum(t[:-1], dil[1:], out=t[:-1])
+        dil = t.copy()
+        np.minimum(dil[:, 1:], t[:, :-1], out=dil[:, 1:])
+        np.minimum(dil[:, :-1], t[:, 1:], out=dil[:, :-1])
     gb = (goal[0] // k + 1, goal[1] // k + 1)
     hb_ = _block_dijkstra(m, dil * (k * d_lo), gb[0], gb[1])
     return (hb_ * (1.0 - 1e-6)).astype(np.float32)  # float32, rounded down: stays a lower bound
 
 
-@nb.njit(cache=True)
-def _block_dijkstra(m, weight, gr, gc):
+def _block_dijkstra(m: np.ndarray, weight: np.ndarray, gr: int, gc: int) -> np.ndarray:
+    """Dijkstra over blocks from the 3x3 blocks around ``(gr, gc)``; entering block ``A`` costs ``weight[A]``.
+
+    A bucket queue of width = the smallest weight settles each bucket in any order (Dial/Dinitz), so
+    it is exact without re-openings.
+    """
     hb, wb = m.shape
-    n = hb * wb
-    dist = np.full(n, np.inf)
-    heap_k = np.empty(n * 8 + 16)
-    heap_v = np.empty(n * 8 + 16, dtype=np.int64)
-    size = 0
+    finite = np.isfinite(weight) & np.isfinite(m)
+    w = np.where(finite, weight, np.inf)
+    wmin = float(w[finite].min()) if finite.any() else 1.0
+    wmax = float(w[finite].max()) if finite.any() else 1.0
+    ring = 1 << max(4, int(math.ceil(math.log2(wmax / wmin + 4))))
+    width = wmin
+    if ring > (1 << 22):
+        ring = 1 << 22
+        width = wmax / (ring - 4)
+    cap = max(1 << 14, 64 * (hb + wb))
+    while True:
+        dist = np.full(hb * wb, np.inf)
+        ok = _block_kernel(w.ravel(), hb, wb, gr, gc, width, ring, dist, cap)
+        if ok:
+            return dist.reshape(hb, wb)
+        cap *= 4
+
+
+@nb.njit(cache=True)
+def _block_kernel(w, hb, wb, gr, gc, width, ring, dist, cap):
+    mask = ring - 1
+    head = np.full(ring, -1, dtype=np.int32)
+    p_node = np.empty(cap, dtype=np.int32)
+    p_next = np.empty(cap, dtype=np.int32)
+    free = -1
+    used = 0
+    count = 0
     for a in range(-1, 2):
         for b in range(-1, 2):
             r, c = gr + a, gc + b
             if 0 <= r < hb and 0 <= c < wb:
-                dist[r * wb + c] = 0.0
-                heap_k[size] = 0.0
-                heap_v[size] = r * wb + c
-                size += 1
-    while size > 0:
-        key = heap_k[0]
-        u = heap_v[0]
-        size -= 1
-        lk, lv = heap_k[size], heap_v[size]
-        i = 0
-        while True:
-            ch = 2 * i + 1
-            if ch >= size:
-                break
-            if ch + 1 < size and heap_k[ch + 1] < heap_k[ch]:
-                ch += 1
-            if heap_k[ch] >= lk:
-                break
-            heap_k[i] = heap_k[ch]
-            heap_v[i] = heap_v[ch]
-            i = ch
-        heap_k[i] = lk
-        heap_v[i] = lv
-        if key > dist[u]:
-            continue
-        ur, uc = u // wb, u % wb
-        for a in range(-1, 2):
-            for b in range(-1, 2):
-                r, c = ur + a, uc + b
-                if (a == 0 and b == 0) or r < 0 or r >= hb or c < 0 or c >= wb:
-                    continue
                 v = r * wb + c
-                if not (m[r, c] < np.inf):  # a walk's blocks hold passable cells
+                dist[v] = 0.0
+                p_node[used] = v
+                p_next[used] = head[0]
+                head[0] = used
+                used += 1
+                count += 1
+    inv_w = 1.0 / width
+    cur = 0
+    while count > 0:
+        slot = cur & mask
+        while head[slot] != -1:
+            e = head[slot]
+            head[slot] = p_next[e]
+            u = p_node[e]
+            p_next[e] = free
+            free = e
+            count -= 1
+            du = dist[u]
+            bu = int(du * inv_w)
+            if bu < cur:  # stale: settled in an earlier bucket
+                continue
+            if bu > cur:  # parked beyond the ring: move it on
+                bk = bu if bu - cur < ring else cur + ring - 1
+                e2 = free
+                free = p_next[e2]
+                p_node[e2] = u
+                p_next[e2] = head[bk & mask]
+                head[bk & mask] = e2
+                count += 1
+                continue
+            ur = u // wb
+            uc = u - ur * wb
+            for a in range(-1, 2):
+                r = ur + a
+                if r < 0 or r >= hb:
                     continue
-                nd = key + weight[r, c]
-                if nd < dist[v]:
-                    dist[v] = nd
-                    i = size
-                    size += 1
-                    while i > 0:
-                        p = (i - 1) // 2
-                        if heap_k[p] <= nd:
-                            break
-                        heap_k[i] = heap_k[p]
-                        heap_v[i] = heap_v[p]
-                        i = p
-                    heap_k[i] = nd
-                    heap_v[i] = v
-    return dist.reshape(hb, wb)
+                for b in range(-1, 2):
+                    c = uc + b
+                    if (a == 0 and b == 0) or c < 0 or c >= wb:
+                        continue
+                    v = r * wb + c
+                    nd = du + w[v]
+                    if nd < dist[v]:
+                        dist[v] = nd
+                        bk = int(nd * inv_w)
+                        if bk - cur >= ring:
+                            bk = cur + ring - 1
+                        if free != -1:
+                            e2 = free
+                            free = p_next[e2]
+                        else:
+                            if used == cap:
+                                return False
+                            e2 = used
+                            used += 1
+                        p_node[e2] = v
+                        p_next[e2] = head[bk & mask]
+                        head[bk & mask] = e2
+                        count += 1
+        cur += 1
+    return True
 
 
 @nb.njit(cache=True, inline="always")
@@ -303,8 +373,12 @@ def _heur(r, c, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc):
 
 @nb.njit(cache=True)
 def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, dy_lo, gr, gc,
-                  width, ring, open_sides, g, parent):
-    """Bucket-queue A* on a grid padded by ``P`` impassable cells (flat indices are padded)."""
+                  width, ring, open_sides, g, parent, cap):
+    """Bucket-queue A* on a grid padded by ``P`` impassable cells (flat indices are padded).
+
+    The entry pool has a fixed capacity ``cap`` (re-binding arrays inside the loop makes numba's code
+    several times slower); when it is full the kernel returns ``expanded = -1`` and the caller retries.
+    """
     Wp = W + 2 * P
     nd = dirs.shape[0]
     off = np.empty(nd, dtype=np.int64)
@@ -323,7 +397,6 @@ def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, d
     c_lo2 = c_lo * c_lo
     mask = ring - 1
     head = np.full(ring, -1, dtype=np.int32)
-    cap = 1 << 16
     p_node = np.empty(cap, dtype=np.int32)
     p_next = np.empty(cap, dtype=np.int32)
     p_b = np.empty(cap, dtype=np.int32)
@@ -411,21 +484,8 @@ def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, d
                         e2 = free
                         free = p_next[e2]
                     else:
-                        if used == cap:
-                            ncap = cap * 2
-                            q = np.empty(ncap, dtype=np.int32)
-                            q[:cap] = p_node
-                            p_node = q
-                            q = np.empty(ncap, dtype=np.int32)
-                            q[:cap] = p_next
-                            p_next = q
-                            q = np.empty(ncap, dtype=np.int32)
-                            q[:cap] = p_b
-                            p_b = q
-                            qg = np.empty(ncap, dtype=np.float64)
-                            qg[:cap] = p_g
-                            p_g = qg
-                            cap = ncap
+                        if used == cap:  # pool full: the caller retries with a larger one
+                            return -1, border_f, used
                         e2 = used
                         used += 1
                     p_node[e2] = v
