@@ -285,7 +285,7 @@ def _block_dijkstra(m: np.ndarray, weight: np.ndarray, gr: int, gc: int) -> np.n
         cap *= 4
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _block_kernel(w, hb, wb, gr, gc, width, ring, dist, cap):
     mask = ring - 1
     head = np.full(ring, -1, dtype=np.int32)
@@ -371,7 +371,7 @@ def _heur(r, c, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc):
     return math.sqrt(e2)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, dy_lo, gr, gc,
                   width, ring, open_sides, g, parent, cap):
     """Bucket-queue A* on a grid padded by ``P`` impassable cells (flat indices are padded).
