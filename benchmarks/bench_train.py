@@ -1,12 +1,13 @@
 """Training throughput of geonav.ml.train against a plain torch SGD loop, measured in the same run.
 
-Usage: ``.venv/bin/python benchmarks/bench_train.py [--patterns 16000] [--epochs 2] [--threads 2]``
+Usage: ``.venv/bin/python benchmarks/bench_train.py [--patterns 8000] [--rounds 5] [--threads 2]``
 
 The plain loop is the textbook one: a float32 tensor of already-normalised patches, a random
 permutation per epoch, ``F.mse_loss`` and ``torch.optim.SGD``. Ours gathers uint8 batches,
 normalises them on the fly, and (SDLM) re-estimates the diagonal Hessian on 500 patterns before every
-epoch; its time includes that. Each configuration runs twice, interleaved with the baseline, and the
-best of the two is kept (the machine is shared). Test-split evaluation is excluded from both (ours
+epoch; its time includes that. Each round is one epoch of the baseline followed by one epoch of ours;
+the table gives the best of the rounds for each and the median of the per-round ratios (the machine
+is shared, so single runs are noisy). Test-split evaluation is excluded from both (ours
 measures it separately and reports only training time as patterns/s).
 """
 from __future__ import annotations
@@ -52,8 +53,8 @@ def ours(x8: np.ndarray, t: np.ndarray, batch: int, epochs: int, optimizer: str)
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--patterns", type=int, default=16000)
-    ap.add_argument("--epochs", type=int, default=2)
+    ap.add_argument("--patterns", type=int, default=8000, help="patterns per epoch (one epoch per round)")
+    ap.add_argument("--rounds", type=int, default=5, help="alternating baseline/ours rounds per configuration")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -66,15 +67,16 @@ def main() -> None:
     for batch in (64, 256):
         for opt in ("sdlm", "adam"):
             base, mine = [], []
-            for _ in range(2):
-                base.append(plain_sgd(xf, tf, batch, args.epochs))
-                mine.append(ours(x8, t, batch, args.epochs, opt))
-            rows.append((batch, opt, max(base), max(mine), max(mine) / max(base)))
-    print(f"training throughput, {args.patterns} patterns x {args.epochs} epochs, {args.threads} threads, "
-          f"torch {torch.__version__}")
-    print(f"{'batch':>5}  {'ours':<5}  {'plain SGD p/s':>13}  {'ours p/s':>9}  {'ratio':>5}")
-    for batch, opt, b, m, r in rows:
-        print(f"{batch:>5}  {opt:<5}  {b:>13,.0f}  {m:>9,.0f}  {r:>5.2f}")
+            for _ in range(args.rounds):  # alternate, so both see the same machine load
+                base.append(plain_sgd(xf, tf, batch, 1))
+                mine.append(ours(x8, t, batch, 1, opt))
+            ratios = np.array(mine) / np.array(base)
+            rows.append((batch, opt, max(base), max(mine), max(mine) / max(base), float(np.median(ratios))))
+    print(f"training throughput, {args.patterns} patterns per epoch, best of {args.rounds} alternating rounds, "
+          f"{args.threads} threads, torch {torch.__version__}")
+    print(f"{'batch':>5}  {'ours':<5}  {'plain SGD p/s':>13}  {'ours p/s':>9}  {'best/best':>9}  {'median ratio':>12}")
+    for batch, opt, b, m, r, med in rows:
+        print(f"{batch:>5}  {opt:<5}  {b:>13,.0f}  {m:>9,.0f}  {r:>9.2f}  {med:>12.2f}")
 
 
 if __name__ == "__main__":

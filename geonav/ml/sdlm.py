@@ -16,13 +16,13 @@ approximation, off-diagonal terms dropped), in one batched pass over the sample:
 For the two fully connected layers this is the exact Gauss-Newton diagonal (every path from one of
 their weights to an output is unique); for the convolutions it drops the cross terms between paths
 that fan out through several units (and positions of a shared weight) and meet again, as LeCun does. The backward products use
-the same convolution kernels as autograd (``torch.nn.grad.conv2d_weight`` / ``conv2d_input``) applied
-to squared activations and squared weights.
+the same convolution kernel as autograd (``aten.convolution_backward``, input and weight gradients in
+one call) applied to squared activations and squared weights, so the pass costs about one forward and
+backward over the ~500 patterns: 3-6 % of an epoch of 8 000-15 000 patterns.
 """
 from __future__ import annotations
 
 import torch
-from torch.nn.grad import conv2d_input, conv2d_weight
 
 from geonav.ml.model import TANH_A, TANH_S, ReferenceCNN
 
@@ -34,6 +34,13 @@ def _act_and_slope2(a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     th = torch.tanh(TANH_S * a)
     slope = (TANH_A * TANH_S) * (1.0 - th * th)
     return TANH_A * th, slope * slope
+
+
+def _conv_backward(grad: torch.Tensor, inp: torch.Tensor, weight: torch.Tensor, conv, *, need_input: bool):
+    """Input, weight and bias gradients of ``conv`` in one ``convolution_backward`` call (what autograd runs)."""
+    return torch.ops.aten.convolution_backward(
+        grad, inp, weight, [weight.shape[0]], conv.stride, conv.padding, conv.dilation, False, [0, 0],
+        conv.groups, [need_input, True, True])
 
 
 @torch.no_grad()
@@ -73,11 +80,9 @@ def diagonal_hessian(net: ReferenceCNN, x: torch.Tensor) -> list[torch.Tensor]:
     h_w3 = h_a3.T @ (z2f * z2f)
     h_b3 = h_a3.sum(0)
     h_a2 = (h_a3 @ (f1.weight * f1.weight)).view_as(a2) * s2
-    h_w2 = conv2d_weight(z1 * z1, c2.weight.shape, h_a2, stride=c2.stride, padding=c2.padding)
-    h_b2 = h_a2.sum((0, 2, 3))
-    h_a1 = conv2d_input(z1.shape, c2.weight * c2.weight, h_a2, stride=c2.stride, padding=c2.padding) * s1
-    h_w1 = conv2d_weight(x * x, c1.weight.shape, h_a1, stride=c1.stride, padding=c1.padding)
-    h_b1 = h_a1.sum((0, 2, 3))
+    h_z1, h_w2, h_b2 = _conv_backward(h_a2, z1 * z1, c2.weight * c2.weight, c2, need_input=True)
+    h_a1 = h_z1 * s1
+    _, h_w1, h_b1 = _conv_backward(h_a1, x * x, c1.weight * c1.weight, c1, need_input=False)
     by_param = {id(c1.weight): h_w1, id(c1.bias): h_b1, id(c2.weight): h_w2, id(c2.bias): h_b2,
                 id(f1.weight): h_w3, id(f1.bias): h_b3, id(f2.weight): h_w4, id(f2.bias): h_b4}
     return [by_param[id(p)] / n for p in net.parameters()]

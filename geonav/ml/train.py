@@ -22,6 +22,7 @@ from typing import Callable
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from geonav.errors import InputError
@@ -237,7 +238,7 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
         for i in range(0, stop, cfg.batch):
             idx = perm[i:min(i + cfg.batch, stop)]
             y = net(norm(xt[idx]))
-            loss = 0.5 * ((y - tt[idx]) ** 2).sum() / idx.shape[0]
+            loss = F.mse_loss(y, tt[idx], reduction="sum") * (0.5 / idx.shape[0])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
