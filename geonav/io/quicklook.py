@@ -37,7 +37,8 @@ _VIRIDIS = np.array([[68, 1, 84], [71, 44, 122], [59, 81, 139], [44, 113, 142], 
                      [39, 173, 129], [92, 200, 99], [170, 220, 50], [253, 231, 37]], dtype=np.float64)
 _MAGMA = np.array([[0, 0, 4], [28, 16, 68], [79, 18, 123], [129, 37, 129], [181, 54, 122],
                    [229, 80, 100], [251, 135, 97], [254, 194, 135], [252, 253, 191]], dtype=np.float64)
-_CMAPS = {"viridis": _VIRIDIS, "magma": _MAGMA}
+_GRAY = np.array([[0, 0, 0], [255, 255, 255]], dtype=np.float64)
+_CMAPS = {"viridis": _VIRIDIS, "magma": _MAGMA, "gray": _GRAY}
 
 
 def class_colors(names: Sequence[str]) -> list[RGB]:
@@ -104,7 +105,7 @@ def colorize(values: np.ndarray, *, vmin: float | None = None, vmax: float | Non
     values : ndarray, shape (H, W)
     vmin, vmax : float, optional
         Value range mapped to the ends of the colour map (default: 2nd and 98th percentile).
-    cmap : {"viridis", "magma"}
+    cmap : {"viridis", "magma", "gray"}
     valid : ndarray of bool, shape (H, W), optional
         Pixels drawn in ``invalid_color`` where False (NaN and inf always are).
 
