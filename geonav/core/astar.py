@@ -256,12 +256,16 @@ def _coarse_bound(bmin, goal, k, d_lo, c_lo, *, ring, open_sides) -> np.ndarray:
         np.minimum(dil[:, 1:], t[:, :-1], out=dil[:, 1:])
         np.minimum(dil[:, :-1], t[:, 1:], out=dil[:, :-1])
     gb = (goal[0] // k + 1, goal[1] // k + 1)
-    hb_ = _block_dijkstra(m, dil * (k * d_lo), gb[0], gb[1])
+    # a segment whose next start lies in a diagonal block moved >= 1 pixel along its minor axis too:
+    # at least oct(k, 1) = k + sqrt(2) - 1 (8-connected) or |(k, 1)| (knight moves) pixel steps
+    diag = (k + math.sqrt(2) - 1) / k if ring == 1 else math.hypot(k, 1) / k
+    hb_ = _block_dijkstra(m, dil * (k * d_lo), gb[0], gb[1], diag)
     return (hb_ * (1.0 - 1e-6)).astype(np.float32)  # float32, rounded down: stays a lower bound
 
 
-def _block_dijkstra(m: np.ndarray, weight: np.ndarray, gr: int, gc: int) -> np.ndarray:
-    """Dijkstra over blocks from the 3x3 blocks around ``(gr, gc)``; entering block ``A`` costs ``weight[A]``.
+def _block_dijkstra(m: np.ndarray, weight: np.ndarray, gr: int, gc: int, diag: float = 1.0) -> np.ndarray:
+    """Dijkstra over blocks from the 3x3 blocks around ``(gr, gc)``; a walk's step out of block ``A``
+    costs ``weight[A]`` (``× diag`` for a diagonal step).
 
     A bucket queue of width = the smallest weight settles each bucket in any order (Dial/Dinitz), so
     it is exact without re-openings.
@@ -270,7 +274,7 @@ def _block_dijkstra(m: np.ndarray, weight: np.ndarray, gr: int, gc: int) -> np.n
     finite = np.isfinite(weight) & np.isfinite(m)
     w = np.where(finite, weight, np.inf)
     wmin = float(w[finite].min()) if finite.any() else 1.0
-    wmax = float(w[finite].max()) if finite.any() else 1.0
+    wmax = float(w[finite].max()) * diag if finite.any() else 1.0
     ring = 1 << max(4, int(math.ceil(math.log2(wmax / wmin + 4))))
     width = wmin
     if ring > (1 << 22):
@@ -279,14 +283,14 @@ def _block_dijkstra(m: np.ndarray, weight: np.ndarray, gr: int, gc: int) -> np.n
     cap = max(1 << 14, 64 * (hb + wb))
     while True:
         dist = np.full(hb * wb, np.inf)
-        ok = _block_kernel(w.ravel(), hb, wb, gr, gc, width, ring, dist, cap)
+        ok = _block_kernel(w.ravel(), hb, wb, gr, gc, width, ring, dist, cap, diag)
         if ok:
             return dist.reshape(hb, wb)
         cap *= 4
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _block_kernel(w, hb, wb, gr, gc, width, ring, dist, cap):
+def _block_kernel(w, hb, wb, gr, gc, width, ring, dist, cap, diag):
     mask = ring - 1
     head = np.full(ring, -1, dtype=np.int32)
     p_node = np.empty(cap, dtype=np.int32)
@@ -340,7 +344,7 @@ def _block_kernel(w, hb, wb, gr, gc, width, ring, dist, cap):
                     if (a == 0 and b == 0) or c < 0 or c >= wb:
                         continue
                     v = r * wb + c
-                    nd = du + w[v]
+                    nd = du + (w[v] if a == 0 or b == 0 else w[v] * diag)
                     if nd < dist[v]:
                         dist[v] = nd
                         bk = int(nd * inv_w)
