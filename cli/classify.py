@@ -28,9 +28,11 @@ from geonav_cli.options import progress
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 @click.option("--threads", type=int, default=None, help="torch CPU threads (default: all cores).")
 @click.option("--crs", "raster_crs", default=None, help="CRS to assume for an image with none (e.g. EPSG:32633).")
+@click.option("--compress", type=click.Choice(["zstd", "deflate"]), default="zstd", show_default=True,
+              help="GeoTIFF compression (with predictor); deflate for readers with GDAL older than 2.3.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the cost quicklook PNG.")
 def command(model, image, output, cost_path, profile, mode, block_px, dtype, cache_dir, cache_limit_gb,
-            device, threads, raster_crs, no_quicklook):
+            device, threads, raster_crs, compress, no_quicklook):
     """Classify IMAGE with MODEL into a probability GeoTIFF (and a cost GeoTIFF).
 
       lrnav-geo classify model.lrnav ortho.tif -o probs.tif --cost cost.tif --profile mission.toml
@@ -54,7 +56,8 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
         res = classify_image(bundle, image, output, mode=mode, block_px=block_px, dtype=dtype,
                              cost_path=cost_path, cost_profile=cost_profile, cache_dir=cache_dir,
                              cache_limit_bytes=int(cache_limit_gb * 1024 ** 3), device=device,
-                             crs=raster_crs, quicklook=not no_quicklook, progress=cb)
+                             crs=raster_crs, quicklook=not no_quicklook, progress=cb,
+                             compress=compress, level=1 if compress == "zstd" else 6)
     g = res.grid
     epsg = g.crs.to_epsg()
     rate = res.area_km2 / res.seconds if res.seconds > 0 else float("nan")

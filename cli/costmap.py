@@ -13,8 +13,10 @@ from geonav_cli.options import progress
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Cost GeoTIFF to write (float32 cost per metre, NaN nodata), .qml and .png beside it.")
 @click.option("--block", "block_px", type=int, default=512, show_default=True, help="Block side in pixels.")
+@click.option("--compress", type=click.Choice(["zstd", "deflate"]), default="zstd", show_default=True,
+              help="GeoTIFF compression (with predictor); deflate for readers with GDAL older than 2.3.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the quicklook PNG.")
-def command(probs, profile, output, block_px, no_quicklook):
+def command(probs, profile, output, block_px, compress, no_quicklook):
     """Recompute the cost of PROBS (written by 'lrnav-geo classify') with a mission profile.
 
       lrnav-geo costmap probs.tif --profile mission.toml -o cost.tif
@@ -27,7 +29,7 @@ def command(probs, profile, output, block_px, no_quicklook):
     cost_profile = load_profile(profile).cost
     with progress("cost", unit="km²") as cb:
         res = recompute_cost(probs, output, cost_profile, block_px=block_px, quicklook=not no_quicklook,
-                             progress=cb)
+                             compress=compress, level=1 if compress == "zstd" else 6, progress=cb)
     lo, hi = res.cost_range
     click.echo(f"wrote {res.cost_path}: cost per metre {lo:.4g}..{hi:.4g} from classes "
                f"{', '.join(f'{n}={w:g}' for n, w in zip(res.class_names, res.weights))}, style {res.qml_path}"

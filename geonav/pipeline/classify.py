@@ -195,7 +195,7 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
                    cache_dir: str | os.PathLike | None = None,
                    cache_limit_bytes: int = DEFAULT_CACHE_LIMIT_BYTES, device: str = "auto",
                    crs: str | None = None, tile_px: int | None = None, quicklook: bool = True,
-                   compress: str = "deflate", level: int | None = None,
+                   compress: str = "zstd", level: int | None = 1,
                    progress: Progress | None = None, engine: BlockEngine | None = None) -> ClassifyResult:
     """Write the probability GeoTIFF (and optionally the cost GeoTIFF) of an image.
 
@@ -221,8 +221,9 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
         Block cache folder: finished blocks are reused by later (or resumed) runs.
     device : {"auto", "cpu", "cuda"}
     compress, level : str, int, optional
-        GeoTIFF compression of the outputs (``deflate``, ``zstd`` or ``lzw``) and its level (GDAL's default
-        when None). Always with a predictor.
+        GeoTIFF compression of the outputs (``zstd``, ``deflate`` or ``lzw``) and its level (GDAL's default
+        when None); always with a predictor. ZSTD level 1 compresses as well as DEFLATE here at about
+        twice the speed; use ``deflate`` for readers with GDAL < 2.3.
     progress : callable(done, total), optional
         Called after each block with the output area done and total in km².
     engine : BlockEngine, optional
@@ -237,6 +238,17 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
     InputError, MissingCRS, RasterReadError, ConfigError, CacheError
         Bands, CRS or size do not fit the model; bad options; unusable cache folder.
     """
+    from geonav.io.gdalenv import bounded_gdal_cache
+
+    with bounded_gdal_cache():
+        return _classify(bundle, image_path, probs_path, mode=mode, block_px=block_px, dtype=dtype,
+                         cost_path=cost_path, cost_profile=cost_profile, cache_dir=cache_dir,
+                         cache_limit_bytes=cache_limit_bytes, device=device, crs=crs, tile_px=tile_px,
+                         quicklook=quicklook, compress=compress, level=level, progress=progress, engine=engine)
+
+
+def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_path, cost_profile, cache_dir,
+              cache_limit_bytes, device, crs, tile_px, quicklook, compress, level, progress, engine) -> ClassifyResult:
     from geonav.io.writers import GeoTiffWriter
 
     t_start = time.perf_counter()

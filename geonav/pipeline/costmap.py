@@ -50,8 +50,8 @@ def cost_tags(profile: CostProfile, names: tuple[str, ...], weights: np.ndarray)
 
 
 def open_cost_writer(path: str | os.PathLike, grid: RasterGrid, profile: CostProfile,
-                     names: tuple[str, ...], weights: np.ndarray, *, compress: str = "deflate",
-                     level: int | None = None):
+                     names: tuple[str, ...], weights: np.ndarray, *, compress: str = "zstd",
+                     level: int | None = 1):
     """A :class:`~geonav.io.writers.GeoTiffWriter` for a float32 cost raster (NaN nodata, COG)."""
     from geonav.io.writers import GeoTiffWriter
     return GeoTiffWriter(path, grid, count=1, dtype="float32", nodata=float("nan"), band_names=["cost_per_m"],
@@ -71,7 +71,7 @@ def write_cost_extras(cost_path: str, lo: float, hi: float, profile: CostProfile
 
 
 def recompute_cost(probs_path: str | os.PathLike, cost_path: str | os.PathLike, profile: CostProfile, *,
-                   block_px: int = 512, quicklook: bool = True,
+                   block_px: int = 512, quicklook: bool = True, compress: str = "zstd", level: int | None = 1,
                    progress: Callable[[float, float], None] | None = None) -> CostResult:
     """Recompute the cost raster of a probability GeoTIFF with a (new) mission profile.
 
@@ -86,6 +86,8 @@ def recompute_cost(probs_path: str | os.PathLike, cost_path: str | os.PathLike, 
         Weights for exactly the file's class names, ``c_unknown``, ``c_min``.
     block_px : int
         Rows and columns per block read (memory bound).
+    compress, level : str, int
+        Output compression (see :func:`geonav.pipeline.classify.classify_image`).
     progress : callable(done, total), optional
         Area in km² done and total.
 
@@ -102,6 +104,14 @@ def recompute_cost(probs_path: str | os.PathLike, cost_path: str | os.PathLike, 
     InputError, RasterReadError
         Not a readable probability raster.
     """
+    from geonav.io.gdalenv import bounded_gdal_cache
+
+    with bounded_gdal_cache():
+        return _recompute(probs_path, cost_path, profile, block_px=block_px, quicklook=quicklook,
+                          compress=compress, level=level, progress=progress)
+
+
+def _recompute(probs_path, cost_path, profile, *, block_px, quicklook, compress, level, progress) -> CostResult:
     t0 = time.perf_counter()
     probs_path = os.fspath(probs_path)
     with open_raster(probs_path) as src:
@@ -122,7 +132,7 @@ def recompute_cost(probs_path: str | os.PathLike, cost_path: str | os.PathLike, 
         area = grid.pixel_area_m2() * grid.height * grid.width / 1e6
         lo, hi = math.inf, -math.inf
         bands = list(range(1, ds.count + 1))
-        with open_cost_writer(cost_path, grid, profile, names, weights) as cw:
+        with open_cost_writer(cost_path, grid, profile, names, weights, compress=compress, level=level) as cw:
             done = 0
             for window, _ in plan_block_windows(grid.height, grid.width, block_px=block_px, tile_px=1):
                 stored = ds.read(bands, window=window.to_rasterio())
