@@ -37,11 +37,17 @@ DEFAULT_TILE_PX = {"dense": 128, "fast": 64}
 def resolve_device(device: str) -> torch.device:
     """``"auto"`` -> CUDA if available else CPU; ``"cpu"``; ``"cuda"`` (refused when absent)."""
     if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        device = "cuda" if torch.cuda.is_available() else "cpu"
     if device == "cuda" and not torch.cuda.is_available():
         raise InputError("--device cuda: no CUDA device is available to torch; use --device cpu or auto")
     if device not in ("cpu", "cuda"):
         raise InputError(f"--device {device!r} is unknown; use auto, cpu or cuda")
+    if device == "cuda":
+        # fixed tile shapes + deterministic kernels: block-size independent bytes on the GPU too
+        torch.backends.cudnn.benchmark = False
+        torch.backends.cudnn.deterministic = True
+        torch.backends.cuda.matmul.allow_tf32 = False
+        torch.backends.cudnn.allow_tf32 = False
     return torch.device(device)
 
 

@@ -315,7 +315,8 @@ def _run_blocks(engine: BlockEngine, tasks: list[BlockTask], src: RasterSource, 
             h.update(np.packbits(valid).tobytes())
             h.update(str((pixels.dtype.str, pixels.shape)).encode())
             key = block_key(model_fp=engine.fingerprint, input_fp=h.hexdigest(), window=task.window,
-                            mode=engine.geometry.mode, tile_px=engine.geometry.tile_px)
+                            mode=f"{engine.geometry.mode}@{engine.net.device.type}",  # GPU bytes differ from CPU
+                            tile_px=engine.geometry.tile_px)
             cached = cache.get(key, shape=shape_of(task))
         return pixels, valid, key, cached
 
