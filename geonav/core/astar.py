@@ -12,16 +12,18 @@ piecewise-constant cost field, as the 8-neighbour rule is) and is blocked if any
 Non-finite costs (``inf``, ``NaN``) are impassable. Costs must be > 0.
 
 The search is exact. Its heuristic is the larger of ``c_lo × straight-line metres`` and a coarse
-lower bound ``H``: the grid is cut into ``k × k`` blocks; ``m'`` is the minimum cost over each block
-and its 8 neighbour blocks (two rings for 16-connectivity). Cut any path into segments that each
-move ``k`` pixels in Chebyshev distance from their first pixel: every cell of a segment lies in the
-3×3 blocks around the segment's first block, so the segment costs at least ``k · d · m'`` (``d``: the
-shortest step), and consecutive segment starts lie in 8-neighbouring blocks. ``H(block)``, a
-Dijkstra over blocks from the blocks next to the goal, is therefore a lower bound of the true
-cost-to-go. It is admissible but not consistent, so the search re-opens nodes when their cost
-improves (label-correcting) and stops only when the queue's lower bound reaches the goal's cost:
-the result is the optimum. The queue is a ring of buckets of width ``d · c_lo`` (the smallest edge
-cost), so a push and a pop are O(1).
+lower bound ``H``: the grid is cut into ``k × k`` blocks (``k = 2`` by default); ``m'`` is the minimum
+cost over each block and its 8 neighbour blocks (two rings for 16-connectivity). Cut any path into
+segments that each end at the first cell ``k`` pixels away (Chebyshev) from their first cell: every
+cell of a segment lies in the 3×3 blocks around the segment's first block, so the segment costs at
+least ``d · m' · k`` (``d``: the shortest pixel side), and consecutive segment starts lie in
+8-neighbouring blocks. When the next start is in a *diagonal* block the segment also moved at least
+one pixel along its minor axis, so it costs at least ``d · m' · oct(k, 1)`` (``k + √2 - 1``; with
+knight moves the Euclidean ``√(k² + 1)``). ``H(block)``, a Dijkstra over blocks from the blocks next to
+the goal with these step costs, is therefore a lower bound of the true cost-to-go. It is admissible
+but not consistent, so the search re-opens nodes whose cost improves (label-correcting) and stops
+only when the queue's lower bound reaches the goal's cost: the result is the optimum. The queue is a
+ring of buckets of width ``d · c_lo`` (the smallest edge cost), so a push and a pop are O(1).
 
 State per window pixel: ``g`` float64 (8 bytes) + parent direction uint8 (1 byte) + a padded float32
 copy of the cost (4 bytes) = 13 bytes; the queue holds 20-byte entries for the frontier only.
