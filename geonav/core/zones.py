@@ -29,7 +29,7 @@ from geonav.grid import RasterGrid
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ZoneMasks", "rasterize_zones", "apply_zones", "touched_pixels", "covered_pixels"]
+__all__ = ["ZoneMasks", "rasterize_zones", "apply_zones", "margin_factor", "touched_pixels", "covered_pixels"]
 
 _TILE = 32
 
@@ -102,14 +102,34 @@ def apply_zones(cost: np.ndarray, zones: ZoneMasks, *, grid: RasterGrid, margin_
     if margin_gain < 0:
         raise InputError(f"margin gain {margin_gain!r}; use a number >= 0")
     out = np.array(cost, dtype=np.float32, copy=True)
-    if margin_m > 0 and zones.excluded.any():
-        from scipy.ndimage import distance_transform_edt
-        dx, dy = grid.step_lengths_m()
-        d = distance_transform_edt(~zones.excluded, sampling=(float(np.mean(dy)), float(np.mean(dx))))
-        near = d < margin_m
-        out[near] *= (1.0 + margin_gain * (1.0 - d[near] / margin_m)).astype(np.float32)
+    if margin_m > 0:
+        out *= margin_factor(zones.excluded, grid, margin_m, margin_gain)
     out[zones.blocked] = np.inf
     return out
+
+
+def margin_factor(excluded: np.ndarray, grid: RasterGrid, margin_m: float, margin_gain: float = 1.0) -> np.ndarray:
+    """Cost multiplier ``1 + margin_gain * (1 - d / margin_m)`` within ``margin_m`` of excluded pixels.
+
+    Parameters
+    ----------
+    excluded : ndarray of bool, shape (H, W)
+    grid : RasterGrid
+        Grid of ``excluded`` (pixel size in metres for the distance transform).
+
+    Returns
+    -------
+    ndarray of float32, shape (H, W) — 1 where no exclusion is nearer than ``margin_m``.
+    """
+    fac = np.ones(excluded.shape, dtype=np.float32)
+    if margin_m <= 0 or not excluded.any():
+        return fac
+    from scipy.ndimage import distance_transform_edt
+    dx, dy = grid.step_lengths_m()
+    d = distance_transform_edt(~excluded, sampling=(float(np.mean(dy)), float(np.mean(dx))))
+    near = d < margin_m
+    fac[near] = (1.0 + margin_gain * (1.0 - d[near] / margin_m)).astype(np.float32)
+    return fac
 
 
 def touched_pixels(geom, grid: RasterGrid) -> np.ndarray:

@@ -21,7 +21,7 @@ from pyproj import CRS, Transformer
 
 from geonav.config import MissionProfile, load_profile
 from geonav.core.route import CostPatch, Leg, Route, measure_path, plan_route
-from geonav.core.zones import ZoneMasks, apply_zones, rasterize_zones
+from geonav.core.zones import ZoneMasks, apply_zones, margin_factor, rasterize_zones
 from geonav.errors import ExtentError, InputError
 from geonav.grid import RasterGrid, Window
 from geonav.io.geojson import read_route, write_route
@@ -249,8 +249,19 @@ def _patch(src, cost_path: str, win: Window, excl, safe, margin_m: float) -> Cos
                          "costs must be > 0 per metre: rebuild it with lrnav-geo costmap (which applies c_min) or set them to nodata")
     raw[ground] = np.inf
     wgrid = src.grid.window_grid(win)
-    zones = rasterize_zones(wgrid, exclude=excl, safety=safe)
-    cost = apply_zones(raw, zones, grid=wgrid, margin_m=margin_m)
+    if margin_m > 0 and excl is not None:
+        # rasterise the zones on the window grown by the margin, so zones just outside still count
+        dx, dy = src.grid.step_lengths_m()
+        pad = int(math.ceil(margin_m / float(min(dx.min(), dy.min())))) + 1
+        big = win.grow(pad)
+        zb = rasterize_zones(src.grid.window_grid(big), exclude=excl, safety=safe)
+        sl = (slice(pad, pad + win.height), slice(pad, pad + win.width))
+        factor = margin_factor(zb.excluded, src.grid.window_grid(big), margin_m)[sl]
+        zones = ZoneMasks(zb.excluded[sl], zb.outside_safety[sl], zb.has_exclusion, zb.has_safety)
+        cost = apply_zones(raw * factor, zones, grid=wgrid)
+    else:
+        zones = rasterize_zones(wgrid, exclude=excl, safety=safe)
+        cost = apply_zones(raw, zones, grid=wgrid)
     return CostPatch(cost, ground, zones.excluded, zones.outside_safety, raw)
 
 
