@@ -41,7 +41,7 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
     are tiled, compressed Cloud-Optimized GeoTIFFs with overviews, written atomically.
     """
     from geonav.config import load_profile
-    from geonav.errors import InputError
+    from geonav.errors import ConfigError, InputError
     from geonav.io.modelfile import load_model
     from geonav.pipeline.classify import classify_image
 
@@ -52,12 +52,17 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
         torch.set_num_threads(threads)
     bundle = load_model(model)
     cost_profile = load_profile(profile).cost if (cost_path or profile) else None
-    with progress(f"classify ({mode})", unit="km²") as cb:
-        res = classify_image(bundle, image, output, mode=mode, block_px=block_px, dtype=dtype,
-                             cost_path=cost_path, cost_profile=cost_profile, cache_dir=cache_dir,
-                             cache_limit_bytes=int(cache_limit_gb * 1024 ** 3), device=device,
-                             crs=raster_crs, quicklook=not no_quicklook, progress=cb,
-                             compress=compress, level=1 if compress == "zstd" else 6)
+    try:
+        with progress(f"classify ({mode})", unit="km²") as cb:
+            res = classify_image(bundle, image, output, mode=mode, block_px=block_px, dtype=dtype,
+                                 cost_path=cost_path, cost_profile=cost_profile, cache_dir=cache_dir,
+                                 cache_limit_bytes=int(cache_limit_gb * 1024 ** 3), device=device,
+                                 crs=raster_crs, quicklook=not no_quicklook, progress=cb,
+                                 compress=compress, level=1 if compress == "zstd" else 6)
+    except ConfigError as exc:  # name the profile file in weight errors
+        if profile and not str(exc).startswith(str(profile)):
+            raise ConfigError(f"{profile}: {exc}") from None
+        raise
     g = res.grid
     epsg = g.crs.to_epsg()
     rate = res.area_km2 / res.seconds if res.seconds > 0 else float("nan")

@@ -24,12 +24,18 @@ def command(probs, profile, output, block_px, compress, no_quicklook):
     Class names come from the band descriptions; changing weights does not re-run the classifier.
     """
     from geonav.config import load_profile
+    from geonav.errors import ConfigError
     from geonav.pipeline.costmap import recompute_cost
 
     cost_profile = load_profile(profile).cost
-    with progress("cost", unit="km²") as cb:
-        res = recompute_cost(probs, output, cost_profile, block_px=block_px, quicklook=not no_quicklook,
-                             compress=compress, level=1 if compress == "zstd" else 6, progress=cb)
+    try:
+        with progress("cost", unit="km²") as cb:
+            res = recompute_cost(probs, output, cost_profile, block_px=block_px, quicklook=not no_quicklook,
+                                 compress=compress, level=1 if compress == "zstd" else 6, progress=cb)
+    except ConfigError as exc:  # name the profile file in weight errors
+        if profile and not str(exc).startswith(str(profile)):
+            raise ConfigError(f"{profile}: {exc}") from None
+        raise
     lo, hi = res.cost_range
     click.echo(f"wrote {res.cost_path}: cost per metre {lo:.4g}..{hi:.4g} from classes "
                f"{', '.join(f'{n}={w:g}' for n, w in zip(res.class_names, res.weights))}, style {res.qml_path}"

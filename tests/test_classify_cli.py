@@ -112,7 +112,7 @@ def test_refusals(tmp_path, run_cli, model, image):
     _refused(run_cli, "classify", model, small, "-o", tmp_path / "o.tif", match="smaller than the model's 29x29")
     bad_prof = _profile(tmp_path, "bad.toml", extra="water = 30.0\n")
     _refused(run_cli, "classify", model, image, "-o", tmp_path / "o.tif", "--cost", tmp_path / "c.tif",
-             "--profile", bad_prof, match="'water'")
+             "--profile", bad_prof, match="bad.toml: profile weights name class(es) ['water']")
     _refused(run_cli, "classify", model, image, "-o", tmp_path / "o.tif", "--block", "0", match="--block 0")
     _refused(run_cli, "classify", tmp_path / "nomodel.lrnav", image, "-o", tmp_path / "o.tif", match="does not exist")
     _refused(run_cli, "classify", model, image, "-o", tmp_path / "no_dir" / "o.tif", match="does not exist")
