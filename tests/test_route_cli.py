@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import rasterio
 import shapely
-from affine import Affine
 from pyproj import Geod, Transformer
 
 from tests.conftest import MA_IMAGE

@@ -1,0 +1,176 @@
+"""The coarse lower bound of :mod:`geonav.core.astar` (numba): block minima and a Dijkstra over blocks.
+
+See :mod:`geonav.core.astar` for why ``H`` is a lower bound of the cost-to-go. Everything here works on
+blocks of ``k x k`` pixels, so it costs a fraction ``1/k²`` of the search.
+"""
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+__all__ = ["prepare_grid", "coarse_bound"]
+
+
+@nb.njit(cache=True)
+def prepare_grid(cost, P, k):
+    """One pass: the cost padded by ``P`` impassable cells (non-finite -> inf), per-block minima of
+    ``k x k`` blocks, smallest and largest finite cost, number of finite cells."""
+    H, W = cost.shape
+    padded = np.full((H + 2 * P, W + 2 * P), np.inf, dtype=np.float32)
+    hb, wb = (H + k - 1) // k, (W + k - 1) // k
+    bmin = np.full((hb, wb), np.inf, dtype=np.float64)
+    lo = np.inf
+    hi = -np.inf
+    n = 0
+    for r in range(H):
+        br = r // k
+        for c in range(W):
+            v = cost[r, c]
+            if v < np.inf and v > -np.inf:
+                padded[r + P, c + P] = v
+                n += 1
+                if v < lo:
+                    lo = v
+                if v > hi:
+                    hi = v
+                bc = c // k
+                if v < bmin[br, bc]:
+                    bmin[br, bc] = v
+    return padded, bmin, lo, hi, n
+
+
+def coarse_bound(bmin: np.ndarray, goal: tuple[int, int], k: int, d_lo: float, c_lo: float, *, ring: int,
+                 open_sides: tuple[bool, bool, bool, bool]) -> np.ndarray:
+    """Per-block lower bound ``H`` of the cost to the goal (padded by one block on every side)."""
+    hb, wb = bmin.shape
+    # one ring of virtual blocks beyond open sides, at the outside cost floor
+    m = np.full((hb + 2, wb + 2), np.inf, dtype=np.float64)
+    m[1:-1, 1:-1] = bmin
+    top, bottom, left, right = open_sides
+    if top:
+        m[0, :] = c_lo
+    if bottom:
+        m[-1, :] = c_lo
+    if left:
+        m[:, 0] = c_lo
+    if right:
+        m[:, -1] = c_lo
+    dil = m.copy()
+    for _ in range(ring):  # 3x3 minimum filter, separable, inf outside
+        t = dil.copy()
+        np.minimum(t[1:], dil[:-1], out=t[1:])
+        np.minimum(t[:-1], dil[1:], out=t[:-1])
+        dil = t.copy()
+        np.minimum(dil[:, 1:], t[:, :-1], out=dil[:, 1:])
+        np.minimum(dil[:, :-1], t[:, 1:], out=dil[:, :-1])
+    gb = (goal[0] // k + 1, goal[1] // k + 1)
+    # a segment whose next start lies in a diagonal block moved >= 1 pixel along its minor axis too:
+    # at least oct(k, 1) = k + sqrt(2) - 1 (8-connected) or |(k, 1)| (knight moves) pixel steps
+    diag = (k + math.sqrt(2) - 1) / k if ring == 1 else math.hypot(k, 1) / k
+    hb_ = _block_dijkstra(m, dil * (k * d_lo), gb[0], gb[1], diag)
+    return (hb_ * (1.0 - 1e-6)).astype(np.float32)  # float32, rounded down: stays a lower bound
+
+
+def _block_dijkstra(m: np.ndarray, weight: np.ndarray, gr: int, gc: int, diag: float = 1.0) -> np.ndarray:
+    """Dijkstra over blocks from the 3x3 blocks around ``(gr, gc)``; a walk's step out of block ``A``
+    costs ``weight[A]`` (``× diag`` for a diagonal step).
+
+    A bucket queue of width = the smallest weight settles each bucket in any order (Dial/Dinitz), so
+    it is exact without re-openings.
+    """
+    hb, wb = m.shape
+    finite = np.isfinite(weight) & np.isfinite(m)
+    w = np.where(finite, weight, np.inf)
+    wmin = float(w[finite].min()) if finite.any() else 1.0
+    wmax = float(w[finite].max()) * diag if finite.any() else 1.0
+    ring = 1 << max(4, int(math.ceil(math.log2(wmax / wmin + 4))))
+    width = wmin
+    if ring > (1 << 22):
+        ring = 1 << 22
+        width = wmax / (ring - 4)
+    cap = max(1 << 14, 64 * (hb + wb))
+    while True:
+        dist = np.full(hb * wb, np.inf)
+        ok = _block_kernel(w.ravel(), hb, wb, gr, gc, width, ring, dist, cap, diag)
+        if ok:
+            return dist.reshape(hb, wb)
+        cap *= 4
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _block_kernel(w, hb, wb, gr, gc, width, ring, dist, cap, diag):
+    mask = ring - 1
+    head = np.full(ring, -1, dtype=np.int32)
+    p_node = np.empty(cap, dtype=np.int32)
+    p_next = np.empty(cap, dtype=np.int32)
+    free = -1
+    used = 0
+    count = 0
+    for a in range(-1, 2):
+        for b in range(-1, 2):
+            r, c = gr + a, gc + b
+            if 0 <= r < hb and 0 <= c < wb:
+                v = r * wb + c
+                dist[v] = 0.0
+                p_node[used] = v
+                p_next[used] = head[0]
+                head[0] = used
+                used += 1
+                count += 1
+    inv_w = 1.0 / width
+    cur = 0
+    while count > 0:
+        slot = cur & mask
+        while head[slot] != -1:
+            e = head[slot]
+            head[slot] = p_next[e]
+            u = p_node[e]
+            p_next[e] = free
+            free = e
+            count -= 1
+            du = dist[u]
+            bu = int(du * inv_w)
+            if bu < cur:  # stale: settled in an earlier bucket
+                continue
+            if bu > cur:  # parked beyond the ring: move it on
+                bk = bu if bu - cur < ring else cur + ring - 1
+                e2 = free
+                free = p_next[e2]
+                p_node[e2] = u
+                p_next[e2] = head[bk & mask]
+                head[bk & mask] = e2
+                count += 1
+                continue
+            ur = u // wb
+            uc = u - ur * wb
+            for a in range(-1, 2):
+                r = ur + a
+                if r < 0 or r >= hb:
+                    continue
+                for b in range(-1, 2):
+                    c = uc + b
+                    if (a == 0 and b == 0) or c < 0 or c >= wb:
+                        continue
+                    v = r * wb + c
+                    nd = du + (w[v] if a == 0 or b == 0 else w[v] * diag)
+                    if nd < dist[v]:
+                        dist[v] = nd
+                        bk = int(nd * inv_w)
+                        if bk - cur >= ring:
+                            bk = cur + ring - 1
+                        if free != -1:
+                            e2 = free
+                            free = p_next[e2]
+                        else:
+                            if used == cap:
+                                return False
+                            e2 = used
+                            used += 1
+                        p_node[e2] = v
+                        p_next[e2] = head[bk & mask]
+                        head[bk & mask] = e2
+                        count += 1
+        cur += 1
+    return True
