@@ -106,3 +106,5 @@ def test_windowed_plan_equals_whole_and_reads_less():
     win = plan_route(grid, pts, _loader(cost, grid, reads=reads), max_full_px=1000, c_floor=1.0, margin_px=8)
     assert win.total("cost") == pytest.approx(whole.total("cost"), rel=1e-9)
     assert max(w.height * w.width for w in reads) < 400 * 400
+    sizes = [w.height * w.width for w in reads]
+    assert len(reads) > 1 and sizes == sorted(sizes)  # the window grew on demand
