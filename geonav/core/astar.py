@@ -74,7 +74,7 @@ class SearchResult:
 
 def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
            dx_m: np.ndarray | float = 1.0, dy_m: np.ndarray | float = 1.0, connectivity: int = 8,
-           block_px: int = 2, c_floor: float | None = None,
+           block_px: int = 2, c_floor: float | None = None, step_floor_m: tuple[float, float] | None = None,
            open_sides: tuple[bool, bool, bool, bool] = (False, False, False, False)) -> SearchResult:
     """Least-cost route between two cells of a cost grid (exact; see the module docstring).
 
@@ -93,6 +93,9 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     c_floor : float, optional
         A lower bound of the cost outside this grid, used only with ``open_sides`` (the grid is a
         window of a larger raster). Default: the smallest finite cost in ``cost``.
+    step_floor_m : (dx, dy), optional
+        Lower bounds of the pixel step lengths outside this grid (a window of a geographic raster has
+        smaller ``dx`` nearer the pole). Default: the smallest of ``dx_m`` / ``dy_m``.
     open_sides : (top, bottom, left, right)
         Sides of the grid beyond which the raster continues. A route that could be cheaper by leaving
         the window through such a side leaves ``certified=False``: read a larger window and retry.
@@ -137,7 +140,10 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
             raise InputError(f"{name} cell ({r}, {c}) is impassable (cost {cost[r, c]})")
     dirs = np.array(DIRECTIONS_16 if connectivity == 16 else DIRECTIONS_8, dtype=np.int64)
     lens = _step_lengths(dx, dy, dirs)
-    d_lo = float(min(dx.min(), dy.min()))
+    dx_lo, dy_lo = float(dx.min()), float(dy.min())
+    if step_floor_m is not None:
+        dx_lo, dy_lo = min(dx_lo, float(step_floor_m[0])), min(dy_lo, float(step_floor_m[1]))
+    d_lo = min(dx_lo, dy_lo)
     hblock = coarse_bound(bmin, goal, block_px, d_lo, c_lo, ring=2 if connectivity == 16 else 1,
                            open_sides=open_sides)
     w_min = d_lo * c_lo
@@ -160,7 +166,7 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
         parent.fill(_NO_PARENT)
         expanded, border_f, pool_peak = _astar_kernel(
             padded.ravel(), H, W, P, s, t, dirs, lens, hblock, block_px.bit_length() - 1,
-            c_lo, dx.min(), dy.min(), goal[0], goal[1], width, ring, open_arr, g, parent, cap)
+            c_lo, dx_lo, dy_lo, goal[0], goal[1], width, ring, open_arr, g, parent, cap)
         if expanded >= 0:
             break
         cap *= 4

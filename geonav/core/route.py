@@ -236,7 +236,9 @@ def plan_route(grid: RasterGrid, waypoints: Sequence[tuple[int, int]], load: Cal
             try:
                 res: SearchResult = search(patch.cost, la, lb, dx_m=dx_all[sl], dy_m=dy_all[sl],
                                            connectivity=connectivity,
-                                           c_floor=c_floor if any(open_sides) else None, open_sides=open_sides)
+                                           c_floor=c_floor if any(open_sides) else None,
+                                           step_floor_m=(float(dx_all.min()), float(dy_all.min())),
+                                           open_sides=open_sides)
             except NoRouteError:
                 raise NoRouteError(_unreachable_message(patch, la, lb, names[i], names[i + 1], i)) from None
             if res.certified or not any(open_sides):
