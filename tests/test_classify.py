@@ -146,3 +146,24 @@ def test_uint8_probabilities_with_scale(tmp_path, bundle, engines, image):
         assert ds.dtypes[0] == "uint8" and ds.nodata == 255 and ds.descriptions == CLASSES
         assert ds.scales == (pytest.approx(UINT8_SCALE),) * 4 and ds.offsets == (0.0,) * 4
     assert np.array_equal(q, quantize_probability(f))
+
+
+def test_block_task_is_picklable_and_recomputes_its_block(tmp_path, bundle, engines, image):
+    """What a Dask runner or the planner's on-demand classification does with one block."""
+    import pickle
+
+    from geonav.core.blocks import ModeGeometry
+    from geonav.grid import RasterGrid
+    from geonav.io.rasters import open_raster
+    from geonav.pipeline.classify import plan_tasks
+
+    path, _ = image
+    classify_image(bundle, path, tmp_path / "p.tif", block_px=64, engine=engines["dense"])
+    probs, *_ = read_all(tmp_path / "p.tif")
+    with open_raster(path) as src:
+        grid = src.grid
+        out, tasks = plan_tasks(grid, engines["dense"].geometry, block_px=64, image_path=path, bands=(1, 2, 3))
+        task = pickle.loads(pickle.dumps(tasks[3]))
+        assert task == tasks[3] and isinstance(task.geometry, ModeGeometry) and isinstance(out, RasterGrid)
+        block = engines["dense"].compute(task, *task.read(src.dataset))
+    assert np.array_equal(block, probs[(slice(None),) + task.window.slices], equal_nan=True)
