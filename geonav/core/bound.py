@@ -13,12 +13,21 @@ import numpy as np
 __all__ = ["prepare_grid", "coarse_bound"]
 
 
-@nb.njit(cache=True)
-def prepare_grid(cost, P, k):
+def prepare_grid(cost: np.ndarray, P: int, k: int):
     """One pass: the cost padded by ``P`` impassable cells (non-finite -> inf), per-block minima of
-    ``k x k`` blocks, smallest and largest finite cost, number of finite cells."""
+    ``k x k`` blocks, smallest and largest finite cost, number of finite cells.
+
+    The padded grid is allocated by numpy (which asks the kernel for transparent huge pages; numba's
+    allocator does not), then filled by numba."""
     H, W = cost.shape
     padded = np.full((H + 2 * P, W + 2 * P), np.inf, dtype=np.float32)
+    bmin, lo, hi, n = _fill(cost, P, k, padded)
+    return padded, bmin, lo, hi, n
+
+
+@nb.njit(cache=True)
+def _fill(cost, P, k, padded):
+    H, W = cost.shape
     hb, wb = (H + k - 1) // k, (W + k - 1) // k
     bmin = np.full((hb, wb), np.inf, dtype=np.float64)
     lo = np.inf
@@ -38,7 +47,7 @@ def prepare_grid(cost, P, k):
                 bc = c // k
                 if v < bmin[br, bc]:
                     bmin[br, bc] = v
-    return padded, bmin, lo, hi, n
+    return bmin, lo, hi, n
 
 
 def coarse_bound(bmin: np.ndarray, goal: tuple[int, int], k: int, d_lo: float, c_lo: float, *, ring: int,
