@@ -10,7 +10,7 @@ import rasterio
 import shapely
 from pyproj import Geod, Transformer
 
-from tests.conftest import MA_IMAGE
+from conftest import MA_IMAGE
 
 UTM = "EPSG:32633"
 ORIGIN = (500000.0, 6000000.0)
