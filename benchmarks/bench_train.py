@@ -1,6 +1,6 @@
 """Training throughput of geonav.ml.train against a plain torch SGD loop, measured in the same run.
 
-Usage: ``.venv/bin/python benchmarks/bench_train.py [--patterns 8000] [--rounds 5] [--threads 2]``
+Usage: ``.venv/bin/python benchmarks/bench_train.py [--patterns 12000] [--rounds 4] [--threads 2]``
 
 The plain loop is the textbook one: a float32 tensor of already-normalised patches, a random
 permutation per epoch, ``F.mse_loss`` and ``torch.optim.SGD``. Ours gathers uint8 batches,
@@ -53,8 +53,8 @@ def ours(x8: np.ndarray, t: np.ndarray, batch: int, epochs: int, optimizer: str)
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--patterns", type=int, default=8000, help="patterns per epoch (one epoch per round)")
-    ap.add_argument("--rounds", type=int, default=5, help="alternating baseline/ours rounds per configuration")
+    ap.add_argument("--patterns", type=int, default=12000, help="patterns per epoch (one epoch per round)")
+    ap.add_argument("--rounds", type=int, default=4, help="alternating baseline/ours rounds per configuration")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)

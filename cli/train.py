@@ -14,6 +14,8 @@ from geonav_cli.options import progress
               help="sdlm: stochastic diagonal Levenberg-Marquardt (per-weight steps); adam; plain sgd.")
 @click.option("--batch", type=int, default=64, show_default=True, help="Mini-batch size.")
 @click.option("--lr", type=float, default=None, help="Learning rate (default: sdlm 0.01, adam 0.001, sgd 0.01).")
+@click.option("--mu", type=float, default=0.1, show_default=True,
+              help="SDLM damping: per-weight step lr / (mu + curvature); smaller mu, larger steps.")
 @click.option("--lr-decay", type=float, default=0.9, show_default=True, help="Learning-rate factor per epoch.")
 @click.option("--patience", type=int, default=4, show_default=True,
               help="Stop after this many epochs without a lower test loss; the best epoch is kept.")
@@ -28,7 +30,7 @@ from geonav_cli.options import progress
               help="Calibration fitted on the calibration split at the end.")
 @click.option("--json", "json_file", type=click.Path(dir_okay=False), default=None,
               help="Also write the training report (history, test metrics) as JSON.")
-def command(dataset, output, epochs, optimizer, batch, lr, lr_decay, patience, seed, device, threads,
+def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patience, seed, device, threads,
             init_model, width, calibration, json_file):
     """Train on DATASET (from 'lrnav-geo dataset') and write a calibrated model file.
 
@@ -46,7 +48,7 @@ def command(dataset, output, epochs, optimizer, batch, lr, lr_decay, patience, s
 
     if threads < 1:
         raise InputError(f"--threads {threads} must be >= 1")
-    cfg = TrainConfig(epochs=epochs, optimizer=optimizer, batch=batch, lr=lr, lr_decay=lr_decay,
+    cfg = TrainConfig(epochs=epochs, optimizer=optimizer, batch=batch, lr=lr, mu=mu, lr_decay=lr_decay,
                       patience=patience, seed=seed, device=device, threads=threads)
 
     def on_epoch(rec: dict) -> None:

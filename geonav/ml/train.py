@@ -1,8 +1,9 @@
 """Training loop of the reference CNN: MSE against +-1 targets, SDLM / Adam / SGD, early stopping.
 
-Inputs are uint8 patches ``(N, C, P, P)``; each mini-batch is gathered from a seeded per-epoch
-permutation and normalised on the fly, ``(pixel - mean) / std`` with the training split's per-band
-statistics, so no float copy of the whole set is made. The loss is the per-pattern
+Inputs are uint8 patches ``(N, C, P, P)``, normalised ``(pixel - mean) / std`` with the training
+split's per-band statistics once up front (a float32 copy; beyond ``MAX_FLOAT_COPY_BYTES`` each batch
+is normalised on the fly instead); each mini-batch is an ``index_select`` of a seeded per-epoch
+permutation (several times cheaper than advanced indexing ``x[idx]`` for these small rows). The loss is the per-pattern
 ``1/2 * sum_k (y_k - t_k)^2`` averaged over the batch. The learning rate is multiplied by
 ``lr_decay`` after every epoch. SDLM (default) re-estimates the diagonal Hessian on
 ``hessian_patterns`` random training patterns before each epoch. After every epoch the test split's
@@ -35,6 +36,8 @@ log = logging.getLogger(__name__)
 
 OPTIMIZERS = ("sdlm", "adam", "sgd")
 DEFAULT_LR = {"sdlm": 0.01, "adam": 1e-3, "sgd": 0.01}
+#: Training sets up to this size as float32 are normalised once up front (about 400 000 RGB 29 px patches).
+MAX_FLOAT_COPY_BYTES = 4 * 1024 ** 3
 
 
 @dataclass(frozen=True)
@@ -214,6 +217,12 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
         init_weights(net, gen)
     norm = Normaliser(mean, std, dev)
     xt = torch.as_tensor(np.ascontiguousarray(train_x), device=dev)
+    if xt.numel() * 4 <= MAX_FLOAT_COPY_BYTES:
+        xt = norm(xt)  # normalise once; batches are then plain index_select copies
+        batch_of = xt.index_select
+    else:  # too large for a float copy: gather uint8 rows and normalise each batch
+        def batch_of(dim: int, idx: torch.Tensor) -> torch.Tensor:
+            return norm(xt.index_select(dim, idx))
     tt = torch.as_tensor(np.asarray(train_t, dtype=np.float32), device=dev)
     xv = torch.as_tensor(np.ascontiguousarray(test_x), device=dev)
     tv = torch.as_tensor(np.asarray(test_t, dtype=np.float32), device=dev)
@@ -232,12 +241,12 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
         perm = torch.randperm(n, generator=gen).to(dev)
         t0 = time.perf_counter()
         if isinstance(opt, SDLM):
-            opt.set_hessian(diagonal_hessian(net, norm(xt[perm[:cfg.hessian_patterns]])))
+            opt.set_hessian(diagonal_hessian(net, batch_of(0, perm[:cfg.hessian_patterns])))
         running = torch.zeros((), device=dev)
         stop = per_epoch
         for i in range(0, stop, cfg.batch):
             idx = perm[i:min(i + cfg.batch, stop)]
-            y = net(norm(xt[idx]))
+            y = net(batch_of(0, idx))
             loss = F.mse_loss(y, tt[idx], reduction="sum") * (0.5 / idx.shape[0])
             opt.zero_grad(set_to_none=True)
             loss.backward()
