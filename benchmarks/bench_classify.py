@@ -10,8 +10,9 @@ side, so both modes produce the same number of output pixels):
    timing; each "x ceiling" ratio uses the ceiling measured next to it;
 2. a plain torch dense pass (conv1 stride 1, conv2 dilation 2, the 100-unit layer as a 5x5 conv with
    dilation 4, the output layer 1x1) and a plain fast pass (the network at stride 4), on a 540x540 input;
-3. ours, compute only: :class:`geonav.pipeline.classify.BlockEngine` over the scene's 512-px blocks
-   (pixels already in memory), dense and fast;
+3. ours, compute only: one compute tile (:class:`geonav.ml.dense.TileNet`, best of 5 short runs: the
+   kernels' own speed), and :class:`geonav.pipeline.classify.BlockEngine` over the scene's 512-px blocks
+   (pixels already in memory; normalise, tiles, calibrate, mask), dense and fast;
 4. ours, end to end: ``classify_image`` with a cost raster (read, classify, calibrate, cost, write both
    COGs with overviews, .qml, quicklook), dense and fast; reported against compute alone and against
    the compute time measured inside the same run;
@@ -226,6 +227,10 @@ def main() -> int:
             record("plain torch fast pass", tf, ceiling(), nf, FAST_FLOP, 16)
             for mode, flop, px in (("dense", DENSE_FLOP, 1), ("fast", FAST_FLOP, 16)):
                 tc, n_out, engines[mode] = ours_compute(b, pixels[mode], mode, 1)
+                net = engines[mode].net  # one compute tile alone, best of 5 short runs: the kernel's own speed
+                tile = pixels[mode][:, :net.tile_input_px, :net.tile_input_px]
+                tt = best(lambda: net(tile, mean=engines[mode].mean, inv_std=engines[mode].inv_std), 5)
+                record(f"ours {mode}, one compute tile", tt, ceiling(), net.tile_px ** 2, flop, px)
                 c = ceiling()
                 record(f"ours {mode}, compute", tc, c, n_out, flop, px)
                 te, res = ours_end_to_end(b, imgs[mode], mode, 1, engines[mode], tmp)

@@ -35,7 +35,9 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
             device, threads, raster_crs, compress, no_quicklook):
     """Classify IMAGE with MODEL into a probability GeoTIFF (and a cost GeoTIFF).
 
-      lrnav-geo classify model.lrnav ortho.tif -o probs.tif --cost cost.tif --profile mission.toml
+    \b
+      lrnav-geo classify model.lrnav ortho.tif -o probs.tif \\
+          --cost cost.tif --profile mission.toml
 
     Pixels within 14 px of the image edge, or whose 29x29 window touches nodata, are nodata. Outputs
     are tiled, compressed Cloud-Optimized GeoTIFFs with overviews, written atomically.

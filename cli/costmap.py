@@ -19,6 +19,7 @@ from geonav_cli.options import progress
 def command(probs, profile, output, block_px, compress, no_quicklook):
     """Recompute the cost of PROBS (written by 'lrnav-geo classify') with a mission profile.
 
+    \b
       lrnav-geo costmap probs.tif --profile mission.toml -o cost.tif
 
     Class names come from the band descriptions; changing weights does not re-run the classifier.
