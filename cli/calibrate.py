@@ -18,6 +18,7 @@ import click
 def command(model, dataset, output, method, bins, split, device):
     """Refit the calibration tables of MODEL on DATASET and report ECE / Brier on its test split.
 
+    \b
       lrnav-geo calibrate model.lrnav ma.npz
       lrnav-geo calibrate model.lrnav satellite.npz -o model-sat.lrnav
     """

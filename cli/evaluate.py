@@ -51,6 +51,7 @@ def render_evaluation(ev, *, title: str | None = None) -> None:
 def command(model, dataset, split, json_file, device):
     """Evaluate MODEL on a split of DATASET (a training set from 'lrnav-geo dataset').
 
+    \b
       lrnav-geo evaluate model.lrnav ma.npz --split test --json eval.json
 
     Per class: share of patterns with the class present, classification rate (sign of output vs

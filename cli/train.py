@@ -34,6 +34,7 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
             init_model, width, calibration, json_file):
     """Train on DATASET (from 'lrnav-geo dataset') and write a calibrated model file.
 
+    \b
       lrnav-geo train ma.npz -o ma.lrnav --epochs 20 --optimizer sdlm --batch 64 --seed 0
       lrnav-geo train sat.npz -o sat.lrnav --init ma.lrnav --epochs 5
 

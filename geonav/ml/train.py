@@ -11,7 +11,8 @@ loss and combined rate are measured; training stops after ``patience`` epochs wi
 loss and the best epoch's weights are returned.
 
 Randomness (initial weights, permutations, Hessian samples) comes only from a ``torch.Generator``
-seeded with ``config.seed``: on CPU two runs with the same seed give identical weights.
+seeded with ``config.seed``: on CPU two runs with the same seed give identical weights (tested). On
+CUDA, cuDNN is switched to its deterministic kernels (not verified on a GPU here).
 """
 from __future__ import annotations
 
@@ -211,6 +212,9 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
     dev = resolve_device(cfg.device)
     if dev.type == "cpu" and cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
+    if dev.type == "cuda":  # deterministic cuDNN kernels: cheap for a network this small
+        torch.backends.cudnn.deterministic = True
+        torch.backends.cudnn.benchmark = False
     gen = torch.Generator().manual_seed(cfg.seed)
     net.to(dev).train()
     if init:
