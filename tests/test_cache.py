@@ -71,6 +71,18 @@ def test_lru_eviction_keeps_recently_used(tmp_path):
     assert cache.size_bytes <= cache.limit_bytes
 
 
+def test_stale_temporary_of_a_killed_writer_is_removed(tmp_path):
+    cache = BlockCache(tmp_path / "c")
+    cache.put(_key(), np.zeros((1, 2, 2), np.float32))
+    stale = cache._path(_key(1)) + ".dead.tmp"
+    fresh = cache._path(_key(2)) + ".live.tmp"
+    for p in (stale, fresh):
+        open(p, "wb").write(b"half")
+    os.utime(stale, (1_000_000, 1_000_000))
+    BlockCache(tmp_path / "c")
+    assert not os.path.exists(stale) and os.path.exists(fresh)
+
+
 def test_unwritable_cache_folder_is_refused(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(CacheError, match="--cache"):
@@ -128,3 +140,49 @@ def test_changed_pixels_or_model_miss_the_cache(tmp_path):
     other = make_bundle(2)
     res = classify_image(other, img2, tmp_path / "c.tif", block_px=64, cache_dir=cache_dir, device="cpu", tile_px=32)
     assert res.computed_blocks == 4
+
+
+_CHILD = """
+import sys
+sys.path.insert(0, {tests!r})
+import torch
+torch.set_num_threads(1)
+from classify_helpers import make_bundle
+from geonav.pipeline.classify import classify_image
+classify_image(make_bundle(1), {img!r}, {out!r}, block_px=32, tile_px=32, device="cpu", cache_dir={cache!r})
+"""
+
+
+def test_sigkill_mid_run_then_rerun_is_byte_identical(tmp_path):
+    """A real kill (SIGKILL, no clean-up at all) while blocks are being computed and cached."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    data = smooth_image(160, 192, seed=4)
+    img = write_image(tmp_path / "img.tif", data)
+    cache_dir = tmp_path / "cache"
+    code = _CHILD.format(tests=str(Path(__file__).parent), img=img, out=str(tmp_path / "out.tif"),
+                         cache=str(cache_dir))
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    n = 0
+    deadline = time.time() + 120
+    while proc.poll() is None and time.time() < deadline:
+        n = sum(f.endswith(".blk") for _, _, fs in os.walk(cache_dir) for f in fs) if cache_dir.exists() else 0
+        if n >= 3:
+            proc.send_signal(signal.SIGKILL)
+            break
+        time.sleep(0.005)
+    proc.wait()
+    if proc.returncode != -signal.SIGKILL:
+        pytest.skip("the child finished before it could be killed")
+    assert not (tmp_path / "out.tif").exists()
+    bundle = make_bundle(1)
+    engine = BlockEngine(bundle, mode="dense", device="cpu", tile_px=32)
+    n_cached = sum(f.endswith(".blk") for _, _, fs in os.walk(cache_dir) for f in fs)
+    res = classify_image(bundle, img, tmp_path / "out.tif", block_px=32, engine=engine, cache_dir=cache_dir)
+    assert res.n_blocks == 30 and res.cached_blocks == n_cached >= 3 and res.corrupt_blocks == 0
+    classify_image(bundle, img, tmp_path / "ref.tif", block_px=32, engine=engine)
+    _assert_same_file(tmp_path / "out.tif", tmp_path / "ref.tif")

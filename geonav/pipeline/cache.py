@@ -77,7 +77,22 @@ class BlockCache:
                              f"pick a writable folder") from None
         if not os.access(self.directory, os.W_OK):
             raise CacheError(f"--cache {self.directory}: folder is not writable; pick a writable folder")
+        self._remove_stale_temporaries()
         self._size = sum(os.path.getsize(p) for p in self._entries())
+
+    def _remove_stale_temporaries(self, *, older_than_s: float = 3600.0) -> None:
+        """Delete ``*.tmp`` left by a killed run (older than an hour: a live run renames within seconds)."""
+        import time
+        now = time.time()
+        for sub in os.scandir(self.directory):
+            if not sub.is_dir():
+                continue
+            for e in os.scandir(sub.path):
+                try:
+                    if e.name.endswith(".tmp") and now - e.stat().st_mtime > older_than_s:
+                        os.remove(e.path)
+                except OSError:
+                    pass
 
     def _path(self, key: str) -> str:
         return os.path.join(self.directory, key[:2], key + _SUFFIX)
