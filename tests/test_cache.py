@@ -74,8 +74,8 @@ def test_lru_eviction_keeps_recently_used(tmp_path):
 def test_stale_temporary_of_a_killed_writer_is_removed(tmp_path):
     cache = BlockCache(tmp_path / "c")
     cache.put(_key(), np.zeros((1, 2, 2), np.float32))
-    stale = cache._path(_key(1)) + ".dead.tmp"
-    fresh = cache._path(_key(2)) + ".live.tmp"
+    stale = cache._path(_key()) + ".dead.tmp"
+    fresh = cache._path(_key()) + ".live.tmp"
     for p in (stale, fresh):
         open(p, "wb").write(b"half")
     os.utime(stale, (1_000_000, 1_000_000))
