@@ -188,15 +188,23 @@ def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: boo
         return out, valid
     if not boundless and inner != window:
         raise InputError(f"window {window} extends outside the raster ({H}x{W})")
-    try:
-        data = dataset.read(bands, window=inner.to_rasterio())
-        masks = dataset.read_masks(bands, window=inner.to_rasterio())
-    except RasterioIOError as exc:
-        raise RasterReadError(f"{dataset.name}: read failed at {inner} ({_first_line(exc)}); the file may be truncated") from None
     r0 = inner.row_off - window.row_off
     c0 = inner.col_off - window.col_off
-    out[:, r0:r0 + inner.height, c0:c0 + inner.width] = data
-    valid[r0:r0 + inner.height, c0:c0 + inner.width] = _combine_masks(dataset, bands, masks)
+    sl = (slice(r0, r0 + inner.height), slice(c0, c0 + inner.width))
+    flags = dataset.mask_flag_enums
+    all_valid = all(flags[b - 1] == [MaskFlags.all_valid] for b in bands)
+    try:
+        if inner == window:
+            dataset.read(bands, window=inner.to_rasterio(), out=out)  # straight into the output
+        else:
+            out[:, sl[0], sl[1]] = dataset.read(bands, window=inner.to_rasterio())
+        if all_valid:  # no nodata, mask or alpha: skip reading masks that are all 255
+            valid[sl] = True
+        else:
+            masks = dataset.read_masks(bands, window=inner.to_rasterio())
+            valid[sl] = _combine_masks(dataset, bands, masks)
+    except RasterioIOError as exc:
+        raise RasterReadError(f"{dataset.name}: read failed at {inner} ({_first_line(exc)}); the file may be truncated") from None
     return out, valid
 
 
