@@ -9,9 +9,9 @@ from torch.func import functional_call, jacrev, vmap
 from geonav.core.metrics import classification_report
 from geonav.errors import InputError
 from geonav.ml.evaluate import raw_outputs
-from geonav.ml.model import Architecture, ReferenceCNN
+from geonav.ml.model import TANH_A, TANH_S, Architecture, ReferenceCNN
 from geonav.ml.sdlm import SDLM, diagonal_hessian
-from geonav.ml.train import TrainConfig, init_weights, train_network
+from geonav.ml.train import TrainConfig, init_weights, train_forward, train_network
 from synthetic_training import make_dataset
 
 
@@ -56,6 +56,15 @@ def test_diagonal_hessian_against_exact_gauss_newton(patch_px):
             assert 0.1 < ratio < 10, (k, ratio)
 
 
+def test_training_forward_is_bit_identical_to_the_module():
+    net = ReferenceCNN(Architecture(n_classes=4))
+    init_weights(net, torch.Generator().manual_seed(3))
+    x = torch.randn(50, 3, 29, 29, generator=torch.Generator().manual_seed(4))
+    consts = (torch.tensor(TANH_A), torch.tensor(TANH_S))
+    with torch.no_grad():
+        assert torch.equal(train_forward(net, x, consts), net(x))
+
+
 def test_sdlm_step_is_lr_over_mu_plus_h_times_gradient():
     net = ReferenceCNN(Architecture(n_classes=2))
     opt = SDLM(net.parameters(), lr=0.05, mu=0.1)
@@ -67,6 +76,10 @@ def test_sdlm_step_is_lr_over_mu_plus_h_times_gradient():
     opt.step()
     for p, b, h in zip(net.parameters(), before, hs):
         torch.testing.assert_close(p.detach(), b - 0.05 / (0.1 + h) * p.grad)
+    after = [p.detach().clone() for p in net.parameters()]
+    opt.step_with([p.grad for p in net.parameters()])  # the training loop's path: same update
+    for p, a, b in zip(net.parameters(), after, before):
+        torch.testing.assert_close(p.detach() - a, a - b)
     with pytest.raises(ValueError, match="does not match"):
         opt.set_hessian(hs[:-1])
 

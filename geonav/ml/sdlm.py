@@ -127,6 +127,12 @@ class SDLM(torch.optim.Optimizer):
         return self._steps
 
     @torch.no_grad()
+    def step_with(self, grads: list[torch.Tensor]) -> None:
+        """Update with gradients given in parameter order (from ``torch.autograd.grad``; skips ``.grad``)."""
+        params = [p for g in self.param_groups for p in g["params"]]
+        torch._foreach_addcmul_(params, list(grads), self._step_sizes(), value=-1.0)
+
+    @torch.no_grad()
     def step(self, closure=None):  # noqa: D102 - torch.optim.Optimizer protocol
         loss = None
         if closure is not None:

@@ -28,10 +28,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from geonav.errors import InputError
-from geonav.ml.model import ReferenceCNN
+from geonav.ml.model import TANH_A, TANH_S, ReferenceCNN
 from geonav.ml.sdlm import SDLM, diagonal_hessian
 
-__all__ = ["TrainConfig", "TrainResult", "train_network", "init_weights", "resolve_device", "Normaliser"]
+__all__ = ["TrainConfig", "TrainResult", "train_network", "train_forward", "init_weights", "resolve_device",
+           "Normaliser"]
 
 log = logging.getLogger(__name__)
 
@@ -129,6 +130,20 @@ class Normaliser:
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         return (x.float() - self.mean).mul_(self.inv_std)
+
+
+def train_forward(net: ReferenceCNN, x: torch.Tensor, consts: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """``net(x)`` computed with the scaled tanh's constants as 0-d tensors ``consts = (A, S)``.
+
+    Same layers, same operations, bit-identical outputs (tested); it only spares autograd the
+    conversion of the Python-float constants in every multiplication of the forward and backward pass,
+    which is ~5 % of a training step of this small network.
+    """
+    a, s = consts
+    x = torch.tanh(net.conv1(x) * s) * a
+    x = torch.tanh(net.conv2(x) * s) * a
+    x = torch.tanh(net.fc1(x.flatten(1)) * s) * a
+    return torch.tanh(net.fc2(x) * s) * a
 
 
 def init_weights(net: nn.Module, generator: torch.Generator) -> None:
@@ -231,6 +246,9 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
     xv = torch.as_tensor(np.ascontiguousarray(test_x), device=dev)
     tv = torch.as_tensor(np.asarray(test_t, dtype=np.float32), device=dev)
     opt = _optimizer(net, cfg)
+    params = list(net.parameters())
+    sdlm = isinstance(opt, SDLM)
+    consts = (torch.tensor(TANH_A, device=dev), torch.tensor(TANH_S, device=dev))
     n = xt.shape[0]
     per_epoch = max(1, int(round(n * cfg.epoch_fraction)))
     total = per_epoch * cfg.epochs
@@ -244,17 +262,22 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
             g["lr"] = lr
         perm = torch.randperm(n, generator=gen).to(dev)
         t0 = time.perf_counter()
-        if isinstance(opt, SDLM):
+        if sdlm:
             opt.set_hessian(diagonal_hessian(net, batch_of(0, perm[:cfg.hessian_patterns])))
         running = torch.zeros((), device=dev)
         stop = per_epoch
         for i in range(0, stop, cfg.batch):
             idx = perm[i:min(i + cfg.batch, stop)]
-            y = net(batch_of(0, idx))
-            loss = F.mse_loss(y, tt[idx], reduction="sum") * (0.5 / idx.shape[0])
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
+            y = train_forward(net, batch_of(0, idx), consts)
+            loss = F.mse_loss(y, tt.index_select(0, idx), reduction="sum") * (0.5 / idx.shape[0])
+            # autograd.grad returns the gradients directly: no zero_grad, no accumulation into .grad
+            grads = torch.autograd.grad(loss, params)
+            if sdlm:
+                opt.step_with(grads)
+            else:
+                for p, g in zip(params, grads):
+                    p.grad = g
+                opt.step()
             b = idx.shape[0]
             running += loss.detach() * b
             done += b
