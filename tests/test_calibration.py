@@ -148,3 +148,12 @@ def test_ece_and_brier_hand_values():
     y = np.where(rng.random((50000, 1)) < pr, 1.0, -1.0)
     assert expected_calibration_error(pr, y)[0] < 0.01
     np.testing.assert_allclose(raw_to_unit(np.array([-1.7159, 0.0, 1.7159, 3.0])), [0, 0.5, 1, 1])
+
+
+def test_core_modules_stay_pure():
+    import subprocess
+    import sys
+    code = ("import sys, geonav.core.calibration, geonav.core.metrics; "
+            "bad = [m for m in ('torch', 'rasterio', 'click', 'dask') if m in sys.modules]; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -148,6 +148,16 @@ def test_epoch_fraction_limits_patterns_seen():
     assert seen[-1][0] == seen[-1][1] == round(0.1 * n)
 
 
+def test_reference_size_and_width_scaling():
+    from geonav.pipeline.train import architecture_for
+    assert ReferenceCNN(architecture_for(3, 4, 29)).n_weights() == 133_510  # the thesis's count
+    half = architecture_for(3, 4, 29, width=0.5)
+    assert (half.conv1_maps, half.conv2_maps, half.hidden) == (3, 25, 50)
+    assert architecture_for(4, 2, 29, width=2).conv2_maps == 100
+    with pytest.raises(InputError, match="--width"):
+        architecture_for(3, 4, 29, width=0)
+
+
 def test_refusals():
     with pytest.raises(InputError, match="optimizer 'rmsprop' is unknown"):
         TrainConfig(optimizer="rmsprop")

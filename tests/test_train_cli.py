@@ -88,6 +88,14 @@ def test_method_b_prints_confusion_and_fine_tunes(run_cli, synth, tmp_path):
     assert code == 0, err
     assert "confusion matrix" in out and "true \\ predicted" in out
     assert "epoch  1/3" in err and "patterns/s" in err
+    report = tmp_path / "train.json"
+    code, out, err = run_cli("train", synth["B"], "-o", tmp_path / "b1.lrnav", "--width", "0.5", "--epochs", "1",
+                             "--threads", "1", "--json", report)
+    assert code == 0, err
+    rep = json.loads(report.read_text())
+    assert rep["training"]["width"] == 0.5 and rep["training"]["n_weights"] < load_model(m).net.n_weights()
+    assert rep["dataset"]["patterns"]["train"] > 0 and rep["training"]["test"]["confusion"] is not None
+    assert load_model(tmp_path / "b1.lrnav").net.arch.hidden == 50
     tuned = tmp_path / "b2.lrnav"
     code, out, err = run_cli("train", synth["B"], "-o", tuned, "--init", m, "--epochs", "1", "--threads", "1")
     assert code == 0, err
