@@ -12,7 +12,7 @@ from geonav_cli.options import echo_table, progress as progress_bar
 @click.option("--samples", "samples_dir", default=None, type=click.Path(file_okay=False, exists=True),
               help="The sample_tiles/ folder (default: the checkout's).")
 @click.option("--force", is_flag=True, help="Redo steps whose outputs already exist (default: resume).")
-@click.option("--epochs", type=int, default=None, help="Training epochs (default 6).")
+@click.option("--epochs", type=int, default=None, help="Most training epochs (default 20; early stop on the test half).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 def command(out_dir, samples_dir, force, epochs, device):
     """Run rasterize -> dataset -> train -> classify -> cost -> route -> estimate on sample_tiles/.

@@ -47,8 +47,8 @@ class DemoPlan:
     start: tuple[float, float] = (-71.146279, 42.296395)
     via: tuple[tuple[float, float], ...] = ((-71.13887, 42.29952),)
     goal: tuple[float, float] = (-71.134145, 42.299505)
-    count: int = 24000
-    epochs: int = 6
+    count: int = 30000
+    epochs: int = 20
     seed: int = 0
 
 
