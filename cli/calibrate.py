@@ -14,8 +14,11 @@ import click
 @click.option("--bins", type=int, default=64, show_default=True, help="Lookup-table points over the output range.")
 @click.option("--split", type=click.Choice(["calibration", "test", "train"]), default="calibration",
               show_default=True, help="Split of DATASET to fit on.")
+@click.option("--prior", default="outside-test", show_default=True,
+              help="Bayes prior: outside-test (class shares of DATASET's train + calibration patterns), dataset "
+                   "(all its patterns), split (the fitted split's own frequencies) or probabilities like 0.25.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
-def command(model, dataset, output, method, bins, split, device):
+def command(model, dataset, output, method, bins, split, prior, device):
     """Refit the calibration tables of MODEL on DATASET and report ECE / Brier on its test split.
 
     \b
@@ -25,7 +28,7 @@ def command(model, dataset, output, method, bins, split, device):
     from geonav.pipeline.evaluate import calibrate_model
 
     bundle, before, after = calibrate_model(model, dataset, output=output, method=method, bins=bins,
-                                            split=split, device=device)
+                                            split=split, device=device, prior=prior)
     target = output or model
     click.echo(f"calibrated {target} on the {split} split of {dataset} ({bundle.calibration.n_samples} patterns, "
                f"{method}); prior " + ", ".join(f"{n} {p:.3f}" for n, p in zip(bundle.class_names, bundle.calibration.prior)))

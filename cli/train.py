@@ -26,12 +26,21 @@ from geonav_cli.options import progress
               help="Start from this model file (fine-tune / resume); classes, bands and patch size must match.")
 @click.option("--width", type=float, default=1.0, show_default=True,
               help="Scale the layer widths of a new network (0.5 halves, 2 doubles).")
+@click.option("--augment", type=click.Choice(["dihedral", "none"]), default="none", show_default=True,
+              help="dihedral: every batch in one of the 8 flips/quarter turns (exact for nadir imagery).")
+@click.option("--jitter", type=float, default=0.0, show_default=True,
+              help="Brightness/contrast jitter J: normalised patch * U(1-J, 1+J) + U(-J, J), per pattern.")
+@click.option("--weight-decay", type=float, default=0.0, show_default=True, help="L2 weight decay.")
 @click.option("--calibration", type=click.Choice(["bayes", "cdf"]), default="bayes", show_default=True,
               help="Calibration fitted on the calibration split at the end.")
+@click.option("--prior", default="outside-test", show_default=True,
+              help="Bayes prior of the calibration: outside-test (class shares of the train + calibration "
+                   "patterns), dataset (all patterns), split (the calibration split's own) or probabilities "
+                   "like 0.25 (one per class, comma-separated).")
 @click.option("--json", "json_file", type=click.Path(dir_okay=False), default=None,
               help="Also write the training report (history, test metrics) as JSON.")
 def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patience, seed, device, threads,
-            init_model, width, calibration, json_file):
+            init_model, width, augment, jitter, weight_decay, calibration, prior, json_file):
     """Train on DATASET (from 'lrnav-geo dataset') and write a calibrated model file.
 
     \b
@@ -50,7 +59,8 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
     if threads < 1:
         raise InputError(f"--threads {threads} must be >= 1")
     cfg = TrainConfig(epochs=epochs, optimizer=optimizer, batch=batch, lr=lr, mu=mu, lr_decay=lr_decay,
-                      patience=patience, seed=seed, device=device, threads=threads)
+                      patience=patience, seed=seed, device=device, threads=threads, augment=augment, jitter=jitter,
+                      weight_decay=weight_decay)
 
     def on_epoch(rec: dict) -> None:
         click.echo(f"epoch {rec['epoch']:>2}/{epochs}  loss {rec['loss']:.4f}  test loss {rec['test_loss']:.4f}  "
@@ -59,7 +69,7 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
 
     with progress("train", unit="patterns") as cb:
         res = train_model(dataset, output, config=cfg, init=init_model, width=width, calibration=calibration,
-                          progress=cb, on_epoch=on_epoch)
+                          prior=prior, progress=cb, on_epoch=on_epoch)
     stop = f", stopped early after {len(res.history)}" if res.stopped_early else ""
     click.echo(f"wrote {output}: best epoch {res.best_epoch} of {epochs}{stop}, "
                f"{res.patterns_per_s:,.0f} patterns/s, {res.seconds:.0f} s")

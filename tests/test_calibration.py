@@ -157,3 +157,48 @@ def test_core_modules_stay_pure():
             "bad = [m for m in ('torch', 'rasterio', 'click', 'dask') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("deploy", [0.25, 0.6])
+def test_prior_reweights_the_class_densities_of_an_unrepresentative_split(deploy):
+    """Calibration split with 45 % positives, deployment prior 25 % / 60 %: Bayes with the given prior."""
+    rng = np.random.default_rng(7)
+    x, t = _two_gaussians(40000, 0.45, rng)
+    cal = fit_calibration(x[:, None], t[:, None], prior=np.array([deploy]))
+    g = np.linspace(-1.3, 1.5, 57)
+    p1, p0 = deploy * _gauss(g, 0.6, 0.35), (1 - deploy) * _gauss(g, -0.5, 0.45)
+    got = cal.apply(g[None, :], axis=0)[0]
+    assert np.mean(np.abs(got - p1 / (p1 + p0))) < 0.012 and np.max(np.abs(got - p1 / (p1 + p0))) < 0.04
+    assert cal.prior[0] == deploy
+    # on deployment data drawn with that prior the reweighted table is calibrated, the split's is not
+    xd, td = _two_gaussians(40000, deploy, np.random.default_rng(8))
+    plain = fit_calibration(x[:, None], t[:, None])
+    e_new = expected_calibration_error(cal.apply(xd[:, None], axis=1), td[:, None])[0]
+    e_old = expected_calibration_error(plain.apply(xd[:, None], axis=1), td[:, None])[0]
+    assert e_new < 0.01 < e_old
+    with pytest.raises(InputError, match="strictly between 0 and 1"):
+        fit_calibration(x[:, None], t[:, None], prior=np.array([1.0]))
+    with pytest.raises(InputError, match="must hold 1"):
+        fit_calibration(x[:, None], t[:, None], prior=np.array([0.2, 0.3]))
+
+
+def test_exclusive_calibration_sums_to_one_and_survives_json():
+    rng = np.random.default_rng(9)
+    cls = rng.integers(0, 3, 6000)
+    t = -np.ones((6000, 3))
+    t[np.arange(6000), cls] = 1
+    raw = np.clip(t * 0.8 + rng.normal(0, 0.6, t.shape), -1.7, 1.7)
+    cal = fit_calibration(raw, t, exclusive=True)
+    indep = fit_calibration(raw, t)
+    p = cal.apply(raw, axis=1)
+    np.testing.assert_allclose(p.sum(axis=1), 1.0, rtol=1e-5)
+    assert abs(indep.apply(raw, axis=1).sum(axis=1) - 1).max() > 0.05  # not so without the option
+    # the normalisation keeps the ranking of the classes of each pattern
+    np.testing.assert_array_equal(p.argmax(1), indep.apply(raw, axis=1).argmax(1))
+    img = np.moveaxis(raw[:20].reshape(4, 5, 3), -1, 0).copy()
+    img[1, 2, 3] = np.nan
+    back = Calibration.from_dict(json.loads(json.dumps(cal.to_dict())))
+    assert back.exclusive and not Calibration.from_dict(indep.to_dict()).exclusive
+    np.testing.assert_array_equal(back.apply(img, axis=0), cal.apply(img, axis=0))
+    assert np.isnan(cal.apply(img, axis=0)[:, 2, 3]).all()  # a missing output leaves the pixel undefined
+    assert not fit_calibration(raw[:, :1], t[:, :1], exclusive=True).exclusive  # one class: nothing to share

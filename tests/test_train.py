@@ -175,3 +175,57 @@ def test_refusals():
     with pytest.raises(InputError, match="standard deviations"):
         raw_outputs(ReferenceCNN(Architecture(n_classes=2)), s["test"].patches, mean=ts.mean, std=np.zeros(3),
                     device="cpu")
+
+
+def test_dihedral_gives_the_8_symmetries_of_the_square_and_keeps_the_centre():
+    from geonav.ml.train import dihedral
+    x = torch.arange(2 * 3 * 5 * 5, dtype=torch.float32).view(2, 3, 5, 5)
+    outs = [dihedral(x, k) for k in range(8)]
+    assert outs[0] is x
+    # all 8 differ (the input has no symmetry), each is a permutation of the pixels of every band
+    assert len({tuple(o.flatten().tolist()) for o in outs}) == 8
+    for o in outs:
+        assert o.is_contiguous() and o.shape == x.shape
+        assert torch.equal(o.flatten(2).sort(-1).values, x.flatten(2).sort(-1).values)
+        assert torch.equal(o[:, :, 2, 2], x[:, :, 2, 2])  # the centre pixel (Method B's label) stays
+    img = x[0, 0].numpy()
+    want = [np.rot90(img, k % 4) if k < 4 else np.fliplr(np.rot90(img, k % 4)) for k in range(8)]
+    for o, w in zip(outs, want):
+        np.testing.assert_array_equal(o[0, 0].numpy(), w)
+    with pytest.raises(InputError, match="0..7"):
+        dihedral(x, 8)
+
+
+def test_augmenter_batches_are_dihedral_images_of_the_plain_batches():
+    from geonav.ml.train import TrainConfig as TC, _Augmenter, dihedral
+    aug = _Augmenter(TC(augment="dihedral", seed=3), torch.device("cpu"))
+    ks, jit = aug.draw(50, 3200)
+    assert jit is None and len(ks) == 50 and set(ks) == set(range(8))  # every symmetry is drawn
+    again, _ = _Augmenter(TC(augment="dihedral", seed=3), torch.device("cpu")).draw(50, 3200)
+    assert ks == again  # seeded
+    x = torch.randn(4, 3, 29, 29, generator=torch.Generator().manual_seed(0))
+    for k in range(8):
+        assert torch.equal(aug.apply(x, k, None, slice(0, 4)), dihedral(x, k))
+    jaug = _Augmenter(TC(augment="none", jitter=0.2, seed=3), torch.device("cpu"))
+    ks, jit = jaug.draw(1, 4)
+    assert ks is None and jit.shape == (2, 4)
+    assert torch.all((jit[0] >= 0.8) & (jit[0] <= 1.2)) and torch.all(jit[1].abs() <= 0.2)
+    y = jaug.apply(x, None, jit, slice(0, 4))
+    torch.testing.assert_close(y, x * jit[0].view(-1, 1, 1, 1) + jit[1].view(-1, 1, 1, 1))
+
+
+def test_augmented_training_is_deterministic_learns_and_leaves_the_plain_run_alone():
+    ts = make_dataset(600, "B", seed=3)
+    a, s = _fit(ts, epochs=3, seed=5, augment="dihedral", jitter=0.1, weight_decay=1e-4)
+    b, _ = _fit(ts, epochs=3, seed=5, augment="dihedral", jitter=0.1, weight_decay=1e-4)
+    plain, _ = _fit(ts, epochs=3, seed=5, augment="none")
+    sa, sb, sp = a.net.state_dict(), b.net.state_dict(), plain.net.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert not all(torch.equal(sa[k], sp[k]) for k in sa)  # the augmentation did act
+    raw = raw_outputs(a.net, s["test"].patches, mean=ts.mean, std=ts.std, device="cpu")
+    rep = classification_report(raw, s["test"].targets, class_names=ts.class_names, method="B")
+    assert rep.combined_rate > 0.9, rep.combined_rate  # the synthetic squares are symmetric: still learned
+    with pytest.raises(InputError, match="augmentation 'mixup' is unknown"):
+        TrainConfig(augment="mixup")
+    with pytest.raises(InputError, match="jitter"):
+        TrainConfig(jitter=1.5)

@@ -50,11 +50,16 @@ class Calibration:
     table : ndarray, shape (K, B)
         Probability of class k at each grid point, in [0, 1], non-decreasing along B.
     prior : ndarray, shape (K,)
-        Class frequencies of the calibration split.
+        The Bayes prior the tables were built with: the calibration split's class frequencies, or the
+        deployment prior given to :func:`fit_calibration`.
     method : str
         ``"bayes"`` or ``"cdf"``.
     n_samples : int
         Number of calibration patterns.
+    exclusive : bool
+        The classes are mutually exclusive (Method B): :meth:`apply` divides the K looked-up
+        probabilities of each pattern/pixel by their sum, so they add up to 1 (each is then monotone
+        in its own raw output for fixed others, no longer a function of it alone).
     """
 
     grid: np.ndarray
@@ -62,6 +67,7 @@ class Calibration:
     prior: np.ndarray
     method: str = "bayes"
     n_samples: int = 0
+    exclusive: bool = False
 
     @property
     def n_classes(self) -> int:
@@ -95,11 +101,18 @@ class Calibration:
         out = np.empty(moved.shape, dtype=np.float32)
         for k in range(self.n_classes):
             out[k] = np.interp(moved[k], self.grid, self.table[k])
+        if self.exclusive and self.n_classes > 1:
+            total = out.sum(axis=0, dtype=np.float32)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                np.divide(out, total, out=out, where=total > 0)
+            out[:, total == 0] = np.float32(1.0 / self.n_classes)  # every table at 0: no preference
+            out[:, np.isnan(total)] = np.nan  # a missing output leaves the whole pattern/pixel undefined
         return np.moveaxis(out, 0, axis)
 
     def to_dict(self) -> dict:
         """JSON-serialisable form (lists of floats)."""
         return {"format": FORMAT, "version": 1, "method": self.method, "n_samples": int(self.n_samples),
+                "exclusive": bool(self.exclusive),
                 "grid": [float(v) for v in self.grid], "table": [[float(v) for v in row] for row in self.table],
                 "prior": [float(v) for v in self.prior]}
 
@@ -120,6 +133,7 @@ class Calibration:
             prior = np.asarray(d["prior"], dtype=np.float64)
             method = str(d["method"])
             n = int(d.get("n_samples", 0))
+            exclusive = bool(d.get("exclusive", False))
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise InputError(f"not a calibration table (missing or bad field {exc}); recalibrate the model "
                              f"with 'lrnav-geo calibrate'") from None
@@ -128,12 +142,13 @@ class Calibration:
                 or np.any((table < 0) | (table > 1))):
             raise InputError("calibration table is inconsistent (shape, order or range); recalibrate the "
                              "model with 'lrnav-geo calibrate'")
-        return cls(grid=grid, table=table, prior=prior, method=method, n_samples=n)
+        return cls(grid=grid, table=table, prior=prior, method=method, n_samples=n, exclusive=exclusive)
 
 
 def fit_calibration(raw: np.ndarray, targets: np.ndarray, *, method: str = "bayes", bins: int = 64,
                     output_range: tuple[float, float] = OUTPUT_RANGE,
-                    bandwidth: float | None = None) -> Calibration:
+                    bandwidth: float | None = None, prior: np.ndarray | None = None,
+                    exclusive: bool = False) -> Calibration:
     """Fit per-class calibration tables on the calibration split.
 
     Parameters
@@ -152,6 +167,14 @@ def fit_calibration(raw: np.ndarray, targets: np.ndarray, *, method: str = "baye
     bandwidth : float, optional
         Gaussian smoothing width in raw-output units; default Silverman's rule per class, at least
         one table bin.
+    prior : ndarray, shape (K,), optional
+        Deployment prior P(class k present), each in (0, 1). The class-conditional densities are
+        still estimated on this split, but Bayes' theorem weighs them with ``prior`` instead of the
+        split's own class frequencies (a calibration strip with 45 % buildings then no longer turns
+        into 45 %-prior posteriors on an area with 25 %). Default: the split's frequencies.
+    exclusive : bool
+        Mark the classes mutually exclusive (Method B): probabilities are normalised to sum to 1 on
+        :meth:`Calibration.apply`.
 
     Returns
     -------
@@ -182,7 +205,12 @@ def fit_calibration(raw: np.ndarray, targets: np.ndarray, *, method: str = "baye
             state = "never present" if counts[j] == 0 else "never absent"
             raise InputError(f"class {j} is {state} in the calibration split ({n} patterns); "
                              f"build the dataset with both cases in the calibration split")
-    prior = counts / n
+    if prior is None:
+        prior = counts / n
+    else:
+        prior = np.asarray(prior, dtype=np.float64).reshape(-1)
+        if prior.shape != (k,) or not np.all((prior > 0) & (prior < 1)):
+            raise InputError(f"prior {prior.tolist()} must hold {k} probabilities strictly between 0 and 1")
     grid = np.linspace(lo, hi, bins)
     table = np.empty((k, bins))
     x = np.clip(raw, lo, hi)
@@ -192,7 +220,8 @@ def fit_calibration(raw: np.ndarray, targets: np.ndarray, *, method: str = "baye
             table[j] = _ecdf(pos, grid) * _ecdf(neg, grid)
         else:
             table[j] = _bayes_table(pos, neg, prior[j], lo, hi, bins, bandwidth)
-    return Calibration(grid=grid, table=np.clip(table, 0.0, 1.0), prior=prior, method=method, n_samples=n)
+    return Calibration(grid=grid, table=np.clip(table, 0.0, 1.0), prior=prior, method=method, n_samples=n,
+                       exclusive=bool(exclusive and k > 1))
 
 
 def _ecdf(sample: np.ndarray, grid: np.ndarray) -> np.ndarray:
@@ -211,8 +240,11 @@ def _bayes_table(pos: np.ndarray, neg: np.ndarray, pi1: float, lo: float, hi: fl
         h = max(h, (hi - lo) / (bins - 1))
         hist = np.histogram(sample, bins=fine, range=(lo, hi))[0].astype(np.float64)
         counts.append(_gauss_smooth(hist, h / width))  # smoothed counts: n_c * p(x | c) * width
-    c1, c0 = counts
-    # Bayes with the split's priors: pi_c p(x|c) is proportional to the smoothed count of class c.
+    # smoothed counts / class size = p(x | c) * width; reweighted by the prior: pi_c p(x | c) * width.
+    # With pi1 = the split's frequency this is the plain count ratio of the split.
+    n1, n0 = pos.size, neg.size
+    c1 = counts[0] * (pi1 * (n1 + n0) / n1)
+    c0 = counts[1] * ((1.0 - pi1) * (n1 + n0) / n0)
     # One pseudo-pattern spread uniformly, shared by the priors, pulls empty regions to the prior.
     pseudo = 1.0 / fine
     post_fine = (c1 + pi1 * pseudo) / (c1 + c0 + pseudo)

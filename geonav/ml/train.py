@@ -32,11 +32,14 @@ from geonav.ml.model import TANH_A, TANH_S, ReferenceCNN
 from geonav.ml.sdlm import SDLM, diagonal_hessian
 
 __all__ = ["TrainConfig", "TrainResult", "train_network", "train_forward", "init_weights", "resolve_device",
-           "Normaliser"]
+           "Normaliser", "dihedral", "AUGMENTS"]
 
 log = logging.getLogger(__name__)
 
 OPTIMIZERS = ("sdlm", "adam", "sgd")
+AUGMENTS = ("dihedral", "none")
+#: Offset of the augmentation generator's seed: augmentation draws never shift the permutations.
+_AUG_SEED_OFFSET = 0x5EED
 DEFAULT_LR = {"sdlm": 0.01, "adam": 1e-3, "sgd": 0.01}
 #: Training sets up to this size as float32 are normalised once up front (about 400 000 RGB 29 px patches).
 MAX_FLOAT_COPY_BYTES = 4 * 1024 ** 3
@@ -64,6 +67,9 @@ class TrainConfig:
     threads: int = 2
     epoch_fraction: float = 1.0
     momentum: float = 0.0
+    augment: str = "none"
+    jitter: float = 0.0
+    weight_decay: float = 0.0
 
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
@@ -73,6 +79,10 @@ class TrainConfig:
                              f"{self.batch}, {self.hessian_patterns}, {self.patience}")
         if self.lr is not None and not self.lr > 0:
             raise InputError(f"learning rate must be > 0, got {self.lr}")
+        if self.augment not in AUGMENTS:
+            raise InputError(f"augmentation {self.augment!r} is unknown; use one of {', '.join(AUGMENTS)}")
+        if not 0 <= self.jitter < 1 or not self.weight_decay >= 0:
+            raise InputError(f"need 0 <= jitter < 1 and weight decay >= 0, got {self.jitter}, {self.weight_decay}")
         if not 0 < self.lr_decay <= 1 or not 0 < self.epoch_fraction <= 1 or self.mu <= 0:
             raise InputError(f"need 0 < lr_decay <= 1, 0 < epoch_fraction <= 1 and mu > 0, got "
                              f"{self.lr_decay}, {self.epoch_fraction}, {self.mu}")
@@ -146,6 +156,65 @@ def train_forward(net: ReferenceCNN, x: torch.Tensor, consts: tuple[torch.Tensor
     return torch.tanh(net.fc2(x) * s) * a
 
 
+def dihedral(x: torch.Tensor, k: int) -> torch.Tensor:
+    """One of the 8 symmetries of the square applied to a batch of patches.
+
+    Parameters
+    ----------
+    x : Tensor, shape (N, C, P, P)
+    k : int in 0..7
+        ``k % 4`` quarter turns (counter-clockwise, rows x columns plane), then a left-right flip if
+        ``k >= 4``. ``k = 0`` returns ``x`` itself.
+
+    Returns
+    -------
+    Tensor, shape (N, C, P, P), contiguous. The centre pixel of an odd patch stays the centre.
+    """
+    if not 0 <= k < 8:
+        raise InputError(f"dihedral transform index must be in 0..7, got {k}")
+    if k == 0:
+        return x
+    y = torch.rot90(x, k % 4, dims=(2, 3)) if k % 4 else x
+    if k >= 4:
+        y = torch.flip(y, dims=(3,))
+    return y.contiguous()
+
+
+class _Augmenter:
+    """Per-batch random dihedral symmetry and per-pattern brightness/contrast jitter (seeded, on the fly).
+
+    The draws come from a generator of their own (``seed + _AUG_SEED_OFFSET``), so switching the
+    augmentation on or off leaves the weights' initialisation, the permutations and the Hessian samples
+    unchanged. Jitter acts on normalised inputs: ``x * c + b`` with ``c ~ U(1 - j, 1 + j)`` and
+    ``b ~ U(-j, j)`` per pattern (all bands alike: a brightness/contrast change of the whole patch).
+    """
+
+    def __init__(self, cfg: TrainConfig, device: torch.device) -> None:
+        self.dihedral = cfg.augment == "dihedral"
+        self.jitter = float(cfg.jitter)
+        self.gen = torch.Generator().manual_seed(cfg.seed + _AUG_SEED_OFFSET)
+        self.device = device
+        self.active = self.dihedral or self.jitter > 0
+
+    def draw(self, n_batches: int, n_patterns: int) -> tuple[list[int] | None, torch.Tensor | None]:
+        """Transform index per batch and (scale, offset) per pattern for one epoch."""
+        ks = torch.randint(8, (n_batches,), generator=self.gen).tolist() if self.dihedral else None
+        jit = None
+        if self.jitter > 0:
+            u = torch.rand((2, n_patterns), generator=self.gen) * (2 * self.jitter) - self.jitter
+            u[0] += 1.0
+            jit = u.to(self.device)
+        return ks, jit
+
+    @staticmethod
+    def apply(x: torch.Tensor, k: int | None, jit: torch.Tensor | None, sl: slice) -> torch.Tensor:
+        if k:
+            x = dihedral(x, k)
+        if jit is not None:
+            x = torch.addcmul(jit[1, sl].view(-1, 1, 1, 1), x, jit[0, sl].view(-1, 1, 1, 1))
+        return x
+
+
 def init_weights(net: nn.Module, generator: torch.Generator) -> None:
     """LeCun initialisation: weights N(0, 1/fan_in), biases 0, drawn from ``generator`` (CPU)."""
     with torch.no_grad():
@@ -162,8 +231,9 @@ def _optimizer(net: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
     if cfg.optimizer == "sdlm":
         return SDLM(net.parameters(), lr=lr, mu=cfg.mu)
     if cfg.optimizer == "adam":
-        return torch.optim.Adam(net.parameters(), lr=lr, foreach=True)
-    return torch.optim.SGD(net.parameters(), lr=lr, momentum=cfg.momentum, foreach=True)
+        return torch.optim.Adam(net.parameters(), lr=lr, weight_decay=cfg.weight_decay, foreach=True)
+    return torch.optim.SGD(net.parameters(), lr=lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay,
+                           foreach=True)
 
 
 @torch.no_grad()
@@ -247,6 +317,8 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
     tv = torch.as_tensor(np.asarray(test_t, dtype=np.float32), device=dev)
     opt = _optimizer(net, cfg)
     params = list(net.parameters())
+    aug = _Augmenter(cfg, dev)
+    wd = float(cfg.weight_decay) if cfg.optimizer == "sdlm" else 0.0
     sdlm = isinstance(opt, SDLM)
     consts = (torch.tensor(TANH_A, device=dev), torch.tensor(TANH_S, device=dev))
     n = xt.shape[0]
@@ -266,12 +338,19 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
             opt.set_hessian(diagonal_hessian(net, batch_of(0, perm[:cfg.hessian_patterns])))
         running = torch.zeros((), device=dev)
         stop = per_epoch
-        for i in range(0, stop, cfg.batch):
+        ks, jit = aug.draw(-(-stop // cfg.batch), stop) if aug.active else (None, None)
+        for bi, i in enumerate(range(0, stop, cfg.batch)):
             idx = perm[i:min(i + cfg.batch, stop)]
-            y = train_forward(net, batch_of(0, idx), consts)
+            xb = batch_of(0, idx)
+            if aug.active:
+                xb = aug.apply(xb, None if ks is None else ks[bi], jit, slice(i, i + idx.shape[0]))
+            y = train_forward(net, xb, consts)
             loss = F.mse_loss(y, tt.index_select(0, idx), reduction="sum") * (0.5 / idx.shape[0])
             # autograd.grad returns the gradients directly: no zero_grad, no accumulation into .grad
             grads = torch.autograd.grad(loss, params)
+            if wd:  # L2 penalty wd/2 |w|^2 added to the gradient (Adam/SGD get it from torch)
+                with torch.no_grad():
+                    torch._foreach_add_(grads, params, alpha=wd)
             if sdlm:
                 opt.step_with(grads)
             else:

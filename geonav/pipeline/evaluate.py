@@ -4,6 +4,8 @@ from __future__ import annotations
 import logging
 import os
 from dataclasses import dataclass, replace
+from typing import Sequence
+
 import numpy as np
 
 from geonav.core.calibration import (Calibration, brier_score, expected_calibration_error, fit_calibration,
@@ -16,11 +18,60 @@ from geonav.ml.bundle import ModelBundle
 from geonav.ml.evaluate import raw_outputs
 
 __all__ = ["Evaluation", "evaluate_bundle", "evaluate_model", "calibrate_bundle", "calibrate_model",
-           "load_split"]
+           "load_split", "resolve_prior", "PRIOR_SOURCES"]
 
 log = logging.getLogger(__name__)
 
 SPLITS = ("train", "test", "calibration")
+#: Where the Bayes prior of the calibration comes from (or a comma-separated list of probabilities).
+PRIOR_SOURCES = ("dataset", "outside-test", "split")
+
+
+def resolve_prior(spec: str | Sequence[float], ts: TrainingSet, *, source: str = "") -> np.ndarray | None:
+    """The Bayes prior for calibrating a model on a split of the training set ``ts``.
+
+    Parameters
+    ----------
+    spec : str or sequence of float
+        ``"dataset"``: class shares over all patterns of the dataset file. The patterns of every split
+        are drawn uniformly from all eligible patches of the labelled image(s), so these are the shares
+        of the whole labelled area: the prior of a map classified over it. ``"outside-test"``: the same
+        without the test split (train + calibration patterns only). ``"split"``: the calibration
+        split's own frequencies (returns None). Or K probabilities, e.g. ``"0.25"`` or
+        ``"0.2,0.1,0.05,0.3"``: a deployment prior the user knows.
+
+    Returns
+    -------
+    ndarray, shape (K,), or None for ``"split"``.
+
+    Raises
+    ------
+    DatasetError
+        If a share is 0 or 1 (the class never / always present), the list has the wrong length, or the
+        text is not understood.
+    """
+    k = len(ts.class_names)
+    if isinstance(spec, str) and spec in PRIOR_SOURCES:
+        if spec == "split":
+            return None
+        names = ("train", "test", "calibration") if spec == "dataset" else ("train", "calibration")
+        targets = np.concatenate([ts.select(n).targets for n in names])
+        prior = (targets > 0).mean(axis=0) if len(targets) else np.full(k, np.nan)
+    else:
+        try:
+            vals = [float(v) for v in spec.split(",")] if isinstance(spec, str) else [float(v) for v in spec]
+        except ValueError:
+            raise DatasetError(f"--prior {spec!r} is not understood; use {', '.join(PRIOR_SOURCES)} or {k} "
+                               f"probabilities like 0.25") from None
+        if len(vals) != k:
+            raise DatasetError(f"--prior {spec!r} has {len(vals)} value(s) but the model has {k} class(es) "
+                               f"({', '.join(ts.class_names)}); give one probability per class")
+        prior = np.asarray(vals, dtype=np.float64)
+    if not np.all((prior > 0) & (prior < 1)):
+        raise DatasetError(f"{source}: prior {np.round(prior, 4).tolist()} from --prior {spec!r} must lie strictly "
+                           f"between 0 and 1 for every class ({', '.join(ts.class_names)}); use --prior split "
+                           f"or give the probabilities")
+    return prior
 
 
 @dataclass
@@ -114,8 +165,11 @@ def evaluate_model(model: str | os.PathLike, dataset: str | os.PathLike, *, spli
 
 
 def calibrate_bundle(bundle: ModelBundle, part: TrainingSet, *, method: str = "bayes", bins: int = 64,
-                     device: str = "auto", source: str = "") -> Calibration:
+                     device: str = "auto", source: str = "", prior: np.ndarray | None = None) -> Calibration:
     """Fit a calibration of ``bundle`` on a split (normally the calibration split).
+
+    ``prior`` (K,) is the Bayes prior (see :func:`resolve_prior`; None: the split's frequencies). For
+    Method B models the calibration is marked exclusive: the K probabilities are normalised to sum to 1.
 
     Raises
     ------
@@ -130,13 +184,18 @@ def calibrate_bundle(bundle: ModelBundle, part: TrainingSet, *, method: str = "b
                                f"patterns), so its posterior cannot be estimated; rebuild the dataset with a "
                                f"larger --calibration-share")
     raw = raw_outputs(bundle.net, part.patches, mean=bundle.mean, std=bundle.std, device=device)
-    return fit_calibration(raw, part.targets, method=method, bins=bins)
+    return fit_calibration(raw, part.targets, method=method, bins=bins, prior=prior,
+                           exclusive=bundle.method == "B")
 
 
 def calibrate_model(model: str | os.PathLike, dataset: str | os.PathLike, *, output: str | os.PathLike | None = None,
                     method: str = "bayes", bins: int = 64, split: str = "calibration",
-                    device: str = "auto") -> tuple[ModelBundle, Evaluation | None, Evaluation | None]:
+                    device: str = "auto", prior: str | Sequence[float] = "outside-test",
+                    ) -> tuple[ModelBundle, Evaluation | None, Evaluation | None]:
     """Redo the calibration of a model file and write it (in place unless ``output`` is given).
+
+    ``prior`` selects the Bayes prior (see :func:`resolve_prior`): by default the class shares of the
+    whole dataset, i.e. of the labelled area it was sampled from.
 
     Returns
     -------
@@ -153,10 +212,14 @@ def calibrate_model(model: str | os.PathLike, dataset: str | os.PathLike, *, out
     if len(test):
         raw_test = raw_outputs(bundle.net, test.patches, mean=bundle.mean, std=bundle.std, device=device)
         before = evaluate_bundle(bundle, test, device=device, raw=raw_test)
-    calib = calibrate_bundle(bundle, part, method=method, bins=bins, device=device, source=os.fspath(dataset))
+    pri = resolve_prior(prior, ts, source=os.fspath(dataset))
+    calib = calibrate_bundle(bundle, part, method=method, bins=bins, device=device, source=os.fspath(dataset),
+                             prior=pri)
     meta = dict(bundle.meta)
     meta["calibration"] = {"dataset": os.path.abspath(os.fspath(dataset)), "split": split, "method": method,
-                           "bins": bins, "patterns": len(part)}
+                           "bins": bins, "patterns": len(part), "prior_source": prior if isinstance(prior, str)
+                           else [float(v) for v in prior], "prior": [float(v) for v in calib.prior],
+                           "exclusive": calib.exclusive}
     bundle = replace(bundle, calibration=calib, meta=meta)
     if raw_test is not None:
         after = evaluate_bundle(bundle, test, device=device, raw=raw_test)

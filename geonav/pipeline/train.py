@@ -11,7 +11,7 @@ import logging
 import os
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -21,7 +21,7 @@ from geonav.io.modelfile import check_dataset_fit, load_model, save_model
 from geonav.ml.bundle import ModelBundle
 from geonav.ml.model import Architecture, ReferenceCNN
 from geonav.ml.train import TrainConfig, train_network
-from geonav.pipeline.evaluate import Evaluation, calibrate_bundle, evaluate_bundle
+from geonav.pipeline.evaluate import Evaluation, calibrate_bundle, evaluate_bundle, resolve_prior
 
 __all__ = ["TrainSummary", "train_model", "architecture_for"]
 
@@ -61,7 +61,8 @@ def architecture_for(channels: int, n_classes: int, patch_px: int, *, width: flo
 
 def train_model(dataset: str | os.PathLike, output: str | os.PathLike, *, config: TrainConfig = TrainConfig(),
                 init: str | os.PathLike | None = None, width: float = 1.0, calibration: str = "bayes",
-                calibration_bins: int = 64, progress: Callable[[float, float], None] | None = None,
+                calibration_bins: int = 64, prior: str | Sequence[float] = "outside-test",
+                progress: Callable[[float, float], None] | None = None,
                 on_epoch: Callable[[dict], None] | None = None) -> TrainSummary:
     """Train, calibrate, evaluate and save a model.
 
@@ -80,6 +81,10 @@ def train_model(dataset: str | os.PathLike, output: str | os.PathLike, *, config
         Layer-width scale of a new network (ignored with ``init``).
     calibration : {"bayes", "cdf"}
     calibration_bins : int
+    prior : str or sequence of float
+        Bayes prior of the calibration (see :func:`geonav.pipeline.evaluate.resolve_prior`):
+        ``"dataset"`` (class shares of all patterns: the labelled area), ``"outside-test"``,
+        ``"split"`` (the calibration split's frequencies) or K probabilities.
     progress : callable(done, total), optional
         Training patterns done / planned.
     on_epoch : callable(dict), optional
@@ -126,9 +131,10 @@ def train_model(dataset: str | os.PathLike, output: str | os.PathLike, *, config
     bundle = ModelBundle(net=res.net.cpu().eval(), class_names=ts.class_names, method=ts.method,
                          bands=tuple(int(b) for b in ts.meta["bands"]), mean=np.asarray(mean, dtype=np.float64),
                          std=np.asarray(std, dtype=np.float64))
+    pri = resolve_prior(prior, ts, source=dataset)
     try:
         bundle.calibration = calibrate_bundle(bundle, cal, method=calibration, bins=calibration_bins,
-                                              device=config.device, source=dataset)
+                                              device=config.device, source=dataset, prior=pri)
     except DatasetError as exc:
         if len(cal) and "never" not in str(exc):
             raise
@@ -151,7 +157,9 @@ def train_model(dataset: str | os.PathLike, output: str | os.PathLike, *, config
                     "band_names": ts.meta.get("band_names")},
         "calibration": None if bundle.calibration is None else
         {"dataset": os.path.abspath(dataset), "split": "calibration", "method": calibration,
-         "bins": calibration_bins, "patterns": len(cal)},
+         "bins": calibration_bins, "patterns": len(cal),
+         "prior_source": prior if isinstance(prior, str) else [float(v) for v in prior],
+         "prior": [float(v) for v in bundle.calibration.prior], "exclusive": bundle.calibration.exclusive},
         "notes": notes,
     }
     save_model(output, bundle)
