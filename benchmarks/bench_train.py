@@ -45,8 +45,11 @@ def plain_sgd(x: torch.Tensor, t: torch.Tensor, batch: int, epochs: int) -> floa
 
 
 def ours(x8: np.ndarray, t: np.ndarray, batch: int, epochs: int, optimizer: str) -> float:
+    """``optimizer`` "sdlm", "adam", or "sdlm+d4": SDLM with per-pattern dihedral augmentation."""
     net = ReferenceCNN(Architecture())
-    cfg = TrainConfig(epochs=epochs, optimizer=optimizer, batch=batch, patience=epochs + 1, device="cpu")
+    optimizer, _, aug = optimizer.partition("+")
+    cfg = TrainConfig(epochs=epochs, optimizer=optimizer, batch=batch, patience=epochs + 1, device="cpu",
+                      augment="dihedral" if aug == "d4" else "none", threads=torch.get_num_threads())
     res = train_network(net, x8, t, x8[:256], t[:256], mean=np.full(3, 128.0), std=np.full(3, 50.0), config=cfg)
     return res.patterns_per_s
 
@@ -65,7 +68,7 @@ def main() -> None:
     tf = torch.from_numpy(t)
     rows = []
     for batch in (64, 256):
-        for opt in ("sdlm", "adam"):
+        for opt in ("sdlm", "sdlm+d4", "adam"):
             base, mine = [], []
             for _ in range(args.rounds):  # alternate, so both see the same machine load
                 base.append(plain_sgd(xf, tf, batch, 1))
@@ -74,9 +77,9 @@ def main() -> None:
             rows.append((batch, opt, max(base), max(mine), max(mine) / max(base), float(np.median(ratios))))
     print(f"training throughput, {args.patterns} patterns per epoch, best of {args.rounds} alternating rounds, "
           f"{args.threads} threads, torch {torch.__version__}")
-    print(f"{'batch':>5}  {'ours':<5}  {'plain SGD p/s':>13}  {'ours p/s':>9}  {'best/best':>9}  {'median ratio':>12}")
+    print(f"{'batch':>5}  {'ours':<7}  {'plain SGD p/s':>13}  {'ours p/s':>9}  {'best/best':>9}  {'median ratio':>12}")
     for batch, opt, b, m, r, med in rows:
-        print(f"{batch:>5}  {opt:<5}  {b:>13,.0f}  {m:>9,.0f}  {r:>9.2f}  {med:>12.2f}")
+        print(f"{batch:>5}  {opt:<7}  {b:>13,.0f}  {m:>9,.0f}  {r:>9.2f}  {med:>12.2f}")
 
 
 if __name__ == "__main__":

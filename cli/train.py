@@ -31,6 +31,12 @@ from geonav_cli.options import progress
 @click.option("--jitter", type=float, default=0.0, show_default=True,
               help="Brightness/contrast jitter J: normalised patch * U(1-J, 1+J) + U(-J, J), per pattern.")
 @click.option("--weight-decay", type=float, default=0.0, show_default=True, help="L2 weight decay.")
+@click.option("--ema", type=float, default=0.0, show_default=True,
+              help="Weight averaging: keep an exponential moving average of the weights with this decay per "
+                   "step (e.g. 0.998) and evaluate/save it; 0 = off.")
+@click.option("--class-weights", type=click.Choice(["none", "balanced"]), default="none", show_default=True,
+              help="balanced: weigh present and absent patterns of every output equally in the loss "
+                   "(Method A with rare classes).")
 @click.option("--calibration", type=click.Choice(["bayes", "cdf"]), default="bayes", show_default=True,
               help="Calibration fitted on the calibration split at the end.")
 @click.option("--prior", default="outside-test", show_default=True,
@@ -40,7 +46,7 @@ from geonav_cli.options import progress
 @click.option("--json", "json_file", type=click.Path(dir_okay=False), default=None,
               help="Also write the training report (history, test metrics) as JSON.")
 def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patience, seed, device, threads,
-            init_model, width, augment, jitter, weight_decay, calibration, prior, json_file):
+            init_model, width, augment, jitter, weight_decay, ema, class_weights, calibration, prior, json_file):
     """Train on DATASET (from 'lrnav-geo dataset') and write a calibrated model file.
 
     \b
@@ -60,7 +66,7 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
         raise InputError(f"--threads {threads} must be >= 1")
     cfg = TrainConfig(epochs=epochs, optimizer=optimizer, batch=batch, lr=lr, mu=mu, lr_decay=lr_decay,
                       patience=patience, seed=seed, device=device, threads=threads, augment=augment, jitter=jitter,
-                      weight_decay=weight_decay)
+                      weight_decay=weight_decay, ema=ema, class_weights=class_weights)
 
     def on_epoch(rec: dict) -> None:
         click.echo(f"epoch {rec['epoch']:>2}/{epochs}  loss {rec['loss']:.4f}  test loss {rec['test_loss']:.4f}  "

@@ -196,22 +196,29 @@ def test_dihedral_gives_the_8_symmetries_of_the_square_and_keeps_the_centre():
         dihedral(x, 8)
 
 
-def test_augmenter_batches_are_dihedral_images_of_the_plain_batches():
+def test_augmenter_gives_every_pattern_a_dihedral_image_of_itself():
     from geonav.ml.train import TrainConfig as TC, _Augmenter, dihedral
     aug = _Augmenter(TC(augment="dihedral", seed=3), torch.device("cpu"))
-    ks, jit = aug.draw(50, 3200)
-    assert jit is None and len(ks) == 50 and set(ks) == set(range(8))  # every symmetry is drawn
-    again, _ = _Augmenter(TC(augment="dihedral", seed=3), torch.device("cpu")).draw(50, 3200)
-    assert ks == again  # seeded
-    x = torch.randn(4, 3, 29, 29, generator=torch.Generator().manual_seed(0))
-    for k in range(8):
-        assert torch.equal(aug.apply(x, k, None, slice(0, 4)), dihedral(x, k))
+    bits, jit = aug.draw(400)
+    assert jit is None and bits.shape == (3, 400) and bits.dtype == torch.bool
+    again, _ = _Augmenter(TC(augment="dihedral", seed=3), torch.device("cpu")).draw(400)
+    assert torch.equal(bits, again)  # seeded
+    x = torch.randn(400, 3, 29, 29, generator=torch.Generator().manual_seed(0))
+    y = aug.apply(x, bits, None, slice(0, 400))
+    used = set()
+    for i in range(400):
+        match = [k for k in range(8) if torch.equal(y[i:i + 1], dihedral(x[i:i + 1], k))]
+        assert len(match) == 1, i  # exactly one symmetry of the pattern, no pixel changed
+        used.add(match[0])
+    assert used == set(range(8))  # all 8 occur
+    part = aug.apply(x[100:164], bits, None, slice(100, 164))  # a batch uses its own patterns' draws
+    assert torch.equal(part, y[100:164])
     jaug = _Augmenter(TC(augment="none", jitter=0.2, seed=3), torch.device("cpu"))
-    ks, jit = jaug.draw(1, 4)
-    assert ks is None and jit.shape == (2, 4)
+    bits, jit = jaug.draw(4)
+    assert bits is None and jit.shape == (2, 4)
     assert torch.all((jit[0] >= 0.8) & (jit[0] <= 1.2)) and torch.all(jit[1].abs() <= 0.2)
-    y = jaug.apply(x, None, jit, slice(0, 4))
-    torch.testing.assert_close(y, x * jit[0].view(-1, 1, 1, 1) + jit[1].view(-1, 1, 1, 1))
+    y = jaug.apply(x[:4], None, jit, slice(0, 4))
+    torch.testing.assert_close(y, x[:4] * jit[0].view(-1, 1, 1, 1) + jit[1].view(-1, 1, 1, 1))
 
 
 def test_augmented_training_is_deterministic_learns_and_leaves_the_plain_run_alone():

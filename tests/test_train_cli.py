@@ -181,3 +181,32 @@ def test_weak_model_stays_near_the_prior_strong_model_is_confident_and_right(ma_
     assert ev_w.mean_abs_from_prior.mean() < 0.6 * ev_s.mean_abs_from_prior.mean()
     # and both are calibrated: calibration brings ECE down from the raw outputs' for the strong model
     assert ev_s.ece.mean() < ev_s.ece_raw.mean()
+
+
+def test_augment_prior_and_regularisation_options_through_the_cli(run_cli, synth, model_a, tmp_path):
+    m = tmp_path / "aug.lrnav"
+    code, out, err = run_cli("train", synth["B"], "-o", m, "--augment", "dihedral", "--jitter", "0.05",
+                             "--weight-decay", "1e-5", "--ema", "0.99", "--class-weights", "balanced",
+                             "--prior", "dataset", *FAST)
+    assert code == 0, err
+    b = load_model(m)
+    cfg = b.meta["training"]["config"]
+    assert (cfg["augment"], cfg["jitter"], cfg["ema"], cfg["class_weights"]) == ("dihedral", 0.05, 0.99, "balanced")
+    ts = read_dataset(synth["B"])
+    np.testing.assert_allclose(b.calibration.prior, (ts.targets > 0).mean(0))  # the whole dataset's shares
+    assert b.calibration.exclusive and b.meta["calibration"]["prior_source"] == "dataset"
+    p = b.calibration.apply(np.random.default_rng(0).uniform(-1.7, 1.7, (50, 3)), axis=1)
+    np.testing.assert_allclose(p.sum(1), 1.0, rtol=1e-5)  # Method B: exclusive classes add up to 1
+    # calibrate with a user prior; the default is the train + calibration shares
+    code, out, err = run_cli("calibrate", model_a, synth["A"], "--prior", "0.3,0.4", "-o", tmp_path / "p.lrnav")
+    assert code == 0, err
+    assert "prior red 0.300, blue 0.400" in out
+    assert list(load_model(tmp_path / "p.lrnav").calibration.prior) == [0.3, 0.4]
+    tsa = read_dataset(synth["A"])
+    keep = tsa.split != 1
+    np.testing.assert_allclose(load_model(model_a).calibration.prior, (tsa.targets[keep] > 0).mean(0))
+    _one_error_line(*run_cli("calibrate", model_a, synth["A"], "--prior", "0.3")[::2], "--prior '0.3'", "2 class")
+    _one_error_line(*run_cli("calibrate", model_a, synth["A"], "--prior", "often")[::2], "not understood")
+    _one_error_line(*run_cli("calibrate", model_a, synth["A"], "--prior", "0,0.5")[::2], "strictly between 0 and 1")
+    _one_error_line(*run_cli("train", synth["A"], "-o", tmp_path / "z.lrnav", "--ema", "1")[::2], "ema")
+    _one_error_line(*run_cli("train", synth["A"], "-o", tmp_path / "z.lrnav", "--jitter", "2")[::2], "jitter")

@@ -52,6 +52,15 @@ class TrainConfig:
     ``lr=None`` picks the optimiser's default (SDLM 0.01, Adam 1e-3, SGD 0.01). ``epoch_fraction``
     below 1 makes every epoch see only that share of the (shuffled) training split: used to build
     deliberately weak models.
+
+    Regularisation (all off by default unless noted): ``augment="dihedral"`` gives every training
+    pattern one of the 8 flips / quarter turns, drawn per pattern and epoch (exact for nadir imagery:
+    the labels do not change; the centre pixel stays the centre); ``jitter`` J scales each normalised
+    pattern by U(1-J, 1+J) and shifts it by U(-J, J); ``weight_decay`` adds ``wd * w`` to every
+    gradient; ``ema`` (e.g. 0.998) evaluates, early-stops on and returns an exponential moving
+    average of the weights (decay per step) instead of the last weights; ``class_weights="balanced"``
+    weighs present and absent patterns of every output equally in the loss (SDLM's curvature estimate
+    stays unweighted).
     """
 
     epochs: int = 20
@@ -70,6 +79,8 @@ class TrainConfig:
     augment: str = "none"
     jitter: float = 0.0
     weight_decay: float = 0.0
+    ema: float = 0.0
+    class_weights: str = "none"
 
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
@@ -81,6 +92,10 @@ class TrainConfig:
             raise InputError(f"learning rate must be > 0, got {self.lr}")
         if self.augment not in AUGMENTS:
             raise InputError(f"augmentation {self.augment!r} is unknown; use one of {', '.join(AUGMENTS)}")
+        if self.class_weights not in ("none", "balanced"):
+            raise InputError(f"class weights {self.class_weights!r} are unknown; use none or balanced")
+        if not 0 <= self.ema < 1:
+            raise InputError(f"ema {self.ema} must lie in [0, 1), e.g. 0.999 (0 switches weight averaging off)")
         if not 0 <= self.jitter < 1 or not self.weight_decay >= 0:
             raise InputError(f"need 0 <= jitter < 1 and weight decay >= 0, got {self.jitter}, {self.weight_decay}")
         if not 0 < self.lr_decay <= 1 or not 0 < self.epoch_fraction <= 1 or self.mu <= 0:
@@ -181,12 +196,14 @@ def dihedral(x: torch.Tensor, k: int) -> torch.Tensor:
 
 
 class _Augmenter:
-    """Per-batch random dihedral symmetry and per-pattern brightness/contrast jitter (seeded, on the fly).
+    """Per-pattern random dihedral symmetry and brightness/contrast jitter (seeded, on the fly).
 
-    The draws come from a generator of their own (``seed + _AUG_SEED_OFFSET``), so switching the
-    augmentation on or off leaves the weights' initialisation, the permutations and the Hessian samples
-    unchanged. Jitter acts on normalised inputs: ``x * c + b`` with ``c ~ U(1 - j, 1 + j)`` and
-    ``b ~ U(-j, j)`` per pattern (all bands alike: a brightness/contrast change of the whole patch).
+    Every pattern of a batch gets its own one of the 8 symmetries of the square, composed of three
+    independent coin flips: transpose rows/columns, flip rows, flip columns (three ``torch.where``
+    selections over the batch, a few per cent of a training step). The draws come from a generator of
+    their own (``seed + _AUG_SEED_OFFSET``), so switching augmentation on or off leaves the initial
+    weights, the permutations and the Hessian samples unchanged. Jitter acts on normalised inputs:
+    ``x * c + b`` with ``c ~ U(1 - j, 1 + j)`` and ``b ~ U(-j, j)`` per pattern (all bands alike).
     """
 
     def __init__(self, cfg: TrainConfig, device: torch.device) -> None:
@@ -196,23 +213,39 @@ class _Augmenter:
         self.device = device
         self.active = self.dihedral or self.jitter > 0
 
-    def draw(self, n_batches: int, n_patterns: int) -> tuple[list[int] | None, torch.Tensor | None]:
-        """Transform index per batch and (scale, offset) per pattern for one epoch."""
-        ks = torch.randint(8, (n_batches,), generator=self.gen).tolist() if self.dihedral else None
-        jit = None
+    def draw(self, n_patterns: int) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """Symmetry bits ``(3, N)`` (bool) and jitter ``(2, N)`` (scale, offset) for one epoch's patterns."""
+        bits = jit = None
+        if self.dihedral:
+            bits = (torch.rand((3, n_patterns), generator=self.gen) < 0.5).to(self.device)
         if self.jitter > 0:
             u = torch.rand((2, n_patterns), generator=self.gen) * (2 * self.jitter) - self.jitter
             u[0] += 1.0
             jit = u.to(self.device)
-        return ks, jit
+        return bits, jit
 
     @staticmethod
-    def apply(x: torch.Tensor, k: int | None, jit: torch.Tensor | None, sl: slice) -> torch.Tensor:
-        if k:
-            x = dihedral(x, k)
+    def apply(x: torch.Tensor, bits: torch.Tensor | None, jit: torch.Tensor | None, sl: slice) -> torch.Tensor:
+        """Augment the batch ``x`` (N, C, P, P) holding the epoch's patterns ``sl``."""
+        if bits is not None:
+            b = bits[:, sl].view(3, -1, 1, 1, 1)
+            x = torch.where(b[0], x.transpose(2, 3), x)
+            x = torch.where(b[1], x.flip(2), x)
+            x = torch.where(b[2], x.flip(3), x)
         if jit is not None:
             x = torch.addcmul(jit[1, sl].view(-1, 1, 1, 1), x, jit[0, sl].view(-1, 1, 1, 1))
         return x
+
+
+def _class_weights(t: torch.Tensor) -> torch.Tensor:
+    """Per-pattern, per-output loss weights ``(N, K)``: ``1 / (2 share)`` of the target's sign in its output.
+
+    Present and absent patterns of each output then weigh the same in total (the mean weight is 1), so
+    the decision threshold 0 aims at balanced accuracy rather than at the training split's class mix.
+    """
+    pos = (t > 0).float()
+    share = pos.mean(0, keepdim=True).clamp(1e-3, 1 - 1e-3)
+    return pos * (0.5 / share) + (1 - pos) * (0.5 / (1 - share))
 
 
 def init_weights(net: nn.Module, generator: torch.Generator) -> None:
@@ -313,6 +346,7 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
         def batch_of(dim: int, idx: torch.Tensor) -> torch.Tensor:
             return norm(xt.index_select(dim, idx))
     tt = torch.as_tensor(np.asarray(train_t, dtype=np.float32), device=dev)
+    tw = _class_weights(tt) if cfg.class_weights == "balanced" else None
     xv = torch.as_tensor(np.ascontiguousarray(test_x), device=dev)
     tv = torch.as_tensor(np.asarray(test_t, dtype=np.float32), device=dev)
     opt = _optimizer(net, cfg)
@@ -326,6 +360,9 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
     total = per_epoch * cfg.epochs
     best_loss, _ = _evaluate(net, xv, tv, norm) if not init else (float("inf"), 0.0)
     best_state = copy.deepcopy(net.state_dict())
+    # weight averaging: an exponential moving average of the weights, evaluated (and kept) instead of them
+    avg_net = copy.deepcopy(net) if cfg.ema > 0 else None
+    avg_params = list(avg_net.parameters()) if avg_net is not None else []
     result = TrainResult(net=net)
     bad, done, train_time, train_seen = 0, 0, 0.0, 0
     for epoch in range(1, cfg.epochs + 1):
@@ -338,14 +375,18 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
             opt.set_hessian(diagonal_hessian(net, batch_of(0, perm[:cfg.hessian_patterns])))
         running = torch.zeros((), device=dev)
         stop = per_epoch
-        ks, jit = aug.draw(-(-stop // cfg.batch), stop) if aug.active else (None, None)
-        for bi, i in enumerate(range(0, stop, cfg.batch)):
+        bits, jit = aug.draw(stop) if aug.active else (None, None)
+        for i in range(0, stop, cfg.batch):
             idx = perm[i:min(i + cfg.batch, stop)]
             xb = batch_of(0, idx)
             if aug.active:
-                xb = aug.apply(xb, None if ks is None else ks[bi], jit, slice(i, i + idx.shape[0]))
+                xb = aug.apply(xb, bits, jit, slice(i, i + idx.shape[0]))
             y = train_forward(net, xb, consts)
-            loss = F.mse_loss(y, tt.index_select(0, idx), reduction="sum") * (0.5 / idx.shape[0])
+            if tw is None:
+                loss = F.mse_loss(y, tt.index_select(0, idx), reduction="sum") * (0.5 / idx.shape[0])
+            else:
+                err = y - tt.index_select(0, idx)
+                loss = (err * err * tw.index_select(0, idx)).sum() * (0.5 / idx.shape[0])
             # autograd.grad returns the gradients directly: no zero_grad, no accumulation into .grad
             grads = torch.autograd.grad(loss, params)
             if wd:  # L2 penalty wd/2 |w|^2 added to the gradient (Adam/SGD get it from torch)
@@ -357,6 +398,9 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
                 for p, g in zip(params, grads):
                     p.grad = g
                 opt.step()
+            if avg_net is not None:
+                with torch.no_grad():
+                    torch._foreach_lerp_(avg_params, params, 1.0 - cfg.ema)
             b = idx.shape[0]
             running += loss.detach() * b
             done += b
@@ -367,7 +411,8 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
         secs = time.perf_counter() - t0
         train_time += secs
         train_seen += stop
-        test_loss, test_rate = _evaluate(net, xv, tv, norm)
+        judged = avg_net if avg_net is not None else net
+        test_loss, test_rate = _evaluate(judged, xv, tv, norm)
         rec = {"epoch": epoch, "loss": float(running) / stop, "test_loss": test_loss, "test_rate": test_rate,
                "lr": lr, "patterns_per_s": stop / secs, "seconds": secs}
         result.history.append(rec)
@@ -377,7 +422,7 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
             on_epoch(rec)
         if test_loss < best_loss:
             best_loss, bad, result.best_epoch = test_loss, 0, epoch
-            best_state = copy.deepcopy(net.state_dict())
+            best_state = copy.deepcopy(judged.state_dict())
         else:
             bad += 1
             if bad >= cfg.patience:
