@@ -45,7 +45,11 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
     from geonav.config import load_profile
     from geonav.errors import ConfigError, InputError
     from geonav.io.modelfile import load_model
+    from geonav.io.writers import refuse_overwrite
     from geonav.pipeline.classify import classify_image
+
+    refuse_overwrite({"-o": output, "--cost": cost_path},
+                     {"the model": model, "the input image": image, "the profile": profile})
 
     if threads is not None:
         if threads < 1:

@@ -26,7 +26,10 @@ def command(probs, profile, output, block_px, compress, no_quicklook):
     """
     from geonav.config import load_profile
     from geonav.errors import ConfigError
+    from geonav.io.writers import refuse_overwrite
     from geonav.pipeline.costmap import recompute_cost
+
+    refuse_overwrite({"-o": output}, {"the probability GeoTIFF": probs, "the profile": profile})
 
     cost_profile = load_profile(profile).cost
     try:

@@ -91,6 +91,17 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
         quicklook = None
     elif quicklook is None:
         quicklook = os.path.splitext(output)[0] + ".png"
+    from geonav.io.writers import refuse_overwrite
+    label_paths = [labels, *(i.partition("=")[2] or None for i in label_files), *(l for _, l in pairs)]
+    refuse_overwrite({"-o": output, "--quicklook": quicklook},
+                     {"an input image": [image, *more_images, *(i for i, _ in pairs)], "the labels": label_paths})
+    if split_text.strip().lower() == "images":
+        images = [image, *more_images, *(i for i, _ in pairs)]
+        for j, a in enumerate(images):
+            for b in images[:j]:
+                if os.path.exists(a) and os.path.exists(b) and os.path.samefile(a, b):
+                    raise InputError(f"--split images: {a} is given twice (also as {b}); train and test would be "
+                                     "the same pixels; give different images or use --split halves/blocks:256")
     with progress("reading and sampling", unit="step") as cb:
         build = make_dataset(all_pairs, opts, cfg, output, quicklook=quicklook, progress=cb)
     _report(build, output, quicklook)

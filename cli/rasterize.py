@@ -31,7 +31,11 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
     The output has the image's exact grid, one band per class in the order given (band description =
     class name, 1 = present), a last band 'labelled', and 255 where the image has no data.
     """
+    from geonav.io.writers import refuse_overwrite
     from geonav.pipeline.rasterize import rasterize_labels
+
+    refuse_overwrite({"-o": output, "--quicklook": quicklook},
+                     {"the input image": image, "the labels": [labels, *(_label_file(x) for x in label_files)]})
 
     with progress("burning labels", unit="block") as cb:
         summary = rasterize_labels(image, output, labels_path=labels, class_field=class_field, classes=classes,
@@ -47,3 +51,9 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
                      + (" (all touched)" if all_touched else " (pixel centres)"))
     if summary.quicklook_path:
         click.echo(f"quicklook: {summary.quicklook_path}")
+
+
+def _label_file(item: str) -> str | None:
+    """The FILE of a ``--label NAME=FILE`` item (``None`` if malformed: the library refuses it)."""
+    name, sep, path = item.partition("=")
+    return path if sep else None

@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
+import threading
 import uuid
-from typing import Iterator, Sequence
+from typing import Iterator, Mapping, Sequence
 
 import numpy as np
 import rasterio
@@ -18,7 +20,7 @@ from rasterio.enums import Resampling
 from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
 
-__all__ = ["atomic_path", "GeoTiffWriter", "write_geotiff"]
+__all__ = ["atomic_path", "refuse_overwrite", "GeoTiffWriter", "write_geotiff"]
 
 
 @contextlib.contextmanager
@@ -34,6 +36,7 @@ def atomic_path(target: str | os.PathLike) -> Iterator[str]:
         raise InputError(f"{target}: output folder {parent} does not exist; create it first")
     base, ext = os.path.splitext(os.path.basename(target))
     tmp = os.path.join(parent, f".{base}.{uuid.uuid4().hex[:8]}.tmp{ext}")
+    previous = _raise_on_sigterm()
     try:
         yield tmp
         os.replace(tmp, target)
@@ -41,9 +44,75 @@ def atomic_path(target: str | os.PathLike) -> Iterator[str]:
         for leftover in (tmp, tmp + ".aux.xml", tmp + ".ovr"):
             if os.path.exists(leftover):
                 os.remove(leftover)
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     aux = target + ".aux.xml"
     if os.path.exists(aux) and os.path.getmtime(aux) < os.path.getmtime(target):
         os.remove(aux)  # a stale sidecar from an earlier file would override the new metadata
+
+
+def _sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)  # unwinds through atomic_path, which removes its temporary
+
+
+def _raise_on_sigterm():
+    """Turn SIGTERM (``kill``, a scheduler's time limit) into ``SystemExit`` while a temporary exists.
+
+    Returns the handler to restore, or ``None`` when nothing was installed (not the main thread, or
+    someone else already handles SIGTERM).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    try:
+        if signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+            return None
+        return signal.signal(signal.SIGTERM, _sigterm)
+    except (ValueError, OSError):
+        return None
+
+
+def refuse_overwrite(outputs: Mapping[str, str | os.PathLike | None],
+                     inputs: Mapping[str, str | os.PathLike | Sequence[str | os.PathLike] | None]) -> None:
+    """Refuse outputs that would replace an input file, or two outputs that name the same file.
+
+    Parameters
+    ----------
+    outputs : mapping option name -> output path (``None`` entries are ignored), e.g. ``{"-o": "x.tif"}``
+    inputs : mapping description -> input path or paths, e.g. ``{"the input image": "ortho.tif"}``;
+        a shapefile input protects its ``.shx``/``.dbf``/``.prj``/``.cpg`` sidecars too.
+
+    Raises
+    ------
+    InputError
+        Naming the option, the file and what to do.
+    """
+    def paths(v):
+        if v is None:
+            return []
+        return [os.fspath(x) for x in ([v] if isinstance(v, (str, os.PathLike)) else v) if x is not None]
+
+    def same(a: str, b: str) -> bool:
+        if os.path.exists(a) and os.path.exists(b):
+            return os.path.samefile(a, b)
+        return os.path.normcase(os.path.realpath(a)) == os.path.normcase(os.path.realpath(b))
+
+    protected = []
+    for what, value in inputs.items():
+        for p in paths(value):
+            protected.append((what, p, p))
+            stem, ext = os.path.splitext(p)
+            if ext.lower() == ".shp":
+                protected += [(what, p, stem + e) for e in (".shx", ".dbf", ".prj", ".cpg")]
+    seen: list[tuple[str, str]] = []
+    for option, value in outputs.items():
+        for out in paths(value):
+            for what, shown, p in protected:
+                if same(out, p):
+                    raise InputError(f"{option} {out} would overwrite {what} {shown}; choose another output name")
+            for other_opt, other in seen:
+                if same(out, other):
+                    raise InputError(f"{other_opt} and {option} both name {out}; give each output its own name")
+            seen.append((option, out))
 
 
 class GeoTiffWriter:
