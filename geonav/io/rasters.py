@@ -16,12 +16,13 @@ import numpy as np
 import rasterio
 from pyproj import CRS
 from rasterio.enums import MaskFlags
-from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+from rasterio.errors import NodataShadowWarning, NotGeoreferencedWarning, RasterioIOError
 
 from geonav.errors import InputError, MissingCRS, RasterReadError, UnsupportedGeoreference
 from geonav.grid import RasterGrid, Window
 
 log = logging.getLogger(__name__)
+_SHADOW_WARNED: set[str] = set()  # files whose nodata-over-alpha warning was given
 
 __all__ = ["RasterSource", "open_raster", "read_window", "parse_bands", "grid_of"]
 
@@ -156,6 +157,13 @@ def open_raster(path: str | os.PathLike, *, bands: str | Sequence[int] | None = 
             ci = ds.colorinterp
             chosen = tuple(i + 1 for i in range(ds.count)
                            if not (ci and ci[i] == rasterio.enums.ColorInterp.alpha))
+        ci = ds.colorinterp or ()
+        if (rasterio.enums.ColorInterp.alpha in ci and any(v is not None for v in ds.nodatavals)
+                and path not in _SHADOW_WARNED):
+            _SHADOW_WARNED.add(path)
+            log.warning("%s has a nodata value and an alpha band; as in GDAL, the nodata value decides "
+                        "which pixels are valid and the alpha band is ignored (gdal_edit.py -unsetnodata "
+                        "%s to use the alpha band)", path, path)
         src = RasterSource(path=path, dataset=ds, grid=grid, bands=chosen)
     except BaseException:
         ds.close()
@@ -201,7 +209,9 @@ def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: boo
         if all_valid:  # no nodata, mask or alpha: skip reading masks that are all 255
             valid[sl] = True
         else:
-            masks = dataset.read_masks(bands, window=inner.to_rasterio())
+            with warnings.catch_warnings():  # nodata shadowing alpha is reported once by open_raster
+                warnings.simplefilter("ignore", NodataShadowWarning)
+                masks = dataset.read_masks(bands, window=inner.to_rasterio())
             valid[sl] = _combine_masks(dataset, bands, masks)
     except RasterioIOError as exc:
         raise RasterReadError(f"{dataset.name}: read failed at {inner} ({_first_line(exc)}); the file may be truncated") from None

@@ -68,6 +68,13 @@ def parse_class_map(text: str | Sequence[tuple[object, str]] | None) -> list[tup
         pairs.append((value.strip(), name.strip()))
     if not pairs:
         raise InputError(f"--classes {text!r} is empty; use e.g. --classes 1=forest,2=water")
+    names_of: dict[str, str] = {}
+    for value, name in pairs:
+        key = _value_key(value)
+        if key in names_of and names_of[key] != name:
+            raise InputError(f"--classes {text!r} gives value {value!r} two names ({names_of[key]!r} and "
+                             f"{name!r}); give each value one class (several values may share a name)")
+        names_of[key] = name
     return pairs
 
 
@@ -104,12 +111,19 @@ def same_crs(a: CRS, b: CRS) -> bool:
     return ea is not None and ea == eb
 
 
-def read_layer(path: str | os.PathLike, *, columns: Sequence[str] | None = None, labels_crs=None):
+def read_layer(path: str | os.PathLike, *, columns: Sequence[str] | None = None, labels_crs=None,
+               crs_option: str = "--labels-crs"):
     """Read one vector layer: ``(geometries ndarray, attribute DataFrame, CRS, field names)``.
+
+    ``labels_crs`` is the CRS to assume for a layer without one. It also replaces a geographic CRS
+    whose coordinates are plainly not longitude/latitude (a GeoJSON without a ``crs`` member is lon/lat
+    by definition, RFC 7946, so projected coordinates written into one come back "in EPSG:4326").
+    ``crs_option`` is the CLI option named in the messages.
 
     Raises
     ------
     VectorReadError, MissingCRS, InputError
+        Unreadable file, no CRS, or projected coordinates in a lon/lat layer without ``labels_crs``.
     """
     import pyogrio
     path = os.fspath(path)
@@ -128,15 +142,25 @@ def read_layer(path: str | os.PathLike, *, columns: Sequence[str] | None = None,
         raise VectorReadError(f"{path}: cannot read it as a vector layer ({msg}); check that ogrinfo {path} works") from None
     fields = [str(f) for f in info["fields"]]
     file_crs = df.crs
+    geoms = np.asarray(df.geometry.values, dtype=object) if "geometry" in df else np.empty(0, dtype=object)
     if file_crs is None:
         if labels_crs is None:
-            raise MissingCRS(f"{path} has no CRS; pass --labels-crs EPSG:xxxx or fix the file")
-        crs = _parse_crs(labels_crs, "--labels-crs")
+            raise MissingCRS(f"{path} has no CRS; pass {crs_option} EPSG:xxxx or fix the file")
+        crs = _parse_crs(labels_crs, crs_option)
     else:
         crs = CRS.from_user_input(file_crs)
-        if labels_crs is not None and not same_crs(crs, _parse_crs(labels_crs, "--labels-crs")):
-            log.warning("%s declares its own CRS (%s); --labels-crs %s is ignored", path, crs.name, labels_crs)
-    geoms = np.asarray(df.geometry.values, dtype=object) if "geometry" in df else np.empty(0, dtype=object)
+        lonlat_box = _outside_lonlat(geoms) if crs.is_geographic else None
+        if lonlat_box is not None:
+            if labels_crs is None:
+                raise InputError(
+                    f"{path}: coordinates {lonlat_box} are not longitude/latitude, yet the file says "
+                    f"{crs.name} (a GeoJSON without a 'crs' member is read as lon/lat); pass {crs_option} "
+                    f"EPSG:xxxx to give their real CRS, or save the layer as GeoPackage with its CRS")
+            log.warning("%s: coordinates are not lon/lat although the file says %s; using %s %s",
+                        path, crs.name, crs_option, labels_crs)
+            crs = _parse_crs(labels_crs, crs_option)
+        elif labels_crs is not None and not same_crs(crs, _parse_crs(labels_crs, crs_option)):
+            log.warning("%s declares its own CRS (%s); %s %s is ignored", path, crs.name, crs_option, labels_crs)
     attrs = df.drop(columns="geometry") if "geometry" in df else df
     return geoms, attrs, crs, fields
 
@@ -210,8 +234,21 @@ def read_labels(grid: RasterGrid, *, path: str | os.PathLike | None = None, clas
 
 
 # --- internals ------------------------------------------------------------------------------------
+def _outside_lonlat(geoms: np.ndarray) -> str | None:
+    """The bounds of ``geoms`` as text if they cannot be lon/lat degrees, else ``None``."""
+    ok = geoms[~(shapely.is_missing(geoms) | shapely.is_empty(geoms))] if geoms.size else geoms
+    if not ok.size:
+        return None
+    x0, y0, x1, y1 = shapely.total_bounds(ok)
+    if min(x0, y0) >= -360.0 and x1 <= 360.0 and max(abs(y0), abs(y1)) <= 90.5:
+        return None
+    return f"({x0:.1f}, {y0:.1f}, {x1:.1f}, {y1:.1f})"
+
+
 def _read_by_field(path, class_field, pairs, grid, *, buffer_m, buffer_field, labels_crs):
     geoms, attrs, crs, fields = read_layer(path, labels_crs=labels_crs)
+    if not len(geoms):
+        raise ClassNameError(f"{path} holds no features (an empty layer); give a label file with polygons")
     if class_field not in attrs.columns:
         raise ClassNameError(f"{path} has no field {class_field!r}; fields are: {', '.join(fields)}; "
                              f"pass one of them to --class-field")
@@ -297,7 +334,8 @@ def _to_grid_polygons(geoms: np.ndarray, widths_m: np.ndarray, crs: CRS, grid: R
     if invalid.any():
         log.warning("%s: %d invalid polygon(s) repaired with make_valid", path, int(invalid.sum()))
         geoms = geoms.copy()
-        geoms[invalid] = shapely.make_valid(geoms[invalid])
+        with np.errstate(invalid="ignore"):  # GEOS NaN warnings would reach the user's terminal
+            geoms[invalid] = shapely.make_valid(geoms[invalid])
     if per_feature:
         return geoms
     return geoms[ok]
