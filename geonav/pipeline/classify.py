@@ -177,6 +177,11 @@ def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: s
     with open_raster(path, crs=crs) as src:
         count, grid = src.dataset.count, src.grid
         ci = src.dataset.colorinterp
+        dtypes = {src.dataset.dtypes[b - 1] for b in bundle.bands if b <= count}
+    if dtypes - {"uint8"}:
+        # training sets hold uint8 patches, so the model's band mean/std are in 0..255 units
+        raise InputError(f"{path} is {', '.join(sorted(dtypes))}, but the model was trained on uint8 (0..255) "
+                         f"images; convert it first, e.g. gdal_translate -ot Byte -scale {path} image8.tif")
     from geonav.io.modelfile import check_bands
     check_bands(bundle, count, path)
     alpha = [b for b in bundle.bands if ci and ci[b - 1] == rasterio.enums.ColorInterp.alpha]

@@ -67,7 +67,7 @@ def read_points(path: str | os.PathLike, order_field: str, *, points_crs=None) -
     from geonav.io.vectors import read_layer
     import shapely
     path = os.fspath(path)
-    geoms, attrs, crs, fields = read_layer(path, labels_crs=points_crs)
+    geoms, attrs, crs, fields = read_layer(path, labels_crs=points_crs, crs_option="--zones-crs")
     if order_field not in fields:
         raise InputError(f"{path} has no field {order_field!r}; its fields are {fields}; pass --order-field FIELD")
     types = shapely.get_type_id(geoms)
@@ -136,6 +136,8 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
     prof = profile if isinstance(profile, MissionProfile) else load_profile(profile)
     if connectivity not in (8, 16):
         raise InputError(f"--connectivity {connectivity!r}; use 8 or 16")
+    if not (margin_m >= 0 and math.isfinite(margin_m)):
+        raise InputError(f"--margin-m {margin_m:g} must be a distance >= 0 in metres, e.g. --margin-m 20")
     cost_path = os.fspath(cost_path)
     if points is not None:
         if start is not None or goal is not None or via:
@@ -154,6 +156,7 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
         except Exception:
             raise InputError(f"--crs {crs!r} is not a CRS pyproj understands; use e.g. --crs EPSG:4326") from None
     with open_raster(cost_path, bands=[1]) as src:
+        _check_cost_raster(src.dataset, cost_path)
         grid = src.grid
         excl = _zones(exclude, grid, "exclusion", zones_crs)
         safe = _zones(safety, grid, "safety", zones_crs)
@@ -197,6 +200,7 @@ def estimate_route(route_path: str | os.PathLike, cost_path: str | os.PathLike, 
     cost_path = os.fspath(cost_path)
     legs: list[Leg] = []
     with open_raster(cost_path, bands=[1]) as src:
+        _check_cost_raster(src.dataset, cost_path)
         grid = src.grid
         tr = Transformer.from_crs(CRS.from_epsg(4326), grid.crs, always_xy=True)
         for i, (lonlat, props) in enumerate(rf.legs):
@@ -233,6 +237,17 @@ def estimate_route(route_path: str | os.PathLike, cost_path: str | os.PathLike, 
 
 
 # --- helpers -------------------------------------------------------------------------------------
+def _check_cost_raster(dataset, cost_path: str) -> None:
+    """Refuse rasters that are plainly not a cost raster (several bands, or a probability GeoTIFF)."""
+    tags = dataset.tags()
+    probs = "lrnav_mode" in tags and "lrnav_weights" not in tags
+    if dataset.count != 1 or probs:
+        names = ", ".join(d or f"band {i + 1}" for i, d in enumerate(dataset.descriptions))
+        kind = "a probability GeoTIFF" if probs else f"{dataset.count} bands ({names})"
+        raise InputError(f"{cost_path} is {kind}, not a one-band cost raster (cost per metre); make one with "
+                         f"lrnav-geo costmap PROBS --profile mission.toml -o cost.tif, or classify --cost")
+
+
 def _zones(paths, grid: RasterGrid, kind: str, zones_crs) -> np.ndarray | None:
     if not paths:
         return None
