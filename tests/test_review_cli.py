@@ -187,3 +187,27 @@ def test_sigterm_inside_atomic_path_removes_the_temporary(tmp_path):
     assert exc.value.code == 128 + signal.SIGTERM
     assert os.listdir(tmp_path) == []
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is only held while writing
+
+
+# --- coverage the issue asks for that had no test through the CLI ------------------------------------------
+
+def test_jpeg_with_a_world_file_needs_crs_then_matches_the_geotiff_grid(run_cli, tmp_path):
+    from PIL import Image
+    with rasterio.open(MA_IMAGE) as src:
+        data, t = src.read(), src.transform
+    Image.fromarray(np.moveaxis(data, 0, -1)).save(tmp_path / "ortho.jpg", quality=95)
+    # a world file gives the centre of the top-left pixel
+    (tmp_path / "ortho.jgw").write_text(f"{t.a}\n0\n0\n{t.e}\n{t.c + t.a / 2}\n{t.f + t.e / 2}\n")
+    _refused(run_cli, "rasterize", tmp_path / "ortho.jpg", MA_LABELS, *MA_CLASSES, "-o", tmp_path / "m.tif",
+             must=("ortho.jpg has no CRS", "--crs"))
+    code, _, err = run_cli("rasterize", tmp_path / "ortho.jpg", MA_LABELS, *MA_CLASSES, "--crs", "EPSG:26986",
+                           "-o", tmp_path / "m.tif")
+    assert code == 0, err
+    with rasterio.open(tmp_path / "m.tif") as m:
+        assert m.crs.to_epsg() == 26986 and m.transform.almost_equals(t) and m.shape == data.shape[1:]
+
+
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="refusal only without a CUDA device")
+def test_classify_device_cuda_without_cuda_is_one_line(run_cli, model, image, tmp_path):
+    _refused(run_cli, "classify", model, image, "-o", tmp_path / "p.tif", "--device", "cuda",
+             must=("--device cuda", "--device cpu"))
