@@ -16,8 +16,8 @@ from geonav_cli.options import progress
 @click.option("--lr", type=float, default=None, help="Learning rate (default: sdlm 0.01, adam 0.001, sgd 0.01).")
 @click.option("--mu", type=float, default=0.1, show_default=True,
               help="SDLM damping: per-weight step lr / (mu + curvature); smaller mu, larger steps.")
-@click.option("--lr-decay", type=float, default=0.9, show_default=True, help="Learning-rate factor per epoch.")
-@click.option("--patience", type=int, default=4, show_default=True,
+@click.option("--lr-decay", type=float, default=0.95, show_default=True, help="Learning-rate factor per epoch.")
+@click.option("--patience", type=int, default=6, show_default=True,
               help="Stop after this many epochs without a lower test loss; the best epoch is kept.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of weights, shuffling and Hessian samples.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
@@ -26,7 +26,7 @@ from geonav_cli.options import progress
               help="Start from this model file (fine-tune / resume); classes, bands and patch size must match.")
 @click.option("--width", type=float, default=1.0, show_default=True,
               help="Scale the layer widths of a new network (0.5 halves, 2 doubles).")
-@click.option("--augment", type=click.Choice(["dihedral", "none"]), default="none", show_default=True,
+@click.option("--augment", type=click.Choice(["dihedral", "none"]), default="dihedral", show_default=True,
               help="dihedral: every batch in one of the 8 flips/quarter turns (exact for nadir imagery).")
 @click.option("--jitter", type=float, default=0.0, show_default=True,
               help="Brightness/contrast jitter J: normalised patch * U(1-J, 1+J) + U(-J, J), per pattern.")

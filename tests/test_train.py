@@ -198,24 +198,25 @@ def test_dihedral_gives_the_8_symmetries_of_the_square_and_keeps_the_centre():
 
 def test_augmenter_gives_every_pattern_a_dihedral_image_of_itself():
     from geonav.ml.train import TrainConfig as TC, _Augmenter, dihedral
-    aug = _Augmenter(TC(augment="dihedral", seed=3), torch.device("cpu"))
-    bits, jit = aug.draw(400)
-    assert jit is None and bits.shape == (3, 400) and bits.dtype == torch.bool
-    again, _ = _Augmenter(TC(augment="dihedral", seed=3), torch.device("cpu")).draw(400)
-    assert torch.equal(bits, again)  # seeded
-    x = torch.randn(400, 3, 29, 29, generator=torch.Generator().manual_seed(0))
-    y = aug.apply(x, bits, None, slice(0, 400))
-    used = set()
-    for i in range(400):
-        match = [k for k in range(8) if torch.equal(y[i:i + 1], dihedral(x[i:i + 1], k))]
-        assert len(match) == 1, i  # exactly one symmetry of the pattern, no pixel changed
-        used.add(match[0])
-    assert used == set(range(8))  # all 8 occur
-    part = aug.apply(x[100:164], bits, None, slice(100, 164))  # a batch uses its own patterns' draws
-    assert torch.equal(part, y[100:164])
-    jaug = _Augmenter(TC(augment="none", jitter=0.2, seed=3), torch.device("cpu"))
-    bits, jit = jaug.draw(4)
-    assert bits is None and jit.shape == (2, 4)
+    aug = _Augmenter(TC(augment="dihedral", seed=3), torch.device("cpu"), 29)
+    offsets, jit = aug.draw(40, 2600)
+    assert jit is None and len(offsets) == 40 and set(offsets) == set(range(8))
+    again, _ = _Augmenter(TC(augment="dihedral", seed=3), torch.device("cpu"), 29).draw(40, 2600)
+    assert offsets == again  # seeded
+    x = torch.randn(61, 3, 29, 29, generator=torch.Generator().manual_seed(0))  # a batch not divisible by 8
+    for off in (0, 5):
+        y = aug.apply(x, off, None, slice(0, 61))
+        assert y.shape == x.shape and y.is_contiguous()
+        used = []
+        for i in range(61):
+            match = [k for k in range(8) if torch.equal(y[i:i + 1], dihedral(x[i:i + 1], k))]
+            assert len(match) == 1, i  # exactly one symmetry of the pattern itself, no pixel changed
+            used.append(match[0])
+        counts = np.bincount(used, minlength=8)
+        assert counts.min() >= 7 and counts.max() <= 8  # all 8 symmetries, near-equal shares per batch
+    jaug = _Augmenter(TC(augment="none", jitter=0.2, seed=3), torch.device("cpu"), 29)
+    offsets, jit = jaug.draw(1, 4)
+    assert offsets is None and jit.shape == (2, 4)
     assert torch.all((jit[0] >= 0.8) & (jit[0] <= 1.2)) and torch.all(jit[1].abs() <= 0.2)
     y = jaug.apply(x[:4], None, jit, slice(0, 4))
     torch.testing.assert_close(y, x[:4] * jit[0].view(-1, 1, 1, 1) + jit[1].view(-1, 1, 1, 1))

@@ -53,7 +53,7 @@ class TrainConfig:
     below 1 makes every epoch see only that share of the (shuffled) training split: used to build
     deliberately weak models.
 
-    Regularisation (all off by default unless noted): ``augment="dihedral"`` gives every training
+    Regularisation (off by default except the dihedral augmentation): ``augment="dihedral"`` gives every training
     pattern one of the 8 flips / quarter turns, drawn per pattern and epoch (exact for nadir imagery:
     the labels do not change; the centre pixel stays the centre); ``jitter`` J scales each normalised
     pattern by U(1-J, 1+J) and shifts it by U(-J, J); ``weight_decay`` adds ``wd * w`` to every
@@ -67,16 +67,16 @@ class TrainConfig:
     optimizer: str = "sdlm"
     batch: int = 64
     lr: float | None = None
-    lr_decay: float = 0.9
+    lr_decay: float = 0.95
     mu: float = 0.1
     hessian_patterns: int = 500
-    patience: int = 4
+    patience: int = 6
     seed: int = 0
     device: str = "auto"
     threads: int = 2
     epoch_fraction: float = 1.0
     momentum: float = 0.0
-    augment: str = "none"
+    augment: str = "dihedral"
     jitter: float = 0.0
     weight_decay: float = 0.0
     ema: float = 0.0
@@ -196,42 +196,51 @@ def dihedral(x: torch.Tensor, k: int) -> torch.Tensor:
 
 
 class _Augmenter:
-    """Per-pattern random dihedral symmetry and brightness/contrast jitter (seeded, on the fly).
+    """Random dihedral symmetry per pattern and brightness/contrast jitter (seeded, on the fly).
 
-    Every pattern of a batch gets its own one of the 8 symmetries of the square, composed of three
-    independent coin flips: transpose rows/columns, flip rows, flip columns (three ``torch.where``
-    selections over the batch, a few per cent of a training step). The draws come from a generator of
-    their own (``seed + _AUG_SEED_OFFSET``), so switching augmentation on or off leaves the initial
-    weights, the permutations and the Hessian samples unchanged. Jitter acts on normalised inputs:
-    ``x * c + b`` with ``c ~ U(1 - j, 1 + j)`` and ``b ~ U(-j, j)`` per pattern (all bands alike).
+    The batch (a random sample of the split, by the epoch's permutation) is cut into 8 near-equal
+    chunks; chunk ``j`` gets the symmetry ``(j + r) % 8`` with ``r`` drawn per batch, so every pattern
+    gets a uniformly random one of the 8 symmetries each epoch and every batch holds all 8 alike. Each
+    symmetry is a fixed permutation of the P*P pixels, applied as one ``index_select`` along the pixel
+    axis per chunk (several times cheaper than torch's ``flip``/``rot90``: ~2 us per 29 px RGB pattern,
+    2-3 % of a training step). The draws come from a generator of their own (``seed +
+    _AUG_SEED_OFFSET``), so switching augmentation on or off leaves the initial weights, the
+    permutations and the Hessian samples unchanged. Jitter acts on normalised inputs: ``x * c + b``
+    with ``c ~ U(1 - j, 1 + j)`` and ``b ~ U(-j, j)`` per pattern (all bands alike).
     """
 
-    def __init__(self, cfg: TrainConfig, device: torch.device) -> None:
+    def __init__(self, cfg: TrainConfig, device: torch.device, patch_px: int) -> None:
         self.dihedral = cfg.augment == "dihedral"
         self.jitter = float(cfg.jitter)
         self.gen = torch.Generator().manual_seed(cfg.seed + _AUG_SEED_OFFSET)
         self.device = device
         self.active = self.dihedral or self.jitter > 0
+        pix = torch.arange(patch_px * patch_px).view(1, 1, patch_px, patch_px)
+        self.tables = [dihedral(pix, k).flatten().to(device) for k in range(8)]
 
-    def draw(self, n_patterns: int) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-        """Symmetry bits ``(3, N)`` (bool) and jitter ``(2, N)`` (scale, offset) for one epoch's patterns."""
-        bits = jit = None
+    def draw(self, n_batches: int, n_patterns: int) -> tuple[list[int] | None, torch.Tensor | None]:
+        """Symmetry offset ``r`` per batch and jitter ``(2, N)`` (scale, offset) for one epoch."""
+        offsets = jit = None
         if self.dihedral:
-            bits = (torch.rand((3, n_patterns), generator=self.gen) < 0.5).to(self.device)
+            offsets = torch.randint(8, (n_batches,), generator=self.gen).tolist()
         if self.jitter > 0:
             u = torch.rand((2, n_patterns), generator=self.gen) * (2 * self.jitter) - self.jitter
             u[0] += 1.0
             jit = u.to(self.device)
-        return bits, jit
+        return offsets, jit
 
-    @staticmethod
-    def apply(x: torch.Tensor, bits: torch.Tensor | None, jit: torch.Tensor | None, sl: slice) -> torch.Tensor:
-        """Augment the batch ``x`` (N, C, P, P) holding the epoch's patterns ``sl``."""
-        if bits is not None:
-            b = bits[:, sl].view(3, -1, 1, 1, 1)
-            x = torch.where(b[0], x.transpose(2, 3), x)
-            x = torch.where(b[1], x.flip(2), x)
-            x = torch.where(b[2], x.flip(3), x)
+    def apply(self, x: torch.Tensor, offset: int | None, jit: torch.Tensor | None, sl: slice) -> torch.Tensor:
+        """Augment the batch ``x`` (B, C, P, P) holding the epoch's patterns ``sl``; returns a new tensor."""
+        if offset is not None:
+            b, c = x.shape[0], x.shape[1]
+            flat = x.reshape(b, c, -1)
+            out = torch.empty_like(flat)
+            for j in range(8):
+                lo, hi = (j * b) // 8, ((j + 1) * b) // 8
+                if hi > lo:
+                    torch.index_select(flat[lo:hi].reshape((hi - lo) * c, -1), 1, self.tables[(j + offset) % 8],
+                                       out=out[lo:hi].view((hi - lo) * c, -1))
+            x = out.view_as(x)
         if jit is not None:
             x = torch.addcmul(jit[1, sl].view(-1, 1, 1, 1), x, jit[0, sl].view(-1, 1, 1, 1))
         return x
@@ -351,7 +360,7 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
     tv = torch.as_tensor(np.asarray(test_t, dtype=np.float32), device=dev)
     opt = _optimizer(net, cfg)
     params = list(net.parameters())
-    aug = _Augmenter(cfg, dev)
+    aug = _Augmenter(cfg, dev, a.patch_px)
     wd = float(cfg.weight_decay) if cfg.optimizer == "sdlm" else 0.0
     sdlm = isinstance(opt, SDLM)
     consts = (torch.tensor(TANH_A, device=dev), torch.tensor(TANH_S, device=dev))
@@ -375,12 +384,12 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
             opt.set_hessian(diagonal_hessian(net, batch_of(0, perm[:cfg.hessian_patterns])))
         running = torch.zeros((), device=dev)
         stop = per_epoch
-        bits, jit = aug.draw(stop) if aug.active else (None, None)
-        for i in range(0, stop, cfg.batch):
+        offsets, jit = aug.draw(-(-stop // cfg.batch), stop) if aug.active else (None, None)
+        for bi, i in enumerate(range(0, stop, cfg.batch)):
             idx = perm[i:min(i + cfg.batch, stop)]
             xb = batch_of(0, idx)
             if aug.active:
-                xb = aug.apply(xb, bits, jit, slice(i, i + idx.shape[0]))
+                xb = aug.apply(xb, None if offsets is None else offsets[bi], jit, slice(i, i + idx.shape[0]))
             y = train_forward(net, xb, consts)
             if tw is None:
                 loss = F.mse_loss(y, tt.index_select(0, idx), reduction="sum") * (0.5 / idx.shape[0])
