@@ -211,3 +211,25 @@ def test_jpeg_with_a_world_file_needs_crs_then_matches_the_geotiff_grid(run_cli,
 def test_classify_device_cuda_without_cuda_is_one_line(run_cli, model, image, tmp_path):
     _refused(run_cli, "classify", model, image, "-o", tmp_path / "p.tif", "--device", "cuda",
              must=("--device cuda", "--device cpu"))
+
+
+def test_an_all_nodata_image_is_refused_not_written_as_an_all_nodata_file(run_cli, model, tmp_path):
+    """A wrong nodata value (here 0 on a black image) must not give silently empty outputs."""
+    img = write_image(tmp_path / "black.tif", np.zeros((3, 60, 70), np.uint8), nodata=0)
+    _refused(run_cli, "classify", model, img, "-o", tmp_path / "p.tif", "--cost", tmp_path / "c.tif",
+             "--profile", _thesis_profile(tmp_path), must=("black.tif", "nothing was classified", "nodata"))
+    with rasterio.open(img) as ds:
+        x0, y0 = ds.xy(5, 5)
+        x1, y1 = ds.xy(40, 40)
+    labels = tmp_path / "l.geojson"
+    gpd.GeoDataFrame({"c": [1]}, geometry=[shapely.box(x0, y1, x1, y0)], crs="EPSG:32633").to_file(labels)
+    _refused(run_cli, "rasterize", img, labels, "--class-field", "c", "--classes", "1=field", "-o",
+             tmp_path / "m.tif", must=("black.tif", "every pixel is nodata"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["black.tif", "l.geojson", "mission.toml", "model.lrnav"]
+
+
+def _thesis_profile(tmp_path):
+    p = tmp_path / "mission.toml"
+    p.write_text("[cost]\nc_unknown = 30.0\nc_min = 1.0\n[cost.weights]\n"
+                 "building = 30.0\nroad = -30.0\ngrass = -20.0\ndebris = 20.0\n")
+    return p

@@ -308,7 +308,7 @@ def _run_blocks(engine: BlockEngine, tasks: list[BlockTask], src: RasterSource, 
                 area_km2: float) -> dict:
     """The block loop: reads one ahead and writes one behind in I/O threads while the main thread computes."""
     n_px_total = sum(t.window.height * t.window.width for t in tasks)
-    stats = {"compute_s": 0.0, "cost_min": math.inf, "cost_max": -math.inf}
+    stats = {"compute_s": 0.0, "cost_min": math.inf, "cost_max": -math.inf, "valid_px": 0}
     shape_of = lambda t: (engine.bundle.n_classes, t.window.height, t.window.width)  # noqa: E731
 
     def read(task: BlockTask):
@@ -328,6 +328,7 @@ def _run_blocks(engine: BlockEngine, tasks: list[BlockTask], src: RasterSource, 
     def write(task: BlockTask, probs: np.ndarray, key: str | None, fresh: bool) -> None:
         if fresh and cache is not None:
             cache.put(key, probs)
+        stats["valid_px"] += int(np.count_nonzero(~np.isnan(probs[0])))
         stored = quantize_probability(probs) if dtype == "uint8" else probs
         pw.write(stored, task.window)
         if cw is not None:
@@ -363,6 +364,10 @@ def _run_blocks(engine: BlockEngine, tasks: list[BlockTask], src: RasterSource, 
                 progress(area_km2 * done_px / n_px_total, area_km2)
         if pending is not None:
             pending.result()
+        if stats["valid_px"] == 0:  # raised inside the writers' block: no all-nodata file is left behind
+            raise InputError(f"{src.path}: no pixel has a whole {engine.bundle.patch_px}x{engine.bundle.patch_px} "
+                             f"window of valid data (nodata {src.dataset.nodata}), so nothing was classified; "
+                             f"check the image's nodata value (gdalinfo {src.path}) or its mask")
     return stats
 
 

@@ -160,6 +160,9 @@ def rasterize_labels(image_path: str | os.PathLike, out_path: str | os.PathLike,
                     preview[k, r:r + m.shape[1], c:c + m.shape[2]] = over[::step, ::step]
                 if progress is not None:
                     progress(i + 1, len(windows))
+            if n_valid == 0:  # inside the writer: an all-nodata mask file is not left behind
+                raise InputError(f"{image_path}: every pixel is nodata (nodata {src.dataset.nodata}), so no label "
+                                 f"can be burned; check the image's nodata value (gdalinfo {image_path}) or its mask")
         log.info("wrote %s (%d classes + labelled, %s)", out_path, k, grid)
         if quicklook_path is not None:
             write_mask_quicklook(quicklook_path, src, label_set.class_names, preview[:k], preview[k],

@@ -260,7 +260,9 @@ def _patch(src, cost_path: str, win: Window, excl, safe, margin_m: float) -> Cos
     ground = ~valid | ~np.isfinite(raw)
     bad = ~ground & (raw <= 0)
     if bad.any():
-        raise InputError(f"{cost_path}: {int(bad.sum())} pixel(s) have cost <= 0 (smallest {float(raw[bad].min()):g}); "
+        r, c = (int(v[0]) for v in np.nonzero(bad))
+        raise InputError(f"{cost_path}: cost <= 0 at {int(bad.sum())} pixel(s) of the part read for the route "
+                         f"(smallest {float(raw[bad].min()):g}, e.g. row {win.row_off + r}, col {win.col_off + c}); "
                          "costs must be > 0 per metre: rebuild it with lrnav-geo costmap (which applies c_min) or set them to nodata")
     raw[ground] = np.inf
     wgrid = src.grid.window_grid(win)
