@@ -233,3 +233,12 @@ def _thesis_profile(tmp_path):
     p.write_text("[cost]\nc_unknown = 30.0\nc_min = 1.0\n[cost.weights]\n"
                  "building = 30.0\nroad = -30.0\ngrass = -20.0\ndebris = 20.0\n")
     return p
+
+
+def test_a_text_or_model_file_as_dataset_is_named_plainly(run_cli, model, tmp_path):
+    txt = tmp_path / "notes.npz"
+    txt.write_text("hello\n")
+    for path in (txt, model):  # used to quote numpy's "contains pickled (object) data ... allow_pickle"
+        msg = _refused(run_cli, "train", path, "-o", tmp_path / "x.lrnav",
+                       must=(path.name, "not a readable .npz training set", "not a zip archive", "lrnav-geo dataset"))
+        assert "pickle" not in msg

@@ -154,6 +154,11 @@ def read_dataset(path: str | os.PathLike) -> TrainingSet:
     path = os.fspath(path)
     if not os.path.exists(path):
         raise DatasetError(f"{path}: no such file; build one with 'lrnav-geo dataset IMAGE LABELS -o {os.path.basename(path)}'")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic != b"PK\x03\x04":  # an .npz is a zip archive; anything else would reach numpy's pickle check
+        raise DatasetError(f"{path} is not a readable .npz training set (not a zip archive); pass an .npz "
+                           "written by 'lrnav-geo dataset'")
     try:
         with np.load(path, allow_pickle=False) as f:
             names = set(f.files)
