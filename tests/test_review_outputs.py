@@ -124,6 +124,10 @@ def test_masks_have_grid_names_nodata_and_tiles(outputs):
         assert ds.crs == img.crs and ds.transform == img.transform and ds.shape == img.shape
         assert ds.descriptions == ("building", "labelled") and ds.nodata == 255 and ds.profile["tiled"]
         assert ds.compression is not None
+        # overviews for QGIS, built by nearest neighbour so a coarse view still holds only 0/1/255
+        assert ds.overviews(1) and ds.tags(ns="rio_overview")["resampling"] == "nearest"
+        f = ds.overviews(1)[-1]
+        assert set(np.unique(ds.read(out_shape=(ds.count, ds.height // f, ds.width // f)))) <= {0, 1, 255}
 
 
 def test_route_geojson_is_plain_rfc7946_lon_lat(outputs):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 
 import numpy as np
+from rasterio.enums import Resampling
 
 from geonav.core.masks import LabelMasks
 from geonav.errors import InputError
@@ -56,7 +57,8 @@ class MaskWriter:
         all_tags.update(tags or {})
         self._writer = GeoTiffWriter(path, grid, count=len(self.class_names) + 1, dtype="uint8",
                                      nodata=MASK_NODATA, band_names=list(self.class_names) + [LABELLED_BAND],
-                                     tags=all_tags)
+                                     tags=all_tags, overviews=True,
+                                     overview_resampling=Resampling.nearest)  # 0/1 classes: no blending
 
     def __enter__(self) -> "MaskWriter":
         self._writer.__enter__()
