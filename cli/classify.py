@@ -56,6 +56,9 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
             raise InputError(f"--threads {threads} must be >= 1")
         import torch
         torch.set_num_threads(threads)
+    if profile and not cost_path:
+        click.echo("warning: --profile is used only with --cost; no cost GeoTIFF will be written "
+                   "(add --cost cost.tif)", err=True)
     bundle = load_model(model)
     cost_profile = load_profile(profile).cost if (cost_path or profile) else None
     try:

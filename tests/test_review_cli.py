@@ -242,3 +242,9 @@ def test_a_text_or_model_file_as_dataset_is_named_plainly(run_cli, model, tmp_pa
         msg = _refused(run_cli, "train", path, "-o", tmp_path / "x.lrnav",
                        must=(path.name, "not a readable .npz training set", "not a zip archive", "lrnav-geo dataset"))
         assert "pickle" not in msg
+
+
+def test_a_second_output_in_a_missing_folder_is_refused_before_the_first_is_written(run_cli, tmp_path):
+    _refused(run_cli, "rasterize", MA_IMAGE, MA_LABELS, *MA_CLASSES, "-o", tmp_path / "m.tif",
+             "--quicklook", tmp_path / "no" / "q.png", must=("q.png", "output folder", "does not exist"))
+    assert not (tmp_path / "m.tif").exists()

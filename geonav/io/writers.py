@@ -73,7 +73,9 @@ def _raise_on_sigterm():
 
 def refuse_overwrite(outputs: Mapping[str, str | os.PathLike | None],
                      inputs: Mapping[str, str | os.PathLike | Sequence[str | os.PathLike] | None]) -> None:
-    """Refuse outputs that would replace an input file, or two outputs that name the same file.
+    """Refuse outputs that would replace an input file, two outputs naming one file, or a missing folder.
+
+    Checked before any work, so a run never writes its first output and then fails on the second.
 
     Parameters
     ----------
@@ -106,6 +108,9 @@ def refuse_overwrite(outputs: Mapping[str, str | os.PathLike | None],
     seen: list[tuple[str, str]] = []
     for option, value in outputs.items():
         for out in paths(value):
+            parent = os.path.dirname(os.path.abspath(out))
+            if not os.path.isdir(parent):
+                raise InputError(f"{out}: output folder {parent} does not exist; create it first")
             for what, shown, p in protected:
                 if same(out, p):
                     raise InputError(f"{option} {out} would overwrite {what} {shown}; choose another output name")
