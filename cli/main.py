@@ -82,7 +82,7 @@ def cli(argv=None) -> None:
     try:
         group.main(args=args, prog_name="lrnav-geo", standalone_mode=False)
     except click.exceptions.Abort:
-        click.echo("interrupted; finished outputs and cached blocks are kept, rerun to resume", err=True)
+        click.echo("interrupted: no half-written output was left; finished outputs (and, with --cache, finished blocks) are kept", err=True)
         sys.exit(130)
     except click.ClickException as exc:
         exc.show()
@@ -90,7 +90,7 @@ def cli(argv=None) -> None:
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:
-        click.echo("interrupted; finished outputs and cached blocks are kept, rerun to resume", err=True)
+        click.echo("interrupted: no half-written output was left; finished outputs (and, with --cache, finished blocks) are kept", err=True)
         sys.exit(130)
     except Exception as exc:  # noqa: BLE001 - the one place that turns errors into messages
         from geonav.errors import GeonavError
