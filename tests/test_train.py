@@ -178,7 +178,7 @@ def test_refusals():
 
 
 def test_dihedral_gives_the_8_symmetries_of_the_square_and_keeps_the_centre():
-    from geonav.ml.train import dihedral
+    from geonav.ml.augment import dihedral
     x = torch.arange(2 * 3 * 5 * 5, dtype=torch.float32).view(2, 3, 5, 5)
     outs = [dihedral(x, k) for k in range(8)]
     assert outs[0] is x
@@ -197,11 +197,11 @@ def test_dihedral_gives_the_8_symmetries_of_the_square_and_keeps_the_centre():
 
 
 def test_augmenter_gives_every_pattern_a_dihedral_image_of_itself():
-    from geonav.ml.train import TrainConfig as TC, _Augmenter, dihedral
-    aug = _Augmenter(TC(augment="dihedral", seed=3), torch.device("cpu"), 29)
+    from geonav.ml.augment import Augmenter, dihedral
+    aug = Augmenter("dihedral", jitter=0.0, seed=3, device=torch.device("cpu"), patch_px=29)
     offsets, jit = aug.draw(40, 2600)
     assert jit is None and len(offsets) == 40 and set(offsets) == set(range(8))
-    again, _ = _Augmenter(TC(augment="dihedral", seed=3), torch.device("cpu"), 29).draw(40, 2600)
+    again, _ = Augmenter("dihedral", jitter=0.0, seed=3, device=torch.device("cpu"), patch_px=29).draw(40, 2600)
     assert offsets == again  # seeded
     x = torch.randn(61, 3, 29, 29, generator=torch.Generator().manual_seed(0))  # a batch not divisible by 8
     for off in (0, 5):
@@ -214,7 +214,7 @@ def test_augmenter_gives_every_pattern_a_dihedral_image_of_itself():
             used.append(match[0])
         counts = np.bincount(used, minlength=8)
         assert counts.min() >= 7 and counts.max() <= 8  # all 8 symmetries, near-equal shares per batch
-    jaug = _Augmenter(TC(augment="none", jitter=0.2, seed=3), torch.device("cpu"), 29)
+    jaug = Augmenter("none", jitter=0.2, seed=3, device=torch.device("cpu"), patch_px=29)
     offsets, jit = jaug.draw(1, 4)
     assert offsets is None and jit.shape == (2, 4)
     assert torch.all((jit[0] >= 0.8) & (jit[0] <= 1.2)) and torch.all(jit[1].abs() <= 0.2)

@@ -29,6 +29,7 @@ from torch import nn
 
 from geonav.errors import InputError
 from geonav.ml.model import TANH_A, TANH_S, ReferenceCNN
+from geonav.ml.augment import AUGMENTS, Augmenter, dihedral
 from geonav.ml.sdlm import SDLM, diagonal_hessian
 
 __all__ = ["TrainConfig", "TrainResult", "train_network", "train_forward", "init_weights", "resolve_device",
@@ -37,9 +38,6 @@ __all__ = ["TrainConfig", "TrainResult", "train_network", "train_forward", "init
 log = logging.getLogger(__name__)
 
 OPTIMIZERS = ("sdlm", "adam", "sgd")
-AUGMENTS = ("dihedral", "none")
-#: Offset of the augmentation generator's seed: augmentation draws never shift the permutations.
-_AUG_SEED_OFFSET = 0x5EED
 DEFAULT_LR = {"sdlm": 0.01, "adam": 1e-3, "sgd": 0.01}
 #: Training sets up to this size as float32 are normalised once up front (about 400 000 RGB 29 px patches).
 MAX_FLOAT_COPY_BYTES = 4 * 1024 ** 3
@@ -171,81 +169,6 @@ def train_forward(net: ReferenceCNN, x: torch.Tensor, consts: tuple[torch.Tensor
     return torch.tanh(net.fc2(x) * s) * a
 
 
-def dihedral(x: torch.Tensor, k: int) -> torch.Tensor:
-    """One of the 8 symmetries of the square applied to a batch of patches.
-
-    Parameters
-    ----------
-    x : Tensor, shape (N, C, P, P)
-    k : int in 0..7
-        ``k % 4`` quarter turns (counter-clockwise, rows x columns plane), then a left-right flip if
-        ``k >= 4``. ``k = 0`` returns ``x`` itself.
-
-    Returns
-    -------
-    Tensor, shape (N, C, P, P), contiguous. The centre pixel of an odd patch stays the centre.
-    """
-    if not 0 <= k < 8:
-        raise InputError(f"dihedral transform index must be in 0..7, got {k}")
-    if k == 0:
-        return x
-    y = torch.rot90(x, k % 4, dims=(2, 3)) if k % 4 else x
-    if k >= 4:
-        y = torch.flip(y, dims=(3,))
-    return y.contiguous()
-
-
-class _Augmenter:
-    """Random dihedral symmetry per pattern and brightness/contrast jitter (seeded, on the fly).
-
-    The batch (a random sample of the split, by the epoch's permutation) is cut into 8 near-equal
-    chunks; chunk ``j`` gets the symmetry ``(j + r) % 8`` with ``r`` drawn per batch, so every pattern
-    gets a uniformly random one of the 8 symmetries each epoch and every batch holds all 8 alike. Each
-    symmetry is a fixed permutation of the P*P pixels, applied as one ``index_select`` along the pixel
-    axis per chunk (several times cheaper than torch's ``flip``/``rot90``: ~2 us per 29 px RGB pattern,
-    2-3 % of a training step). The draws come from a generator of their own (``seed +
-    _AUG_SEED_OFFSET``), so switching augmentation on or off leaves the initial weights, the
-    permutations and the Hessian samples unchanged. Jitter acts on normalised inputs: ``x * c + b``
-    with ``c ~ U(1 - j, 1 + j)`` and ``b ~ U(-j, j)`` per pattern (all bands alike).
-    """
-
-    def __init__(self, cfg: TrainConfig, device: torch.device, patch_px: int) -> None:
-        self.dihedral = cfg.augment == "dihedral"
-        self.jitter = float(cfg.jitter)
-        self.gen = torch.Generator().manual_seed(cfg.seed + _AUG_SEED_OFFSET)
-        self.device = device
-        self.active = self.dihedral or self.jitter > 0
-        pix = torch.arange(patch_px * patch_px).view(1, 1, patch_px, patch_px)
-        self.tables = [dihedral(pix, k).flatten().to(device) for k in range(8)]
-
-    def draw(self, n_batches: int, n_patterns: int) -> tuple[list[int] | None, torch.Tensor | None]:
-        """Symmetry offset ``r`` per batch and jitter ``(2, N)`` (scale, offset) for one epoch."""
-        offsets = jit = None
-        if self.dihedral:
-            offsets = torch.randint(8, (n_batches,), generator=self.gen).tolist()
-        if self.jitter > 0:
-            u = torch.rand((2, n_patterns), generator=self.gen) * (2 * self.jitter) - self.jitter
-            u[0] += 1.0
-            jit = u.to(self.device)
-        return offsets, jit
-
-    def apply(self, x: torch.Tensor, offset: int | None, jit: torch.Tensor | None, sl: slice) -> torch.Tensor:
-        """Augment the batch ``x`` (B, C, P, P) holding the epoch's patterns ``sl``; returns a new tensor."""
-        if offset is not None:
-            b, c = x.shape[0], x.shape[1]
-            flat = x.reshape(b, c, -1)
-            out = torch.empty_like(flat)
-            for j in range(8):
-                lo, hi = (j * b) // 8, ((j + 1) * b) // 8
-                if hi > lo:
-                    torch.index_select(flat[lo:hi].reshape((hi - lo) * c, -1), 1, self.tables[(j + offset) % 8],
-                                       out=out[lo:hi].view((hi - lo) * c, -1))
-            x = out.view_as(x)
-        if jit is not None:
-            x = torch.addcmul(jit[1, sl].view(-1, 1, 1, 1), x, jit[0, sl].view(-1, 1, 1, 1))
-        return x
-
-
 def _class_weights(t: torch.Tensor) -> torch.Tensor:
     """Per-pattern, per-output loss weights ``(N, K)``: ``1 / (2 share)`` of the target's sign in its output.
 
@@ -360,7 +283,7 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
     tv = torch.as_tensor(np.asarray(test_t, dtype=np.float32), device=dev)
     opt = _optimizer(net, cfg)
     params = list(net.parameters())
-    aug = _Augmenter(cfg, dev, a.patch_px)
+    aug = Augmenter(cfg.augment, jitter=cfg.jitter, seed=cfg.seed, device=dev, patch_px=a.patch_px)
     wd = float(cfg.weight_decay) if cfg.optimizer == "sdlm" else 0.0
     sdlm = isinstance(opt, SDLM)
     consts = (torch.tensor(TANH_A, device=dev), torch.tensor(TANH_S, device=dev))

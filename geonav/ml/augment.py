@@ -1,0 +1,95 @@
+"""On-the-fly training augmentation: the 8 symmetries of the square and brightness/contrast jitter.
+
+For nadir imagery a quarter turn or a mirror image of a patch is as real as the patch itself, and the
+centre pixel of an odd patch stays the centre, so neither Method A's presence targets nor Method B's
+centre-pixel class change: the dihedral group is an exact augmentation. It is applied per batch as a
+pixel permutation (see :class:`Augmenter`), seeded, with torch ops only.
+"""
+from __future__ import annotations
+
+import torch
+
+from geonav.errors import InputError
+
+__all__ = ["AUGMENTS", "Augmenter", "dihedral"]
+
+AUGMENTS = ("dihedral", "none")
+#: Offset of the augmentation generator's seed: augmentation draws never shift the permutations.
+_AUG_SEED_OFFSET = 0x5EED
+
+
+def dihedral(x: torch.Tensor, k: int) -> torch.Tensor:
+    """One of the 8 symmetries of the square applied to a batch of patches.
+
+    Parameters
+    ----------
+    x : Tensor, shape (N, C, P, P)
+    k : int in 0..7
+        ``k % 4`` quarter turns (counter-clockwise, rows x columns plane), then a left-right flip if
+        ``k >= 4``. ``k = 0`` returns ``x`` itself.
+
+    Returns
+    -------
+    Tensor, shape (N, C, P, P), contiguous. The centre pixel of an odd patch stays the centre.
+    """
+    if not 0 <= k < 8:
+        raise InputError(f"dihedral transform index must be in 0..7, got {k}")
+    if k == 0:
+        return x
+    y = torch.rot90(x, k % 4, dims=(2, 3)) if k % 4 else x
+    if k >= 4:
+        y = torch.flip(y, dims=(3,))
+    return y.contiguous()
+
+
+class Augmenter:
+    """Random dihedral symmetry per pattern and brightness/contrast jitter (seeded, on the fly).
+
+    The batch (a random sample of the split, by the epoch's permutation) is cut into 8 near-equal
+    chunks; chunk ``j`` gets the symmetry ``(j + r) % 8`` with ``r`` drawn per batch, so every pattern
+    gets a uniformly random one of the 8 symmetries each epoch and every batch holds all 8 alike. Each
+    symmetry is a fixed permutation of the P*P pixels, applied as one ``index_select`` along the pixel
+    axis per chunk (several times cheaper than torch's ``flip``/``rot90``: ~2 us per 29 px RGB pattern,
+    2-3 % of a training step). The draws come from a generator of their own (``seed +
+    _AUG_SEED_OFFSET``), so switching augmentation on or off leaves the initial weights, the
+    permutations and the Hessian samples unchanged. Jitter acts on normalised inputs: ``x * c + b``
+    with ``c ~ U(1 - j, 1 + j)`` and ``b ~ U(-j, j)`` per pattern (all bands alike).
+    """
+
+    def __init__(self, augment: str, *, jitter: float, seed: int, device: torch.device, patch_px: int) -> None:
+        if augment not in AUGMENTS:
+            raise InputError(f"augmentation {augment!r} is unknown; use one of {', '.join(AUGMENTS)}")
+        self.dihedral = augment == "dihedral"
+        self.jitter = float(jitter)
+        self.gen = torch.Generator().manual_seed(seed + _AUG_SEED_OFFSET)
+        self.device = device
+        self.active = self.dihedral or self.jitter > 0
+        pix = torch.arange(patch_px * patch_px).view(1, 1, patch_px, patch_px)
+        self.tables = [dihedral(pix, k).flatten().to(device) for k in range(8)]
+
+    def draw(self, n_batches: int, n_patterns: int) -> tuple[list[int] | None, torch.Tensor | None]:
+        """Symmetry offset ``r`` per batch and jitter ``(2, N)`` (scale, offset) for one epoch."""
+        offsets = jit = None
+        if self.dihedral:
+            offsets = torch.randint(8, (n_batches,), generator=self.gen).tolist()
+        if self.jitter > 0:
+            u = torch.rand((2, n_patterns), generator=self.gen) * (2 * self.jitter) - self.jitter
+            u[0] += 1.0
+            jit = u.to(self.device)
+        return offsets, jit
+
+    def apply(self, x: torch.Tensor, offset: int | None, jit: torch.Tensor | None, sl: slice) -> torch.Tensor:
+        """Augment the batch ``x`` (B, C, P, P) holding the epoch's patterns ``sl``; returns a new tensor."""
+        if offset is not None:
+            b, c = x.shape[0], x.shape[1]
+            flat = x.reshape(b, c, -1)
+            out = torch.empty_like(flat)
+            for j in range(8):
+                lo, hi = (j * b) // 8, ((j + 1) * b) // 8
+                if hi > lo:
+                    torch.index_select(flat[lo:hi].reshape((hi - lo) * c, -1), 1, self.tables[(j + offset) % 8],
+                                       out=out[lo:hi].view((hi - lo) * c, -1))
+            x = out.view_as(x)
+        if jit is not None:
+            x = torch.addcmul(jit[1, sl].view(-1, 1, 1, 1), x, jit[0, sl].view(-1, 1, 1, 1))
+        return x
