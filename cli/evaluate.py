@@ -61,6 +61,9 @@ def command(model, dataset, split, json_file, device):
     """
     from geonav.io.reports import write_json
     from geonav.pipeline.evaluate import evaluate_model
+    from geonav.io.writers import refuse_overwrite
+
+    refuse_overwrite({"--json": json_file}, {"the model": model, "the training set": dataset})
 
     ev = evaluate_model(model, dataset, split=split, device=device)
     render_evaluation(ev)

@@ -60,6 +60,10 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
     from geonav.io.reports import write_json
     from geonav.ml.train import TrainConfig
     from geonav.pipeline.train import train_model
+    from geonav.io.writers import refuse_overwrite
+
+    refuse_overwrite({"-o": output, "--json": json_file},
+                     {"the training set": dataset, "the --init model": init_model})
     from geonav_cli.evaluate import render_evaluation
 
     if threads < 1:

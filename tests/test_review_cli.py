@@ -248,3 +248,26 @@ def test_a_second_output_in_a_missing_folder_is_refused_before_the_first_is_writ
     _refused(run_cli, "rasterize", MA_IMAGE, MA_LABELS, *MA_CLASSES, "-o", tmp_path / "m.tif",
              "--quicklook", tmp_path / "no" / "q.png", must=("q.png", "output folder", "does not exist"))
     assert not (tmp_path / "m.tif").exists()
+
+
+def test_train_evaluate_calibrate_refuse_to_overwrite_the_training_set(tmp_path, run_cli):
+    """-o / --json naming the dataset would destroy it: refused before any work, file untouched."""
+    ds = tmp_path / "ds.npz"
+    ds.write_bytes(b"not really a dataset, but it must survive")
+    model = tmp_path / "m.lrnav"
+    model.write_bytes(b"x")
+    for args in (("train", ds, "-o", ds), ("train", ds, "-o", model, "--json", ds),
+                 ("calibrate", model, ds, "-o", ds), ("evaluate", model, ds, "--json", ds)):
+        code, _, err = run_cli(*args)
+        assert code == 1, args
+        assert err.startswith("error:") and len(err.strip().splitlines()) == 1, err
+        assert ds.read_bytes() == b"not really a dataset, but it must survive"
+
+
+def test_train_names_the_bad_option(tmp_path, run_cli):
+    from synthetic_training import write_synthetic
+
+    ds = write_synthetic(tmp_path / "sq.npz", 60, "A")
+    code, _, err = run_cli("train", ds, "-o", tmp_path / "m.lrnav", "--epochs", "0")
+    assert code == 1 and err.strip() == "error: --epochs 0 must be >= 1, e.g. --epochs 20"
+    assert not (tmp_path / "m.lrnav").exists()

@@ -83,9 +83,11 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
             raise InputError(f"optimizer {self.optimizer!r} is unknown; use one of {', '.join(OPTIMIZERS)}")
-        if self.epochs < 1 or self.batch < 1 or self.hessian_patterns < 1 or self.patience < 1:
-            raise InputError(f"epochs, batch, hessian patterns and patience must be >= 1, got {self.epochs}, "
-                             f"{self.batch}, {self.hessian_patterns}, {self.patience}")
+        for option, value in (("--epochs", self.epochs), ("--batch", self.batch),
+                              ("hessian_patterns", self.hessian_patterns), ("--patience", self.patience)):
+            if value < 1:
+                default = getattr(TrainConfig, option.lstrip("-"))
+                raise InputError(f"{option} {value} must be >= 1, e.g. {option} {default}")
         if self.lr is not None and not self.lr > 0:
             raise InputError(f"learning rate must be > 0, got {self.lr}")
         if self.augment not in AUGMENTS:
