@@ -271,3 +271,13 @@ def test_train_names_the_bad_option(tmp_path, run_cli):
     code, _, err = run_cli("train", ds, "-o", tmp_path / "m.lrnav", "--epochs", "0")
     assert code == 1 and err.strip() == "error: --epochs 0 must be >= 1, e.g. --epochs 20"
     assert not (tmp_path / "m.lrnav").exists()
+
+
+@pytest.mark.parametrize("split, words", [("blocks:5000", "leaves no test and no calibration region"),
+                                          ("blocks:10", "smaller than the 29-px patch")])
+def test_dataset_refuses_splits_that_cannot_give_disjoint_regions(tmp_path, run_cli, split, words):
+    out = tmp_path / "ds.npz"
+    code, _, err = run_cli("dataset", MA_IMAGE, MA_LABELS, "--class-field", "class", "--classes", "1=building",
+                           "--method", "A", "--count", "1000", "--split", split, "-o", out)
+    assert code == 1 and words in err and "--split blocks:" in err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()

@@ -188,6 +188,25 @@ def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
                    tuple(band_names), tuple(bands))
 
 
+def _check_regions(regions: list[np.ndarray], cfg: DatasetConfig) -> None:
+    """Refuse a split that leaves the test or calibration region empty, or blocks no patch fits in."""
+    spec = cfg.split
+    if spec.kind == "blocks" and spec.block_px < cfg.patch_px:
+        raise InputError(f"--split blocks:{spec.block_px} is smaller than the {cfg.patch_px}-px patch, so patches "
+                         f"only fit where neighbouring blocks share a split; use blocks several times the patch, "
+                         f"e.g. --split blocks:256")
+    present = set()
+    for r in regions:
+        present.update(int(v) for v in np.unique(r))
+    wanted = {1: "test"} | ({2: "calibration"} if spec.calibration_share > 0 else {})
+    missing = [name for code, name in wanted.items() if code not in present]
+    if missing:
+        hint = (f"use smaller blocks (e.g. --split blocks:{max(cfg.patch_px * 2, min(256, spec.block_px // 4))})"
+                if spec.kind == "blocks" else "use --split halves or blocks, or give more images")
+        raise InputError(f"--split {spec.kind}{':' + str(spec.block_px) if spec.kind == 'blocks' else ''} leaves no "
+                         f"{' and no '.join(missing)} region on these images; {hint}")
+
+
 def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetConfig, *,
                   progress: ProgressFn | None = None) -> DatasetBuild:
     """Build a training set in memory (see the module docstring for the chain).
@@ -238,6 +257,7 @@ def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetCo
         regions.append(region)
         if progress is not None:
             progress(i + 1, total)
+    _check_regions(regions, cfg)
     class_names = loaded[0].class_names
     if len(loaded) > 1:
         for item in loaded:
