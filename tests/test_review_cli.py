@@ -273,11 +273,18 @@ def test_train_names_the_bad_option(tmp_path, run_cli):
     assert not (tmp_path / "m.lrnav").exists()
 
 
-@pytest.mark.parametrize("split, words", [("blocks:5000", "leaves no test and no calibration region"),
-                                          ("blocks:10", "smaller than the 29-px patch")])
-def test_dataset_refuses_splits_that_cannot_give_disjoint_regions(tmp_path, run_cli, split, words):
-    out = tmp_path / "ds.npz"
-    code, _, err = run_cli("dataset", MA_IMAGE, MA_LABELS, "--class-field", "class", "--classes", "1=building",
-                           "--method", "A", "--count", "1000", "--split", split, "-o", out)
-    assert code == 1 and words in err and "--split blocks:" in err
-    assert len(err.strip().splitlines()) == 1 and not out.exists()
+def test_dataset_block_split_problems_are_never_silent(tmp_path, run_cli):
+    from geonav.io.datasetfile import read_dataset
+
+    base = ["dataset", MA_IMAGE, MA_LABELS, "--class-field", "class", "--classes", "1=building", "--method", "A",
+            "--count", "1000", "--no-quicklook"]
+    code, _, err = run_cli(*base, "--split", "blocks:10", "-o", tmp_path / "small.npz")
+    assert code == 1 and "smaller than the 29-px patch" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "small.npz").exists()
+    # one block covers the tile: no test or calibration region; allowed, but said and recorded
+    code, out, err = run_cli(*base, "--split", "blocks:5000", "-o", tmp_path / "big.npz")
+    assert code == 0
+    assert "leaves no test and no calibration region" in out + err and "--split blocks:" in out + err
+    ds = read_dataset(tmp_path / "big.npz")
+    assert (ds.split == 0).all()
+    assert any("leaves no test" in n for n in ds.meta["counts"]["notes"])

@@ -188,8 +188,12 @@ def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
                    tuple(band_names), tuple(bands))
 
 
-def _check_regions(regions: list[np.ndarray], cfg: DatasetConfig) -> None:
-    """Refuse a split that leaves the test or calibration region empty, or blocks no patch fits in."""
+def _check_regions(regions: list[np.ndarray], cfg: DatasetConfig) -> str | None:
+    """Refuse blocks no patch fits in; return a warning when the test or calibration region is empty.
+
+    (An empty test region is allowed — the set may be meant for fine-tuning, tested on another set — but
+    never silent: the note is printed by the CLI and stored in the file's ``counts.notes``.)
+    """
     spec = cfg.split
     if spec.kind == "blocks" and spec.block_px < cfg.patch_px:
         raise InputError(f"--split blocks:{spec.block_px} is smaller than the {cfg.patch_px}-px patch, so patches "
@@ -200,11 +204,14 @@ def _check_regions(regions: list[np.ndarray], cfg: DatasetConfig) -> None:
         present.update(int(v) for v in np.unique(r))
     wanted = {1: "test"} | ({2: "calibration"} if spec.calibration_share > 0 else {})
     missing = [name for code, name in wanted.items() if code not in present]
-    if missing:
-        hint = (f"use smaller blocks (e.g. --split blocks:{max(cfg.patch_px * 2, min(256, spec.block_px // 4))})"
-                if spec.kind == "blocks" else "use --split halves or blocks, or give more images")
-        raise InputError(f"--split {spec.kind}{':' + str(spec.block_px) if spec.kind == 'blocks' else ''} leaves no "
-                         f"{' and no '.join(missing)} region on these images; {hint}")
+    if not missing:
+        return None
+    hint = (f"use smaller blocks (e.g. --split blocks:{max(cfg.patch_px * 2, min(256, spec.block_px // 4))})"
+            if spec.kind == "blocks" else "use --split halves or blocks, or give more images")
+    label = f"blocks:{spec.block_px}" if spec.kind == "blocks" else spec.kind
+    note = f"--split {label} leaves no {' and no '.join(missing)} region on these images; {hint}"
+    log.warning(note)
+    return note
 
 
 def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetConfig, *,
@@ -257,7 +264,7 @@ def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetCo
         regions.append(region)
         if progress is not None:
             progress(i + 1, total)
-    _check_regions(regions, cfg)
+    region_note = _check_regions(regions, cfg)
     class_names = loaded[0].class_names
     if len(loaded) > 1:
         for item in loaded:
@@ -279,6 +286,8 @@ def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetCo
         sel = select_method_a(cands, int(cfg.count), rng=rng, class_names=class_names, balance=cfg.balance)
     else:
         sel = select_method_b(cands, int(cfg.count), rng=rng, class_names=class_names)
+    if region_note:
+        sel.notes.insert(0, region_note)
     ts = _assemble(sel, loaded, cands, class_names, cfg, image_splits)
     for note in sel.notes:
         log.info(note)
