@@ -210,7 +210,7 @@ def _check_regions(regions: list[np.ndarray], cfg: DatasetConfig) -> str | None:
             if spec.kind == "blocks" else "use --split halves or blocks, or give more images")
     label = f"blocks:{spec.block_px}" if spec.kind == "blocks" else spec.kind
     note = f"--split {label} leaves no {' and no '.join(missing)} region on these images; {hint}"
-    log.warning(note)
+    log.info(note)  # the CLI prints it as a warning
     return note
 
 
