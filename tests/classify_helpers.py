@@ -69,3 +69,16 @@ def patch_probs(bundle: ModelBundle, data: np.ndarray, rows, cols) -> np.ndarray
 def read_all(path):
     with rasterio.open(path) as ds:
         return ds.read(), ds.profile, ds.descriptions, ds.transform, ds.crs
+
+
+def write_calibrated_model(path, seed: int = 0):
+    """A random-weight 4-class model with a simple monotone calibration, saved as a model file."""
+    from geonav.core.calibration import Calibration
+    from geonav.io.modelfile import save_model
+
+    bundle = make_bundle(seed)
+    grid = np.linspace(-1.7159, 1.7159, 9)
+    bundle.calibration = Calibration(grid=grid, table=np.tile(np.linspace(0.02, 0.98, 9), (4, 1)),
+                                     prior=np.full(4, 0.25), method="bayes", n_samples=100)
+    save_model(path, bundle)
+    return path

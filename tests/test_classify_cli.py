@@ -3,9 +3,7 @@ import numpy as np
 import pytest
 import rasterio
 
-from classify_helpers import make_bundle, read_all, smooth_image, write_image
-from geonav.core.calibration import Calibration
-from geonav.io.modelfile import save_model
+from classify_helpers import write_calibrated_model, make_bundle, read_all, smooth_image, write_image
 
 PROFILE = """[cost]
 c_unknown = 30.0
@@ -20,13 +18,7 @@ debris = 20.0
 
 @pytest.fixture
 def model(tmp_path):
-    bundle = make_bundle(0)
-    grid = np.linspace(-1.7159, 1.7159, 9)
-    bundle.calibration = Calibration(grid=grid, table=np.tile(np.linspace(0.02, 0.98, 9), (4, 1)),
-                                     prior=np.full(4, 0.25), method="bayes", n_samples=100)
-    path = tmp_path / "model.lrnav"
-    save_model(path, bundle)
-    return path
+    return write_calibrated_model(tmp_path / "model.lrnav")
 
 
 @pytest.fixture

@@ -13,10 +13,8 @@ import pytest
 import rasterio
 import shapely
 
-from classify_helpers import make_bundle, smooth_image, write_image
+from classify_helpers import write_calibrated_model, make_bundle, smooth_image, write_image
 from conftest import MA_IMAGE, MA_LABELS
-from geonav.core.calibration import Calibration
-from geonav.io.modelfile import save_model
 from geonav.io.writers import atomic_path
 
 MA_CLASSES = ("--class-field", "class", "--classes", "1=building")
@@ -34,13 +32,7 @@ def _refused(run_cli, *args, must=()):
 
 @pytest.fixture
 def model(tmp_path):
-    bundle = make_bundle(0)
-    grid = np.linspace(-1.7159, 1.7159, 9)
-    bundle.calibration = Calibration(grid=grid, table=np.tile(np.linspace(0.02, 0.98, 9), (4, 1)),
-                                     prior=np.full(4, 0.25), method="bayes", n_samples=100)
-    path = tmp_path / "model.lrnav"
-    save_model(path, bundle)
-    return path
+    return write_calibrated_model(tmp_path / "model.lrnav")
 
 
 @pytest.fixture
