@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("calibrate", "Redo the Bayesian calibration of a model."),
     "classify": ("classify", "Write probability (and cost) GeoTIFFs, block by block."),
     "costmap": ("costmap", "Recompute a cost GeoTIFF from a probability GeoTIFF."),
+    "batch": ("batch", "Classify many tiles on Dask into seamless tiles, VRT mosaics and a manifest."),
     "route": ("route", "Plan a least-cost route through waypoints."),
     "estimate": ("estimate", "Time and energy of a route; does the battery suffice?"),
     "demo": ("demo", "Run the whole pipeline on the bundled sample tiles."),

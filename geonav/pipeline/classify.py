@@ -31,7 +31,8 @@ from geonav.pipeline.cache import DEFAULT_CACHE_LIMIT_BYTES, BlockCache, block_k
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BlockTask", "BlockEngine", "ClassifyResult", "plan_tasks", "classify_image", "open_image_for"]
+__all__ = ["BlockTask", "BlockEngine", "ClassifyResult", "plan_tasks", "classify_image", "open_image_for",
+           "open_probs_writer"]
 
 Progress = Callable[[float, float], None]
 
@@ -103,6 +104,8 @@ class BlockEngine:
         self.mean = np.asarray(bundle.mean, dtype=np.float32)
         self.inv_std = (1.0 / np.asarray(bundle.std, dtype=np.float32)).astype(np.float32)
         self.blocks_computed = 0
+        self.tiles_computed = 0  # compute tiles run through the network
+        self.tiles_skipped = 0   # compute tiles skipped as all nodata
 
     def compute(self, task: BlockTask, pixels: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """Calibrated probabilities of one block.
@@ -117,7 +120,9 @@ class BlockEngine:
         Returns
         -------
         ndarray, float32, shape (K, task.window.height, task.window.width)
-            Probabilities in [0, 1]; NaN where the output's window touches invalid input.
+            Probabilities in [0, 1]; NaN where the output's window touches invalid input. Compute tiles
+            without one whole valid window are not run through the network (sparse mosaics cost no CNN
+            work where they hold no data); their pixels are NaN as they would be anyway.
         """
         g = self.geometry
         T, s, tin = g.tile_px, g.step_px, self.net.tile_input_px
@@ -125,14 +130,22 @@ class BlockEngine:
         if x.dtype.kind == "f":  # NaN/inf at nodata: only masked outputs see them, but keep kernels finite
             x = np.where(valid, x, 0).astype(x.dtype, copy=False)
         ph, pw = task.padded.height, task.padded.width
-        raw = np.empty((self.bundle.n_classes, ph, pw), dtype=np.float32)
+        # sparse mosaics: a compute tile with no whole valid window is all nodata and costs no CNN work
+        ok_all = None if valid.all() else window_valid(valid, patch_px=g.patch_px, step_px=s)
+        raw = (np.empty if ok_all is None else np.zeros)((self.bundle.n_classes, ph, pw), dtype=np.float32)
         for r in range(0, ph, T):
             for c in range(0, pw, T):
+                if ok_all is not None and not ok_all[r:r + T, c:c + T].any():
+                    self.tiles_skipped += 1
+                    continue
                 tile = x[:, s * r:s * r + tin, s * c:s * c + tin]
                 raw[:, r:r + T, c:c + T] = self.net(tile, mean=self.mean, inv_std=self.inv_std)
+                self.tiles_computed += 1
         h, w = task.window.height, task.window.width
-        raw = raw[:, :h, :w]
-        ok = None if valid.all() else window_valid(valid, patch_px=g.patch_px, step_px=s)[:h, :w]
+        # the block's window may start inside its first compute tile (batch tiles on a mosaic's tile grid)
+        dr, dc = task.window.row_off - task.padded.row_off, task.window.col_off - task.padded.col_off
+        raw = raw[:, dr:dr + h, dc:dc + w]
+        ok = None if ok_all is None else ok_all[dr:dr + h, dc:dc + w]
         cal = self.bundle.calibration
         probs = cal.apply(raw, axis=0) if cal is not None else raw_to_unit(raw).astype(np.float32)
         probs = np.ascontiguousarray(probs, dtype=np.float32)
@@ -192,6 +205,23 @@ def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: s
         raise InputError(f"{path} is {grid.height}x{grid.width} px, smaller than the model's "
                          f"{bundle.patch_px}x{bundle.patch_px} window; use a larger image")
     return open_raster(path, bands=bundle.bands, crs=crs)
+
+
+def open_probs_writer(path: str | os.PathLike, grid: RasterGrid, engine: BlockEngine, *, dtype: str = "float32",
+                      compress: str = "zstd", level: int | None = 1):
+    """The :class:`~geonav.io.writers.GeoTiffWriter` of a probability COG as ``classify`` writes it
+    (band descriptions = class names, ``lrnav_*`` tags; float32 NaN nodata or uint8 scaled 1/254)."""
+    from geonav.io.writers import GeoTiffWriter
+    bundle = engine.bundle
+    names = tuple(bundle.class_names)
+    tags = {"lrnav_model": engine.fingerprint[:16], "lrnav_mode": engine.geometry.mode, "lrnav_method": bundle.method,
+            "lrnav_classes": ",".join(names), "lrnav_patch_px": bundle.patch_px}
+    if dtype == "uint8":
+        return GeoTiffWriter(path, grid, count=len(names), dtype="uint8", nodata=UINT8_NODATA,
+                             band_names=names, block_px=512, cog=True, tags=tags, compress=compress, level=level,
+                             scales=[UINT8_SCALE] * len(names), offsets=[0.0] * len(names))
+    return GeoTiffWriter(path, grid, count=len(names), dtype="float32", nodata=float("nan"),
+                         band_names=names, block_px=512, cog=True, tags=tags, compress=compress, level=level)
 
 
 def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_path: str | os.PathLike, *,
@@ -254,8 +284,6 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
 
 def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_path, cost_profile, cache_dir,
               cache_limit_bytes, device, crs, tile_px, quicklook, compress, level, progress, engine) -> ClassifyResult:
-    from geonav.io.writers import GeoTiffWriter
-
     t_start = time.perf_counter()
     if dtype not in ("float32", "uint8"):
         raise InputError(f"--dtype {dtype!r} is unknown; use float32 or uint8")
@@ -273,15 +301,7 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
                                      image_path=src.path, bands=src.bands)
         area_km2 = out_grid.pixel_area_m2() * out_grid.height * out_grid.width / 1e6
         names = tuple(bundle.class_names)
-        tags = {"lrnav_model": engine.fingerprint[:16], "lrnav_mode": mode, "lrnav_method": bundle.method,
-                "lrnav_classes": ",".join(names), "lrnav_patch_px": bundle.patch_px}
-        if dtype == "uint8":
-            pw = GeoTiffWriter(probs_path, out_grid, count=len(names), dtype="uint8", nodata=UINT8_NODATA,
-                               band_names=names, block_px=512, cog=True, tags=tags, compress=compress, level=level,
-                               scales=[UINT8_SCALE] * len(names), offsets=[0.0] * len(names))
-        else:
-            pw = GeoTiffWriter(probs_path, out_grid, count=len(names), dtype="float32", nodata=float("nan"),
-                               band_names=names, block_px=512, cog=True, tags=tags, compress=compress, level=level)
+        pw = open_probs_writer(probs_path, out_grid, engine, dtype=dtype, compress=compress, level=level)
         cw = None
         if weights is not None:
             from geonav.pipeline.costmap import open_cost_writer

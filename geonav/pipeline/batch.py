@@ -1,0 +1,451 @@
+"""``batch``: classify many GeoTIFF tiles on dask.distributed into seamless per-tile COGs and VRT mosaics.
+
+The client (this module) plans the groups and tiles (:mod:`geonav.pipeline.batch_plan`), decides from the
+manifest which tiles are already done, writes one input VRT per group, and sends one
+:class:`~geonav.pipeline.batch_tiles.TileJob` per tile to the cluster: a ``LocalCluster`` it starts
+(worker processes listening on 127.0.0.1 only, no dashboard) or a running cluster named by its scheduler
+address. Workers write ``OUTDIR/tiles/<name>.probs.tif`` and ``.cost.tif`` atomically; the client appends
+each finished tile's record to ``OUTDIR/manifest.jsonl`` as it arrives, then writes ``probs.vrt``,
+``cost.vrt``, ``cost.qml`` and the quicklook ``cost.png`` over every finished tile.
+
+Resume: a tile is skipped when its newest record is ``ok`` and records the same inputs fingerprint
+(its own file and the neighbours under its halo, its place on the output grid), model, mode, dtype and
+profile, and both outputs are present with the recorded SHA-256. A tile whose probabilities match but
+whose profile changed gets only its cost recomputed (no CNN). A failed tile is retried only with
+``retry_failed`` or when its inputs changed.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Callable
+
+from geonav.config import CostProfile
+from geonav.core.blocks import ModeGeometry
+from geonav.errors import InputError, ModelFileError
+from geonav.io.manifest import ManifestWriter, expand_inputs, file_sha256, read_manifest
+from geonav.pipeline.batch_plan import TileGroup, plan_groups, write_group_mosaic
+from geonav.pipeline.batch_tiles import TileJob, classify_tile, cost_tile
+
+log = logging.getLogger(__name__)
+
+__all__ = ["BatchResult", "run_batch", "profile_fingerprint", "default_cluster_size", "DEFAULT_S_PER_KM2_CORE"]
+
+MANIFEST = "manifest.jsonl"
+#: seconds of one core per km² of output, per mode, for the dry-run estimate when no earlier run is on
+#: record (measured on the 2-core benchmark machine at 1 m pixels, see docs/benchmarks.md)
+DEFAULT_S_PER_KM2_CORE = {"dense": 32.0, "fast": 2.2}
+
+Progress = Callable[[float, float], None]
+Events = Callable[[dict], None]
+
+
+@dataclass
+class BatchResult:
+    """What a batch did (or, with ``dry_run``, would do)."""
+
+    outdir: str
+    groups: list[str]
+    n_tiles: int
+    to_do: list[str] = field(default_factory=list)
+    cost_only: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    done: list[str] = field(default_factory=list)
+    failed: list[tuple[str, str]] = field(default_factory=list)
+    kept_failed: list[tuple[str, str]] = field(default_factory=list)
+    area_km2: float = 0.0
+    area_to_do_km2: float = 0.0
+    estimate_s: float = 0.0
+    seconds: float = 0.0
+    workers: int = 0
+    threads: int = 0
+    scheduler: str = ""
+    outputs: list[str] = field(default_factory=list)
+    dry_run: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed and not self.kept_failed
+
+
+def profile_fingerprint(profile: CostProfile) -> str:
+    doc = {"weights": {k: float(v) for k, v in sorted(profile.weights.items())},
+           "c_unknown": float(profile.c_unknown), "c_min": float(profile.c_min)}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+
+def default_cluster_size(n_tiles: int, *, workers: int | None = None, threads_per_worker: int | None = None,
+                         cores: int | None = None) -> tuple[int, int, int]:
+    """``(workers, threads per worker, torch threads per task)`` for a LocalCluster on this machine.
+
+    One single-threaded worker process per core (tiles are independent; processes avoid the GIL and
+    torch's shared thread pool), never more workers than tiles; the cores left over when there are
+    fewer tiles than cores go to torch inside each task, so that workers x threads x torch threads
+    never exceeds the cores.
+    """
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cores = max(1, cores)
+    t = threads_per_worker or 1
+    w = workers or max(1, min(cores // t, max(1, n_tiles)))
+    torch_threads = max(1, cores // (w * t))
+    return w, t, torch_threads
+
+
+def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os.PathLike, *,
+              profile: CostProfile, mode: str = "dense", dtype: str = "float32", block_px: int = 512,
+              device: str = "cpu", tile_px: int | None = None, workers: int | None = None,
+              threads_per_worker: int | None = None, scheduler: str | None = None,
+              tls: tuple[str, str, str] | None = None,
+              dry_run: bool = False, retry_failed: bool = False, costmap_only: bool = False,
+              quicklook: bool = True, dashboard: bool = False,
+              progress: Progress | None = None, on_event: Events | None = None) -> BatchResult:
+    """Classify every tile of ``inputs`` into ``outdir`` on a Dask cluster (see the module docstring).
+
+    Parameters
+    ----------
+    model_path : path-like
+        The model file; every worker loads it itself (it must be readable at this path on the workers).
+    inputs : list of str
+        Files, folders, glob patterns, ``@list.txt`` or VRTs (:func:`geonav.io.manifest.expand_inputs`).
+    outdir : path-like
+        Output folder (created); holds ``tiles/``, the VRTs, ``cost.qml``, ``cost.png``, ``manifest.jsonl``.
+    profile : CostProfile
+        Mission weights for the cost tiles.
+    mode, dtype, block_px, device, tile_px
+        As :func:`geonav.pipeline.classify.classify_image`.
+    workers, threads_per_worker : int, optional
+        LocalCluster size (default :func:`default_cluster_size`); ignored with ``scheduler``.
+    scheduler : str, optional
+        Address of a running scheduler (``tcp://host:port`` or ``tls://host:port``).
+    tls : (ca_file, cert_file, key_file), optional
+        PEM files for a ``tls://`` scheduler (Dask's ``Security``; encryption required).
+    dry_run : bool
+        Plan only: what would be done and skipped, km², estimated time; writes nothing.
+    retry_failed : bool
+        Redo tiles recorded as failed (otherwise they are reported again and kept).
+    costmap_only : bool
+        Only recompute the cost tiles from existing probability tiles with ``profile`` (no CNN).
+    progress : callable(done_km2, total_km2), optional
+    on_event : callable(dict), optional
+        JSON-serialisable events: ``plan``, ``cluster``, ``tile``, ``done``.
+
+    Returns
+    -------
+    BatchResult
+        ``failed`` lists tiles that failed in this run (the CLI exits 1 when it is not empty).
+
+    Raises
+    ------
+    InputError, MissingCRS, ModelFileError
+        Inputs that match nothing, mixed band counts, a tile without CRS, an output folder holding
+        another model's batch, ``costmap_only`` without probability tiles.
+    """
+    t0 = time.perf_counter()
+    emit = on_event or (lambda e: None)
+    from geonav.io.modelfile import load_model
+    from geonav.ml.dense import DEFAULT_TILE_PX, bundle_fingerprint
+    from geonav.pipeline.classify import open_image_for
+
+    model_path = os.path.abspath(os.fspath(model_path))
+    if dtype not in ("float32", "uint8"):
+        raise InputError(f"dtype {dtype!r} is unknown; use float32 or uint8")
+    paths = expand_inputs(inputs)
+    bundle = load_model(model_path)
+    model_sha = file_sha256(model_path)
+    model_fp = bundle_fingerprint(bundle)
+    names = tuple(bundle.class_names)
+    profile.weights_for(names, source=f"the model ({', '.join(names)})")
+    prof_fp = profile_fingerprint(profile)
+    tile_px = tile_px or DEFAULT_TILE_PX.get(mode, 128)
+    geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
+
+    outdir = os.path.abspath(os.fspath(outdir))
+    if os.path.exists(outdir) and not os.path.isdir(outdir):
+        raise InputError(f"output folder {outdir} is a file; choose a folder name")
+    tiles_dir = os.path.join(outdir, "tiles")
+    header = {"kind": "batch", "version": 1, "model": model_fp, "model_file": os.path.basename(model_path),
+              "mode": mode, "dtype": dtype, "tile_px": tile_px, "device": device}
+    old_header, records = read_manifest(os.path.join(outdir, MANIFEST))
+    if old_header is not None:
+        for k in ("model", "mode", "dtype", "tile_px"):
+            if old_header.get(k) != header[k]:
+                what = "another model" if k == "model" else f"{k} {old_header.get(k)} (this run: {header[k]})"
+                raise InputError(f"{outdir} holds a batch of {what} ({os.path.join(outdir, MANIFEST)}); nothing was "
+                                 f"changed: use another output folder, or delete that folder to start over")
+    if costmap_only and not records:
+        raise InputError(f"{outdir} holds no batch to recompute costs for (no {MANIFEST}); run lrnav-geo batch "
+                         f"without --costmap-only first")
+
+    groups, unreadable = plan_groups(paths, geometry)
+    inside = [p for p in paths if os.path.realpath(p).startswith(os.path.realpath(outdir) + os.sep)]
+    if inside:
+        raise InputError(f"input {inside[0]} lies inside the output folder {outdir}; choose an output folder apart "
+                         f"from the inputs")
+    import tempfile
+    scratch = tempfile.TemporaryDirectory(prefix="lrnav-batch-") if dry_run else None
+    work = scratch.name if scratch is not None else os.path.join(outdir, ".batch")
+    if scratch is None:
+        os.makedirs(work, exist_ok=True)
+    try:
+        for g in groups:  # the VRT each group's tiles are read through; the model must fit it
+            write_group_mosaic(g, os.path.join(work, f"mosaic-{g.label}.vrt"))
+            with open_image_for(bundle, g.mosaic_path):
+                pass
+    finally:
+        if scratch is not None:
+            scratch.cleanup()
+    tile_of = {t.name: (g, t) for g in groups for t in g.tiles}
+    emit({"event": "plan", "groups": [g.describe() for g in groups], "tiles": len(tile_of) + len(unreadable),
+          "unreadable": [u.name for u in unreadable]})
+
+    # --- what is done already ------------------------------------------------------------------
+    res = BatchResult(outdir, [g.describe() for g in groups], len(tile_of) + len(unreadable), dry_run=dry_run)
+    res.area_km2 = sum(g.area_km2 for g in groups)
+    keys = {name: g.inputs_key(t, geometry) for name, (g, t) in tile_of.items()}
+    plan: dict[str, str] = {}  # name -> "classify" | "cost"
+    for name, (g, t) in tile_of.items():
+        action = _decide(records.get(name), keys[name], prof_fp, outdir, retry_failed, costmap_only)
+        if action == "skip":
+            res.skipped.append(name)
+        elif action.startswith("failed:"):
+            res.kept_failed.append((name, action[7:]))
+        elif action == "missing":
+            res.failed.append((name, "no probability tile recorded; run lrnav-geo batch without costmap_only first"))
+        else:
+            plan[name] = action
+    res.to_do = [n for n, a in plan.items() if a == "classify"]
+    res.cost_only = [n for n, a in plan.items() if a == "cost"]
+    res.area_to_do_km2 = sum(tile_of[n][1].area_km2 for n in plan)
+    s_core = _s_per_km2_core(records, mode)
+    w, t, tt = default_cluster_size(len(plan), workers=workers, threads_per_worker=threads_per_worker)
+    cores_used = w * t * tt if scheduler is None else max(1, w * t)
+    res.estimate_s = sum(tile_of[n][1].area_km2 for n in res.to_do) * s_core / cores_used
+    if dry_run:
+        res.seconds = time.perf_counter() - t0
+        return res
+
+    # --- run -----------------------------------------------------------------------------------
+    os.makedirs(tiles_dir, exist_ok=True)
+    if not os.path.realpath(tiles_dir).startswith(os.path.realpath(outdir) + os.sep):
+        raise InputError(f"{tiles_dir} points outside {outdir} (a link?); remove it")
+    _remove_stale_temporaries(tiles_dir)
+    base = {"model": model_fp, "mode": mode, "dtype": dtype, "profile": prof_fp}
+    kept = [r for n, r in records.items() if n not in plan and n in tile_of]
+    for u in unreadable:
+        kept = [r for r in kept if r.get("name") != u.name]
+    total_km2 = res.area_to_do_km2
+    with ManifestWriter(os.path.join(outdir, MANIFEST)) as manifest:
+        manifest.start(header, kept)
+        for u in unreadable:
+            rec = {"kind": "tile", "name": u.name, "input": u.source, "status": "failed", "error": u.error, **base}
+            manifest.append(rec)
+            res.failed.append((u.name, u.error))
+            emit({"event": "tile", "name": u.name, "status": "failed", "error": u.error})
+        if plan:
+            jobs = {}
+            for name, action in plan.items():
+                g, tile = tile_of[name]
+                jobs[name] = (action, TileJob(
+                    name=name, mosaic_path=g.mosaic_path, bands=tuple(bundle.bands), out_grid=g.out_grid,
+                    out_window=tile.out_window, model_path=model_path, model_sha256=model_sha, mode=mode,
+                    tile_px=tile_px, block_px=block_px, dtype=dtype, device=device,
+                    torch_threads=tt if scheduler is None else None,
+                    probs_path=os.path.join(tiles_dir, f"{name}.probs.tif"),
+                    cost_path=os.path.join(tiles_dir, f"{name}.cost.tif"), profile=profile))
+            done_km2 = 0.0
+            if progress is not None:
+                progress(0.0, total_km2)
+            with _cluster(scheduler, tls, w, t, tt, dashboard) as (client, desc):
+                res.scheduler, res.workers, res.threads = desc
+                emit({"event": "cluster", "scheduler": desc[0], "workers": desc[1], "threads": desc[2]})
+                for name, out in _run_jobs(client, jobs):
+                    g, tile = tile_of[name]
+                    rec = {"kind": "tile", "name": name, "group": g.label, "input": tile.source,
+                           "input_bytes": os.path.getsize(tile.source) if os.path.isfile(tile.source) else None,
+                           "input_fingerprint": g.fingerprints.get(name), "inputs_key": keys[name],
+                           "out_window": [tile.out_window.row_off, tile.out_window.col_off, tile.out_window.height,
+                                          tile.out_window.width], "area_km2": tile.area_km2, "action": jobs[name][0],
+                           **base, **out}
+                    manifest.append(rec)
+                    records[name] = rec
+                    if out["status"] == "ok":
+                        res.done.append(name)
+                    else:
+                        res.failed.append((name, out["error"]))
+                    done_km2 += tile.area_km2
+                    emit({"event": "tile", "name": name, "status": out["status"], "seconds": out.get("seconds"),
+                          "area_km2": tile.area_km2, **({"error": out["error"]} if "error" in out else {})})
+                    if progress is not None:
+                        progress(done_km2, total_km2)
+    res.outputs = _write_mosaics(outdir, groups, records, profile, bundle, quicklook)
+    res.seconds = time.perf_counter() - t0
+    emit({"event": "done", "done": len(res.done), "skipped": len(res.skipped), "failed": len(res.failed),
+          "kept_failed": len(res.kept_failed), "seconds": round(res.seconds, 3), "area_km2": res.area_to_do_km2})
+    return res
+
+
+def _decide(rec: dict | None, key: str, prof_fp: str, outdir: str, retry_failed: bool, costmap_only: bool) -> str:
+    """``skip``, ``classify``, ``cost``, ``missing`` (costmap_only without probabilities) or ``failed:<error>``."""
+    if rec is None:
+        return "missing" if costmap_only else "classify"
+    same_inputs = rec.get("inputs_key") == key
+    if rec.get("status") != "ok":
+        if same_inputs and not retry_failed:
+            return f"failed:{rec.get('error', 'failed')}"
+        return "missing" if costmap_only else "classify"
+    outs = rec.get("outputs") or {}
+    probs_ok = same_inputs and _output_matches(outdir, outs.get("probs"))
+    if not probs_ok:
+        return "missing" if costmap_only else "classify"
+    if rec.get("profile") == prof_fp and _output_matches(outdir, outs.get("cost")):
+        return "skip"
+    return "cost"
+
+
+def _output_matches(outdir: str, out: dict | None) -> bool:
+    if not out or not isinstance(out.get("file"), str):
+        return False
+    name = os.path.basename(out["file"])  # a name, never a path from the record
+    path = os.path.join(outdir, "tiles", name)
+    try:
+        return os.path.getsize(path) == out.get("bytes") and file_sha256(path) == out.get("sha256")
+    except OSError:
+        return False
+
+
+def _s_per_km2_core(records: dict[str, dict], mode: str) -> float:
+    rates = sorted(r["seconds"] / r["area_km2"] for r in records.values()
+                   if r.get("status") == "ok" and r.get("mode") == mode and r.get("action") == "classify"
+                   and r.get("area_km2") and r.get("seconds"))
+    if rates:  # wall seconds per tile ran on one worker's threads
+        return rates[len(rates) // 2]
+    return DEFAULT_S_PER_KM2_CORE.get(mode, 30.0)
+
+
+def _remove_stale_temporaries(folder: str) -> None:
+    """Temporaries a killed run left in ``tiles/`` (``.<name>.<8 hex>.tmp.tif``); never final names."""
+    import re
+    pat = re.compile(r"^\..+\.[0-9a-f]{8}\.tmp\.tif(\.cog\.tif|\.aux\.xml|\.ovr)?$")
+    for n in os.listdir(folder):
+        if pat.match(n):
+            try:
+                os.remove(os.path.join(folder, n))
+            except OSError:
+                pass
+
+
+class _cluster:
+    """A Dask client on a new LocalCluster (127.0.0.1, no dashboard) or on a running scheduler."""
+
+    def __init__(self, scheduler, tls, workers, threads, torch_threads, dashboard) -> None:
+        self.args = (scheduler, tls, workers, threads, torch_threads, dashboard)
+        self.cluster = self.client = None
+
+    def __enter__(self):
+        from distributed import Client, LocalCluster
+        scheduler, tls, w, t, tt, dashboard = self.args
+        if scheduler:
+            if not scheduler.startswith(("tcp://", "tls://")):
+                raise InputError(f"scheduler {scheduler!r} is not a Dask address; use tcp://HOST:PORT or tls://HOST:PORT")
+            security = None
+            if scheduler.startswith("tls://"):
+                if not tls:
+                    raise InputError(f"scheduler {scheduler} uses TLS; give tls_ca_file, tls_cert and tls_key")
+                from distributed.security import Security
+                for f in tls:
+                    if not os.path.isfile(f):
+                        raise InputError(f"TLS file {f}: no such file; check the path")
+                security = Security(tls_ca_file=tls[0], tls_client_cert=tls[1], tls_client_key=tls[2],
+                                    require_encryption=True)
+            try:
+                self.client = Client(scheduler, security=security, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise InputError(f"cannot reach the Dask scheduler {scheduler} ({str(exc).splitlines()[0]}); start "
+                                 f"it with 'dask scheduler' and check the address (and TLS files for tls://)") from None
+            info = self.client.scheduler_info()
+            n = len(info.get("workers", {}))
+            if n == 0:
+                self.client.wait_for_workers(1, timeout=60)
+                info = self.client.scheduler_info()
+            ws = info.get("workers", {}).values()
+            return self.client, (scheduler, len(ws), sum(x.get("nthreads", 1) for x in ws))
+        env = {k: str(tt) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")}
+        self.cluster = LocalCluster(n_workers=w, threads_per_worker=t, processes=True, host="127.0.0.1",
+                                    dashboard_address="127.0.0.1:8787" if dashboard else None,
+                                    silence_logs=logging.ERROR, env=env)
+        self.client = Client(self.cluster)
+        return self.client, (self.cluster.scheduler_address, w, w * t)
+
+    def __exit__(self, *exc) -> bool:
+        try:
+            if self.client is not None:
+                self.client.close()
+        finally:
+            if self.cluster is not None:
+                self.cluster.close()
+        return False
+
+
+def _run_jobs(client, jobs: dict[str, tuple[str, TileJob]]):
+    """Submit every job (largest first) and yield ``(name, result)`` as they finish."""
+    from distributed import as_completed
+    futures = {}
+    order = sorted(jobs, key=lambda n: -(jobs[n][1].out_window.height * jobs[n][1].out_window.width))
+    for name in order:
+        action, job = jobs[name]
+        fn = classify_tile if action == "classify" else cost_tile
+        fut = client.submit(fn, job, key=f"lrnav-{action}-{name}-{os.getpid()}-{time.monotonic_ns()}", pure=False)
+        futures[fut] = name
+    for fut in as_completed(futures):
+        name = futures[fut]
+        try:
+            out = fut.result()
+        except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after the retries Dask allows
+            out = {"status": "failed", "error": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"}
+        yield name, out
+
+
+def _write_mosaics(outdir: str, groups: list[TileGroup], records: dict[str, dict], profile: CostProfile, bundle,
+                   quicklook: bool) -> list[str]:
+    """probs.vrt, cost.vrt (+ cost.qml, cost.png) per group over its finished tiles."""
+    import rasterio
+
+    from geonav.core.cost import UINT8_NODATA, UINT8_SCALE
+    from geonav.io.qml import write_cost_qml, write_cost_quicklook
+    from geonav.io.vrt import VrtSource, write_vrt
+
+    written = []
+    for g in groups:
+        ok = [t for t in g.tiles if records.get(t.name, {}).get("status") == "ok"
+              and t.out_window.height and t.out_window.width]
+        if not ok:
+            continue
+        suffix = "" if len(groups) == 1 else f"-{g.label}"
+        lo = min((records[t.name]["cost_min"] for t in ok if records[t.name].get("cost_min") is not None), default=math.nan)
+        hi = max((records[t.name]["cost_max"] for t in ok if records[t.name].get("cost_max") is not None), default=math.nan)
+        with rasterio.open(os.path.join(outdir, "tiles", f"{ok[0].name}.probs.tif")) as ds:
+            ptags, pdtype, names = ds.tags(), ds.dtypes[0], ds.descriptions
+        with rasterio.open(os.path.join(outdir, "tiles", f"{ok[0].name}.cost.tif")) as ds:
+            ctags = ds.tags()
+        k = len(names)
+        uint8 = pdtype == "uint8"
+        probs_vrt = os.path.join(outdir, f"probs{suffix}.vrt")
+        write_vrt(probs_vrt, g.out_grid, [VrtSource(f"tiles/{t.name}.probs.tif", t.out_window, relative=True) for t in ok],
+                  count=k, dtype=pdtype, nodata=UINT8_NODATA if uint8 else float("nan"), band_names=names,
+                  scales=[UINT8_SCALE] * k if uint8 else None, offsets=[0.0] * k if uint8 else None, metadata=ptags)
+        cost_vrt = os.path.join(outdir, f"cost{suffix}.vrt")
+        write_vrt(cost_vrt, g.out_grid, [VrtSource(f"tiles/{t.name}.cost.tif", t.out_window, relative=True) for t in ok],
+                  count=1, dtype="float32", nodata=float("nan"), band_names=["cost_per_m"], metadata=ctags)
+        written += [probs_vrt, cost_vrt]
+        if math.isfinite(lo) and math.isfinite(hi):
+            written.append(write_cost_qml(cost_vrt, vmin=lo, vmax=hi))
+            if quicklook:
+                written.append(write_cost_quicklook(cost_vrt, vmin=lo, vmax=hi))
+    return written

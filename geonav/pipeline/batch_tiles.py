@@ -1,0 +1,213 @@
+"""What a batch worker does with one tile (no Dask here): classify its window of the group mosaic, or
+recompute its cost from its probabilities.
+
+A :class:`TileJob` carries paths and plain values only (no open dataset, no model), so it travels to any
+worker. Each worker process loads the model once: :func:`engine_for` keeps the engine keyed by the model
+file's SHA-256, mode, compute tile and device, and checks that the file it loads is the one the client
+fingerprinted.
+
+Byte-identity with classifying the merged image: the tile's output pixels are computed in blocks whose
+compute tiles lie on the *group's* output tile grid (aligned at the mosaic's output pixel 0, as
+``classify`` aligns them on its image), from the mosaic's pixels (halo from the neighbours), with the
+same engine, so every output pixel is the same computation on the same input.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+
+import numpy as np
+
+from geonav.config import CostProfile
+from geonav.core.cost import cost_from_probability, dequantize_probability, quantize_probability
+from geonav.errors import GeonavError, ModelFileError
+from geonav.grid import RasterGrid, Window
+
+log = logging.getLogger(__name__)
+
+__all__ = ["TileJob", "classify_tile", "cost_tile", "engine_for"]
+
+_ENGINES: dict[tuple, object] = {}
+_LOCK = threading.Lock()
+
+
+@dataclass(frozen=True)
+class TileJob:
+    """One tile's work, as sent to a worker (picklable; paths, not datasets).
+
+    ``out_window`` is on ``out_grid`` (the group's output grid); ``probs_path``/``cost_path`` are the
+    final output names under ``OUTDIR/tiles``.
+    """
+
+    name: str
+    mosaic_path: str
+    bands: tuple[int, ...]
+    out_grid: RasterGrid
+    out_window: Window
+    model_path: str
+    model_sha256: str
+    mode: str
+    tile_px: int | None
+    block_px: int
+    dtype: str
+    device: str
+    torch_threads: int | None
+    probs_path: str
+    cost_path: str
+    profile: CostProfile
+    compress: str = "zstd"
+    level: int | None = 1
+
+
+def engine_for(job: TileJob):
+    """The worker's engine for a job's model and mode, built once per process."""
+    key = (job.model_sha256, job.mode, job.tile_px, job.device)
+    with _LOCK:
+        engine = _ENGINES.get(key)
+        if engine is not None:
+            return engine
+        from geonav.io.manifest import file_sha256
+        from geonav.io.modelfile import load_model
+        from geonav.pipeline.classify import BlockEngine
+        if job.torch_threads:
+            import torch
+            torch.set_num_threads(job.torch_threads)
+        if file_sha256(job.model_path) != job.model_sha256:
+            raise ModelFileError(f"{job.model_path} changed while the batch ran (its SHA-256 differs from the one "
+                                 f"the batch started with); rerun the batch")
+        engine = BlockEngine(load_model(job.model_path), mode=job.mode, device=job.device, tile_px=job.tile_px)
+        if len(_ENGINES) >= 2:
+            _ENGINES.clear()
+        _ENGINES[key] = engine
+        return engine
+
+
+def _blocks(ow: Window, block_px: int, tile_px: int):
+    """Blocks of a tile's output window on the mosaic's global block grid: ``(window, padded)``, where
+    ``padded`` is ``window`` widened to whole compute tiles of the global tile grid."""
+    bs = -(-block_px // tile_px) * tile_px
+    for r in range(ow.row_off // bs * bs, ow.row_off + ow.height, bs):
+        for c in range(ow.col_off // bs * bs, ow.col_off + ow.width, bs):
+            win = Window(r, c, bs, bs).intersection(ow)
+            if win.height == 0 or win.width == 0:
+                continue
+            r0, c0 = win.row_off // tile_px * tile_px, win.col_off // tile_px * tile_px
+            r1 = -(-(win.row_off + win.height) // tile_px) * tile_px
+            c1 = -(-(win.col_off + win.width) // tile_px) * tile_px
+            yield win, Window(r0, c0, r1 - r0, c1 - c0)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return text if isinstance(exc, GeonavError) else f"{type(exc).__name__}: {text}"
+
+
+def _peak_rss_mb() -> float:
+    try:
+        import resource
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    except (ImportError, OSError):
+        return float("nan")
+
+
+def _output(path: str) -> dict:
+    from geonav.io.manifest import file_sha256
+    return {"file": os.path.join("tiles", os.path.basename(path)), "sha256": file_sha256(path),
+            "bytes": os.path.getsize(path)}
+
+
+def classify_tile(job: TileJob) -> dict:
+    """Classify one tile and write its probability and cost COGs (atomically).
+
+    Returns the worker's part of the tile's manifest record; a failure is returned as
+    ``{"status": "failed", "error": one line}`` (so one bad tile never stops the others).
+    """
+    t0 = time.perf_counter()
+    try:
+        from geonav.io.gdalenv import bounded_gdal_cache
+        with bounded_gdal_cache():
+            stats = _classify_tile(job)
+        return {"status": "ok", "seconds": round(time.perf_counter() - t0, 3), **stats,
+                "outputs": {"probs": _output(job.probs_path), "cost": _output(job.cost_path)},
+                "worker_pid": os.getpid(), "worker_peak_rss_mb": round(_peak_rss_mb(), 1)}
+    except Exception as exc:  # noqa: BLE001 - reported per tile, the batch goes on
+        log.debug("tile %s failed:\n%s", job.name, traceback.format_exc())
+        return {"status": "failed", "error": _one_line(exc), "seconds": round(time.perf_counter() - t0, 3)}
+
+
+def _classify_tile(job: TileJob) -> dict:
+    from geonav.io.rasters import open_raster
+    from geonav.pipeline.classify import BlockTask, open_probs_writer
+    from geonav.pipeline.costmap import open_cost_writer
+
+    engine = engine_for(job)
+    g = engine.geometry
+    names = tuple(engine.bundle.class_names)
+    weights = job.profile.weights_for(names, source=f"the model ({', '.join(names)})")
+    ow = job.out_window
+    tile_grid = job.out_grid.window_grid(ow)
+    lo, hi = math.inf, -math.inf
+    done0, skipped0 = engine.tiles_computed, engine.tiles_skipped
+    with open_raster(job.mosaic_path, bands=job.bands) as src, \
+            open_probs_writer(job.probs_path, tile_grid, engine, dtype=job.dtype, compress=job.compress,
+                              level=job.level) as pw, \
+            open_cost_writer(job.cost_path, tile_grid, job.profile, names, weights, compress=job.compress,
+                             level=job.level) as cw:
+        for i, (win, padded) in enumerate(_blocks(ow, job.block_px, g.tile_px)):
+            task = BlockTask(i, win, padded, g.input_window(padded), g, src.path, src.bands)
+            pixels, valid = task.read(src.dataset)
+            probs = engine.compute(task, pixels, valid)
+            del pixels, valid
+            stored = quantize_probability(probs) if job.dtype == "uint8" else probs
+            at = Window(win.row_off - ow.row_off, win.col_off - ow.col_off, win.height, win.width)
+            pw.write(stored, at)
+            p = dequantize_probability(stored) if job.dtype == "uint8" else probs
+            cost = cost_from_probability(p, weights, job.profile.c_unknown, job.profile.c_min)
+            if np.any(~np.isnan(cost)):
+                lo, hi = min(lo, float(np.nanmin(cost))), max(hi, float(np.nanmax(cost)))
+            cw.write(cost[None], at)
+    return {"cost_min": lo if math.isfinite(lo) else None, "cost_max": hi if math.isfinite(hi) else None,
+            "cnn_tiles": engine.tiles_computed - done0, "cnn_tiles_skipped": engine.tiles_skipped - skipped0}
+
+
+def cost_tile(job: TileJob) -> dict:
+    """Recompute one tile's cost COG from its probability COG with ``job.profile`` (no CNN)."""
+    t0 = time.perf_counter()
+    try:
+        from geonav.io.gdalenv import bounded_gdal_cache
+        with bounded_gdal_cache():
+            lo, hi = _cost_tile(job)
+        return {"status": "ok", "seconds": round(time.perf_counter() - t0, 3), "cost_min": lo, "cost_max": hi,
+                "outputs": {"probs": _output(job.probs_path), "cost": _output(job.cost_path)},
+                "worker_pid": os.getpid(), "worker_peak_rss_mb": round(_peak_rss_mb(), 1)}
+    except Exception as exc:  # noqa: BLE001
+        log.debug("tile %s failed:\n%s", job.name, traceback.format_exc())
+        return {"status": "failed", "error": _one_line(exc), "seconds": round(time.perf_counter() - t0, 3)}
+
+
+def _cost_tile(job: TileJob) -> tuple[float | None, float | None]:
+    from geonav.core.blocks import plan_block_windows
+    from geonav.io.rasters import open_raster
+    from geonav.pipeline.costmap import open_cost_writer
+
+    lo, hi = math.inf, -math.inf
+    with open_raster(job.probs_path) as src:
+        ds = src.dataset
+        names = tuple(d or "" for d in ds.descriptions)
+        weights = job.profile.weights_for(names, source=f"{job.probs_path} (classes {', '.join(names)})")
+        uint8 = ds.dtypes[0] == "uint8"
+        with open_cost_writer(job.cost_path, src.grid, job.profile, names, weights, compress=job.compress,
+                              level=job.level) as cw:
+            for window, _ in plan_block_windows(src.grid.height, src.grid.width, block_px=job.block_px, tile_px=1):
+                stored = ds.read(list(range(1, ds.count + 1)), window=window.to_rasterio())
+                p = dequantize_probability(stored) if uint8 else stored
+                cost = cost_from_probability(p, weights, job.profile.c_unknown, job.profile.c_min)
+                if np.any(~np.isnan(cost)):
+                    lo, hi = min(lo, float(np.nanmin(cost))), max(hi, float(np.nanmax(cost)))
+                cw.write(cost[None], window)
+    return (lo if math.isfinite(lo) else None, hi if math.isfinite(hi) else None)
