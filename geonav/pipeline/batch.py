@@ -21,6 +21,7 @@ import json
 import logging
 import math
 import os
+import re
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -331,7 +332,6 @@ def _s_per_km2_core(records: dict[str, dict], mode: str) -> float:
 
 def _remove_stale_temporaries(folder: str) -> None:
     """Temporaries a killed run left in ``tiles/`` (``.<name>.<8 hex>.tmp.tif``); never final names."""
-    import re
     pat = re.compile(r"^\..+\.[0-9a-f]{8}\.tmp\.tif(\.cog\.tif|\.aux\.xml|\.ovr)?$")
     for n in os.listdir(folder):
         if pat.match(n):
@@ -379,6 +379,9 @@ class _cluster:
         env = {k: str(tt) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")}
         self.cluster = LocalCluster(n_workers=w, threads_per_worker=t, processes=True, host="127.0.0.1",
                                     dashboard_address="127.0.0.1:8787" if dashboard else None,
+                                    # no dashboard: Dask's small HTTP routes (health) on a free 127.0.0.1 port
+                                    scheduler_kwargs=None if dashboard else {"dashboard": False,
+                                                                              "dashboard_address": "127.0.0.1:0"},
                                     silence_logs=logging.ERROR, env=env)
         self.client = Client(self.cluster)
         return self.client, (self.cluster.scheduler_address, w, w * t)
@@ -421,7 +424,12 @@ def _write_mosaics(outdir: str, groups: list[TileGroup], records: dict[str, dict
     from geonav.io.qml import write_cost_qml, write_cost_quicklook
     from geonav.io.vrt import VrtSource, write_vrt
 
-    written = []
+    written: list[str] = []
+    stale = {f"{kind}{'' if len(groups) == 1 else '-' + g.label}.{ext}" for g in groups
+             for kind, ext in (("probs", "vrt"), ("cost", "vrt"), ("cost", "qml"), ("cost", "png"))}
+    for n in os.listdir(outdir):  # mosaics of an earlier run's other grouping
+        if re.fullmatch(r"(probs|cost)(-g\d+)?\.(vrt|qml|png)", n) and n not in stale:
+            os.remove(os.path.join(outdir, n))
     for g in groups:
         ok = [t for t in g.tiles if records.get(t.name, {}).get("status") == "ok"
               and t.out_window.height and t.out_window.width]

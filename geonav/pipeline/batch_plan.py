@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from affine import Affine
 
 from geonav.core.blocks import ModeGeometry, output_grid
-from geonav.errors import InputError, RasterReadError
+from geonav.errors import GeonavError, InputError, MissingCRS, RasterReadError
 from geonav.grid import RasterGrid, Window
 from geonav.io.manifest import file_fingerprint
 from geonav.io.rasters import open_raster
@@ -219,6 +219,14 @@ def plan_groups(paths: list[str], geometry: ModeGeometry, *,
             infos.append(_inspect(p))
         except RasterReadError as exc:
             unreadable_paths.append((p, str(exc)))
+        except (InputError, GeonavError) as exc:
+            if not isinstance(exc, MissingCRS):
+                raise
+            raise MissingCRS(f"{p} has no CRS; every tile of a batch needs one: fix the file, e.g. "
+                             f"gdal_edit.py -a_srs EPSG:xxxx {p}") from None
+        except Exception as exc:  # noqa: BLE001 - GDAL errors of a damaged file: record it, go on
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            unreadable_paths.append((p, f"{p}: GDAL cannot read it ({first}); the file may be damaged"))
     counts = {}
     for i in infos:
         counts.setdefault(i.count, i.path)
@@ -267,7 +275,7 @@ def _group(label: str, infos: list[_Info], geometry: ModeGeometry, names, finger
         c0, r0 = min(cols), min(rows)
         c1 = max(c + i.grid.width for c, i in zip(cols, infos))
         r1 = max(r + i.grid.height for r, i in zip(rows, infos))
-        origin = t * (c0, r0)
+        origin = t @ (c0, r0)
         grid = RasterGrid(r1 - r0, c1 - c0, Affine(t.a, 0.0, origin[0], 0.0, t.e, origin[1]), head.grid.crs)
         placed = [(i.path, Window(r - r0, c - c0, i.grid.height, i.grid.width)) for i, r, c in zip(infos, rows, cols)]
     out = output_grid(grid, geometry)
