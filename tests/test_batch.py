@@ -324,3 +324,36 @@ def test_list_files_globs_and_vrt_inputs_name_outputs_inside_outdir(data, tmp_pa
     assert [t.name for t in groups[0].tiles] == ["t00", "t01", "t10", "evil_name"]
     with rasterio.open(user) as v, rasterio.open(merged) as m:
         assert np.array_equal(v.read(), m.read())
+
+
+def _certificates(folder: Path) -> tuple[str, str, str]:
+    """A throw-away CA and one certificate for 127.0.0.1 signed by it (openssl CLI)."""
+    ca_key, ca, key, csr, cert = (str(folder / n) for n in ("ca.key", "ca.pem", "node.key", "node.csr", "node.pem"))
+    ext = folder / "ext.cnf"
+    ext.write_text("subjectAltName=IP:127.0.0.1\nbasicConstraints=CA:FALSE\n")
+    run = lambda *a: subprocess.run(["openssl", *a], check=True, capture_output=True)  # noqa: E731
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", ca_key, "-out", ca, "-days", "2", "-subj", "/CN=lrnav test CA")
+    run("req", "-newkey", "rsa:2048", "-nodes", "-keyout", key, "-out", csr, "-subj", "/CN=127.0.0.1")
+    run("x509", "-req", "-in", csr, "-CA", ca, "-CAkey", ca_key, "-CAcreateserial", "-out", cert, "-days", "2",
+        "-extfile", str(ext))
+    return ca, cert, key
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command to make test certificates")
+def test_tls_cluster_gives_the_same_tiles(data, batches, run_cli, tmp_path):
+    root, model, _, _ = data
+    ca, cert, key = _certificates(tmp_path)
+    tls = ["--tls-ca-file", ca, "--tls-cert", cert, "--tls-key", key]
+    addr, procs = _start_cluster(tmp_path, ["--protocol", "tls", *tls])
+    try:
+        assert addr.startswith("tls://127.0.0.1:")
+        d = tmp_path / "out"
+        code, out, err = run_cli("batch", model, root / "in" / "tiles", "-o", d, "--mode", "fast", "--dtype", "uint8",
+                                 "--scheduler", addr, *tls)
+        assert code == 0 and "4 tile(s) done" in out and addr in out, out + err
+        assert tile_hashes(d) == tile_hashes(batches["fast"])
+        # without the certificates the client is refused, in one line
+        code, _, err = run_cli("batch", model, root / "in" / "tiles", "-o", tmp_path / "o2", "--scheduler", addr)
+        assert code == 1 and "--tls-ca-file" in err and len(err.strip().splitlines()) == 1
+    finally:
+        _stop(*procs)

@@ -36,12 +36,13 @@ from geonav.pipeline.batch_tiles import TileJob, classify_tile, cost_tile
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BatchResult", "run_batch", "profile_fingerprint", "default_cluster_size", "DEFAULT_S_PER_KM2_CORE"]
+__all__ = ["BatchResult", "run_batch", "profile_fingerprint", "default_cluster_size", "DEFAULT_S_PER_MPX_CORE"]
 
 MANIFEST = "manifest.jsonl"
-#: seconds of one core per km² of output, per mode, for the dry-run estimate when no earlier run is on
-#: record (measured on the 2-core benchmark machine at 1 m pixels, see docs/benchmarks.md)
-DEFAULT_S_PER_KM2_CORE = {"dense": 32.0, "fast": 2.2}
+#: seconds of one core per million input pixels, per mode, for the dry-run estimate when the manifest
+#: holds no finished tile of the mode yet (benchmarks/bench_batch.py on the 2-core machine, see
+#: docs/benchmarks.md; a GPU or a quieter machine is faster)
+DEFAULT_S_PER_MPX_CORE = {"dense": 6.0, "fast": 0.5}
 
 Progress = Callable[[float, float], None]
 Events = Callable[[dict], None]
@@ -224,10 +225,10 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     res.to_do = [n for n, a in plan.items() if a == "classify"]
     res.cost_only = [n for n, a in plan.items() if a == "cost"]
     res.area_to_do_km2 = sum(tile_of[n][1].area_km2 for n in plan)
-    s_core = _s_per_km2_core(records, mode)
+    s_core = _s_per_mpx_core(records, mode)
     w, t, tt = default_cluster_size(len(plan), workers=workers, threads_per_worker=threads_per_worker)
-    cores_used = w * t * tt if scheduler is None else max(1, w * t)
-    res.estimate_s = sum(tile_of[n][1].area_km2 for n in res.to_do) * s_core / cores_used
+    cores_used = w * t * tt  # with a scheduler, as if the cluster had this machine's cores
+    res.estimate_s = sum(_mpx(tile_of[n][1]) for n in res.to_do) * s_core / cores_used
     if dry_run:
         res.seconds = time.perf_counter() - t0
         return res
@@ -238,7 +239,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
         raise InputError(f"{tiles_dir} points outside {outdir} (a link?); remove it")
     _remove_stale_temporaries(tiles_dir)
     base = {"model": model_fp, "mode": mode, "dtype": dtype, "profile": prof_fp}
-    kept = [r for n, r in records.items() if n not in plan and n in tile_of]
+    kept = [r for n, r in records.items() if n not in plan]  # tiles not in this INPUT keep their records
     for u in unreadable:
         kept = [r for r in kept if r.get("name") != u.name]
     total_km2 = res.area_to_do_km2
@@ -272,7 +273,8 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
                            "input_bytes": os.path.getsize(tile.source) if os.path.isfile(tile.source) else None,
                            "input_fingerprint": g.fingerprints.get(name), "inputs_key": keys[name],
                            "out_window": [tile.out_window.row_off, tile.out_window.col_off, tile.out_window.height,
-                                          tile.out_window.width], "area_km2": tile.area_km2, "action": jobs[name][0],
+                                          tile.out_window.width], "area_km2": tile.area_km2, "input_mpx": _mpx(tile),
+                           "action": jobs[name][0], "cores": tt,
                            **base, **out}
                     manifest.append(rec)
                     records[name] = rec
@@ -321,13 +323,18 @@ def _output_matches(outdir: str, out: dict | None) -> bool:
         return False
 
 
-def _s_per_km2_core(records: dict[str, dict], mode: str) -> float:
-    rates = sorted(r["seconds"] / r["area_km2"] for r in records.values()
+def _mpx(tile) -> float:
+    return tile.window.height * tile.window.width / 1e6
+
+
+def _s_per_mpx_core(records: dict[str, dict], mode: str) -> float:
+    """Median core-seconds per input megapixel of this mode's finished tiles, else the default."""
+    rates = sorted(r["seconds"] * (r.get("cores") or 1) / r["input_mpx"] for r in records.values()
                    if r.get("status") == "ok" and r.get("mode") == mode and r.get("action") == "classify"
-                   and r.get("area_km2") and r.get("seconds"))
-    if rates:  # wall seconds per tile ran on one worker's threads
+                   and r.get("input_mpx") and r.get("seconds"))
+    if rates:
         return rates[len(rates) // 2]
-    return DEFAULT_S_PER_KM2_CORE.get(mode, 30.0)
+    return DEFAULT_S_PER_MPX_CORE.get(mode, 6.0)
 
 
 def _remove_stale_temporaries(folder: str) -> None:
