@@ -5,8 +5,8 @@ Pixel space is ``(row, col)``; world space is ``(x, y)`` in the grid's CRS. Neve
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from affine import Affine
@@ -14,7 +14,7 @@ from pyproj import CRS, Geod, Transformer
 
 from geonav.errors import InputError, UnsupportedGeoreference
 
-__all__ = ["RasterGrid", "Window"]
+__all__ = ["RasterGrid", "Window", "GroundSteps", "ground_steps", "ground_scale"]
 
 
 @dataclass(frozen=True)
@@ -147,36 +147,50 @@ class RasterGrid:
     def transformer_from(self, crs) -> Transformer:
         return Transformer.from_crs(CRS.from_user_input(crs), self.crs, always_xy=True)
 
-    # --- metric step lengths -------------------------------------------------------------------
+    # --- ground metres ----------------------------------------------------------------------------
     @property
     def is_geographic(self) -> bool:
         return self.crs.is_geographic
 
-    def step_lengths_m(self) -> tuple[np.ndarray, np.ndarray]:
-        """Length in metres of one pixel step, per row.
+    def step_lengths_m(self, window: Window | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Ground length in metres of one pixel step, per row (true ground metres in any CRS).
+
+        Parameters
+        ----------
+        window : Window, optional
+            Rows and columns to measure (default: the whole grid). Rows may lie past the grid.
 
         Returns
         -------
-        dx_m, dy_m : ndarray, shape (H,)
-            East-west and north-south step length of a pixel in each row. For projected CRSs these are
-            constant (pixel size times the axis unit's metres); for geographic CRSs they come from the
-            ellipsoid (:class:`pyproj.Geod`) at each row's centre latitude.
+        dx_m, dy_m : ndarray, shape (window.height,)
+            Ground (ellipsoidal, :class:`pyproj.Geod`) length of a one-pixel step along a row (east-west in
+            a north-up grid) and along a column, centred on the row's pixel centres and averaged over the
+            window's columns. Geographic grids (degrees), Web Mercator (scale ``1/cos φ``), UTM and any
+            other projection alike: projected metres are never taken for ground metres. See
+            :func:`ground_steps` for how the average over columns is taken and its error bound.
         """
-        xres, yres = self.res
-        if not self.crs.is_geographic:
-            unit = _linear_unit_m(self.crs)
-            return (np.full(self.height, xres * unit), np.full(self.height, yres * unit))
-        geod = Geod(ellps="WGS84") if self.crs.ellipsoid is None else Geod(
-            a=self.crs.ellipsoid.semi_major_metre, rf=self.crs.ellipsoid.inverse_flattening or 1e12)
-        rows = np.arange(self.height)
-        lon, lat = self.xy(rows, np.zeros_like(rows))
-        lat = np.clip(lat, -89.999, 89.999)
-        _, _, dx = geod.inv(lon - xres / 2, lat, lon + xres / 2, lat)
-        _, _, dy = geod.inv(lon, lat - yres / 2, lon, lat + yres / 2)
-        return np.asarray(dx, dtype=np.float64), np.asarray(dy, dtype=np.float64)
+        steps = ground_steps(self, self.full_window() if window is None else window)
+        return steps.dx_m.copy(), steps.dy_m.copy()
+
+    def segment_lengths_m(self, rows, cols) -> np.ndarray:
+        """Ground (geodesic) length in metres between consecutive pixel centres ``(rows[i], cols[i])``.
+
+        Returns an array of shape ``(n - 1,)``; the sum is what :meth:`pyproj.Geod.line_length` gives for the
+        polyline through those pixel centres.
+        """
+        x, y = self.xy(rows, cols)
+        lon, lat = _to_geodetic(self.crs)(np.atleast_1d(x), np.atleast_1d(y))
+        if lon.size < 2:
+            return np.zeros(0)
+        _, _, d = _geod(self.crs).inv(lon[:-1], lat[:-1], lon[1:], lat[1:])
+        d = np.asarray(d, dtype=np.float64)
+        if not np.all(np.isfinite(d)):
+            raise UnsupportedGeoreference(f"cannot measure ground distances on this grid ({self!r}): "
+                                          "pixel centres fall outside the projection's valid area")
+        return d
 
     def pixel_area_m2(self) -> float:
-        """Mean pixel area in square metres."""
+        """Mean ground pixel area in square metres."""
         dx, dy = self.step_lengths_m()
         return float(np.mean(dx * dy))
 
@@ -193,9 +207,152 @@ class RasterGrid:
         return f"RasterGrid({self.height}x{self.width}, res={self.res}, crs={crs})"
 
 
-def _linear_unit_m(crs: CRS) -> float:
+@dataclass(frozen=True)
+class GroundSteps:
+    """Per-row ground step lengths of a window, and how much they vary along the row.
+
+    dx_m, dy_m : ndarray, shape (h,) — mean ground length of a one-pixel step along / across the row.
+    spread : float — the largest ``(max - min) / mean`` of a step length along any row of the window: the
+    relative error bound of using one length per row (0 for geographic and Web Mercator grids, whose scale
+    depends on the row only).
+    """
+
+    dx_m: np.ndarray
+    dy_m: np.ndarray
+    spread: float
+
+
+#: columns sampled per row to average the scale along a row; rows measured exactly up to this many,
+#: beyond it on evenly spaced rows with linear interpolation in between (the scale is smooth).
+_COL_SAMPLES = 9
+_ROW_SAMPLES = 8193
+
+
+def ground_steps(grid: RasterGrid, window: Window) -> GroundSteps:
+    """Ground step lengths of ``window``'s rows (see :meth:`RasterGrid.step_lengths_m`).
+
+    Each step is measured by the geodesic (on the CRS's ellipsoid) between the two points half a pixel
+    either side of a pixel centre, at up to 9 columns spread evenly across the window; the row's length is
+    their mean. Where the scale varies along a row (a transverse Mercator zone away from its central
+    meridian, or any projection whose scale depends on x), a step's true length differs from the row's
+    mean by at most ``spread`` (returned): the route search's metric, and so the choice of route, is
+    within that factor of the true ground metric; reported lengths are measured exactly anyway
+    (:meth:`RasterGrid.segment_lengths_m`). In a UTM zone ``spread`` is about ``x·w / R²`` for a window
+    ``w`` wide at ``x`` from the central meridian: 0.006 % for 10 km at 300 km.
+    """
+    return _ground_steps_cached(grid.height, grid.width, tuple(grid.transform)[:6], grid.crs.to_wkt(),
+                                window.row_off, window.col_off, window.height, window.width)
+
+
+@lru_cache(maxsize=64)
+def _ground_steps_cached(H, W, t6, wkt, r0, c0, h, w) -> GroundSteps:
+    crs = CRS.from_wkt(wkt)
+    t = Affine(*t6)
+    xres, yres = abs(t.a), abs(t.e)
+    h = max(int(h), 1)
+    if h <= _ROW_SAMPLES:
+        rows = np.arange(h, dtype=np.float64)
+    else:
+        rows = np.linspace(0, h - 1, _ROW_SAMPLES)
+    ncol = min(max(int(w), 1), _COL_SAMPLES)
+    cols = np.linspace(0, max(int(w), 1) - 1, ncol) if ncol > 1 else np.zeros(1)
+    R, C = np.meshgrid(rows + r0 + 0.5, cols + c0 + 0.5, indexing="ij")
+    x = t.a * C + t.c
+    y = t.e * R + t.f
+    to_ll = _to_geodetic(crs)
+    geod = _geod(crs)
+    lat_lim = 89.999999
+
+    def dist(xa, ya, xb, yb):
+        la, pa = to_ll(xa.ravel(), ya.ravel())
+        lb, pb = to_ll(xb.ravel(), yb.ravel())
+        if crs.is_geographic:
+            pa, pb = np.clip(pa, -lat_lim, lat_lim), np.clip(pb, -lat_lim, lat_lim)
+        _, _, d = geod.inv(la, pa, lb, pb)
+        return np.asarray(d, dtype=np.float64).reshape(xa.shape)
+
+    dx = dist(x - xres / 2, y, x + xres / 2, y)
+    dy = dist(x, y - yres / 2, x, y + yres / 2)
+    if not (np.all(np.isfinite(dx)) and np.all(np.isfinite(dy)) and np.all(dx > 0) and np.all(dy > 0)):
+        raise UnsupportedGeoreference(
+            f"cannot measure ground distances on this raster (CRS {crs.name}): some pixels fall outside the "
+            "projection's valid area; reproject it, e.g. gdalwarp -t_srs EPSG:4326 in.tif out.tif")
+    mx, my = dx.mean(axis=1), dy.mean(axis=1)
+    spread = float(max(np.max((dx.max(axis=1) - dx.min(axis=1)) / mx),
+                       np.max((dy.max(axis=1) - dy.min(axis=1)) / my)))
+    if rows.size != h:
+        full = np.arange(h, dtype=np.float64)
+        mx, my = np.interp(full, rows, mx), np.interp(full, rows, my)
+    mx.flags.writeable = False
+    my.flags.writeable = False
+    return GroundSteps(mx, my, spread)
+
+
+def ground_scale(crs, x, y, *, step: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Ground metres per CRS unit along x and along y at points ``(x, y)`` of ``crs`` (vectorised).
+
+    The inverse of the projection's point scale factor (for a conformal projection both are
+    ``1 / k``, ``k`` from :meth:`pyproj.Proj.get_factors`; for a geographic CRS, metres per degree).
+    Measured as the geodesic across ``±step/2`` (default: 1 m, or 1e-5 degree) on the CRS's ellipsoid.
+
+    Raises
+    ------
+    UnsupportedGeoreference
+        A point lies outside the projection's valid area.
+    """
+    crs = CRS.from_user_input(crs)
+    x = np.atleast_1d(np.asarray(x, dtype=np.float64))
+    y = np.atleast_1d(np.asarray(y, dtype=np.float64))
+    h = float(step) if step is not None else (1e-5 if crs.is_geographic else 1.0 / _unit_m(crs))
+    to_ll = _to_geodetic(crs)
+    geod = _geod(crs)
+    out = []
+    for (xa, ya, xb, yb) in ((x - h / 2, y, x + h / 2, y), (x, y - h / 2, x, y + h / 2)):
+        la, pa = to_ll(xa, ya)
+        lb, pb = to_ll(xb, yb)
+        _, _, d = geod.inv(la, pa, lb, pb)
+        out.append(np.asarray(d, dtype=np.float64) / h)
+    if not all(np.all(np.isfinite(o) & (o > 0)) for o in out):
+        raise UnsupportedGeoreference(f"cannot measure ground distances at some points of {crs.name}: "
+                                      "they lie outside the projection's valid area")
+    return out[0], out[1]
+
+
+def _unit_m(crs: CRS) -> float:
     try:
         factor = crs.axis_info[0].unit_conversion_factor
-        return float(factor) if factor and math.isfinite(factor) else 1.0
+        return float(factor) if factor and np.isfinite(factor) else 1.0
     except (IndexError, AttributeError):
         return 1.0
+
+
+@lru_cache(maxsize=32)
+def _geod_of(wkt: str) -> Geod:
+    crs = CRS.from_wkt(wkt)
+    geod = crs.get_geod()
+    return geod if geod is not None else Geod(ellps="WGS84")
+
+
+def _geod(crs: CRS) -> Geod:
+    return _geod_of(crs.to_wkt())
+
+
+@lru_cache(maxsize=32)
+def _to_geodetic_of(wkt: str):
+    crs = CRS.from_wkt(wkt)
+    if crs.is_geographic:
+        base = crs
+    else:
+        base = crs.geodetic_crs or CRS.from_epsg(4326)
+    tr = Transformer.from_crs(crs, base, always_xy=True)
+
+    def f(x, y):
+        lon, lat = tr.transform(np.asarray(x, np.float64), np.asarray(y, np.float64))
+        return np.asarray(lon, np.float64), np.asarray(lat, np.float64)
+
+    return f
+
+
+def _to_geodetic(crs: CRS):
+    """``f(x, y) -> (lon, lat)`` in degrees on the CRS's own geodetic datum."""
+    return _to_geodetic_of(crs.to_wkt())

@@ -9,7 +9,7 @@ import rasterio
 import rasterio.features
 import shapely
 from affine import Affine
-from pyproj import CRS
+from pyproj import CRS, Transformer
 
 from conftest import MA_IMAGE, MA_LABELS, NB1, NB2, NB_CLASSES, NB_LABELS
 from geonav.core.masks import burn_labels
@@ -220,3 +220,18 @@ def test_bad_labels_crs_text(tmp_path):
         gdf.set_crs(None, allow_override=True).to_file(p)
     with pytest.raises(InputError, match="--labels-crs 'EPSG:nope'"):
         read_labels(_grid_of(NB1), path=p, class_field="Cinqclasses", classes=NB_CLASSES, labels_crs="EPSG:nope")
+
+
+def test_buffer_on_a_web_mercator_raster_is_in_ground_metres(tmp_path):
+    # at 60 N one Web Mercator metre is about half a ground metre: a 4 m wide track is ~8 projected metres wide
+    x0, y0 = 1_000_000.0, 8_400_000.0
+    grid = RasterGrid(400, 400, Affine(0.5, 0, x0, 0, -0.5, y0 + 100), CRS.from_epsg(3857))
+    p = _line_file(tmp_path, 3857, [[(x0 + 20, y0 + 50), (x0 + 180, y0 + 50)]])
+    ls = read_labels(grid, label_files=[f"track={p}"], buffer_m=4.0)
+    poly = ls.geometries[0][0]
+    # ground area via a local equal-distance projection (the oracle is pyproj, not our scale helper)
+    lon, lat = Transformer.from_crs(3857, 4326, always_xy=True).transform(x0 + 100, y0 + 50)
+    local = CRS.from_proj4(f"+proj=aeqd +lat_0={lat} +lon_0={lon} +datum=WGS84 +units=m")
+    ground = gpd.GeoSeries([poly], crs=3857).to_crs(local)
+    line = gpd.GeoSeries([shapely.LineString([(x0 + 20, y0 + 50), (x0 + 180, y0 + 50)])], crs=3857).to_crs(local)
+    assert ground.area[0] == pytest.approx(line.length[0] * 4 + np.pi * 4, rel=0.02)

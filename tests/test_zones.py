@@ -53,7 +53,10 @@ def test_tiled_classification_equals_per_pixel_shapely(which):
 
 
 def test_soft_margin_raises_cost_near_exclusions_only():
-    grid = RasterGrid(40, 40, Affine(2, 0, 0, 0, -2, 80), "EPSG:32633")  # 2 m pixels
+    # 2 m pixels on the central meridian of a transverse Mercator with scale 1 there, so that projected
+    # metres are ground metres (margins are ground metres, and EPSG:32633 at x = 0 is 500 km off its meridian)
+    tm = "+proj=tmerc +lat_0=0 +lon_0=15 +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs"
+    grid = RasterGrid(40, 40, Affine(2, 0, 0, 0, -2, 80), tm)
     z = rasterize_zones(grid, exclude=[shapely.box(38.5, 38.5, 41.5, 41.5)])
     cost = np.full((40, 40), 3.0, np.float32)
     out = apply_zones(cost, z, grid=grid, margin_m=10.0)

@@ -6,7 +6,12 @@ searches it with :func:`geonav.core.astar.search`, and, if a cheaper route could
 (the search reached a window side that is not the raster's edge with a low enough bound), asks for a
 window with twice the margin, up to the whole raster.
 
-Per step ``i`` of a path: length ``len_i`` (metres, per-row step lengths, see :mod:`geonav.core.astar`),
+Ground metres in every CRS: the search's per-row step lengths are the grid's ground steps
+(:meth:`geonav.grid.RasterGrid.step_lengths_m`, geodesic, averaged along each row of the search window),
+so the optimal route is optimal in ground metres, not projected metres (Web Mercator's ``1/cos φ``).
+Per step ``i`` of a path: length ``len_i`` (ground metres, the geodesic between the two pixel centres,
+:meth:`~geonav.grid.RasterGrid.segment_lengths_m`: ``length_m`` equals ``pyproj.Geod.line_length`` of the
+written line),
 edge cost ``cost_i`` (the search's metric), and mean cost per metre ``c_i = cost_i / len_i``. Then
 ``time_s = Σ len_i / speed(c_i)``, ``energy_kj = Σ len_i · energy_per_m(c_i)`` (the profile's
 piecewise-linear tables), ``share_low_confidence`` = length share with ``|c_i - c_unknown| <=
@@ -25,7 +30,7 @@ import numpy as np
 from geonav.config import MobilityProfile
 from geonav.core.astar import DIRECTIONS_16, SearchResult, search, _step_lengths
 from geonav.errors import InputError, NoRouteError
-from geonav.grid import RasterGrid, Window
+from geonav.grid import RasterGrid, Window, ground_steps
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +116,7 @@ class Route:
 
 def measure_path(cost: np.ndarray, rows: np.ndarray, cols: np.ndarray, *, dx_m: np.ndarray, dy_m: np.ndarray,
                  mobility: MobilityProfile, c_unknown: float, index: int = 0, row_off: int = 0,
-                 col_off: int = 0) -> Leg:
+                 col_off: int = 0, step_m: np.ndarray | None = None) -> Leg:
     """Measure a pixel path on a cost grid (the search's metric, plus time, energy and shares).
 
     Parameters
@@ -124,6 +129,9 @@ def measure_path(cost: np.ndarray, rows: np.ndarray, cols: np.ndarray, *, dx_m: 
         Per-row step lengths of the window.
     row_off, col_off : int
         Window offset, added to the cells stored in the returned :class:`Leg`.
+    step_m : ndarray, shape (n - 1,), optional
+        Exact ground length of each step (:meth:`RasterGrid.segment_lengths_m`); default: from the
+        per-row ``dx_m`` / ``dy_m`` (the search's metric).
 
     Raises
     ------
@@ -143,6 +151,11 @@ def measure_path(cost: np.ndarray, rows: np.ndarray, cols: np.ndarray, *, dx_m: 
     lens_tab = _step_lengths(np.asarray(dx_m, float), np.asarray(dy_m, float), dirs)
     r0 = rows[:-1]
     length = lens_tab[d, r0] if d.size else np.zeros(0)
+    if step_m is not None:
+        step_m = np.asarray(step_m, dtype=np.float64)
+        if step_m.shape != length.shape:
+            raise InputError(f"step_m has shape {step_m.shape}; expected {length.shape} (one per step)")
+        length = step_m
     c = np.asarray(cost, dtype=np.float64)
     cu, cv = c[rows[:-1], cols[:-1]], c[rows[1:], cols[1:]]
     mean_c = (cu + cv) / 2
@@ -218,6 +231,9 @@ def plan_route(grid: RasterGrid, waypoints: Sequence[tuple[int, int]], load: Cal
         raise InputError("a route needs at least a start and a goal")
     names = list(names) if names is not None else [f"waypoint {i}" for i in range(len(waypoints))]
     dx_all, dy_all = grid.step_lengths_m()
+    spread_all = ground_steps(grid, grid.full_window()).spread
+    # lower bounds of the step lengths anywhere in the raster (for windows' certification)
+    step_floor = (float(dx_all.min()) * (1 - spread_all), float(dy_all.min()) * (1 - spread_all))
     whole = grid.height * grid.width <= max_full_px
     legs = []
     n_legs = len(waypoints) - 1
@@ -230,14 +246,15 @@ def plan_route(grid: RasterGrid, waypoints: Sequence[tuple[int, int]], load: Cal
             patch = load(win)
             open_sides = (win.row_off > 0, win.row_off + win.height < grid.height,
                           win.col_off > 0, win.col_off + win.width < grid.width)
-            sl = slice(win.row_off, win.row_off + win.height)
+            steps = ground_steps(grid, win)
+            dx_w, dy_w = steps.dx_m, steps.dy_m
             la = (a[0] - win.row_off, a[1] - win.col_off)
             lb = (b[0] - win.row_off, b[1] - win.col_off)
             try:
-                res: SearchResult = search(patch.cost, la, lb, dx_m=dx_all[sl], dy_m=dy_all[sl],
+                res: SearchResult = search(patch.cost, la, lb, dx_m=dx_w, dy_m=dy_w,
                                            connectivity=connectivity,
                                            c_floor=c_floor if any(open_sides) else None,
-                                           step_floor_m=(float(dx_all.min()), float(dy_all.min())),
+                                           step_floor_m=step_floor,
                                            open_sides=open_sides)
             except NoRouteError:
                 raise NoRouteError(_unreachable_message(patch, la, lb, names[i], names[i + 1], i)) from None
@@ -248,9 +265,10 @@ def plan_route(grid: RasterGrid, waypoints: Sequence[tuple[int, int]], load: Cal
         if not res.reached:
             raise NoRouteError(_unreachable_message(patch, la, lb, names[i], names[i + 1], i))
         measured_on = patch.cost if patch.raw is None else patch.raw
-        leg = measure_path(measured_on, res.path[:, 0], res.path[:, 1], dx_m=dx_all[sl], dy_m=dy_all[sl],
+        step_m = grid.segment_lengths_m(res.path[:, 0] + win.row_off, res.path[:, 1] + win.col_off)
+        leg = measure_path(measured_on, res.path[:, 0], res.path[:, 1], dx_m=dx_w, dy_m=dy_w,
                            mobility=mobility, c_unknown=c_unknown, index=i + 1, row_off=win.row_off,
-                           col_off=win.col_off)
+                           col_off=win.col_off, step_m=step_m)
         legs.append(dataclasses.replace(leg, window=win, expanded=res.expanded))
         log.info("leg %d: %.0f m, cost %.1f, %d expansions in a %dx%d window", i + 1, leg.length_m, leg.cost,
                  res.expanded, win.height, win.width)

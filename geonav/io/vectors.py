@@ -351,8 +351,11 @@ def _transform(geoms: np.ndarray, tr: Transformer) -> np.ndarray:
 def _buffer_m(geoms: np.ndarray, radius_m: np.ndarray, crs: CRS) -> np.ndarray:
     """Buffer geometries in ``crs`` by ``radius_m`` metres, via a local metric CRS if needed."""
     if crs.is_projected:
-        unit = crs.axis_info[0].unit_conversion_factor or 1.0
-        return shapely.buffer(geoms, radius_m / unit)
+        # ground metres: divide by the projection's scale at each feature (Web Mercator: 1/cos φ)
+        from geonav.grid import ground_scale
+        c = shapely.centroid(geoms)
+        mx, my = ground_scale(crs, shapely.get_x(c), shapely.get_y(c))
+        return shapely.buffer(geoms, radius_m / ((mx + my) / 2))
     b = shapely.bounds(geoms)
     lon0 = float(np.nanmean((b[:, 0] + b[:, 2]) / 2)); lat0 = float(np.nanmean((b[:, 1] + b[:, 3]) / 2))
     local = CRS.from_proj4(f"+proj=aeqd +lat_0={lat0} +lon_0={lon0} +datum=WGS84 +units=m")

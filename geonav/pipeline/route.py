@@ -217,13 +217,13 @@ def estimate_route(route_path: str | os.PathLike, cost_path: str | os.PathLike, 
                          min(cols.max() + 3, grid.width) - win.col_off)
             data, valid = read_window(src.dataset, win, bands=[1])
             c = np.where(valid, data[0].astype(np.float32), np.float32(np.inf))
-            dx, dy = grid.step_lengths_m()
-            sl = slice(win.row_off, win.row_off + win.height)
+            dx, dy = grid.step_lengths_m(win)
             try:
-                leg = measure_path(c, rows - win.row_off, cols - win.col_off, dx_m=dx[sl], dy_m=dy[sl],
+                leg = measure_path(c, rows - win.row_off, cols - win.col_off, dx_m=dx, dy_m=dy,
                                    mobility=prof.mobility, c_unknown=prof.cost.c_unknown,
                                    index=int(props.get("leg", i + 1)) if str(props.get("leg", "")).isdigit() else i + 1,
-                                   row_off=win.row_off, col_off=win.col_off)
+                                   row_off=win.row_off, col_off=win.col_off,
+                                   step_m=grid.segment_lengths_m(rows, cols))
             except InputError as exc:
                 raise InputError(f"{route_path} on {cost_path}: {exc}") from None
             legs.append(leg)
