@@ -56,3 +56,7 @@ class NoRouteError(GeonavError, RuntimeError):
 
 class CacheError(GeonavError, OSError):
     """The block cache cannot be used."""
+
+
+class MemoryFileError(InputError):
+    """A pattern-memory file is not one, is damaged, or belongs to another model."""
