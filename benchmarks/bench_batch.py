@@ -1,6 +1,6 @@
 """``lrnav-geo batch`` on Dask against one ``classify`` of the merged image, same run.
 
-Usage: ``.venv/bin/python benchmarks/bench_batch.py [--tile 1024] [--counts 1,4,16,64] [--mode fast]
+Usage: ``.venv/bin/python benchmarks/bench_batch.py [--tile 512] [--counts 1,4,16,64] [--mode fast]
 [--external] [--dense-check]``
 
 For each N in ``--counts``: a square region of N tiles of ``--tile`` px, built by mirror-tiling the real
@@ -96,7 +96,7 @@ def external_cluster(folder: Path, workers: int = 2):
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--tile", type=int, default=1024)
+    ap.add_argument("--tile", type=int, default=512)
     ap.add_argument("--counts", default="1,4,16,64")
     ap.add_argument("--mode", default="fast", choices=["fast", "dense"])
     ap.add_argument("--external", action="store_true")

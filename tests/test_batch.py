@@ -129,17 +129,22 @@ def data(tmp_path_factory):
     return root, str(model), merged, tiles
 
 
+#: run name -> (mode, dtype, compute tile): the default tiles do not fit the small tiles' seams, so their
+#: edges stay where the tiles are; with 32-px compute tiles the seams move to compute-tile edges
+CONFIGS = {"dense": ("dense", "float32", None), "fast": ("fast", "uint8", None), "dense32": ("dense", "float32", 32)}
+
+
 @pytest.fixture(scope="module")
 def oracle(data):
-    """classify of the merged crop, dense float32 and fast uint8, with cost."""
+    """classify of the merged crop, with cost, in each configuration."""
     root, model, merged, _ = data
     bundle = load_model(model)
     out = {}
-    for mode, dtype in (("dense", "float32"), ("fast", "uint8")):
-        p, c = root / f"merged_{mode}.probs.tif", root / f"merged_{mode}.cost.tif"
+    for run, (mode, dtype, tile_px) in CONFIGS.items():
+        p, c = root / f"merged_{run}.probs.tif", root / f"merged_{run}.cost.tif"
         classify_image(bundle, merged, p, mode=mode, dtype=dtype, cost_path=c, cost_profile=PROFILE, device="cpu",
-                       quicklook=False)
-        out[mode] = (p, c)
+                       quicklook=False, tile_px=tile_px)
+        out[run] = (p, c)
     return out
 
 
@@ -148,19 +153,20 @@ def batches(data, cluster):
     """The 4 tiles through batch on the external cluster, both modes."""
     root, model, _, tiles = data
     out = {}
-    for mode, dtype in (("dense", "float32"), ("fast", "uint8")):
-        d = root / f"out_{mode}"
+    for run, (mode, dtype, tile_px) in CONFIGS.items():
+        d = root / f"out_{run}"
         res = run_batch(model, [str(root / "in" / "tiles")], d, profile=PROFILE, mode=mode, dtype=dtype,
-                        scheduler=cluster)
+                        scheduler=cluster, tile_px=tile_px)
         assert res.ok and sorted(res.done) == ["t00", "t01", "t10", "t11"], res.failed
-        out[mode] = d
+        out[run] = d
     return out
 
 
-@pytest.mark.parametrize("mode", ["dense", "fast"])
-def test_tiles_equal_the_merged_image_byte_for_byte_seams_included(oracle, batches, mode):
-    probs, cost = oracle[mode]
-    d = batches[mode]
+@pytest.mark.parametrize("run", list(CONFIGS))
+def test_tiles_equal_the_merged_image_byte_for_byte_seams_included(oracle, batches, run):
+    mode = CONFIGS[run][0]
+    probs, cost = oracle[run]
+    d = batches[run]
     for merged, vrt in ((probs, d / "probs.vrt"), (cost, d / "cost.vrt")):
         a, ta, ca = read_bits(merged)
         b, tb, cb = read_bits(vrt)  # GDAL mosaics the tiles
@@ -178,6 +184,9 @@ def test_tiles_equal_the_merged_image_byte_for_byte_seams_included(oracle, batch
     assert recs[0]["kind"] == "batch" and recs[0]["mode"] == mode
     tile = {r["name"]: r for r in recs[1:]}
     assert set(tile) == {"t00", "t01", "t10", "t11"}
+    # where a tile's edge is (dense: output pixel = input pixel): at the cut, or moved to a compute-tile edge
+    want = {"dense": [0, 0, 70, 90], "fast": [0, 0, 14, 19], "dense32": [0, 0, 64, 96]}[run]
+    assert tile["t00"]["out_window"] == want
     for r in tile.values():
         assert r["status"] == "ok" and r["input"].endswith(f"{r['name']}.tif") and r["input_bytes"] > 0
         assert r["outputs"]["probs"]["sha256"] == sha(d / r["outputs"]["probs"]["file"])

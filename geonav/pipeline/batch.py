@@ -183,7 +183,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
                                  f"changed: use another output folder, or delete that folder to start over")
     if costmap_only and not records:
         raise InputError(f"{outdir} holds no batch to recompute costs for (no {MANIFEST}); run lrnav-geo batch "
-                         f"without --costmap-only first")
+                         f"without costmap_only first")
 
     groups, unreadable = plan_groups(paths, geometry)
     inside = [p for p in paths if os.path.realpath(p).startswith(os.path.realpath(outdir) + os.sep)]
@@ -213,6 +213,9 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     keys = {name: g.inputs_key(t, geometry) for name, (g, t) in tile_of.items()}
     plan: dict[str, str] = {}  # name -> "classify" | "cost"
     for name, (g, t) in tile_of.items():
+        if t.out_window.height == 0 or t.out_window.width == 0:  # a sliver whose pixels its neighbours own
+            res.skipped.append(name)
+            continue
         action = _decide(records.get(name), keys[name], prof_fp, outdir, retry_failed, costmap_only)
         if action == "skip":
             res.skipped.append(name)

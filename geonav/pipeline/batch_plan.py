@@ -9,7 +9,11 @@ Which output pixels a tile owns, on the group's output grid (see :mod:`geonav.co
 pixel ``i`` is centred on input pixel ``s*i + c0`` (dense ``s = 1, c0 = 0``; fast ``s = 4, c0 = P//2``);
 a tile covering input rows ``[r0, r1)`` owns the output rows whose centre lies in them,
 ``ceil((r0 - c0) / s) <= i < ceil((r1 - c0) / s)``, clipped to the output grid, the first and last
-tiles of the mosaic reaching its edges. In dense mode a tile owns exactly its own pixels.
+tiles of the mosaic reaching its edges. An edge that two tiles share exactly (a regular tiling) is then
+moved, for both, to the nearest multiple of the compute tile ``T`` (where both own at least ``2T``
+across it), so that no compute tile straddles a seam (it would be computed by both tiles): a tile's
+output then covers its footprint shifted by at most ``T/2`` output pixels at such seams. The tiles' outputs still partition the output grid, and every
+pixel is computed from the mosaic, so the mosaic is unchanged.
 """
 from __future__ import annotations
 
@@ -287,11 +291,37 @@ def _group(label: str, infos: list[_Info], geometry: ModeGeometry, names, finger
         hi = out_n if a1 >= full else min(max(-(-(a1 - c0px) // s), 0), out_n)
         return lo, max(lo, hi)
 
-    tiles, fps = [], {}
-    for src, w in placed:
+    # An edge shared exactly with a neighbour (regular tilings) is moved to the nearest compute-tile edge,
+    # on both sides alike, so that no compute tile straddles the seam and is computed twice; only where
+    # both tiles own at least 2 compute tiles across it, so that no tile is left with nothing.
+    T = geometry.tile_px
+    exact = []
+    for _, w in placed:
         ra, rb = owned(w.row_off, w.row_off + w.height, grid.height, out.height)
         ca, cb = owned(w.col_off, w.col_off + w.width, grid.width, out.width)
-        ow = Window(ra, ca, rb - ra, cb - ca)
+        exact.append((ra, rb, ca, cb))
+    tops = {(w.row_off, w.col_off, w.width): i for i, (_, w) in enumerate(placed)}
+    bottoms = {(w.row_off + w.height, w.col_off, w.width): i for i, (_, w) in enumerate(placed)}
+    lefts = {(w.col_off, w.row_off, w.height): i for i, (_, w) in enumerate(placed)}
+    rights = {(w.col_off + w.width, w.row_off, w.height): i for i, (_, w) in enumerate(placed)}
+
+    def snap(b: int, me: int, other: int | None, axis: int, out_n: int) -> int:
+        if other is None or other == me:
+            return b
+        la = exact[me][2 * axis + 1] - exact[me][2 * axis]
+        lb = exact[other][2 * axis + 1] - exact[other][2 * axis]
+        if min(la, lb) < 2 * T:
+            return b
+        return min(max((b + T // 2) // T * T, 0), out_n)
+
+    tiles, fps = [], {}
+    for i, (src, w) in enumerate(placed):
+        ra, rb, ca, cb = exact[i]
+        ra = snap(ra, i, bottoms.get((w.row_off, w.col_off, w.width)), 0, out.height)
+        rb = snap(rb, i, tops.get((w.row_off + w.height, w.col_off, w.width)), 0, out.height)
+        ca = snap(ca, i, rights.get((w.col_off, w.row_off, w.height)), 1, out.width)
+        cb = snap(cb, i, lefts.get((w.col_off + w.width, w.row_off, w.height)), 1, out.width)
+        ow = Window(ra, ca, max(rb - ra, 0), max(cb - ca, 0))
         name = next(names)
         tiles.append(BatchTile(name, src, w, ow, ow.height * ow.width * px_km2))
         if fingerprints:
