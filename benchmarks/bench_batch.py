@@ -6,13 +6,16 @@ Usage: ``.venv/bin/python benchmarks/bench_batch.py [--tile 512] [--counts 1,4,1
 For each N in ``--counts``: a square region of N tiles of ``--tile`` px, built by mirror-tiling the real
 Massachusetts sample tile (1 m, EPSG:26986), written both as N GeoTIFF tiles and as one merged GeoTIFF.
 
-1. baseline: ``classify_image`` of the merged GeoTIFF with a cost raster (torch on all cores), wall time;
-2. ``run_batch`` over the N tiles with the default LocalCluster (one single-threaded worker process per
-   core, torch threads = cores / workers), wall time including the cluster's start and the mosaics;
-   also the time from the cluster being up to the last tile (``process``);
+1. baseline: ``lrnav-geo classify`` of the merged GeoTIFF with ``--cost`` (torch on all cores), wall time
+   of the whole command (a fresh process: imports, model load, outputs);
+2. ``lrnav-geo batch`` over the N tiles with the default LocalCluster (one single-threaded worker process
+   per core, torch threads = cores / workers), wall time of the whole command (cluster start, worker
+   imports, tiles, mosaics); also the time from the cluster being up to the last tile (``--log-json``
+   events), and per tile the worker seconds: the first tile of each worker (which pays its imports and
+   model load) and the median of the others;
 3. checks that the mosaic equals the merged classification byte for byte;
-4. reports s/km² (total and process), batch ÷ classify, and the peak RSS of each worker process
-   (from the manifest: ``ru_maxrss`` after the worker's last tile).
+4. reports s/km² (total and cluster-up-to-done), batch ÷ classify, and the peak RSS of each worker
+   process (from the manifest: ``ru_maxrss`` after the worker's last tile).
 
 With ``--external``: the largest N again against a cluster started here with ``dask scheduler`` and two
 ``dask worker`` processes on 127.0.0.1 (ended here): the tiles must be byte-identical to the LocalCluster run.
@@ -102,47 +105,49 @@ def main() -> int:
     ap.add_argument("--external", action="store_true")
     args = ap.parse_args()
 
-    import torch
-
     from classify_helpers import write_calibrated_model
-    from geonav.config import load_profile
-    from geonav.io.modelfile import load_model
-    from geonav.pipeline.batch import run_batch
-    from geonav.pipeline.classify import classify_image
 
-    cores = len(os.sched_getaffinity(0))
-    torch.set_num_threads(cores)
-    profile = load_profile(None).cost
+    cli = [sys.executable, "-m", "geonav_cli.main"]
+    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT, check=True)
     tmp = Path(tempfile.mkdtemp(prefix="bench-batch-"))
     rows = []
     try:
         model = str(write_calibrated_model(tmp / "model.lrnav"))
-        bundle = load_model(model)
         last = None
         for n in [int(x) for x in args.counts.split(",")]:
             d = tmp / f"n{n}"
             d.mkdir()
             merged, tiles, km2 = region(d, n, args.tile)
             t0 = time.perf_counter()
-            classify_image(bundle, merged, d / "m.probs.tif", mode=args.mode, cost_path=d / "m.cost.tif",
-                           cost_profile=profile, device="cpu")
+            subprocess.run(cli + ["classify", model, merged, "-o", str(d / "m.probs.tif"), "--cost",
+                                  str(d / "m.cost.tif"), "--mode", args.mode], **quiet)
             t_classify = time.perf_counter() - t0
-            stamps = {}
+            ev = d / "events.jsonl"
             t0 = time.perf_counter()
-            res = run_batch(model, [tiles], d / "out", profile=profile, mode=args.mode,
-                            on_event=lambda e: stamps.setdefault(e["event"], time.perf_counter()))
+            subprocess.run(cli + ["batch", model, tiles, "-o", str(d / "out"), "--mode", args.mode, "--log-json",
+                                  str(ev)], **quiet)
             t_batch = time.perf_counter() - t0
-            assert res.ok, res.failed
+            stamps = {}
+            for line in ev.read_text().splitlines():
+                e = json.loads(line)
+                stamps.setdefault(e["event"], e["time"])
             identical = same(str(d / "m.probs.tif"), str(d / "out" / "probs.vrt")) and \
                 same(str(d / "m.cost.tif"), str(d / "out" / "cost.vrt"))
             recs = [json.loads(x) for x in (d / "out" / "manifest.jsonl").read_text().splitlines()[1:]]
-            rss = {}
-            for r in recs:
-                rss[r["worker_pid"]] = max(rss.get(r["worker_pid"], 0), r["worker_peak_rss_mb"])
+            rss, first, rest = {}, {}, []
+            for r in recs:  # manifest order = completion order
+                pid = r["worker_pid"]
+                rss[pid] = max(rss.get(pid, 0), r["worker_peak_rss_mb"])
+                if pid not in first:
+                    first[pid] = r["seconds"]
+                else:
+                    rest.append(r["seconds"])
             t_process = stamps["done"] - stamps["cluster"]
             rows.append(dict(n=n, km2=km2, classify_s=t_classify, batch_s=t_batch, process_s=t_process,
                              ratio=t_batch / t_classify, s_km2=t_batch / km2, s_km2_process=t_process / km2,
-                             s_km2_classify=t_classify / km2, workers=res.workers,
+                             s_km2_classify=t_classify / km2, workers=len(rss),
+                             first_tile_s=sorted(round(v, 1) for v in first.values()),
+                             other_tiles_median_s=round(float(np.median(rest)), 2) if rest else None,
                              rss=sorted(round(v) for v in rss.values()), identical=identical))
             print(json.dumps(rows[-1]), flush=True)
             last = (n, d, tiles)
@@ -151,7 +156,8 @@ def main() -> int:
             addr, procs = external_cluster(tmp)
             try:
                 t0 = time.perf_counter()
-                res = run_batch(model, [tiles], d / "ext", profile=profile, mode=args.mode, scheduler=addr)
+                subprocess.run(cli + ["batch", model, tiles, "-o", str(d / "ext"), "--mode", args.mode,
+                                      "--scheduler", addr], **quiet)
                 t_ext = time.perf_counter() - t0
             finally:
                 for p in procs:
@@ -162,14 +168,16 @@ def main() -> int:
                     except subprocess.TimeoutExpired:
                         p.kill()
             ok = hashes(d / "ext") == hashes(d / "out")
-            print(json.dumps({"external_n": n, "workers": res.workers, "seconds": t_ext,
+            print(json.dumps({"external_n": n, "workers": 2, "seconds": t_ext,
                               "tiles_identical_to_localcluster": ok}), flush=True)
-        print("\n| N tiles | km² | classify merged (s) | batch (s) | batch ÷ classify | s/km² batch | "
-              "s/km² batch, cluster up→done | s/km² classify | peak RSS per worker (MB) | mosaic = merged |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print("\n| N tiles | km² | classify merged (s) | batch (s) | batch ÷ classify | s/km² classify | s/km² batch | "
+              "s/km² batch, cluster up→done | first tile per worker (s) | other tiles, median (s) | "
+              "peak RSS per worker (MB) | mosaic = merged |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
             print(f"| {r['n']} | {r['km2']:.2f} | {r['classify_s']:.1f} | {r['batch_s']:.1f} | {r['ratio']:.2f} | "
-                  f"{r['s_km2']:.2f} | {r['s_km2_process']:.2f} | {r['s_km2_classify']:.2f} | "
+                  f"{r['s_km2_classify']:.2f} | {r['s_km2']:.2f} | {r['s_km2_process']:.2f} | "
+                  f"{', '.join(map(str, r['first_tile_s']))} | {r['other_tiles_median_s']} | "
                   f"{', '.join(map(str, r['rss']))} | {'yes' if r['identical'] else 'NO'} |")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -94,10 +94,12 @@ def command(model, inputs, outdir, profile, mode, dtype, block_px, device, worke
         click.echo(f"group {g}")
     if dry_run:
         km2 = res.area_to_do_km2
+        failed = (f", {len(res.kept_failed)} recorded as failed (--retry-failed redoes them)"
+                  if res.kept_failed else "")
         click.echo(f"dry run: {len(res.to_do)} tile(s) to classify, {len(res.cost_only)} to re-cost, "
-                   f"{len(res.skipped)} to skip (done), {len(res.kept_failed)} recorded as failed "
-                   f"(--retry-failed redoes them); {km2:.3f} of {res.area_km2:.3f} km² to do, "
-                   f"estimated {_duration(res.estimate_s)}")
+                   f"{len(res.skipped)} to skip (done){failed}; {km2:.3f} of {res.area_km2:.3f} km² to do, "
+                   f"estimated {_duration(res.estimate_s)} of CNN work (plus about a minute to start the "
+                   f"workers on a busy machine)")
         for name in res.to_do[:20]:
             click.echo(f"  to do: {name}")
         if len(res.to_do) > 20:
@@ -121,6 +123,8 @@ def command(model, inputs, outdir, profile, mode, dtype, block_px, device, worke
 
 
 def _duration(s: float) -> str:
+    if s < 10:
+        return f"{s:.1f} s"
     if s < 120:
         return f"{s:.0f} s"
     if s < 7200:
