@@ -15,13 +15,15 @@ import hashlib
 import json
 import logging
 import os
+import re
 from typing import Iterable, Sequence
 
 from geonav.errors import InputError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["file_sha256", "file_fingerprint", "read_manifest", "ManifestWriter", "expand_inputs", "RASTER_EXTENSIONS"]
+__all__ = ["file_sha256", "file_fingerprint", "read_manifest", "ManifestWriter", "expand_inputs", "RASTER_EXTENSIONS",
+           "remove_stale_temporaries"]
 
 #: file endings taken from folders given as INPUT
 RASTER_EXTENSIONS = (".tif", ".tiff")
@@ -192,3 +194,20 @@ def expand_inputs(items: Sequence[str]) -> list[str]:
     if not out:
         raise InputError("INPUT names no raster; give GeoTIFF files, folders, 'globs', @list.txt or a VRT")
     return out
+
+
+_TEMPORARY = re.compile(r"^\..+\.[0-9a-f]{8}\.tmp\.tif(\.cog\.tif|\.aux\.xml|\.ovr)?$")
+
+
+def remove_stale_temporaries(folder: str | os.PathLike) -> int:
+    """Remove the temporaries a killed run left in a tiles folder (``.<name>.<8 hex>.tmp.tif``, see
+    :func:`geonav.io.writers.atomic_path`); never a final name. Returns how many were removed."""
+    n = 0
+    for name in os.listdir(folder):
+        if _TEMPORARY.match(name):
+            try:
+                os.remove(os.path.join(folder, name))
+                n += 1
+            except OSError:
+                pass
+    return n

@@ -22,7 +22,7 @@ from xml.sax.saxutils import escape, quoteattr
 from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
 
-__all__ = ["VrtSource", "vrt_xml", "write_vrt", "vrt_tiles"]
+__all__ = ["VrtSource", "vrt_xml", "write_vrt", "vrt_tiles", "raster_metadata", "remove_stale_mosaics"]
 
 _GDAL_TYPES = {"uint8": "Byte", "uint16": "UInt16", "int16": "Int16", "uint32": "UInt32", "int32": "Int32",
                "float32": "Float32", "float64": "Float64"}
@@ -178,3 +178,19 @@ def vrt_tiles(path: str | os.PathLike) -> list[tuple[str, Window]]:
     if not out:
         raise InputError(f"{path}: the VRT has no tile sources; build one with gdalbuildvrt")
     return out
+
+
+def raster_metadata(path: str | os.PathLike) -> tuple[dict, str, tuple[str, ...]]:
+    """``(dataset tags, dtype of band 1, band descriptions)`` of a raster, to describe a mosaic of its kind."""
+    import rasterio
+    with rasterio.open(path) as ds:
+        return ds.tags(), ds.dtypes[0], tuple(d or "" for d in ds.descriptions)
+
+
+def remove_stale_mosaics(folder: str | os.PathLike, keep: set[str]) -> None:
+    """Remove the batch mosaics (``probs[-gN].vrt``, ``cost[-gN].vrt|qml|png``) of an earlier run of the
+    folder that are not in ``keep`` (e.g. ``probs.vrt`` once the inputs form two groups)."""
+    import re
+    for n in os.listdir(folder):
+        if re.fullmatch(r"(probs|cost)(-g\d+)?\.(vrt|qml|png)", n) and n not in keep:
+            os.remove(os.path.join(folder, n))

@@ -21,7 +21,6 @@ import json
 import logging
 import math
 import os
-import re
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -30,7 +29,7 @@ from typing import Callable
 from geonav.config import CostProfile
 from geonav.core.blocks import ModeGeometry
 from geonav.errors import InputError, ModelFileError
-from geonav.io.manifest import ManifestWriter, expand_inputs, file_sha256, read_manifest
+from geonav.io.manifest import ManifestWriter, expand_inputs, file_sha256, read_manifest, remove_stale_temporaries
 from geonav.pipeline.batch_plan import TileGroup, plan_groups, write_group_mosaic
 from geonav.pipeline.batch_tiles import TileJob, classify_tile, cost_tile
 
@@ -240,7 +239,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     os.makedirs(tiles_dir, exist_ok=True)
     if not os.path.realpath(tiles_dir).startswith(os.path.realpath(outdir) + os.sep):
         raise InputError(f"{tiles_dir} points outside {outdir} (a link?); remove it")
-    _remove_stale_temporaries(tiles_dir)
+    remove_stale_temporaries(tiles_dir)
     base = {"model": model_fp, "mode": mode, "dtype": dtype, "profile": prof_fp}
     kept = [r for n, r in records.items() if n not in plan]  # tiles not in this INPUT keep their records
     for u in unreadable:
@@ -340,17 +339,6 @@ def _s_per_mpx_core(records: dict[str, dict], mode: str) -> float:
     return DEFAULT_S_PER_MPX_CORE.get(mode, 6.0)
 
 
-def _remove_stale_temporaries(folder: str) -> None:
-    """Temporaries a killed run left in ``tiles/`` (``.<name>.<8 hex>.tmp.tif``); never final names."""
-    pat = re.compile(r"^\..+\.[0-9a-f]{8}\.tmp\.tif(\.cog\.tif|\.aux\.xml|\.ovr)?$")
-    for n in os.listdir(folder):
-        if pat.match(n):
-            try:
-                os.remove(os.path.join(folder, n))
-            except OSError:
-                pass
-
-
 class _cluster:
     """A Dask client on a new LocalCluster (127.0.0.1, no dashboard) or on a running scheduler."""
 
@@ -428,18 +416,14 @@ def _run_jobs(client, jobs: dict[str, tuple[str, TileJob]]):
 def _write_mosaics(outdir: str, groups: list[TileGroup], records: dict[str, dict], profile: CostProfile, bundle,
                    quicklook: bool) -> list[str]:
     """probs.vrt, cost.vrt (+ cost.qml, cost.png) per group over its finished tiles."""
-    import rasterio
-
     from geonav.core.cost import UINT8_NODATA, UINT8_SCALE
     from geonav.io.qml import write_cost_qml, write_cost_quicklook
-    from geonav.io.vrt import VrtSource, write_vrt
+    from geonav.io.vrt import VrtSource, raster_metadata, remove_stale_mosaics, write_vrt
 
     written: list[str] = []
     stale = {f"{kind}{'' if len(groups) == 1 else '-' + g.label}.{ext}" for g in groups
              for kind, ext in (("probs", "vrt"), ("cost", "vrt"), ("cost", "qml"), ("cost", "png"))}
-    for n in os.listdir(outdir):  # mosaics of an earlier run's other grouping
-        if re.fullmatch(r"(probs|cost)(-g\d+)?\.(vrt|qml|png)", n) and n not in stale:
-            os.remove(os.path.join(outdir, n))
+    remove_stale_mosaics(outdir, stale)  # an earlier run's other grouping
     for g in groups:
         ok = [t for t in g.tiles if records.get(t.name, {}).get("status") == "ok"
               and t.out_window.height and t.out_window.width]
@@ -448,10 +432,8 @@ def _write_mosaics(outdir: str, groups: list[TileGroup], records: dict[str, dict
         suffix = "" if len(groups) == 1 else f"-{g.label}"
         lo = min((records[t.name]["cost_min"] for t in ok if records[t.name].get("cost_min") is not None), default=math.nan)
         hi = max((records[t.name]["cost_max"] for t in ok if records[t.name].get("cost_max") is not None), default=math.nan)
-        with rasterio.open(os.path.join(outdir, "tiles", f"{ok[0].name}.probs.tif")) as ds:
-            ptags, pdtype, names = ds.tags(), ds.dtypes[0], ds.descriptions
-        with rasterio.open(os.path.join(outdir, "tiles", f"{ok[0].name}.cost.tif")) as ds:
-            ctags = ds.tags()
+        ptags, pdtype, names = raster_metadata(os.path.join(outdir, "tiles", f"{ok[0].name}.probs.tif"))
+        ctags = raster_metadata(os.path.join(outdir, "tiles", f"{ok[0].name}.cost.tif"))[0]
         k = len(names)
         uint8 = pdtype == "uint8"
         probs_vrt = os.path.join(outdir, f"probs{suffix}.vrt")
