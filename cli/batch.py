@@ -45,7 +45,7 @@ def command(model, inputs, outdir, profile, mode, dtype, block_px, device, worke
 
     \b
       lrnav-geo batch model.lrnav 'ortho/*.tif' -o out --profile mission.toml
-      lrnav-geo route out/cost.vrt --start X,Y --end X,Y -o route.geojson
+      lrnav-geo route out/cost.vrt --start X,Y --goal X,Y -o route.geojson
 
     Tiles on one grid form one seamless mosaic: each tile's halo is read from its neighbours, so the
     tiles equal a classification of the merged image. A rerun skips finished tiles (manifest.jsonl).
