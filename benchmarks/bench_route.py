@@ -10,6 +10,14 @@ is the optimum), the share of pixels geonav expanded, and geonav's peak search s
 
     .venv/bin/python benchmarks/bench_route.py            # 1250² and 5000², ~1-2 minutes on 2 cores
     .venv/bin/python benchmarks/bench_route.py --sizes 1250 --repeat 3
+    .venv/bin/python benchmarks/bench_route.py --sizes "" --no-sample --cli 4000 --repeat 3
+
+With ``--cli N``: the whole ``lrnav-geo route`` process (start-up, imports, numba cache load, reading
+the cost GeoTIFF, coarse bound, search, writing the GeoJSON) on an N x N blocky cost GeoTIFF (1 m
+pixels, EPSG:32633), against MCP_Geometric's in-process ``find_costs`` on the same array, interleaved
+``--repeat`` times (median of the ratios). Also: the process with an empty numba cache (a fresh clone:
+compile + write the cache) and a start-up-only process (``route --help`` after importing what the
+command imports), and the leg's cost from the GeoJSON against MCP's.
 """
 from __future__ import annotations
 
@@ -86,9 +94,79 @@ def run(name: str, c: np.ndarray, s, t, repeat: int) -> dict:
     return row
 
 
+def write_cost_tif(path: str, c: np.ndarray) -> None:
+    import rasterio
+    from affine import Affine
+    prof = dict(driver="GTiff", height=c.shape[0], width=c.shape[1], count=1, dtype="float32", crs="EPSG:32633",
+                transform=Affine(1.0, 0, 500000.0, 0, -1.0, 6000000.0), tiled=True, blockxsize=512, blockysize=512,
+                compress="zstd", predictor=3, nodata=float("nan"))
+    with rasterio.open(path, "w", **prof) as dst:
+        dst.write(c[None])
+
+
+def cli_route(n: int, repeat: int) -> dict:
+    """Whole ``lrnav-geo route`` processes vs MCP_Geometric in process, interleaved."""
+    import json
+    import os
+    import subprocess
+    import tempfile
+    from skimage.graph import MCP_Geometric
+    exe = str(Path(sys.executable).with_name("lrnav-geo"))
+    c = blocky_grid(n)
+    s, t = (0, 0), (n - 1, n - 1)
+    start = f"{500000.5},{6000000 - 0.5}"
+    goal = f"{500000.5 + n - 1},{6000000 - 0.5 - (n - 1)}"
+    out = {"n": n, "cli_s": [], "mcp_s": [], "ratio": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        tif = os.path.join(tmp, "cost.tif")
+        write_cost_tif(tif, c)
+        cmd = [exe, "route", tif, "--crs", "EPSG:32633", "--start", start, "--goal", goal, "-o",
+               os.path.join(tmp, "r.geojson")]
+
+        def run_cli(env=None) -> float:
+            if os.path.exists(os.path.join(tmp, "r.geojson")):
+                os.remove(os.path.join(tmp, "r.geojson"))
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True, env=env)
+            return time.perf_counter() - t0
+
+        # a fresh clone: an empty numba cache folder (compile + write it), then the same folder again
+        fresh = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(tmp, "numba-cache"))
+        out["cold_s"] = run_cli(fresh)
+        out["cold_again_s"] = run_cli(fresh)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import geonav_cli.route, geonav.pipeline.route"], check=True)
+        out["imports_s"] = time.perf_counter() - t0
+        arr = np.where(np.isfinite(c), c, np.inf).astype(np.float64)
+        for _ in range(repeat):
+            tc = run_cli()
+            t0 = time.perf_counter()
+            m = MCP_Geometric(arr, fully_connected=True)
+            cum, _ = m.find_costs([s], [t])
+            tm = time.perf_counter() - t0
+            out["cli_s"].append(tc)
+            out["mcp_s"].append(tm)
+            out["ratio"].append(tc / tm)
+            out["mcp_cost"] = float(cum[t])
+        with open(os.path.join(tmp, "r.geojson")) as f:
+            feats = json.load(f)["features"]
+        out["cli_cost"] = float(next(ft for ft in feats if ft["properties"].get("name") == "route")["properties"]["cost"])
+        t0 = time.perf_counter()
+        r = search(c, s, t)
+        out["kernel_s"] = time.perf_counter() - t0
+        out["queue_grown"] = r.queue_grown
+    return out
+
+
+def _med(v):
+    v = sorted(v)
+    return v[len(v) // 2]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1250,5000")
+    ap.add_argument("--cli", type=int, default=0, help="also time the whole route CLI on an N x N GeoTIFF")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--no-sample", action="store_true")
     args = ap.parse_args(argv)
@@ -112,6 +190,22 @@ def main(argv=None) -> int:
               f"(+{(r['pya_cost'] / r['mcp_cost'] - 1):.1%}) | {r['ours_cost']:.2f} | "
               f"{abs(r['ours_cost'] - r['mcp_cost']) / r['mcp_cost']:.1e} | {r['expanded']:.1%} | {r['bytes_px']:.1f} |")
     bad = [r for r in rows if abs(r["ours_cost"] - r["mcp_cost"]) > 1e-6 * r["mcp_cost"]]
+    if args.cli:
+        o = cli_route(args.cli, args.repeat)
+        print()
+        print(f"route CLI, whole process, {o['n']}² blocky GeoTIFF, {args.repeat} interleaved runs:")
+        print(f"  lrnav-geo route: median {_med(o['cli_s']):.2f} s (runs {', '.join(f'{v:.2f}' for v in o['cli_s'])})")
+        print(f"  MCP_Geometric find_costs in process: median {_med(o['mcp_s']):.2f} s "
+              f"(runs {', '.join(f'{v:.2f}' for v in o['mcp_s'])})")
+        print(f"  ratio CLI / MCP: median {_med(o['ratio']):.3f} (runs {', '.join(f'{v:.3f}' for v in o['ratio'])}); "
+              f"target <= 0.3")
+        print(f"  fresh numba cache: first process {o['cold_s']:.2f} s (compiles, writes the cache), "
+              f"second {o['cold_again_s']:.2f} s; imports alone {o['imports_s']:.2f} s; "
+              f"search() in process {o['kernel_s']:.2f} s (queue grown in place {o['queue_grown']}x)")
+        print(f"  cost: CLI {o['cli_cost']:.3f}, MCP {o['mcp_cost']:.3f} "
+              f"(rel. diff {abs(o['cli_cost'] - o['mcp_cost']) / o['mcp_cost']:.1e})")
+        if abs(o["cli_cost"] - o["mcp_cost"]) > 1e-6 * o["mcp_cost"] + 1e-3:
+            bad.append({"grid": f"CLI {o['n']}²"})
     if bad:
         print("NOT OPTIMAL on:", [r["grid"] for r in bad])
         return 1

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from geonav_cli.options import progress
+from geonav_cli.options import echo_precision, precision_option, progress
 
 
 @click.command(name="classify")
@@ -31,8 +31,9 @@ from geonav_cli.options import progress
 @click.option("--compress", type=click.Choice(["zstd", "deflate"]), default="zstd", show_default=True,
               help="GeoTIFF compression (with predictor); deflate for readers with GDAL older than 2.3.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the cost quicklook PNG.")
+@precision_option()
 def command(model, image, output, cost_path, profile, mode, block_px, dtype, cache_dir, cache_limit_gb,
-            device, threads, raster_crs, compress, no_quicklook):
+            device, threads, raster_crs, compress, no_quicklook, precision):
     """Classify IMAGE with MODEL into a probability GeoTIFF (and a cost GeoTIFF).
 
     \b
@@ -67,11 +68,12 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
                                  cost_path=cost_path, cost_profile=cost_profile, cache_dir=cache_dir,
                                  cache_limit_bytes=int(cache_limit_gb * 1024 ** 3), device=device,
                                  crs=raster_crs, quicklook=not no_quicklook, progress=cb,
-                                 compress=compress, level=1 if compress == "zstd" else 6)
+                                 compress=compress, level=1 if compress == "zstd" else 6, precision=precision)
     except ConfigError as exc:  # name the profile file in weight errors
         if profile and not str(exc).startswith(str(profile)):
             raise ConfigError(f"{profile}: {exc}") from None
         raise
+    echo_precision(res.precision, res.precision_reason, precision)
     g = res.grid
     epsg = g.crs.to_epsg()
     rate = res.area_km2 / res.seconds if res.seconds > 0 else float("nan")

@@ -28,6 +28,22 @@ def raster_options(f):
     return f
 
 
+def precision_option(default: str = "auto"):
+    """--precision fp32|bf16|auto for the commands that run the CNN (classify, batch, route --model)."""
+    return click.option("--precision", type=click.Choice(["auto", "fp32", "bf16"]), default=default,
+                        show_default=True,
+                        help="CNN arithmetic: bf16 on CPUs with AMX/AVX512-BF16 or on CUDA (2-3x faster, "
+                             "probabilities within 0.02 of fp32); fp32 is the exact reference; auto picks "
+                             "bf16 where the hardware has it, else fp32.")
+
+
+def echo_precision(precision: str, reason: str, requested: str) -> None:
+    """One line saying which precision ran and why. A bf16 request that fell back to fp32 was already
+    reported by the library's warning (once per process), so it is not repeated."""
+    if not (requested == "bf16" and precision == "fp32"):
+        click.echo(f"precision: {precision} ({reason})")
+
+
 class Progress:
     """A tqdm bar behind the library's ``progress(done, total)`` callback protocol."""
 

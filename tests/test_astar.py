@@ -181,3 +181,18 @@ def test_memory_per_pixel_and_bad_inputs():
         search(c, (1, 1), (500, 5))
     with pytest.raises(InputError, match="connectivity"):
         search(c, (1, 1), (5, 5), connectivity=4)
+
+
+def test_a_full_queue_grows_in_place_and_the_search_is_not_repeated():
+    """A tiny entry pool forces several in-place growths: same optimum and path, expansions counted once."""
+    c = _grid(7, 120, 150, 0.1, blocky=True)
+    ok = np.argwhere(np.isfinite(c))
+    s, t = tuple(map(int, ok[0])), tuple(map(int, ok[-1]))
+    ref = search(c, s, t)
+    for conn in (8, 16):
+        ref = search(c, s, t, connectivity=conn)
+        small = search(c, s, t, connectivity=conn, queue_entries=40)
+        assert ref.queue_grown == 0 and small.queue_grown >= 2
+        assert small.cost == ref.cost and np.array_equal(small.path, ref.path)
+        assert small.expanded == ref.expanded  # resumed, not restarted: no expansion is done twice
+    assert ref.cost == pytest.approx(_graph_cost(c, s, t, np.ones(120), np.ones(120), 16), rel=1e-9)

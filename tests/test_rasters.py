@@ -177,3 +177,35 @@ def test_read_window_on_an_open_dataset(make_geotiff):
     with rasterio.open(p) as ds:
         d, v = read_window(ds, Window(0, 0, 6, 5), bands=[2])
     assert d.shape == (1, 6, 5) and v.all()
+
+
+@pytest.mark.parametrize("dtype,nodata", [("uint8", 255), ("int16", -9999), ("float32", float("nan")),
+                                          ("uint8", 300.0)])
+def test_validity_from_a_nodata_value_matches_gdals_mask(make_geotiff, dtype, nodata):
+    """read_window computes nodata-value masks from the pixels (no second decode): GDAL's masks are the oracle."""
+    import rasterio
+    rng = np.random.default_rng(3)
+    data = rng.integers(0, 4, (3, 40, 50)).astype(dtype)
+    if dtype == "float32":
+        data[rng.random(data.shape) < 0.3] = np.nan
+    elif float(nodata).is_integer() and np.iinfo(dtype).min <= nodata <= np.iinfo(dtype).max:
+        data[rng.random(data.shape) < 0.3] = nodata
+    data[:, 5:9, 7:20] = data[0, 0, 0] if dtype != "float32" else np.nan
+    if dtype != "float32" and nodata == 255:
+        data[:, 5:9, 7:20] = 255
+    path = make_geotiff(data, nodata=nodata if dtype != "uint8" or nodata == 255 else None,
+                        tiled=True, blockxsize=16, blockysize=16)
+    if nodata == 300.0:  # a nodata value a uint8 band cannot hold: no pixel matches it
+        with rasterio.open(path, "r+") as ds:
+            ds.nodata = 0
+        nodata = 0
+    with rasterio.open(path) as ds:
+        want = ds.read_masks().astype(bool).any(axis=0)
+        for bands in ([1], [1, 2, 3], [3, 1]):
+            win = Window(3, 4, 30, 40)
+            _, valid = read_window(ds, win, bands=bands)
+            oracle = ds.read_masks(bands, window=win.to_rasterio()).astype(bool).any(axis=0)
+            assert np.array_equal(valid, oracle), (dtype, nodata, bands)
+        _, valid = read_window(ds, Window(0, 0, 40, 50), bands=[1, 2, 3])
+        assert np.array_equal(valid, want)
+        assert not valid.all()

@@ -59,6 +59,7 @@ class SearchResult:
     expanded : int — node expansions (re-openings included).
     certified : bool — no cheaper route can leave the window through an ``open_sides`` border.
     state_bytes : int — peak bytes of search state (``g``, parents, queue).
+    queue_grown : int — times the queue's entry pool was grown in place (the search never restarts).
     """
 
     path: np.ndarray
@@ -66,6 +67,7 @@ class SearchResult:
     expanded: int
     certified: bool
     state_bytes: int
+    queue_grown: int = 0
 
     @property
     def reached(self) -> bool:
@@ -75,7 +77,8 @@ class SearchResult:
 def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
            dx_m: np.ndarray | float = 1.0, dy_m: np.ndarray | float = 1.0, connectivity: int = 8,
            block_px: int = 2, c_floor: float | None = None, step_floor_m: tuple[float, float] | None = None,
-           open_sides: tuple[bool, bool, bool, bool] = (False, False, False, False)) -> SearchResult:
+           open_sides: tuple[bool, bool, bool, bool] = (False, False, False, False),
+           queue_entries: int | None = None) -> SearchResult:
     """Least-cost route between two cells of a cost grid (exact; see the module docstring).
 
     Parameters
@@ -99,6 +102,10 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     open_sides : (top, bottom, left, right)
         Sides of the grid beyond which the raster continues. A route that could be cheaper by leaving
         the window through such a side leaves ``certified=False``: read a larger window and retry.
+    queue_entries : int, optional
+        Initial capacity of the queue's entry pool (default ``max(65536, 16 (H + W))``). A full pool is
+        grown ×4 in place and the search carries on (it is never restarted), so this only trades a
+        few copies against memory.
 
     Returns
     -------
@@ -158,29 +165,35 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     s = (start[0] + P) * Wp + start[1] + P
     t = (goal[0] + P) * Wp + goal[1] + P
     open_arr = np.array(open_sides, dtype=np.bool_)
-    g = np.empty(padded.size, dtype=np.float64)
-    parent = np.empty(padded.size, dtype=np.uint8)
-    cap = max(1 << 16, 16 * (H + W))
-    while True:
-        g.fill(np.inf)
-        parent.fill(_NO_PARENT)
-        expanded, border_f, pool_peak = _astar_kernel(
+    g = np.full(padded.size, np.inf, dtype=np.float64)
+    parent = np.full(padded.size, _NO_PARENT, dtype=np.uint8)
+    cap = max(1 << 16, 16 * (H + W)) if queue_entries is None else max(int(queue_entries), 2 * len(dirs) + 2)
+    head = np.full(ring, -1, dtype=np.int32)
+    pool = _Pool(cap)
+    st = np.zeros(_ST_LEN, dtype=np.int64)
+    border = np.full(1, np.inf)
+    grown = 0
+    while True:  # one search; a full entry pool is grown in place and the search resumes where it stopped
+        expanded = _astar_kernel(
             padded.ravel(), H, W, P, s, t, dirs, lens, hblock, block_px.bit_length() - 1,
-            c_lo, dx_lo, dy_lo, goal[0], goal[1], width, ring, open_arr, g, parent, cap)
+            c_lo, dx_lo, dy_lo, goal[0], goal[1], width, ring, open_arr, g, parent,
+            head, pool.node, pool.next, pool.b, pool.g, st, border)
         if expanded >= 0:
             break
-        cap *= 4
-        log.debug("search queue full; retrying with %d entries", cap)
+        pool.grow(int(st[_ST_USED]))
+        grown += 1
+        log.debug("search queue full; grown in place to %d entries", pool.cap)
+    border_f, pool_peak = float(border[0]), int(st[_ST_USED])
     state_bytes = g.nbytes + parent.nbytes + padded.nbytes + ring * 4 + pool_peak * 20 + hblock.nbytes
     if not math.isfinite(g[t]):
         if math.isfinite(border_f):
-            return SearchResult(np.empty((0, 2), np.int64), math.inf, int(expanded), False, state_bytes)
+            return SearchResult(np.empty((0, 2), np.int64), math.inf, int(expanded), False, state_bytes, grown)
         raise NoRouteError(f"goal unreachable: no passable connection from start {tuple(start)} to goal {tuple(goal)}")
     flat = _trace(parent, dirs, s, t, Wp)
     rr, cc = np.divmod(flat, Wp)
     path = np.stack([rr - P, cc - P], axis=1).astype(np.int64)
     total = float(g[t])
-    return SearchResult(path, total, int(expanded), bool(border_f >= total * (1 - 1e-12)), state_bytes)
+    return SearchResult(path, total, int(expanded), bool(border_f >= total * (1 - 1e-12)), state_bytes, grown)
 
 
 def _per_row(v, H: int, name: str) -> np.ndarray:
@@ -222,16 +235,43 @@ def _heur(r, c, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc):
     return math.sqrt(e2)
 
 
+_ST_CUR, _ST_COUNT, _ST_USED, _ST_FREE, _ST_EXPANDED, _ST_STARTED, _ST_LEN = 0, 1, 2, 3, 4, 5, 6
+
+
+class _Pool:
+    """The queue's entries (struct of arrays): node, next entry in its bucket, bucket, ``g`` when pushed."""
+
+    def __init__(self, cap: int) -> None:
+        self.cap = cap
+        self.node = np.empty(cap, dtype=np.int32)
+        self.next = np.empty(cap, dtype=np.int32)
+        self.b = np.empty(cap, dtype=np.int32)
+        self.g = np.empty(cap, dtype=np.float64)
+
+    def grow(self, used: int) -> None:
+        """×4 capacity; entries ``[0, used)`` keep their index, so the buckets' links stay valid."""
+        self.cap *= 4
+        for name in ("node", "next", "b", "g"):
+            old = getattr(self, name)
+            new = np.empty(self.cap, dtype=old.dtype)
+            new[:used] = old[:used]
+            setattr(self, name, new)
+
+
 @nb.njit(cache=True, error_model="numpy")
 def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, dy_lo, gr, gc,
-                  width, ring, open_sides, g, parent, cap):
+                  width, ring, open_sides, g, parent, head, p_node, p_next, p_b, p_g, st, border):
     """Bucket-queue A* on a grid padded by ``P`` impassable cells (flat indices are padded).
 
-    The entry pool has a fixed capacity ``cap`` (re-binding arrays inside the loop makes numba's code
-    several times slower); when it is full the kernel returns ``expanded = -1`` and the caller retries.
+    Resumable: the queue (``head`` + the entry pool) and the scalars in ``st`` / ``border`` live in the
+    caller's arrays. When fewer free entries remain than one expansion may push, the kernel saves its
+    state and returns ``-1`` *before* popping; the caller grows the pool (indices unchanged) and calls
+    again with the same arrays, and the search continues exactly where it stopped. (Re-binding arrays
+    inside the loop instead makes numba's code several times slower.) Returns the expansion count.
     """
     Wp = W + 2 * P
     nd = dirs.shape[0]
+    cap = p_node.shape[0]
     off = np.empty(nd, dtype=np.int64)
     mid1 = np.zeros(nd, dtype=np.int64)
     mid2 = np.zeros(nd, dtype=np.int64)
@@ -247,34 +287,37 @@ def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, d
                 mid2[d] = (dr // 2) * Wp + dc
     c_lo2 = c_lo * c_lo
     mask = ring - 1
-    head = np.full(ring, -1, dtype=np.int32)
-    p_node = np.empty(cap, dtype=np.int32)
-    p_next = np.empty(cap, dtype=np.int32)
-    p_b = np.empty(cap, dtype=np.int32)
-    p_g = np.empty(cap, dtype=np.float64)
-    free = -1
-    border_f = np.inf
     inv_w = 1.0 / width
-    sr, sc = s // Wp - P, s % Wp - P
-    f0 = _heur(sr, sc, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc)
-    if not (f0 < np.inf):  # the coarse bound already proves the goal unreachable
-        return 0, np.inf, 0
-    g[s] = 0.0
-    cur = int(f0 * inv_w)
-    p_node[0] = s
-    p_g[0] = 0.0
-    p_b[0] = cur
-    p_next[0] = -1
-    head[cur & mask] = 0
-    used = 1
-    count = 1
-    expanded = 0
+    if st[5] == 0:  # a fresh search
+        sr, sc = s // Wp - P, s % Wp - P
+        f0 = _heur(sr, sc, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc)
+        if not (f0 < np.inf):  # the coarse bound already proves the goal unreachable
+            return 0
+        g[s] = 0.0
+        cur = int(f0 * inv_w)
+        p_node[0] = s
+        p_g[0] = 0.0
+        p_b[0] = cur
+        p_next[0] = -1
+        head[cur & mask] = 0
+        used = 1
+        count = 1
+        free = -1
+        expanded = 0
+        st[5] = 1
+    else:
+        cur, count, used, free, expanded = st[0], st[1], st[2], st[3], st[4]
+    border_f = border[0]
     top, bottom, left, right = open_sides[0], open_sides[1], open_sides[2], open_sides[3]
     while count > 0:
         if cur * width >= g[t]:
             break
         slot = cur & mask
         while head[slot] != -1:
+            if count + nd + 1 > cap:  # an expansion might not fit: let the caller grow the pool
+                st[0], st[1], st[2], st[3], st[4] = cur, count, used, free, expanded
+                border[0] = border_f
+                return -1
             e = head[slot]
             head[slot] = p_next[e]
             u = p_node[e]
@@ -334,9 +377,7 @@ def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, d
                     if free != -1:
                         e2 = free
                         free = p_next[e2]
-                    else:
-                        if used == cap:  # pool full: the caller retries with a larger one
-                            return -1, border_f, used
+                    else:  # room guaranteed by the check before the pop
                         e2 = used
                         used += 1
                     p_node[e2] = v
@@ -347,7 +388,9 @@ def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, d
                     head[sb & mask] = e2
                     count += 1
         cur += 1
-    return expanded, border_f, used
+    st[0], st[1], st[2], st[3], st[4] = cur, count, used, free, expanded
+    border[0] = border_f
+    return expanded
 
 
 @nb.njit(cache=True)

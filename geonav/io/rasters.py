@@ -208,6 +208,10 @@ def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: boo
             out[:, sl[0], sl[1]] = dataset.read(bands, window=inner.to_rasterio())
         if all_valid:  # no nodata, mask or alpha: skip reading masks that are all 255
             valid[sl] = True
+        elif _mask_is_nodata_value(dataset, bands, flags):
+            # masks from a nodata value alone are the pixels != nodata: computed here from the pixels
+            # already read instead of having GDAL decode the window a second time (same result)
+            valid[sl] = _valid_from_nodata(out[:, sl[0], sl[1]], dataset, bands)
         else:
             with warnings.catch_warnings():  # nodata shadowing alpha is reported once by open_raster
                 warnings.simplefilter("ignore", NodataShadowWarning)
@@ -216,6 +220,35 @@ def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: boo
     except RasterioIOError as exc:
         raise RasterReadError(f"{dataset.name}: read failed at {inner} ({_first_line(exc)}); the file may be truncated") from None
     return out, valid
+
+
+def _mask_is_nodata_value(dataset, bands: Sequence[int], flags) -> bool:
+    """True when every band's mask comes from its nodata value alone, and that value compares exactly
+    (an integer band, or NaN): then ``valid`` is computable from the pixels without GDAL's mask band."""
+    for b in bands:
+        if flags[b - 1] != [MaskFlags.nodata]:
+            return False
+        nd = dataset.nodatavals[b - 1]
+        kind = np.dtype(dataset.dtypes[b - 1]).kind
+        if nd is None or not (kind in "iu" or (kind == "f" and np.isnan(nd))):
+            return False
+    return True
+
+
+def _valid_from_nodata(pixels: np.ndarray, dataset, bands: Sequence[int]) -> np.ndarray:
+    """Valid where *any* band differs from its nodata value (as ``dataset_mask`` and :func:`_combine_masks`)."""
+    valid = np.zeros(pixels.shape[1:], dtype=bool)
+    for i, b in enumerate(bands):
+        nd = dataset.nodatavals[b - 1]
+        if isinstance(nd, float) and np.isnan(nd):
+            valid |= ~np.isnan(pixels[i])
+        else:
+            info = np.iinfo(pixels.dtype)
+            if not (info.min <= nd <= info.max and float(nd).is_integer()):
+                valid[...] = True  # a nodata value the band cannot hold never matches
+                continue
+            valid |= pixels[i] != pixels.dtype.type(nd)
+    return valid
 
 
 def _combine_masks(dataset, bands: Sequence[int], masks: np.ndarray) -> np.ndarray:

@@ -15,6 +15,13 @@ evaluates as a large, cache-blocked GEMM; the 16 outputs interleave back into th
 Scale factors of the scaled tanh ``1.7159 tanh(2x/3)`` are folded into the weights, so each
 activation is a bare in-place ``tanh``. Every call evaluates one compute tile of a fixed shape; the
 results therefore never depend on how a raster is cut into blocks.
+
+**Precision** (:mod:`geonav.ml.precision`): ``fp32`` is the exact reference. ``bf16`` runs conv2 and the
+100-unit layer (99 % of the multiply-adds) with bfloat16 inputs and weights on the matrix units
+(oneDNN, channels-last), and everything else in float32: normalisation, conv1, every ``tanh`` (torch's
+bf16 ``tanh`` is scalar code, ~50x slower than float32's, and was the bottleneck of a plain bf16 pass),
+and the output layer (100 -> K, 1 x 1) with its ``tanh``, so the probabilities are float32 sums of
+bf16 products. The layer outputs are converted to float32 once, right before their ``tanh``.
 """
 from __future__ import annotations
 
@@ -62,6 +69,8 @@ class TileNet:
     tile_px : int
         Output tile side; a multiple of 4. The input tile side is ``tile_input_px``.
     device : torch.device or str
+    precision : {"fp32", "bf16"}
+        What runs (already resolved, see :func:`geonav.ml.precision.resolve_precision`).
 
     Raises
     ------
@@ -69,7 +78,8 @@ class TileNet:
         If the architecture's patch size does not match its layers exactly, or its stride is not 2.
     """
 
-    def __init__(self, net: ReferenceCNN, *, mode: str, tile_px: int, device: torch.device | str = "cpu") -> None:
+    def __init__(self, net: ReferenceCNN, *, mode: str, tile_px: int, device: torch.device | str = "cpu",
+                 precision: str = "fp32") -> None:
         arch = net.arch
         k, s, n = arch.kernel_px, arch.stride, arch.conv2_out_px
         self.step_px = s * s
@@ -79,6 +89,8 @@ class TileNet:
                                  f"evaluated densely (needs stride 2 and patch {exact_p} px)")
         if mode not in ("dense", "fast"):
             raise InputError(f"mode {mode!r} is unknown; use dense or fast")
+        if precision not in ("fp32", "bf16"):
+            raise InputError(f"precision {precision!r} is unknown here; use fp32 or bf16")
         if tile_px % self.step_px:
             raise InputError(f"tile of {tile_px} px must be a multiple of {self.step_px}")
         self.mode, self.tile_px, self.k, self.s, self.n = mode, tile_px, k, s, n
@@ -98,8 +110,15 @@ class TileNet:
             b4 = sd["fc2.bias"] * g
         cl = torch.channels_last
         dev = self.device
+        self.precision = precision
         self._w = [w.to(dev).contiguous(memory_format=cl) for w in (w1, w2, w3, w4)]
         self._b = [b.to(dev).contiguous() for b in (b1, b2, b3, b4)]
+        if precision == "bf16":  # conv2 and the 100-unit layer on bf16 matrix units; the rest stays fp32
+            bf = torch.bfloat16
+            self._w[1] = self._w[1].to(bf).contiguous(memory_format=cl)
+            self._w[2] = self._w[2].to(bf).contiguous(memory_format=cl)
+            self._b[1] = self._b[1].to(bf)
+            self._b[2] = self._b[2].to(bf)
 
     @property
     def tile_input_px(self) -> int:
@@ -139,25 +158,32 @@ class TileNet:
     # --- the two evaluations ------------------------------------------------------------------
     def _fast(self, x: torch.Tensor) -> torch.Tensor:
         (w1, w2, w3, w4), (b1, b2, b3, b4) = self._w, self._b
+        lo = w2.dtype  # float32, or bfloat16 for conv2 and the 100-unit layer
         h = F.conv2d(x, w1, b1, stride=self.s).tanh_()
-        h = F.conv2d(h, w2, b2, stride=self.s).tanh_()
-        h = F.conv2d(h, w3, b3).tanh_()
+        h = _tanh32(F.conv2d(h.to(lo), w2, b2, stride=self.s))
+        h = _tanh32(F.conv2d(h.to(lo), w3, b3))
         return F.conv2d(h, w4, b4).tanh_()[0].contiguous()
 
     def _dense(self, x: torch.Tensor) -> torch.Tensor:
         (w1, w2, w3, w4), (b1, b2, b3, b4) = self._w, self._b
+        lo = w2.dtype
         S, T = self.step_px, self.tile_px
         h = F.conv2d(x, w1, b1).tanh_()
-        h = F.conv2d(h, w2, b2, dilation=self.s).tanh_()          # (1, 50, T + (n-1)S, same)
+        h = _tanh32(F.conv2d(h.to(lo), w2, b2, dilation=self.s))  # (1, 50, T + (n-1)S, same)
         c, side = h.shape[1], h.shape[2] // S                      # side = T/S + n - 1
         # stride-S phases: phase (a, b) holds conv2 outputs at rows a + S*i, cols b + S*j
         ph = h[0].reshape(c, side, S, side, S).permute(2, 4, 0, 1, 3).reshape(S * S, c, side, side)
-        ph = ph.contiguous(memory_format=torch.channels_last)
-        h = F.conv2d(ph, w3, b3).tanh_()                           # (S*S, 100, T/S, T/S)
+        ph = ph.to(lo, memory_format=torch.channels_last)          # one copy: re-index (and round to bf16)
+        h = _tanh32(F.conv2d(ph, w3, b3))                          # (S*S, 100, T/S, T/S)
         h = F.conv2d(h, w4, b4).tanh_()                            # (S*S, K, T/S, T/S)
         k = h.shape[1]
         # interleave: dense (r, c) = phase (r % S, c % S) at (r // S, c // S)
         return h.reshape(S, S, k, T // S, T // S).permute(2, 3, 0, 4, 1).reshape(k, T, T).contiguous()
+
+
+def _tanh32(h: torch.Tensor) -> torch.Tensor:
+    """``tanh`` in float32 (in place when ``h`` already is float32): a bf16 layer output is widened once."""
+    return h.tanh_() if h.dtype == torch.float32 else h.float().tanh_()
 
 
 def bundle_fingerprint(bundle) -> str:

@@ -2,8 +2,8 @@
 
 An entry holds one block's calibrated probabilities ``(K, h, w)`` float32. Its key is a SHA-256 over
 the model fingerprint, the fingerprint of the block's input pixels and validity mask (read fresh on
-every run, so an edited image never reuses stale blocks), the output window, the mode and the tile
-size. Entries are written to a temporary name and renamed (atomic), and carry a SHA-256 of their
+every run, so an edited image never reuses stale blocks), the output window, the mode, the tile
+size and the CNN's precision. Entries are written to a temporary name and renamed (atomic), and carry a SHA-256 of their
 payload: a truncated or corrupted entry is detected, deleted and recomputed, never used. The cache
 keeps under a size limit by evicting the least recently used entries (modification time is touched
 on every hit).
@@ -35,10 +35,14 @@ DEFAULT_CACHE_LIMIT_BYTES = 4 * 1024 ** 3
 _SUFFIX = ".blk"
 
 
-def block_key(*, model_fp: str, input_fp: str, window: Window, mode: str, tile_px: int) -> str:
-    """The cache key of one block (hex SHA-256)."""
+def block_key(*, model_fp: str, input_fp: str, window: Window, mode: str, tile_px: int,
+              precision: str = "fp32") -> str:
+    """The cache key of one block (hex SHA-256). ``precision`` is what ran (``"fp32"`` or ``"bf16"``);
+    fp32 keys are those of earlier versions, so their caches stay valid."""
     doc = {"v": 1, "model": model_fp, "input": input_fp, "mode": mode, "tile_px": int(tile_px),
            "window": [window.row_off, window.col_off, window.height, window.width]}
+    if precision != "fp32":
+        doc["precision"] = precision
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 

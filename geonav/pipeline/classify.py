@@ -90,19 +90,33 @@ class BlockEngine:
     tile_px : int, optional
         Compute tile side (default per mode from :data:`geonav.ml.dense.DEFAULT_TILE_PX`). Output bytes
         depend on it, so it is part of the cache key.
+    precision : {"fp32", "bf16", "auto"}
+        fp32 (the exact reference), bf16 (conv2 and the 100-unit layer on bf16 matrix units, where the
+        hardware has them; fp32 with one warning elsewhere), or auto (bf16 where supported). What runs
+        is :attr:`precision` (a :class:`geonav.ml.precision.Precision`); it is part of the cache key.
     """
 
     def __init__(self, bundle: ModelBundle, *, mode: str = "dense", device: str = "auto",
-                 tile_px: int | None = None) -> None:
+                 tile_px: int | None = None, precision: str = "fp32") -> None:
         from geonav.ml.dense import DEFAULT_TILE_PX, TileNet, bundle_fingerprint, resolve_device
+        from geonav.ml.precision import resolve_precision
         self.bundle = bundle
         tile_px = tile_px or DEFAULT_TILE_PX.get(mode, 128)
         self.geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
-        self.net = TileNet(bundle.net, mode=mode, tile_px=tile_px, device=resolve_device(device))
+        dev = resolve_device(device)
+        self.precision = resolve_precision(precision, dev)
+        self.net = TileNet(bundle.net, mode=mode, tile_px=tile_px, device=dev, precision=self.precision.name)
         self.fingerprint = bundle_fingerprint(bundle)
         self.mean = np.asarray(bundle.mean, dtype=np.float32)
         self.inv_std = (1.0 / np.asarray(bundle.std, dtype=np.float32)).astype(np.float32)
         self.blocks_computed = 0
+
+    def block_key(self, input_fp: str, window: Window) -> str:
+        """The block-cache key of one block of this engine: model, input, window, mode, device, tile
+        size and precision (everything that changes a block's bytes)."""
+        return block_key(model_fp=self.fingerprint, input_fp=input_fp, window=window,
+                         mode=f"{self.geometry.mode}@{self.net.device.type}",  # GPU bytes differ from CPU
+                         tile_px=self.geometry.tile_px, precision=self.precision.name)
 
     def compute(self, task: BlockTask, pixels: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """Calibrated probabilities of one block.
@@ -161,6 +175,8 @@ class ClassifyResult:
     seconds: float = 0.0
     cost_range: tuple[float, float] | None = None
     timings: dict = field(default_factory=dict)
+    precision: str = "fp32"
+    precision_reason: str = ""
 
 
 def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: str | None = None):
@@ -200,7 +216,7 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
                    cache_dir: str | os.PathLike | None = None,
                    cache_limit_bytes: int = DEFAULT_CACHE_LIMIT_BYTES, device: str = "auto",
                    crs: str | None = None, tile_px: int | None = None, quicklook: bool = True,
-                   compress: str = "zstd", level: int | None = 1,
+                   compress: str = "zstd", level: int | None = 1, precision: str = "fp32",
                    progress: Progress | None = None, engine: BlockEngine | None = None) -> ClassifyResult:
     """Write the probability GeoTIFF (and optionally the cost GeoTIFF) of an image.
 
@@ -225,6 +241,9 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
     cache_dir : path-like, optional
         Block cache folder: finished blocks are reused by later (or resumed) runs.
     device : {"auto", "cpu", "cuda"}
+    precision : {"fp32", "bf16", "auto"}
+        Numeric precision of the CNN (see :class:`BlockEngine`); what ran is ``result.precision`` and
+        the outputs' ``lrnav_precision`` tag. fp32 is the exact reference.
     compress, level : str, int, optional
         GeoTIFF compression of the outputs (``zstd``, ``deflate`` or ``lzw``) and its level (GDAL's default
         when None); always with a predictor. ZSTD level 1 compresses as well as DEFLATE here at about
@@ -249,11 +268,13 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
         return _classify(bundle, image_path, probs_path, mode=mode, block_px=block_px, dtype=dtype,
                          cost_path=cost_path, cost_profile=cost_profile, cache_dir=cache_dir,
                          cache_limit_bytes=cache_limit_bytes, device=device, crs=crs, tile_px=tile_px,
-                         quicklook=quicklook, compress=compress, level=level, progress=progress, engine=engine)
+                         quicklook=quicklook, compress=compress, level=level, precision=precision,
+                         progress=progress, engine=engine)
 
 
 def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_path, cost_profile, cache_dir,
-              cache_limit_bytes, device, crs, tile_px, quicklook, compress, level, progress, engine) -> ClassifyResult:
+              cache_limit_bytes, device, crs, tile_px, quicklook, compress, level, precision, progress,
+              engine) -> ClassifyResult:
     from geonav.io.writers import GeoTiffWriter
 
     t_start = time.perf_counter()
@@ -265,7 +286,7 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
                if cost_profile is not None and cost_path is not None else None)
     probs_path = os.fspath(probs_path)
     if engine is None or engine.bundle is not bundle or engine.geometry.mode != mode:
-        engine = BlockEngine(bundle, mode=mode, device=device, tile_px=tile_px)
+        engine = BlockEngine(bundle, mode=mode, device=device, tile_px=tile_px, precision=precision)
     cache = BlockCache(cache_dir, limit_bytes=cache_limit_bytes) if cache_dir is not None else None
     computed0 = engine.blocks_computed
     with open_image_for(bundle, image_path, crs=crs) as src:
@@ -274,7 +295,8 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
         area_km2 = out_grid.pixel_area_m2() * out_grid.height * out_grid.width / 1e6
         names = tuple(bundle.class_names)
         tags = {"lrnav_model": engine.fingerprint[:16], "lrnav_mode": mode, "lrnav_method": bundle.method,
-                "lrnav_classes": ",".join(names), "lrnav_patch_px": bundle.patch_px}
+                "lrnav_classes": ",".join(names), "lrnav_patch_px": bundle.patch_px,
+                "lrnav_precision": engine.precision.name}
         if dtype == "uint8":
             pw = GeoTiffWriter(probs_path, out_grid, count=len(names), dtype="uint8", nodata=UINT8_NODATA,
                                band_names=names, block_px=512, cog=True, tags=tags, compress=compress, level=level,
@@ -285,13 +307,15 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
         cw = None
         if weights is not None:
             from geonav.pipeline.costmap import open_cost_writer
-            cw = open_cost_writer(cost_path, out_grid, cost_profile, names, weights, compress=compress, level=level)
+            cw = open_cost_writer(cost_path, out_grid, cost_profile, names, weights, compress=compress, level=level,
+                                  extra_tags={"lrnav_precision": engine.precision.name})
         stats = _run_blocks(engine, tasks, src, pw, cw, weights, cost_profile, cache, dtype, progress, area_km2)
     result = ClassifyResult(probs_path=probs_path, grid=out_grid, class_names=names, mode=mode,
                             n_blocks=len(tasks), computed_blocks=engine.blocks_computed - computed0,
                             cached_blocks=len(tasks) - (engine.blocks_computed - computed0),
                             corrupt_blocks=cache.stats.corrupt if cache else 0, area_km2=area_km2,
-                            timings=stats)
+                            timings=stats, precision=engine.precision.name,
+                            precision_reason=engine.precision.reason)
     if cw is not None:
         from geonav.pipeline.costmap import write_cost_extras
         result.cost_path = os.fspath(cost_path)
@@ -319,9 +343,7 @@ def _run_blocks(engine: BlockEngine, tasks: list[BlockTask], src: RasterSource, 
             h = hashlib.sha256(pixels.tobytes())
             h.update(np.packbits(valid).tobytes())
             h.update(str((pixels.dtype.str, pixels.shape)).encode())
-            key = block_key(model_fp=engine.fingerprint, input_fp=h.hexdigest(), window=task.window,
-                            mode=f"{engine.geometry.mode}@{engine.net.device.type}",  # GPU bytes differ from CPU
-                            tile_px=engine.geometry.tile_px)
+            key = engine.block_key(h.hexdigest(), task.window)
             cached = cache.get(key, shape=shape_of(task))
         return pixels, valid, key, cached
 

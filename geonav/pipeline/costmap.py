@@ -51,12 +51,13 @@ def cost_tags(profile: CostProfile, names: tuple[str, ...], weights: np.ndarray)
 
 def open_cost_writer(path: str | os.PathLike, grid: RasterGrid, profile: CostProfile,
                      names: tuple[str, ...], weights: np.ndarray, *, compress: str = "zstd",
-                     level: int | None = 1):
-    """A :class:`~geonav.io.writers.GeoTiffWriter` for a float32 cost raster (NaN nodata, COG)."""
+                     level: int | None = 1, extra_tags: dict | None = None):
+    """A :class:`~geonav.io.writers.GeoTiffWriter` for a float32 cost raster (NaN nodata, COG);
+    ``extra_tags`` (e.g. the CNN's precision) are recorded beside the profile's."""
     from geonav.io.writers import GeoTiffWriter
+    tags = {**cost_tags(profile, names, weights), **(extra_tags or {})}
     return GeoTiffWriter(path, grid, count=1, dtype="float32", nodata=float("nan"), band_names=["cost_per_m"],
-                         block_px=512, cog=True, tags=cost_tags(profile, names, weights), compress=compress,
-                         level=level)
+                         block_px=512, cog=True, tags=tags, compress=compress, level=level)
 
 
 def write_cost_extras(cost_path: str, lo: float, hi: float, profile: CostProfile, weights: np.ndarray, *,

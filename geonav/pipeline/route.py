@@ -21,12 +21,10 @@ from pyproj import CRS, Transformer
 
 from geonav.config import MissionProfile, load_profile
 from geonav.core.route import CostPatch, Leg, Route, measure_path, plan_route
-from geonav.core.zones import ZoneMasks, apply_zones, margin_factor, rasterize_zones
 from geonav.errors import ExtentError, InputError
 from geonav.grid import RasterGrid, Window
 from geonav.io.geojson import read_route, write_route
 from geonav.io.rasters import open_raster, read_window
-from geonav.io.zonefile import read_zones
 
 log = logging.getLogger(__name__)
 
@@ -251,20 +249,27 @@ def _check_cost_raster(dataset, cost_path: str) -> None:
 def _zones(paths, grid: RasterGrid, kind: str, zones_crs) -> np.ndarray | None:
     if not paths:
         return None
+    from geonav.io.zonefile import read_zones  # shapely and the vector readers only when zones are given
     return np.concatenate([read_zones(p, grid, kind=kind, zones_crs=zones_crs) for p in paths])
 
 
 def _patch(src, cost_path: str, win: Window, excl, safe, margin_m: float) -> CostPatch:
     data, valid = read_window(src.dataset, win, bands=[1])
-    raw = data[0].astype(np.float32)
-    ground = ~valid | ~np.isfinite(raw)
-    bad = ~ground & (raw <= 0)
+    raw = data[0] if data.dtype == np.float32 else data[0].astype(np.float32)
+    ok = valid & np.isfinite(raw)
+    bad = ok & (raw <= 0)
+    ground = ~ok
     if bad.any():
         r, c = (int(v[0]) for v in np.nonzero(bad))
         raise InputError(f"{cost_path}: cost <= 0 at {int(bad.sum())} pixel(s) of the part read for the route "
                          f"(smallest {float(raw[bad].min()):g}, e.g. row {win.row_off + r}, col {win.col_off + c}); "
                          "costs must be > 0 per metre: rebuild it with lrnav-geo costmap (which applies c_min) or set them to nodata")
-    raw[ground] = np.inf
+    if not ok.all():
+        np.copyto(raw, np.float32(np.inf), where=ground)
+    if excl is None and safe is None:  # no zones: the raster's cost as it is, no copies
+        none = np.broadcast_to(np.False_, raw.shape)
+        return CostPatch(raw, ground, none, none, raw)
+    from geonav.core.zones import ZoneMasks, apply_zones, margin_factor, rasterize_zones
     wgrid = src.grid.window_grid(win)
     if margin_m > 0 and excl is not None:
         # rasterise the zones on the window grown by the margin, so zones just outside still count
