@@ -103,6 +103,7 @@ def main() -> int:
     ap.add_argument("--counts", default="1,4,16,64")
     ap.add_argument("--mode", default="fast", choices=["fast", "dense"])
     ap.add_argument("--external", action="store_true")
+    ap.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"])
     args = ap.parse_args()
 
     from classify_helpers import write_calibrated_model
@@ -120,12 +121,12 @@ def main() -> int:
             merged, tiles, km2 = region(d, n, args.tile)
             t0 = time.perf_counter()
             subprocess.run(cli + ["classify", model, merged, "-o", str(d / "m.probs.tif"), "--cost",
-                                  str(d / "m.cost.tif"), "--mode", args.mode], **quiet)
+                                  str(d / "m.cost.tif"), "--mode", args.mode, "--precision", args.precision], **quiet)
             t_classify = time.perf_counter() - t0
             ev = d / "events.jsonl"
             t0 = time.perf_counter()
             subprocess.run(cli + ["batch", model, tiles, "-o", str(d / "out"), "--mode", args.mode, "--log-json",
-                                  str(ev)], **quiet)
+                                  str(ev), "--precision", args.precision], **quiet)
             t_batch = time.perf_counter() - t0
             stamps = {}
             for line in ev.read_text().splitlines():
@@ -157,7 +158,7 @@ def main() -> int:
             try:
                 t0 = time.perf_counter()
                 subprocess.run(cli + ["batch", model, tiles, "-o", str(d / "ext"), "--mode", args.mode,
-                                      "--scheduler", addr], **quiet)
+                                      "--scheduler", addr, "--precision", args.precision], **quiet)
                 t_ext = time.perf_counter() - t0
             finally:
                 for p in procs:

@@ -5,7 +5,7 @@ import json
 
 import click
 
-from geonav_cli.options import progress
+from geonav_cli.options import precision_option, progress
 
 
 @click.command(name="batch")
@@ -36,9 +36,10 @@ from geonav_cli.options import progress
 @click.option("--log-json", type=click.Path(dir_okay=False), default=None,
               help="Write JSON-lines events (plan, cluster, each tile, done) to this file.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the mosaic's cost.png quicklook.")
+@precision_option()
 def command(model, inputs, outdir, profile, mode, dtype, block_px, device, workers, threads_per_worker,
             scheduler, tls_ca_file, tls_cert, tls_key, dashboard, dry_run, retry_failed, costmap_only,
-            log_json, no_quicklook):
+            log_json, no_quicklook, precision):
     """Classify the GeoTIFF tiles INPUT... with MODEL into OUTDIR, on Dask.
 
     INPUT: GeoTIFF files, folders, quoted globs ('tiles/**/*.tif'), @list.txt, or a GDAL VRT.
@@ -82,6 +83,7 @@ def command(model, inputs, outdir, profile, mode, dtype, block_px, device, worke
                             block_px=block_px, device=device, workers=workers, threads_per_worker=threads_per_worker,
                             scheduler=scheduler, tls=tls, dry_run=dry_run, retry_failed=retry_failed,
                             costmap_only=costmap_only, quicklook=not no_quicklook, dashboard=dashboard,
+                            precision=precision,
                             progress=None if dry_run else cb, on_event=on_event)
     except ConfigError as exc:
         if profile and not str(exc).startswith(str(profile)):

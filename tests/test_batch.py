@@ -215,7 +215,7 @@ def test_rerun_skips_dry_run_and_costmap_only(data, oracle, batches, cluster, ru
     d = tmp_path / "out"
     shutil.copytree(batches["dense"], d)
     before = tile_hashes(d)
-    code, out, err = run_cli("batch", model, root / "in" / "tiles", "-o", d, "--dry-run")
+    code, out, err = run_cli("batch", model, root / "in" / "tiles", "-o", d, "--dry-run", "--precision", "fp32")
     assert code == 0 and "0 tile(s) to classify" in out and "4 to skip" in out, out + err
     res = run_batch(model, [str(root / "in" / "tiles")], d, profile=PROFILE, scheduler=cluster)
     assert sorted(res.skipped) == ["t00", "t01", "t10", "t11"] and not res.done
@@ -226,7 +226,7 @@ def test_rerun_skips_dry_run_and_costmap_only(data, oracle, batches, cluster, ru
                     "grass = -5\ndebris = 5\n")
     log = tmp_path / "events.jsonl"
     code, out, err = run_cli("batch", model, root / "in" / "tiles", "-o", d, "--costmap-only", "--profile", prof,
-                             "--scheduler", cluster, "--log-json", log)
+                             "--scheduler", cluster, "--log-json", log, "--precision", "fp32")
     assert code == 0, err
     after = tile_hashes(d)
     assert all(after[n] == before[n] for n in before if n.endswith(".probs.tif"))
@@ -245,7 +245,7 @@ def test_kill_then_rerun_gives_identical_outputs(data, batches, cluster, tmp_pat
     root, model, _, _ = data
     d = tmp_path / "out"
     cmd = [sys.executable, "-m", "geonav_cli.main", "batch", model, str(root / "in" / "tiles"), "-o", str(d),
-           "--mode", "fast", "--dtype", "uint8", "--scheduler", cluster]
+           "--mode", "fast", "--dtype", "uint8", "--scheduler", cluster, "--precision", "fp32"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO)
     man = d / "manifest.jsonl"
     deadline = time.monotonic() + 120
@@ -358,7 +358,7 @@ def test_tls_cluster_gives_the_same_tiles(data, batches, run_cli, tmp_path):
         assert addr.startswith("tls://127.0.0.1:")
         d = tmp_path / "out"
         code, out, err = run_cli("batch", model, root / "in" / "tiles", "-o", d, "--mode", "fast", "--dtype", "uint8",
-                                 "--scheduler", addr, *tls)
+                                 "--scheduler", addr, "--precision", "fp32", *tls)
         assert code == 0 and "4 tile(s) done" in out and addr in out, out + err
         assert tile_hashes(d) == tile_hashes(batches["fast"])
         # without the certificates the client is refused, in one line

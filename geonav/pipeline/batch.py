@@ -105,7 +105,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
               threads_per_worker: int | None = None, scheduler: str | None = None,
               tls: tuple[str, str, str] | None = None,
               dry_run: bool = False, retry_failed: bool = False, costmap_only: bool = False,
-              quicklook: bool = True, dashboard: bool = False,
+              quicklook: bool = True, dashboard: bool = False, precision: str = "fp32",
               progress: Progress | None = None, on_event: Events | None = None) -> BatchResult:
     """Classify every tile of ``inputs`` into ``outdir`` on a Dask cluster (see the module docstring).
 
@@ -119,8 +119,9 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
         Output folder (created); holds ``tiles/``, the VRTs, ``cost.qml``, ``cost.png``, ``manifest.jsonl``.
     profile : CostProfile
         Mission weights for the cost tiles.
-    mode, dtype, block_px, device, tile_px
-        As :func:`geonav.pipeline.classify.classify_image`.
+    mode, dtype, block_px, device, tile_px, precision
+        As :func:`geonav.pipeline.classify.classify_image`; ``precision="auto"`` is resolved here, on the
+        client's device, and recorded, so that every tile of the batch runs the same arithmetic.
     workers, threads_per_worker : int, optional
         LocalCluster size (default :func:`default_cluster_size`); ignored with ``scheduler``.
     scheduler : str, optional
@@ -165,6 +166,9 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     profile.weights_for(names, source=f"the model ({', '.join(names)})")
     prof_fp = profile_fingerprint(profile)
     tile_px = tile_px or DEFAULT_TILE_PX.get(mode, 128)
+    from geonav.ml.dense import resolve_device
+    from geonav.ml.precision import resolve_precision
+    precision = resolve_precision(precision, resolve_device(device)).name
     geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
 
     outdir = os.path.abspath(os.fspath(outdir))
@@ -172,11 +176,11 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
         raise InputError(f"output folder {outdir} is a file; choose a folder name")
     tiles_dir = os.path.join(outdir, "tiles")
     header = {"kind": "batch", "version": 1, "model": model_fp, "model_file": os.path.basename(model_path),
-              "mode": mode, "dtype": dtype, "tile_px": tile_px, "device": device}
+              "mode": mode, "dtype": dtype, "tile_px": tile_px, "device": device, "precision": precision}
     old_header, records = read_manifest(os.path.join(outdir, MANIFEST))
     if old_header is not None:
-        for k in ("model", "mode", "dtype", "tile_px"):
-            if old_header.get(k) != header[k]:
+        for k in ("model", "mode", "dtype", "tile_px", "precision"):
+            if old_header.get(k, "fp32" if k == "precision" else None) != header[k]:
                 what = "another model" if k == "model" else f"{k} {old_header.get(k)} (this run: {header[k]})"
                 raise InputError(f"{outdir} holds a batch of {what} ({os.path.join(outdir, MANIFEST)}); nothing was "
                                  f"changed: use another output folder, or delete that folder to start over")
@@ -262,7 +266,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
                     tile_px=tile_px, block_px=block_px, dtype=dtype, device=device,
                     torch_threads=tt if scheduler is None else None,
                     probs_path=os.path.join(tiles_dir, f"{name}.probs.tif"),
-                    cost_path=os.path.join(tiles_dir, f"{name}.cost.tif"), profile=profile))
+                    cost_path=os.path.join(tiles_dir, f"{name}.cost.tif"), profile=profile, precision=precision))
             done_km2 = 0.0
             if progress is not None:
                 progress(0.0, total_km2)

@@ -62,11 +62,12 @@ class TileJob:
     profile: CostProfile
     compress: str = "zstd"
     level: int | None = 1
+    precision: str = "fp32"
 
 
 def engine_for(job: TileJob):
     """The worker's engine for a job's model and mode, built once per process."""
-    key = (job.model_sha256, job.mode, job.tile_px, job.device)
+    key = (job.model_sha256, job.mode, job.tile_px, job.device, job.precision)
     with _LOCK:
         engine = _ENGINES.get(key)
         if engine is not None:
@@ -80,7 +81,8 @@ def engine_for(job: TileJob):
         if file_sha256(job.model_path) != job.model_sha256:
             raise ModelFileError(f"{job.model_path} changed while the batch ran (its SHA-256 differs from the one "
                                  f"the batch started with); rerun the batch")
-        engine = BlockEngine(load_model(job.model_path), mode=job.mode, device=job.device, tile_px=job.tile_px)
+        engine = BlockEngine(load_model(job.model_path), mode=job.mode, device=job.device, tile_px=job.tile_px,
+                             precision=job.precision)
         if len(_ENGINES) >= 2:
             _ENGINES.clear()
         _ENGINES[key] = engine
@@ -172,6 +174,7 @@ def _classify_tile(job: TileJob) -> dict:
                 lo, hi = min(lo, float(np.nanmin(cost))), max(hi, float(np.nanmax(cost)))
             cw.write(cost[None], at)
     return {"cost_min": lo if math.isfinite(lo) else None, "cost_max": hi if math.isfinite(hi) else None,
+            "precision_ran": engine.precision.name,
             "cnn_tiles": engine.tiles_computed - done0, "cnn_tiles_skipped": engine.tiles_skipped - skipped0}
 
 
