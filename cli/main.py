@@ -26,6 +26,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "route": ("route", "Plan a least-cost route through waypoints."),
     "estimate": ("estimate", "Time and energy of a route; does the battery suffice?"),
     "demo": ("demo", "Run the whole pipeline on the bundled sample tiles."),
+    "update": ("update", "Fine-tune a model from new labels, with a pattern memory."),
+    "simulate": ("simulate", "Simulate a robot that perceives, learns, re-costs and replans."),
 }
 
 
