@@ -60,7 +60,7 @@ def test_refuses_labels_outside_the_image(run_cli, model, tmp_path):
     assert not (tmp_path / "x.lrnav").exists()
 
 
-def test_refuses_labels_partly_outside_the_image(run_cli, model, tmp_path):
+def test_reports_labels_partly_outside_the_image(run_cli, model, tmp_path):
     import geopandas as gpd
     import shapely
     gdf = gpd.read_file(MA_LABELS)
@@ -71,7 +71,7 @@ def test_refuses_labels_partly_outside_the_image(run_cli, model, tmp_path):
     gpd.GeoDataFrame(np.concatenate([gdf[["class"]].values, extra[["class"]].values]).ravel(),
                      columns=["class"], geometry=list(gdf.geometry) + list(extra.geometry), crs=gdf.crs).to_file(path)
     code, _, err = run_cli("update", model, path, "--image", MA_IMAGE, *LABEL_OPTS, *FAST, "-o", tmp_path / "x.lrnav")
-    assert code == 1 and "1 of 406 'building' label feature(s) lie outside the image" in err
+    assert code == 0 and "1 of 406 'building' label feature(s) lie outside" in err and "not used" in err
 
 
 def test_refuses_memory_of_another_model(run_cli, model, tmp_path):

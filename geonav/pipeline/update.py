@@ -140,32 +140,30 @@ def finetune_bundle(bundle: ModelBundle, train_x: np.ndarray, train_t: np.ndarra
     return new, notes
 
 
-def _check_labels_inside(image, labels, opts, raster_crs) -> None:
-    """Refuse vector labels of which some feature lies wholly outside the image (it would be dropped
-    silently); a masks GeoTIFF is on the image grid by construction and is checked by the dataset."""
+def _labels_outside(image, labels, opts, raster_crs) -> list[str]:
+    """Notes on vector label features lying wholly outside the image (a labels file may cover several
+    images; those features are not used, and the report says so). Labels of which *none* overlaps the
+    image are refused by :func:`geonav.io.vectors.read_labels` (``ExtentError``)."""
     import shapely
-    from geonav.errors import ExtentError
     from geonav.io.rasters import open_raster
     from geonav.io.vectors import read_labels
     from geonav.pipeline.dataset import is_mask_file
 
     if labels is not None and is_mask_file(labels):
-        return
+        return []
     with open_raster(image, crs=raster_crs) as src:
         grid = src.grid
     ls = read_labels(grid, path=labels, class_field=opts.class_field, classes=opts.classes,
                      label_files=opts.label_files, buffer_m=opts.buffer_m, buffer_field=opts.buffer_field,
                      labels_crs=opts.labels_crs)
     box = shapely.box(*grid.bounds)
-    for name, geoms, src_ in zip(ls.class_names, ls.geometries, ls.sources):
-        if geoms.size == 0:
-            continue
-        out = ~shapely.intersects(geoms, box)
-        if out.any():
-            b = shapely.total_bounds(geoms[out])
-            raise ExtentError(f"{src_}: {int(out.sum())} of {geoms.size} {name!r} label feature(s) lie outside the "
-                              f"image {image} (their bounds ({b[0]:.1f}, {b[1]:.1f}, {b[2]:.1f}, {b[3]:.1f}) in "
-                              f"{grid.crs.name}); clip the labels to the image or give the image they belong to")
+    notes = []
+    for name, geoms in zip(ls.class_names, ls.geometries):
+        if geoms.size:
+            out = int((~shapely.intersects(geoms, box)).sum())
+            if out:
+                notes.append(f"{out} of {geoms.size} {name!r} label feature(s) lie outside {image} and were not used")
+    return notes
 
 
 def _map_targets(t: np.ndarray, names: Sequence[str], model_names: Sequence[str], method: str) -> np.ndarray:
@@ -210,7 +208,8 @@ def update_model(model: str | os.PathLike, image: str | os.PathLike, labels: str
         Label classes the model lacks (unless ``config.add_classes``), or a Method A model whose labels
         leave out some of its classes.
     ExtentError
-        Labels outside the image.
+        Labels outside the image (none of them overlaps it; features partly outside are reported in
+        the notes).
     MemoryFileError
         A memory file of another model.
     ModelFileError, InputError, DatasetError
@@ -232,7 +231,7 @@ def update_model(model: str | os.PathLike, image: str | os.PathLike, labels: str
     cfg = DatasetConfig(method=bundle.method, count=count, split=SplitSpec.parse(split), seed=seed,
                         patch_px=bundle.patch_px, background=background if bundle.method == "B" else None,
                         bands=",".join(str(b) for b in bundle.bands), raster_crs=raster_crs)
-    _check_labels_inside(image, labels, opts, raster_crs)
+    outside = _labels_outside(image, labels, opts, raster_crs)
     build = build_dataset([ImagePair(os.fspath(image), None if labels is None else os.fspath(labels))], opts, cfg)
     ts = build.training_set
     names = ts.class_names
@@ -241,7 +240,7 @@ def update_model(model: str | os.PathLike, image: str | os.PathLike, labels: str
         raise ClassNameError(f"the labels name class(es) {list(extra)} that {model} does not have (it has "
                              f"{list(bundle.class_names)}); fix the class names, or add them as new classes "
                              "with add_classes")
-    notes: list[str] = list(ts.meta.get("counts", {}).get("notes", []))
+    notes: list[str] = outside + list(ts.meta.get("counts", {}).get("notes", []))
     added: tuple[str, ...] = ()
     if extra:
         from geonav.ml.finetune import with_more_classes
