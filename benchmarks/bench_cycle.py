@@ -129,7 +129,7 @@ def main(argv=None) -> int:
         hp = sum(s["hazard_steps_on_perceived_ground"]["update"] for s in rs)
         cut = 1 - ru / rst if rst > 0 else float("nan")
         print(f"{name:<22} {ru:>18.1%} {rp:>13.1%} {rst:>8.1%} {cut:>13.0%} {f'{hu}/{hs}':>20} {hp:>12}")
-    keys = ("patterns_s", "finetune_s", "recost_s", "full_replan_s", "incremental_replan_s")
+    keys = ("patterns_s", "train_s", "calibrate_s", "recost_s", "full_replan_s", "incremental_replan_s")
     rows = [c for _, _, s in results for c in s["cycle_rows"] if "finetune_s" in c]
     if rows:
         means = {k: float(np.mean([c.get(k, 0.0) for c in rows])) for k in keys}

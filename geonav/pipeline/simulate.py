@@ -366,9 +366,11 @@ def _learn_cycle(world: _World, bundle, memory: PatternMemory, x, y, rng, n_cycl
     if tx.shape[0] == 0:
         out.update({"finetune_s": 0.0, "memory_patterns": len(memory), "notes": ["too few patterns to train"]})
         return out
-    new, notes = finetune_bundle(bundle, tx, tt, x[hold], y[hold], config=world.cfg.train, calib_x=cx, calib_t=ct)
+    timings: dict = {}
+    new, notes = finetune_bundle(bundle, tx, tt, x[hold], y[hold], config=world.cfg.train, calib_x=cx, calib_t=ct,
+                                 timings=timings)
     finish["bundle"] = new
-    out.update({"finetune_s": time.perf_counter() - t, "memory_patterns": len(memory), "notes": notes,
+    out.update({"finetune_s": time.perf_counter() - t, **timings, "memory_patterns": len(memory), "notes": notes,
                 "train_patterns": int(tx.shape[0])})
     return out
 
@@ -507,7 +509,8 @@ def _summary(world: _World, drives: dict[str, Drive], cells, names, model, image
     opt = world.track_cost(drives["oracle"].rows, drives["oracle"].cols)
     tc = {m: world.track_cost(d.rows, d.cols) for m, d in drives.items()}
     upd = drives["update"]
-    timing_keys = ("full_replan_s", "incremental_replan_s", "replan_s", "patterns_s", "finetune_s", "recost_s")
+    timing_keys = ("full_replan_s", "incremental_replan_s", "replan_s", "patterns_s", "finetune_s", "train_s",
+                   "calibrate_s", "recost_s")
     per_cycle = {k: float(np.mean([c.get(k, 0.0) for c in upd.cycles])) for k in timing_keys} if upd.cycles else {}
     return {
         "regret": {m: (tc[m] - opt) / opt if opt > 0 else 0.0 for m in MODES},

@@ -108,12 +108,13 @@ def rates(bundle: ModelBundle, patches: np.ndarray, targets: np.ndarray, *, devi
 def finetune_bundle(bundle: ModelBundle, train_x: np.ndarray, train_t: np.ndarray, stop_x: np.ndarray,
                     stop_t: np.ndarray, *, config: TrainConfig, calib_x: np.ndarray | None = None,
                     calib_t: np.ndarray | None = None, calibration: str = "bayes", bins: int = 64,
-                    prior: np.ndarray | None = None) -> tuple[ModelBundle, list[str]]:
+                    prior: np.ndarray | None = None, timings: dict | None = None) -> tuple[ModelBundle, list[str]]:
     """Fine-tune a copy of ``bundle`` (weights and normalisation kept) and recalibrate it.
 
     ``stop_x/stop_t`` drive early stopping (the best epoch is kept, never worse than the start on
     them); ``calib_x/calib_t`` refit the calibration (skipped, with a note, when a class is never
-    present or never absent there: the old calibration is kept).
+    present or never absent there: the old calibration is kept). ``timings``, if given, receives
+    ``train_s`` and ``calibrate_s``.
 
     Returns
     -------
@@ -124,10 +125,12 @@ def finetune_bundle(bundle: ModelBundle, train_x: np.ndarray, train_t: np.ndarra
     from geonav.pipeline.evaluate import calibrate_bundle
 
     notes: list[str] = []
+    t0 = time.perf_counter()
     net = copy_net(bundle.net)
     res = train_network(net, train_x, train_t, stop_x, stop_t, mean=bundle.mean, std=bundle.std, config=config,
                         init=False)
     new = dataclasses.replace(bundle, net=res.net.cpu().eval(), meta=dict(bundle.meta))
+    t1 = time.perf_counter()
     if calib_x is not None and calib_x.shape[0]:
         try:
             new.calibration = calibrate_bundle(new, part_of(calib_x, calib_t, new), method=calibration, bins=bins,
@@ -137,6 +140,9 @@ def finetune_bundle(bundle: ModelBundle, train_x: np.ndarray, train_t: np.ndarra
             notes.append(f"calibration kept from the previous model: {exc}")
     else:
         notes.append("calibration kept from the previous model: no calibration patterns")
+    if timings is not None:
+        timings["train_s"] = t1 - t0
+        timings["calibrate_s"] = time.perf_counter() - t1
     return new, notes
 
 
