@@ -324,7 +324,10 @@ def _drive(world: _World, waypoints: list[tuple[int, int]], *, learn: bool, memo
             x, y, _, _ = _patterns(world, seen_r, seen_c, rng)
             perceive_s = time.perf_counter() - t
             finish: dict = {}
-            row.update(_learn_cycle(world, bundle, memory, x, y, rng, n_cycle, finish))
+            seen_idx = world.truth_idx[known]
+            shares = np.bincount(seen_idx[seen_idx >= 0], minlength=K)[:K] / max(int((seen_idx >= 0).sum()), 1)
+            prior = np.clip(shares, 0.01, 0.99)  # the class shares of all ground perceived so far
+            row.update(_learn_cycle(world, bundle, memory, x, y, rng, n_cycle, finish, prior))
             bundle = finish.get("bundle", bundle)
             t = time.perf_counter()
             rc = world.recost(bundle, world.window_for([pos] + waypoints[target:]))
@@ -347,8 +350,12 @@ def _drive(world: _World, waypoints: list[tuple[int, int]], *, learn: bool, memo
     return drive, bundle, memory
 
 
-def _learn_cycle(world: _World, bundle, memory: PatternMemory, x, y, rng, n_cycle: int, finish: dict) -> dict:
-    """Memory, fine-tuning and recalibration of one cycle; the new bundle goes to ``finish``."""
+def _learn_cycle(world: _World, bundle, memory: PatternMemory, x, y, rng, n_cycle: int, finish: dict,
+                 prior: np.ndarray) -> dict:
+    """Memory, fine-tuning and recalibration of one cycle; the new bundle goes to ``finish``.
+
+    The calibration patterns are drawn balanced (per class), so their own class frequencies are no
+    prior for a map: the Bayes prior is ``prior``, the class shares of all ground perceived so far."""
     from geonav.pipeline.update import finetune_bundle
     out = {"patterns_added": int(x.shape[0])}
     if x.shape[0] == 0:
@@ -368,7 +375,7 @@ def _learn_cycle(world: _World, bundle, memory: PatternMemory, x, y, rng, n_cycl
         return out
     timings: dict = {}
     new, notes = finetune_bundle(bundle, tx, tt, x[hold], y[hold], config=world.cfg.train, calib_x=cx, calib_t=ct,
-                                 timings=timings)
+                                 timings=timings, prior=prior)
     finish["bundle"] = new
     out.update({"finetune_s": time.perf_counter() - t, **timings, "memory_patterns": len(memory), "notes": notes,
                 "train_patterns": int(tx.shape[0])})
