@@ -93,6 +93,7 @@ class Drive:
     cycles: list[dict] = field(default_factory=list)
     hazards_after_perceived: int = 0
     known: np.ndarray | None = None
+    stopped: str | None = None
 
 
 @dataclass
@@ -263,90 +264,95 @@ def _drive(world: _World, waypoints: list[tuple[int, int]], *, learn: bool, memo
     distance = 0.0
     n_cycle = 0
     reached = False
-    while n_cycle < cfg.max_cycles:
-        row = {"cycle": n_cycle + 1}
-        # --- plan from scratch on the current map (after a model change every cost moved) ------------
-        t = time.perf_counter()
-        planner, win = _new_planner(world, belief, known, override, pos, waypoints[target])
-        res = planner.plan()
-        full_s = time.perf_counter() - t
-        path = res.path + np.array([win.row_off, win.col_off])
-        i = 0
-        incremental_s, n_incremental = 0.0, 0
-        driven = 0.0
-        hz_before = hazards_known
-        while driven < cfg.cycle_m:
-            j, m = advance(path, i, min(cfg.step_m, cfg.cycle_m - driven), world.dx, world.dy)
-            for r, c in path[i + 1:j + 1]:
-                if known[r, c] and world.hazard[r, c]:
-                    hazards_known += 1
-                track_r.append(int(r))
-                track_c.append(int(c))
-            i, driven = j, driven + m
-            pos = (int(path[i][0]), int(path[i][1]))
-            if pos == tuple(waypoints[target]):
-                target += 1
-                if target == len(waypoints):
-                    reached = True
-                    break
-                perceive(pos)
-                planner, win = _new_planner(world, belief, known, override, pos, waypoints[target])
-                path = planner.plan().path + np.array([win.row_off, win.col_off])
-                i = 0
-                continue
-            rr, cc = perceive(pos)
+    stuck = None
+    try:
+        while n_cycle < cfg.max_cycles:
+            row = {"cycle": n_cycle + 1}
+            # --- plan from scratch on the current map (after a model change every cost moved) ------------
             t = time.perf_counter()
-            inside = ((rr >= win.row_off) & (rr < win.row_off + win.height) & (cc >= win.col_off)
-                      & (cc < win.col_off + win.width) & ~((rr == pos[0]) & (cc == pos[1])))
-            planner.update_costs(rr[inside] - win.row_off, cc[inside] - win.col_off, override[rr[inside], cc[inside]])
-            planner.move_to((pos[0] - win.row_off, pos[1] - win.col_off))
-            try:
-                path = planner.plan().path + np.array([win.row_off, win.col_off])
-            except NoRouteError:  # the window is closed off: plan on the whole image
-                planner, win = _new_planner(world, belief, known, override, pos, waypoints[target], whole=True)
-                path = planner.plan().path + np.array([win.row_off, win.col_off])
-            incremental_s += time.perf_counter() - t
-            n_incremental += 1
+            planner, win = _new_planner(world, belief, known, override, pos, waypoints[target])
+            res = planner.plan()
+            full_s = time.perf_counter() - t
+            path = res.path + np.array([win.row_off, win.col_off])
             i = 0
-        distance += driven
-        n_cycle += 1
-        seen_r = np.concatenate(new_r) if new_r else np.zeros(0, np.int64)
-        seen_c = np.concatenate(new_c) if new_c else np.zeros(0, np.int64)
-        new_r.clear()
-        new_c.clear()
-        row.update({"distance_m": distance, "true_cost_so_far": world.track_cost(np.array(track_r), np.array(track_c)),
-                    "full_replan_s": full_s, "incremental_replans": n_incremental, "incremental_replan_s": incremental_s,
-                    "replan_s": full_s + incremental_s, "perceived_cells": int(seen_r.size),
-                    "hazard_steps_on_perceived": hazards_known - hz_before,
-                    "rate_before": _map_rates(probs, world, seen_r, seen_c)})
-        if learn and not reached:
-            t = time.perf_counter()
-            x, y, _, _ = _patterns(world, seen_r, seen_c, rng)
-            perceive_s = time.perf_counter() - t
-            finish: dict = {}
-            seen_idx = world.truth_idx[known]
-            shares = np.bincount(seen_idx[seen_idx >= 0], minlength=K)[:K] / max(int((seen_idx >= 0).sum()), 1)
-            prior = np.clip(shares, 0.01, 0.99)  # the class shares of all ground perceived so far
-            row.update(_learn_cycle(world, bundle, memory, x, y, rng, n_cycle, finish, prior))
-            bundle = finish.get("bundle", bundle)
-            t = time.perf_counter()
-            rc = world.recost(bundle, world.window_for([pos] + waypoints[target:]))
-            w = rc.window
-            belief[w.row_off:w.row_off + w.height, w.col_off:w.col_off + w.width] = rc.cost
-            probs[:, w.row_off:w.row_off + w.height, w.col_off:w.col_off + w.width] = rc.probs
-            row.update({"patterns_s": perceive_s, "recost_s": time.perf_counter() - t, "blocks_reclassified": rc.blocks,
-                        "rate_after": _map_rates(probs, world, seen_r, seen_c)})
-        else:
-            row.update({"blocks_reclassified": 0, "rate_after": row["rate_before"]})
-        if n_cycle == 1:
-            row["first_recost_s"] = first_recost_s
-        cycles.append(row)
-        if progress is not None:
-            progress(distance, distance + world.track_length(path[i:, 0], path[i:, 1]))
-        if reached:
-            break
+            incremental_s, n_incremental = 0.0, 0
+            driven = 0.0
+            hz_before = hazards_known
+            while driven < cfg.cycle_m:
+                j, m = advance(path, i, min(cfg.step_m, cfg.cycle_m - driven), world.dx, world.dy)
+                for r, c in path[i + 1:j + 1]:
+                    if known[r, c] and world.hazard[r, c]:
+                        hazards_known += 1
+                    track_r.append(int(r))
+                    track_c.append(int(c))
+                i, driven = j, driven + m
+                pos = (int(path[i][0]), int(path[i][1]))
+                if pos == tuple(waypoints[target]):
+                    target += 1
+                    if target == len(waypoints):
+                        reached = True
+                        break
+                    perceive(pos)
+                    planner, win = _new_planner(world, belief, known, override, pos, waypoints[target])
+                    path = planner.plan().path + np.array([win.row_off, win.col_off])
+                    i = 0
+                    continue
+                rr, cc = perceive(pos)
+                t = time.perf_counter()
+                inside = ((rr >= win.row_off) & (rr < win.row_off + win.height) & (cc >= win.col_off)
+                          & (cc < win.col_off + win.width) & ~((rr == pos[0]) & (cc == pos[1])))
+                planner.update_costs(rr[inside] - win.row_off, cc[inside] - win.col_off, override[rr[inside], cc[inside]])
+                planner.move_to((pos[0] - win.row_off, pos[1] - win.col_off))
+                try:
+                    path = planner.plan().path + np.array([win.row_off, win.col_off])
+                except NoRouteError:  # the window is closed off: plan on the whole image
+                    planner, win = _new_planner(world, belief, known, override, pos, waypoints[target], whole=True)
+                    path = planner.plan().path + np.array([win.row_off, win.col_off])
+                incremental_s += time.perf_counter() - t
+                n_incremental += 1
+                i = 0
+            distance += driven
+            n_cycle += 1
+            seen_r = np.concatenate(new_r) if new_r else np.zeros(0, np.int64)
+            seen_c = np.concatenate(new_c) if new_c else np.zeros(0, np.int64)
+            new_r.clear()
+            new_c.clear()
+            row.update({"distance_m": distance, "true_cost_so_far": world.track_cost(np.array(track_r), np.array(track_c)),
+                        "full_replan_s": full_s, "incremental_replans": n_incremental, "incremental_replan_s": incremental_s,
+                        "replan_s": full_s + incremental_s, "perceived_cells": int(seen_r.size),
+                        "hazard_steps_on_perceived": hazards_known - hz_before,
+                        "rate_before": _map_rates(probs, world, seen_r, seen_c)})
+            if learn and not reached:
+                t = time.perf_counter()
+                x, y, _, _ = _patterns(world, seen_r, seen_c, rng)
+                perceive_s = time.perf_counter() - t
+                finish: dict = {}
+                seen_idx = world.truth_idx[known]
+                shares = np.bincount(seen_idx[seen_idx >= 0], minlength=K)[:K] / max(int((seen_idx >= 0).sum()), 1)
+                prior = np.clip(shares, 0.01, 0.99)  # the class shares of all ground perceived so far
+                row.update(_learn_cycle(world, bundle, memory, x, y, rng, n_cycle, finish, prior))
+                bundle = finish.get("bundle", bundle)
+                t = time.perf_counter()
+                rc = world.recost(bundle, world.window_for([pos] + waypoints[target:]))
+                w = rc.window
+                belief[w.row_off:w.row_off + w.height, w.col_off:w.col_off + w.width] = rc.cost
+                probs[:, w.row_off:w.row_off + w.height, w.col_off:w.col_off + w.width] = rc.probs
+                row.update({"patterns_s": perceive_s, "recost_s": time.perf_counter() - t, "blocks_reclassified": rc.blocks,
+                            "rate_after": _map_rates(probs, world, seen_r, seen_c)})
+            else:
+                row.update({"blocks_reclassified": 0, "rate_after": row["rate_before"]})
+            if n_cycle == 1:
+                row["first_recost_s"] = first_recost_s
+            cycles.append(row)
+            if progress is not None:
+                progress(distance, distance + world.track_length(path[i:, 0], path[i:, 1]))
+            if reached:
+                break
+    except NoRouteError as exc:  # perceived hazards closed every way: the robot stops
+        stuck = str(exc)
+        log.warning("%s robot stopped: %s", "learning" if learn else "perceiving", exc)
     drive = Drive("update" if learn else "perceive_only", np.array(track_r), np.array(track_c), reached, cycles,
-                  hazards_known, known)
+                  hazards_known, known, stuck)
     return drive, bundle, memory
 
 
@@ -525,6 +531,7 @@ def _summary(world: _World, drives: dict[str, Drive], cells, names, model, image
         "hazard_steps_on_perceived_ground": {m: drives[m].hazards_after_perceived for m in ("update", "perceive_only")},
         "reached_goal": bool(upd.reached),
         "reached": {m: bool(d.reached) for m, d in drives.items()},
+        "stopped": {m: d.stopped for m, d in drives.items() if d.stopped},
         "cycles": len(upd.cycles),
         "true_cost": tc, "optimal_true_cost": opt,
         "length_m": {m: world.track_length(d.rows, d.cols) for m, d in drives.items()},
