@@ -26,9 +26,9 @@ def command(model, dataset, output, method, bins, split, prior, device):
       lrnav-geo calibrate model.lrnav satellite.npz -o model-sat.lrnav
     """
     from geonav.pipeline.evaluate import calibrate_model
-    from geonav.io.writers import refuse_overwrite
+    from geonav.pipeline.outputs import refuse_overwrite
 
-    refuse_overwrite({"-o": output}, {"the training set": dataset})
+    refuse_overwrite({"output": output}, {"the training set": dataset})
 
     bundle, before, after = calibrate_model(model, dataset, output=output, method=method, bins=bins,
                                             split=split, device=device, prior=prior)

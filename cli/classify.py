@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from geonav_cli.options import progress
+from geonav_cli.options import format_resolution, progress
 
 
 @click.command(name="classify")
@@ -42,40 +42,34 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
     Pixels within 14 px of the image edge, or whose 29x29 window touches nodata, are nodata. Outputs
     are tiled, compressed Cloud-Optimized GeoTIFFs with overviews, written atomically.
     """
-    from geonav.config import load_profile
-    from geonav.errors import ConfigError, InputError
-    from geonav.io.modelfile import load_model
-    from geonav.io.writers import refuse_overwrite
-    from geonav.pipeline.classify import classify_image
+    from geonav import load_model
+    from geonav.errors import ConfigError
+    from geonav.pipeline.outputs import refuse_overwrite
+    from geonav.pipeline.classify import classify_image, set_cpu_threads
 
-    refuse_overwrite({"-o": output, "--cost": cost_path},
+    refuse_overwrite({"output": output, "cost_path": cost_path},
                      {"the model": model, "the input image": image, "the profile": profile})
 
-    if threads is not None:
-        if threads < 1:
-            raise InputError(f"--threads {threads} must be >= 1")
-        import torch
-        torch.set_num_threads(threads)
+    set_cpu_threads(threads)
     if profile and not cost_path:
         click.echo("warning: --profile is used only with --cost; no cost GeoTIFF will be written "
                    "(add --cost cost.tif)", err=True)
     bundle = load_model(model)
-    cost_profile = load_profile(profile).cost if (cost_path or profile) else None
     try:
         with progress(f"classify ({mode})", unit="km²") as cb:
             res = classify_image(bundle, image, output, mode=mode, block_px=block_px, dtype=dtype,
-                                 cost_path=cost_path, cost_profile=cost_profile, cache_dir=cache_dir,
+                                 cost_path=cost_path, cost_profile=profile, cache_dir=cache_dir,
                                  cache_limit_bytes=int(cache_limit_gb * 1024 ** 3), device=device,
                                  crs=raster_crs, quicklook=not no_quicklook, progress=cb,
                                  compress=compress, level=1 if compress == "zstd" else 6)
     except ConfigError as exc:  # name the profile file in weight errors
         if profile and not str(exc).startswith(str(profile)):
-            raise ConfigError(f"{profile}: {exc}") from None
+            raise ConfigError(f"{profile}: {exc}", param=exc.param) from None
         raise
     g = res.grid
     epsg = g.crs.to_epsg()
     rate = res.area_km2 / res.seconds if res.seconds > 0 else float("nan")
-    click.echo(f"wrote {res.probs_path}: {g.height}x{g.width} px, {g.res[0]:g} m, "
+    click.echo(f"wrote {res.probs_path}: {g.height}x{g.width} px, {format_resolution(g)}, "
                f"{'EPSG:%d' % epsg if epsg else g.crs.name}, {dtype} probabilities of {', '.join(res.class_names)}")
     if res.cost_path:
         lo, hi = res.cost_range

@@ -24,21 +24,19 @@ def command(probs, profile, output, block_px, compress, no_quicklook):
 
     Class names come from the band descriptions; changing weights does not re-run the classifier.
     """
-    from geonav.config import load_profile
     from geonav.errors import ConfigError
-    from geonav.io.writers import refuse_overwrite
+    from geonav.pipeline.outputs import refuse_overwrite
     from geonav.pipeline.costmap import recompute_cost
 
-    refuse_overwrite({"-o": output}, {"the probability GeoTIFF": probs, "the profile": profile})
+    refuse_overwrite({"output": output}, {"the probability GeoTIFF": probs, "the profile": profile})
 
-    cost_profile = load_profile(profile).cost
     try:
         with progress("cost", unit="km²") as cb:
-            res = recompute_cost(probs, output, cost_profile, block_px=block_px, quicklook=not no_quicklook,
+            res = recompute_cost(probs, output, profile, block_px=block_px, quicklook=not no_quicklook,
                                  compress=compress, level=1 if compress == "zstd" else 6, progress=cb)
     except ConfigError as exc:  # name the profile file in weight errors
         if profile and not str(exc).startswith(str(profile)):
-            raise ConfigError(f"{profile}: {exc}") from None
+            raise ConfigError(f"{profile}: {exc}", param=exc.param) from None
         raise
     lo, hi = res.cost_range
     click.echo(f"wrote {res.cost_path}: cost per metre {lo:.4g}..{hi:.4g} from classes "

@@ -66,7 +66,7 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
     be a masks GeoTIFF from 'lrnav-geo rasterize' (or use --masks). Train, test and calibration
     patches never share a pixel.
     """
-    from geonav.core.splits import SplitSpec
+    from geonav.pipeline.dataset import SplitSpec
     from geonav.errors import InputError
     from geonav.pipeline.dataset import ClassOptions, DatasetConfig, ImagePair, make_dataset
 
@@ -91,9 +91,9 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
         quicklook = None
     elif quicklook is None:
         quicklook = os.path.splitext(output)[0] + ".png"
-    from geonav.io.writers import refuse_overwrite
+    from geonav.pipeline.outputs import refuse_overwrite
     label_paths = [labels, *(i.partition("=")[2] or None for i in label_files), *(l for _, l in pairs)]
-    refuse_overwrite({"-o": output, "--quicklook": quicklook},
+    refuse_overwrite({"output": output, "quicklook": quicklook},
                      {"an input image": [image, *more_images, *(i for i, _ in pairs)], "the labels": label_paths})
     if split_text.strip().lower() == "images":
         images = [image, *more_images, *(i for i, _ in pairs)]
@@ -108,7 +108,7 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
 
 
 def _report(build, output: str, quicklook: str | None) -> None:
-    from geonav.core.splits import SPLIT_NAMES
+    from geonav.pipeline.dataset import SPLIT_NAMES
 
     ts = build.training_set
     counts = ts.meta["counts"]

@@ -59,11 +59,11 @@ def command(model, dataset, split, json_file, device):
     every class is right); the confusion matrix for Method B; expected calibration error and Brier
     score before (raw output mapped linearly to [0, 1]) and after calibration.
     """
-    from geonav.io.reports import write_json
+    from geonav.pipeline.outputs import write_json
     from geonav.pipeline.evaluate import evaluate_model
-    from geonav.io.writers import refuse_overwrite
+    from geonav.pipeline.outputs import refuse_overwrite
 
-    refuse_overwrite({"--json": json_file}, {"the model": model, "the training set": dataset})
+    refuse_overwrite({"json_file": json_file}, {"the model": model, "the training set": dataset})
 
     ev = evaluate_model(model, dataset, split=split, device=device)
     render_evaluation(ev)

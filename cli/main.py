@@ -2,7 +2,8 @@
 
 Commands live one per module and are imported only when invoked, so ``lrnav-geo --help`` stays
 instant (no torch, no rasterio import). A :class:`~geonav.errors.GeonavError` becomes a one-line
-message and exit 1; bad usage exits 2 (click); a traceback is shown only with ``-v``.
+message and exit 1, its parameter names (```labels_crs```) shown as options (``--labels-crs``,
+:func:`geonav_cli.options.flag_for`); bad usage exits 2 (click); a traceback is shown only with ``-v``.
 """
 from __future__ import annotations
 
@@ -97,7 +98,8 @@ def cli(argv=None) -> None:
         if verbose:
             raise
         if isinstance(exc, GeonavError):
-            click.echo(f"error: {exc}", err=True)
+            from geonav_cli.options import flag_for
+            click.echo(f"error: {exc.render(flag_for)}", err=True)
             sys.exit(1)
         click.echo(f"internal error: {type(exc).__name__}: {exc} (rerun with -v for the traceback, and report it)", err=True)
         sys.exit(3)

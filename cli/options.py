@@ -7,6 +7,21 @@ from typing import Callable, Iterator, Sequence
 
 import click
 
+#: Library parameter -> command-line option, where the option is not ``--`` + the parameter with dashes.
+#: The library names parameters in its messages (```labels_crs```); :func:`flag_for` turns them into
+#: the options a terminal user types.
+PARAM_FLAGS: dict[str, str] = {
+    "output": "-o", "probs_path": "-o", "out_path": "-o", "masks_path": "-o",
+    "cost_path": "--cost", "cost_profile": "--profile", "raster_crs": "--crs", "json_file": "--json",
+    "block_px": "--block", "label_files": "--label", "samples_dir": "--samples", "out_dir": "--out",
+    "init_model": "--init", "cache_dir": "--cache", "split_text": "--split",
+}
+
+
+def flag_for(param: str) -> str:
+    """The option of a library parameter: ``labels_crs`` -> ``--labels-crs`` (see :data:`PARAM_FLAGS`)."""
+    return PARAM_FLAGS.get(param, "--" + param.replace("_", "-"))
+
 
 def class_options(f):
     """--class-field/--classes/--label/--buffer-m/--all-touched, shared by rasterize and dataset."""
@@ -26,6 +41,27 @@ def raster_options(f):
     f = click.option("--crs", "raster_crs", default=None, help="CRS to assume for a raster with none (e.g. EPSG:32633).")(f)
     f = click.option("--bands", default=None, help="1-based bands to read, e.g. 1,2,3 or 1,2,3,4 for RGB+NIR.")(f)
     return f
+
+
+_UNIT_SYMBOL = {"metre": "m", "meter": "m", "degree": "°", "foot": "ft", "US survey foot": "US ft",
+                "foot (international)": "ft"}
+
+
+def format_resolution(grid) -> str:
+    """A grid's pixel size in the unit of its CRS, with the ground size in metres beside it when that
+    unit is not the metre: ``0.5 m``, ``2.7e-06° (0.3 m x 0.3 m)``, ``1 US ft (0.305 m)``."""
+    xres, yres = grid.res
+    axes = grid.crs.axis_info
+    unit = axes[0].unit_name if axes else "metre"
+    symbol = _UNIT_SYMBOL.get(unit, unit)
+    size = f"{xres:g}" if xres == yres else f"{xres:g} x {yres:g}"
+    if symbol == "m":
+        return f"{size} m"
+    dx, dy = grid.step_lengths_m()
+    mid = len(dx) // 2
+    mx, my = float(dx[mid]), float(dy[mid])
+    ground = f"{mx:.3g} m" if abs(mx - my) <= 1e-3 * max(mx, my) else f"{mx:.3g} m x {my:.3g} m"
+    return f"{size}{symbol} ({ground})" if symbol == "°" else f"{size} {symbol} ({ground})"
 
 
 class Progress:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from geonav_cli.options import class_options, echo_table, progress, raster_options
+from geonav_cli.options import class_options, echo_table, format_resolution, progress, raster_options
 
 
 @click.command(name="rasterize")
@@ -31,10 +31,10 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
     The output has the image's exact grid, one band per class in the order given (band description =
     class name, 1 = present), a last band 'labelled', and 255 where the image has no data.
     """
-    from geonav.io.writers import refuse_overwrite
+    from geonav.pipeline.outputs import refuse_overwrite
     from geonav.pipeline.rasterize import rasterize_labels
 
-    refuse_overwrite({"-o": output, "--quicklook": quicklook},
+    refuse_overwrite({"output": output, "quicklook": quicklook},
                      {"the input image": image, "the labels": [labels, *(_label_file(x) for x in label_files)]})
 
     with progress("burning labels", unit="block") as cb:
@@ -44,7 +44,7 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
                                    crs=raster_crs, quicklook_path=quicklook, progress=cb)
     g = summary.grid
     epsg = g.crs.to_epsg()
-    click.echo(f"wrote {summary.out_path}: {g.height}x{g.width} px, {g.res[0]:g} m, "
+    click.echo(f"wrote {summary.out_path}: {g.height}x{g.width} px, {format_resolution(g)}, "
                f"{'EPSG:%d' % epsg if epsg else g.crs.name}, bands {', '.join(summary.class_names)}, labelled")
     echo_table(["class", "polygons", "pixels", "fraction"], summary.table_rows(),
                title=f"pixel fractions of {summary.valid_pixels} valid pixels"

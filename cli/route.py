@@ -42,16 +42,16 @@ def command(cost, start, via, goal, crs, points, order_field, exclude, safety, z
     under the step-length x mean-cost metric). One LineString per leg plus the whole route, with
     length_m, cost, time_s, energy_kj and the shares over low-confidence and high-cost ground.
     """
-    from geonav.io.writers import refuse_overwrite
+    from geonav.pipeline.outputs import refuse_overwrite
     from geonav.pipeline.route import parse_xy, route_on_raster
 
-    refuse_overwrite({"-o": output, "--gpkg": gpkg},
+    refuse_overwrite({"output": output, "gpkg": gpkg},
                      {"the cost raster": cost, "the points file": points, "an exclusion zone file": list(exclude),
                       "a safety zone file": list(safety), "the profile": profile})
 
-    s = parse_xy(start, "--start") if start is not None else None
-    g = parse_xy(goal, "--goal") if goal is not None else None
-    v = [parse_xy(x, "--via") for x in via]
+    s = parse_xy(start, "start") if start is not None else None
+    g = parse_xy(goal, "goal") if goal is not None else None
+    v = [parse_xy(x, "via") for x in via]
     with progress("routing", unit="leg") as cb:
         summary = route_on_raster(cost, start=s, goal=g, via=v, crs=crs, points=points, order_field=order_field,
                                   exclude=exclude, safety=safety, zones_crs=zones_crs, margin_m=margin_m,

@@ -57,13 +57,13 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
     test-split evaluation table (see 'lrnav-geo evaluate').
     """
     from geonav.errors import InputError
-    from geonav.io.reports import write_json
-    from geonav.ml.train import TrainConfig
+    from geonav.pipeline.outputs import write_json
+    from geonav.pipeline.train import TrainConfig
     from geonav.pipeline.train import train_model
-    from geonav.io.writers import refuse_overwrite
+    from geonav.pipeline.outputs import refuse_overwrite
 
-    refuse_overwrite({"-o": output, "--json": json_file},
-                     {"the training set": dataset, "the --init model": init_model})
+    refuse_overwrite({"output": output, "json_file": json_file},
+                     {"the training set": dataset, "the initial model (--init)": init_model})
     from geonav_cli.evaluate import render_evaluation
 
     if threads < 1:

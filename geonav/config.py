@@ -1,4 +1,4 @@
-"""Mission profiles: frozen, self-validating configuration read from TOML.
+"""Mission profiles: frozen, self-validating configuration (read from TOML by :func:`geonav.io.profiles.load_profile`).
 
 A profile holds everything a mission planner tunes without re-classifying: class weights, the cost of
 unknown ground, the cost floor, and the robot's mobility (speed and energy per metre as functions of
@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
@@ -38,8 +37,7 @@ import numpy as np
 
 from geonav.errors import ConfigError
 
-__all__ = ["CostProfile", "MobilityProfile", "MissionProfile", "load_profile", "THESIS_URBAN_WEIGHTS",
-           "THESIS_FEN_WEIGHTS"]
+__all__ = ["CostProfile", "MobilityProfile", "MissionProfile", "THESIS_URBAN_WEIGHTS", "THESIS_FEN_WEIGHTS"]
 
 #: The thesis's urban weights (cost per metre contributions).
 THESIS_URBAN_WEIGHTS = {"building": 30.0, "road": -30.0, "grass": -20.0, "debris": 20.0}
@@ -156,18 +154,3 @@ def _reject_unknown(d: Mapping[str, Any], allowed: set[str], source: str, where:
     unknown = sorted(set(d) - allowed)
     if unknown:
         raise ConfigError(f"{source}: unknown key(s) {unknown} in {where}; allowed: {sorted(allowed)}")
-
-
-def load_profile(path: str | os.PathLike | None) -> MissionProfile:
-    """Read a mission profile TOML (``None``: the documented defaults)."""
-    if path is None:
-        return MissionProfile()
-    path = os.fspath(path)
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such profile; check the path or omit --profile for the defaults") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc}); fix the file") from None
-    return MissionProfile.from_dict(data, source=path)

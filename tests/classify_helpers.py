@@ -74,7 +74,7 @@ def read_all(path):
 def write_calibrated_model(path, seed: int = 0):
     """A random-weight 4-class model with a simple monotone calibration, saved as a model file."""
     from geonav.core.calibration import Calibration
-    from geonav.io.modelfile import save_model
+    from geonav.ml.bundle import save_model
 
     bundle = make_bundle(seed)
     grid = np.linspace(-1.7159, 1.7159, 9)

@@ -82,9 +82,9 @@ def test_optimal_like_mcp_geometric(seed, h, w, p_block, blocky, k, aniso):
     ref = _mcp_cost(c, s, t, dy=dy, dx=dx)
     if not math.isfinite(ref):
         with pytest.raises(NoRouteError, match="goal unreachable"):
-            search(c, s, t, dx_m=dx, dy_m=dy, block_px=k)
+            search(c, s, t, dx_m=dx, dy_m=dy, bound_block_px=k)
         return
-    res = search(c, s, t, dx_m=dx, dy_m=dy, block_px=k)
+    res = search(c, s, t, dx_m=dx, dy_m=dy, bound_block_px=k)
     assert res.cost == pytest.approx(ref, rel=1e-6)
     assert tuple(res.path[0]) == s and tuple(res.path[-1]) == t
     leg = measure_path(c, res.path[:, 0], res.path[:, 1], dx_m=np.full(h, dx), dy_m=np.full(h, dy),

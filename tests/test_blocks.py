@@ -4,7 +4,7 @@ import pytest
 from affine import Affine
 from pyproj import CRS
 
-from geonav.core.blocks import ModeGeometry, output_grid, plan_block_windows, window_valid
+from geonav.core.blocks import ModeGeometry, output_grid, plan_blocks, window_valid
 from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
 
@@ -36,7 +36,7 @@ def test_fast_grid_centres_each_output_on_its_window_centre():
 
 def test_block_plan_covers_the_grid_once_with_whole_tiles():
     for block in (1, 32, 50, 64, 1000):
-        plan = plan_block_windows(100, 120, block_px=block, tile_px=32)
+        plan = plan_blocks(100, 120, block_px=block, tile_px=32)
         cover = np.zeros((100, 120), dtype=int)
         for win, padded in plan:
             cover[win.slices] += 1
@@ -45,10 +45,10 @@ def test_block_plan_covers_the_grid_once_with_whole_tiles():
             assert padded.height - win.height < 32 and padded.width - win.width < 32
             assert win.row_off % 32 == 0 and win.col_off % 32 == 0
         assert (cover == 1).all()
-    assert len(plan_block_windows(100, 120, block_px=1000, tile_px=32)) == 1
-    assert len(plan_block_windows(100, 120, block_px=64, tile_px=32)) == 4
+    assert len(plan_blocks(100, 120, block_px=1000, tile_px=32)) == 1
+    assert len(plan_blocks(100, 120, block_px=64, tile_px=32)) == 4
     with pytest.raises(InputError):
-        plan_block_windows(100, 120, block_px=0, tile_px=32)
+        plan_blocks(100, 120, block_px=0, tile_px=32)
 
 
 def test_window_valid_matches_brute_force():

@@ -85,7 +85,7 @@ def test_stale_temporary_of_a_killed_writer_is_removed(tmp_path):
 
 def test_unwritable_cache_folder_is_refused(tmp_path):
     (tmp_path / "file").write_text("x")
-    with pytest.raises(CacheError, match="--cache"):
+    with pytest.raises(CacheError, match="`cache_dir`"):
         BlockCache(tmp_path / "file" / "sub")
 
 

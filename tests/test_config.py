@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from geonav.config import MissionProfile, load_profile
+from geonav.config import MissionProfile
+from geonav.io.profiles import load_profile
 from geonav.errors import ConfigError
 
 

@@ -12,7 +12,8 @@ from safetensors.numpy import save as st_save
 
 from geonav.core.calibration import fit_calibration
 from geonav.errors import InputError, ModelFileError
-from geonav.io.modelfile import FORMAT, check_bands, check_dataset_fit, load_model, save_model
+from geonav.io.modelfile import FORMAT, read_model_file
+from geonav.ml.bundle import check_bands, check_dataset_fit, load_model, save_model
 from geonav.ml.bundle import ModelBundle
 from geonav.ml.evaluate import raw_outputs
 from geonav.ml.model import Architecture, ReferenceCNN

@@ -162,13 +162,13 @@ def test_bad_usage_exits_2(run_cli, tmp_path):
 
 @pytest.mark.parametrize("exc", [KeyboardInterrupt, RuntimeError])
 def test_a_killed_write_leaves_no_file_at_the_target(run_cli, tmp_path, monkeypatch, exc):
-    from geonav.io import writers
+    from geonav.io import geotiff
 
     def boom(self, data, window=None):  # write the first 10 rows, then die
         self._ds.write(data[:, :10].astype(self.dtype), window=rasterio.windows.Window(0, 0, data.shape[2], 10))
         raise exc("killed mid-write")
 
-    monkeypatch.setattr(writers.GeoTiffWriter, "write", boom)
+    monkeypatch.setattr(geotiff.GeoTiffWriter, "write", boom)
     out = tmp_path / "masks.tif"
     code, _, _ = run_cli("rasterize", NB1, NB_LABELS, *NB_ARGS, "-o", out)
     assert code != 0

@@ -30,12 +30,12 @@ def test_real_tiles_open_with_their_grid():
 
 def test_no_crs_is_refused_with_a_crs_hint_and_accepted_with_one(make_geotiff):
     p = make_geotiff(_rgb(), crs=None)
-    with pytest.raises(MissingCRS, match=r"img.tif has no CRS; pass --crs EPSG:xxxx"):
+    with pytest.raises(MissingCRS, match=r"img.tif has no CRS; pass `crs` EPSG:xxxx"):
         with open_raster(p):
             pass
     with open_raster(p, crs="EPSG:32633") as src:
         assert src.grid.crs.to_epsg() == 32633 and src.grid.transform.c == 500000.0
-    with pytest.raises(InputError, match="--crs 'EPSG:nope'"):
+    with pytest.raises(InputError, match="`crs` 'EPSG:nope'"):
         with open_raster(p, crs="EPSG:nope"):
             pass
 
@@ -45,7 +45,7 @@ def test_png_with_a_world_file_needs_crs(tmp_path):
     p = tmp_path / "photo.png"
     Image.fromarray(np.moveaxis(_rgb(8, 10), 0, -1)).save(p)
     (tmp_path / "photo.pgw").write_text("0.5\n0\n0\n-0.5\n300000.25\n5000000.25\n")  # centre of the first pixel
-    with pytest.raises(MissingCRS, match="--crs"):
+    with pytest.raises(MissingCRS, match="`crs`"):
         with open_raster(p):
             pass
     with open_raster(p, crs="EPSG:32620") as src:
@@ -144,7 +144,7 @@ def test_band_selection(make_geotiff):
     with pytest.raises(InputError, match=r"has 4 band\(s\); band\(s\) \[5\] do not exist"):
         with open_raster(p, bands="1,5"):
             pass
-    with pytest.raises(InputError, match="--bands 'r,g,b'"):
+    with pytest.raises(InputError, match="`bands` 'r,g,b'"):
         parse_bands("r,g,b")
     assert parse_bands(None) is None and parse_bands("1, 2,3") == (1, 2, 3)
 

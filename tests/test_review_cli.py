@@ -15,7 +15,7 @@ import shapely
 
 from classify_helpers import write_calibrated_model, make_bundle, smooth_image, write_image
 from conftest import MA_IMAGE, MA_LABELS
-from geonav.io.writers import atomic_path
+from geonav.io.atomic import atomic_path
 
 MA_CLASSES = ("--class-field", "class", "--classes", "1=building")
 

@@ -14,7 +14,7 @@ import rasterio
 from classify_helpers import make_bundle, smooth_image, write_image
 from conftest import MA_IMAGE, MA_LABELS
 from geonav.core.calibration import Calibration
-from geonav.io.modelfile import save_model
+from geonav.ml.bundle import save_model
 
 TAGS = {256: "width", 257: "height", 254: "subfile", 322: "tile_w", 323: "tile_h", 324: "offsets", 325: "counts",
         273: "strip_offsets"}

@@ -154,7 +154,7 @@ def test_reference_size_and_width_scaling():
     half = architecture_for(3, 4, 29, width=0.5)
     assert (half.conv1_maps, half.conv2_maps, half.hidden) == (3, 25, 50)
     assert architecture_for(4, 2, 29, width=2).conv2_maps == 100
-    with pytest.raises(InputError, match="--width"):
+    with pytest.raises(InputError, match="`width`"):
         architecture_for(3, 4, 29, width=0)
 
 

@@ -9,7 +9,7 @@ import torch
 
 from conftest import MA_IMAGE, MA_LABELS
 from geonav.io.datasetfile import read_dataset, write_dataset
-from geonav.io.modelfile import load_model
+from geonav.ml.bundle import load_model
 from geonav.ml.train import TrainConfig
 from geonav.pipeline.evaluate import evaluate_bundle
 from geonav.pipeline.train import train_model

@@ -155,7 +155,7 @@ def test_buffer_on_a_geographic_raster_is_in_metres(tmp_path):
 def test_lines_without_a_width_are_refused(tmp_path):
     grid = RasterGrid(200, 200, Affine(0.5, 0, 500000, 0, -0.5, 6000100), CRS.from_epsg(32633))
     p = _line_file(tmp_path, 32633, [[(500010, 6000050), (500090, 6000050)]])
-    with pytest.raises(InputError, match="--buffer-m"):
+    with pytest.raises(InputError, match="`buffer_m`"):
         read_labels(grid, label_files=[f"track={p}"])
 
 
@@ -170,7 +170,7 @@ def test_refusals_name_the_file_and_the_fix(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # pyogrio: "crs was not provided" is the point
         gdf.set_crs(None, allow_override=True).to_file(nocrs)
-    with pytest.raises(MissingCRS, match=r"nocrs.gpkg has no CRS; pass --labels-crs"):
+    with pytest.raises(MissingCRS, match=r"nocrs.gpkg has no CRS; pass `labels_crs`"):
         read_labels(grid, path=nocrs, class_field="Cinqclasses", classes=NB_CLASSES)
     ok = read_labels(grid, path=nocrs, class_field="Cinqclasses", classes=NB_CLASSES, labels_crs="EPSG:2953")
     assert ok.counts == (7, 3, 4, 28)
@@ -183,7 +183,7 @@ def test_refusals_name_the_file_and_the_fix(tmp_path):
         read_labels(grid, label_files=[f"x={junk}"])
     with pytest.raises(VectorReadError, match="no such file"):
         read_labels(grid, label_files=[f"x={tmp_path / 'missing.shp'}"])
-    with pytest.raises(InputError, match="--class-field"):
+    with pytest.raises(InputError, match="`class_field`"):
         read_labels(grid, path=NB_LABELS)
     with pytest.raises(InputError, match="no labels given"):
         read_labels(grid)
@@ -218,5 +218,5 @@ def test_bad_labels_crs_text(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         gdf.set_crs(None, allow_override=True).to_file(p)
-    with pytest.raises(InputError, match="--labels-crs 'EPSG:nope'"):
+    with pytest.raises(InputError, match="`labels_crs` 'EPSG:nope'"):
         read_labels(_grid_of(NB1), path=p, class_field="Cinqclasses", classes=NB_CLASSES, labels_crs="EPSG:nope")

@@ -74,7 +74,7 @@ class SearchResult:
 
 def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
            dx_m: np.ndarray | float = 1.0, dy_m: np.ndarray | float = 1.0, connectivity: int = 8,
-           block_px: int = 2, c_floor: float | None = None, step_floor_m: tuple[float, float] | None = None,
+           bound_block_px: int = 2, c_floor: float | None = None, step_floor_m: tuple[float, float] | None = None,
            open_sides: tuple[bool, bool, bool, bool] = (False, False, False, False)) -> SearchResult:
     """Least-cost route between two cells of a cost grid (exact; see the module docstring).
 
@@ -88,8 +88,8 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
         East-west / north-south length in metres of one pixel step, per row.
     connectivity : {8, 16}
         8 neighbours, or 8 plus the 8 knight moves.
-    block_px : int
-        Block size ``k`` of the coarse lower bound (a power of two; 2 is the tightest, larger is cheaper).
+    bound_block_px : int
+        Side ``k`` of a *search bound block*: the cells of the coarse lower bound (a power of two; 2 is the tightest, larger is cheaper).
     c_floor : float, optional
         A lower bound of the cost outside this grid, used only with ``open_sides`` (the grid is a
         window of a larger raster). Default: the smallest finite cost in ``cost``.
@@ -118,12 +118,12 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     H, W = cost.shape
     if connectivity not in (8, 16):
         raise InputError(f"connectivity {connectivity!r} is not supported; use 8 or 16")
-    if block_px < 2 or block_px & (block_px - 1):
-        raise InputError(f"block_px {block_px!r} must be a power of two >= 2")
+    if bound_block_px < 2 or bound_block_px & (bound_block_px - 1):
+        raise InputError(f"bound_block_px {bound_block_px!r} must be a power of two >= 2")
     dx = _per_row(dx_m, H, "dx_m")
     dy = _per_row(dy_m, H, "dy_m")
     P = 2 if connectivity == 16 else 1
-    padded, bmin, c_lo, c_hi, n_ok = prepare_grid(cost, P, block_px)
+    padded, bmin, c_lo, c_hi, n_ok = prepare_grid(cost, P, bound_block_px)
     if n_ok == 0:
         raise NoRouteError("goal unreachable: every cell of the cost grid is impassable")
     if c_lo <= 0:
@@ -144,11 +144,11 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     if step_floor_m is not None:
         dx_lo, dy_lo = min(dx_lo, float(step_floor_m[0])), min(dy_lo, float(step_floor_m[1]))
     d_lo = min(dx_lo, dy_lo)
-    hblock = coarse_bound(bmin, goal, block_px, d_lo, c_lo, ring=2 if connectivity == 16 else 1,
+    hblock = coarse_bound(bmin, goal, bound_block_px, d_lo, c_lo, ring=2 if connectivity == 16 else 1,
                            open_sides=open_sides)
     w_min = d_lo * c_lo
     w_max = float(lens.max()) * c_hi
-    jump = w_max * 2.0 + block_px * d_lo * c_hi * (2 if connectivity == 16 else 1)
+    jump = w_max * 2.0 + bound_block_px * d_lo * c_hi * (2 if connectivity == 16 else 1)
     ring = 1 << max(4, int(math.ceil(math.log2(jump / w_min + 4))))
     width = w_min
     if ring > (1 << 22):  # extreme cost ratios: wider buckets (still exact, more re-openings)
@@ -165,7 +165,7 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
         g.fill(np.inf)
         parent.fill(_NO_PARENT)
         expanded, border_f, pool_peak = _astar_kernel(
-            padded.ravel(), H, W, P, s, t, dirs, lens, hblock, block_px.bit_length() - 1,
+            padded.ravel(), H, W, P, s, t, dirs, lens, hblock, bound_block_px.bit_length() - 1,
             c_lo, dx_lo, dy_lo, goal[0], goal[1], width, ring, open_arr, g, parent, cap)
         if expanded >= 0:
             break

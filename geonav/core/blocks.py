@@ -1,4 +1,21 @@
-"""Where the classification engine computes: output grids, compute tiles, blocks and their halos (pure).
+"""Processing blocks: the one block planner, and where the classification engine computes (pure).
+
+Vocabulary (one word, one meaning, across the code base):
+
+processing block
+    a rectangle of a raster read, computed and written at once (``block_px``, the ``block``
+    option of the command line); planned here by :func:`plan_blocks` for classify, costmap and rasterize. Memory
+    scales with it, never with the scene.
+compute tile
+    the fixed-shape square (``tile_px`` output pixels) the network evaluates inside a processing block.
+GeoTIFF tile
+    the internal tiling of an output file (``geotiff_tile_px``, :mod:`geonav.io.geotiff`); unrelated to
+    the two above.
+split block
+    a square of the checkerboard that assigns pixels to train / test (``split_block_px``,
+    :mod:`geonav.core.splits`).
+search bound block
+    a ``k x k`` cell of the router's coarse lower bound (``bound_block_px``, :mod:`geonav.core.astar`).
 
 Two evaluation modes of a P x P patch network (P = 29 for the reference CNN):
 
@@ -13,8 +30,9 @@ Two evaluation modes of a P x P patch network (P = 29 for the reference CNN):
 
 The output is computed in **compute tiles** of ``tile_px x tile_px`` output pixels aligned on a global
 grid of tiles. Every tile is evaluated with tensors of exactly the same shape (tiles at the raster's
-edge are padded), so a pixel's value never depends on how the raster is cut into **blocks** (a block
-is a rectangle of whole tiles): block-by-block output is byte-identical to whole-image output.
+edge are padded), so a pixel's value never depends on how the raster is cut into **processing blocks**
+(for classification a block is a rectangle of whole compute tiles): block-by-block output is
+byte-identical to whole-image output.
 """
 from __future__ import annotations
 
@@ -25,7 +43,8 @@ import numpy as np
 from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
 
-__all__ = ["MODES", "FAST_STEP_PX", "ModeGeometry", "output_grid", "plan_block_windows", "window_valid"]
+__all__ = ["MODES", "FAST_STEP_PX", "ModeGeometry", "output_grid", "plan_blocks", "window_valid", "output_shape",
+           "read_array_window"]
 
 MODES = ("dense", "fast")
 #: Natural stride of the reference network (two stride-2 convolutions).
@@ -86,6 +105,28 @@ class ModeGeometry:
         return self.step_px * (self.tile_px - 1) + self.patch_px
 
 
+def output_shape(height: int, width: int, geometry: ModeGeometry) -> tuple[int, int]:
+    """``(rows, cols)`` of the output of a ``height x width`` input (see :func:`output_grid`).
+
+    Raises
+    ------
+    InputError
+        If the input is smaller than one P x P window.
+
+    Examples
+    --------
+    >>> output_shape(100, 60, ModeGeometry("fast", 29, 64))
+    (22, 12)
+    """
+    if height < geometry.patch_px or width < geometry.patch_px:
+        raise InputError(f"raster of {height}x{width} px is smaller than the network's "
+                         f"{geometry.patch_px}x{geometry.patch_px} window; use a larger image")
+    if geometry.mode == "dense":
+        return height, width
+    h0 = geometry.halo_px
+    return (height - 1 - h0) // FAST_STEP_PX + 1, (width - 1 - h0) // FAST_STEP_PX + 1
+
+
 def output_grid(grid: RasterGrid, geometry: ModeGeometry) -> RasterGrid:
     """The output grid of a mode on an input grid.
 
@@ -105,26 +146,39 @@ def output_grid(grid: RasterGrid, geometry: ModeGeometry) -> RasterGrid:
     return grid.decimated(FAST_STEP_PX, offset_px=geometry.halo_px)
 
 
-def plan_block_windows(out_height: int, out_width: int, *, block_px: int, tile_px: int) -> list[tuple[Window, Window]]:
-    """Cut an output grid into blocks of whole compute tiles, row-major.
+def plan_blocks(out_height: int, out_width: int, *, block_px: int, tile_px: int = 1) -> list[tuple[Window, Window]]:
+    """Cut a grid into processing blocks (of whole compute tiles), row-major: the one block planner.
 
     Parameters
     ----------
     out_height, out_width : int
-        Output grid size (pixels).
+        Grid size (pixels).
     block_px : int
-        Wanted block side in output pixels; rounded up to a multiple of ``tile_px``.
+        Wanted block side in pixels; rounded up to a multiple of ``tile_px``.
     tile_px : int
-        Compute tile side in output pixels.
+        Compute tile side in pixels (1: plain blocks of ``block_px``, the last ones clipped).
 
     Returns
     -------
     list of (window, padded) pairs
         ``window`` is the block clipped to the grid (what gets written); ``padded`` is the same block
         extended to whole tiles (what gets computed; it may extend past the grid).
+
+    Raises
+    ------
+    InputError
+        If ``block_px`` is not positive (``param="block_px"``).
+
+    Examples
+    --------
+    >>> [w.slices for w, _ in plan_blocks(3, 5, block_px=4)]
+    [(slice(0, 3, None), slice(0, 4, None)), (slice(0, 3, None), slice(4, 5, None))]
+    >>> plan_blocks(10, 10, block_px=5, tile_px=4)[0]
+    (Window(row_off=0, col_off=0, height=8, width=8), Window(row_off=0, col_off=0, height=8, width=8))
     """
     if block_px < 1:
-        raise InputError(f"--block {block_px} must be a positive number of pixels, e.g. --block 512")
+        raise InputError(f"`block_px` {block_px} must be a positive number of pixels, e.g. `block_px` 512",
+                         param="block_px")
     bs = -(-block_px // tile_px) * tile_px
     out = []
     for r in range(0, out_height, bs):
@@ -165,3 +219,40 @@ def window_valid(valid: np.ndarray, *, patch_px: int, step_px: int = 1) -> np.nd
     r1, c1 = r + patch_px, c + patch_px
     count = (bad[np.ix_(r1, c1)] - bad[np.ix_(r, c1)] - bad[np.ix_(r1, c)] + bad[np.ix_(r, c)])
     return count == 0
+
+
+def read_array_window(pixels: np.ndarray, valid: np.ndarray, window: Window) -> tuple[np.ndarray, np.ndarray]:
+    """A window of an in-memory image, boundless: the part outside the image is 0 and invalid.
+
+    The in-memory twin of :func:`geonav.io.rasters.read_window` (same fill, same validity), so an
+    array classified block by block gives the bytes of the same pixels read from a file.
+
+    Parameters
+    ----------
+    pixels : ndarray, shape (C, H, W)
+    valid : ndarray of bool, shape (H, W)
+    window : Window
+        May extend past the image on any side.
+
+    Returns
+    -------
+    pixels : ndarray, shape (C, window.height, window.width), ``pixels.dtype``
+    valid : ndarray of bool, shape (window.height, window.width)
+
+    Examples
+    --------
+    >>> p, v = read_array_window(np.ones((1, 2, 2), np.uint8), np.ones((2, 2), bool), Window(-1, 0, 3, 2))
+    >>> p[0].tolist(), v.tolist()
+    ([[0, 0], [1, 1], [1, 1]], [[False, False], [True, True], [True, True]])
+    """
+    H, W = valid.shape
+    out = np.zeros((pixels.shape[0], window.height, window.width), dtype=pixels.dtype)
+    ok = np.zeros((window.height, window.width), dtype=bool)
+    inner = window.intersection(Window(0, 0, H, W))
+    if inner.height == 0 or inner.width == 0:
+        return out, ok
+    r0, c0 = inner.row_off - window.row_off, inner.col_off - window.col_off
+    dst = (slice(r0, r0 + inner.height), slice(c0, c0 + inner.width))
+    out[(slice(None),) + dst] = pixels[(slice(None),) + inner.slices]
+    ok[dst] = valid[inner.slices]
+    return out, ok

@@ -66,7 +66,7 @@ class LabelSet:
             dup = sorted({n for n in names if names.count(n) > 1})
             raise ClassNameError(f"class name(s) {dup} given twice; class names must be unique")
         if not names:
-            raise ClassNameError("no classes given; pass --classes V=NAME,... or --label NAME=FILE")
+            raise ClassNameError("no classes given; pass `classes` V=NAME,... or `label` NAME=FILE")
         object.__setattr__(self, "class_names", names)
         object.__setattr__(self, "geometries",
                            tuple(np.asarray(g, dtype=object).reshape(-1) for g in self.geometries))

@@ -120,7 +120,7 @@ def classification_report(raw: np.ndarray, targets: np.ndarray, *, class_names: 
     if raw.ndim != 2 or raw.shape != targets.shape:
         raise InputError(f"raw outputs {raw.shape} and targets {targets.shape} must both be (N, K)")
     if raw.shape[0] == 0:
-        raise InputError("the split has no patterns; choose another --split or rebuild the dataset")
+        raise InputError("the split has no patterns; choose another `split` or rebuild the dataset")
     if len(class_names) != raw.shape[1]:
         raise InputError(f"{len(class_names)} class names for {raw.shape[1]} outputs")
     if method not in ("A", "B"):

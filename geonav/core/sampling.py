@@ -81,8 +81,8 @@ def check_patch_px(patch_px: int) -> int:
     """
     p = int(patch_px)
     if p != patch_px or p < 5 or p % 2 == 0:
-        raise InputError(f"--patch-px {patch_px} is not usable: the patch edge must be an odd number of pixels >= 5 "
-                         "(the centre pixel needs a centre), e.g. --patch-px 29")
+        raise InputError(f"`patch_px` {patch_px} is not usable: the patch edge must be an odd number of pixels >= 5 "
+                         "(the centre pixel needs a centre), e.g. `patch_px` 29")
     return p
 
 
@@ -94,7 +94,7 @@ def _check_inputs(masks: np.ndarray, valid: np.ndarray, region: np.ndarray, patc
         raise InputError(f"masks {masks.shape[1:]}, validity {valid.shape} and split regions {region.shape} differ in size")
     if h < patch_px or w < patch_px:
         raise InputError(f"the image is {h}x{w} px, smaller than one {patch_px}x{patch_px} patch; "
-                         "use a smaller --patch-px or a larger image")
+                         "use a smaller `patch_px` or a larger image")
 
 
 class _Cascade:
@@ -115,7 +115,7 @@ def _common(masks: np.ndarray, valid: np.ndarray, region: np.ndarray, patch_px: 
     p = check_patch_px(patch_px)
     _check_inputs(masks, valid, region, p)
     if not 0.0 <= max_nodata_share < 1.0:
-        raise InputError(f"--max-nodata {max_nodata_share} must lie in [0, 1), e.g. 0 (no nodata pixel at all)")
+        raise InputError(f"`max_nodata` {max_nodata_share} must lie in [0, 1), e.g. 0 (no nodata pixel at all)")
     split = footprint_split(region, p)
     cascade = _Cascade(split.shape, reasons)
     cascade.drop("split_gap", split == GAP)
@@ -174,11 +174,11 @@ def candidates_method_a(masks: np.ndarray, valid: np.ndarray, region: np.ndarray
     """
     p = check_patch_px(patch_px)
     if not 1 <= int(min_pixels) <= p * p:
-        raise InputError(f"--min-pixels {min_pixels} must lie in 1..{p * p} (the pixels of a {p}x{p} patch), e.g. 100")
+        raise InputError(f"`min_pixels` {min_pixels} must lie in 1..{p * p} (the pixels of a {p}x{p} patch), e.g. 100")
     cascade, split = _common(masks, valid, region, p, max_nodata_share, REASONS_A)
     if unlabelled_max_share is not None:
         if not 0.0 <= unlabelled_max_share < 1.0:
-            raise InputError(f"--unlabelled discard:{unlabelled_max_share * 100:g} must be a percentage in [0, 100), e.g. discard:20")
+            raise InputError(f"`unlabelled` discard:{unlabelled_max_share * 100:g} must be a percentage in [0, 100), e.g. discard:20")
         known = masks.any(axis=0) if labelled is None else labelled.astype(bool)
         cascade.drop("unlabelled", window_sums(~known, p) > int(np.floor(unlabelled_max_share * p * p)))
     present = np.empty(split.shape + (masks.shape[0],), dtype=bool)  # (H', W', K): rows gather contiguously

@@ -1,7 +1,7 @@
 """Drawing the training patches from the eligible candidates, with balancing.
 
 The eligible candidates come from :func:`geonav.core.sampling.candidates_method_a` /
-:func:`~geonav.core.sampling.candidates_method_b`. ``--count`` patches are shared among the train,
+:func:`~geonav.core.sampling.candidates_method_b`. ``count`` patches are shared among the train,
 test and calibration splits in proportion to what each split can give, so the sampling density is
 the same everywhere. All randomness goes through the :class:`numpy.random.Generator` passed in.
 """
@@ -86,8 +86,8 @@ def allocate(count: int, caps: np.ndarray) -> np.ndarray:
 
 def _too_many(count: int, possible: dict[str, int], why: str = "") -> InputError:
     parts = ", ".join(f"{s} {possible[s]}" for s in _SPLITS)
-    return InputError(f"--count {count} is more than the data can give: at most {possible['total']} patches are possible "
-                      f"({parts}){why}; lower --count, relax the rules (--min-pixels, --max-nodata, --unlabelled) or add images")
+    return InputError(f"`count` {count} is more than the data can give: at most {possible['total']} patches are possible "
+                      f"({parts}){why}; lower `count`, relax the rules (`min_pixels`, `max_nodata`, `unlabelled`) or add images")
 
 
 def _choose(rng: np.random.Generator, pool: np.ndarray, n: int) -> np.ndarray:
@@ -117,7 +117,7 @@ def _balanced_a(rng: np.random.Generator, pool: np.ndarray, present: np.ndarray,
         chosen[take] = True
         if have + take.size < need:
             notes.append(f"{split_name}: '{class_names[k]}' present on {have + take.size} of {n} patches, "
-                         f"below the --balance share {share:g} (not enough patches show it)")
+                         f"below the `balance` share {share:g} (not enough patches show it)")
     rest_feat = np.flatnonzero(~featureless & ~chosen)
     k_feat = n_feat - int(np.count_nonzero(chosen))
     if k_feat > 0:
@@ -153,7 +153,7 @@ def select_method_a(cands: list[Candidates], count: int, *, rng: np.random.Gener
         eligible training patch.
     """
     if balance is not None and not 0.0 < balance < 1.0:
-        raise InputError(f"--balance {balance} must lie strictly between 0 and 1, e.g. 0.2")
+        raise InputError(f"`balance` {balance} must lie strictly between 0 and 1, e.g. 0.2")
     image_id, rows, cols, split, present = _pool(cands)
     caps = np.bincount(split, minlength=3).astype(np.int64)
     possible = {s: int(c) for s, c in zip(_SPLITS, caps)} | {"total": int(caps.sum())}
@@ -161,7 +161,7 @@ def select_method_a(cands: list[Candidates], count: int, *, rng: np.random.Gener
         raise _too_many(count, possible)
     if caps[0] == 0:
         raise InputError("no eligible training patch: every candidate in the train region was discarded; "
-                         "see the discard reasons with -v, relax the rules or choose another --split")
+                         "see the discard reasons with -v, relax the rules or choose another `split`")
     notes: list[str] = []
     picked = []
     for s, n in enumerate(allocate(count, caps)):
@@ -213,7 +213,7 @@ def select_method_b(cands: list[Candidates], count: int, *, rng: np.random.Gener
     if (per[0] == 0).any():
         missing = [class_names[j] for j in range(k) if per[0, j] == 0]
         raise InputError(f"class(es) {', '.join(missing)} have no eligible centre pixel in the train split, so a balanced "
-                         "Method B set is impossible; drop them from --classes, add images or choose another --split")
+                         "Method B set is impossible; drop them from `classes`, add images or choose another `split`")
     if count > possible["total"]:
         j = int(np.argmin(per.sum(axis=0)))
         raise _too_many(count, possible, f"; the rarest class '{class_names[j]}' has {int(per[:, j].sum())} eligible centres")
@@ -231,7 +231,7 @@ def select_method_b(cands: list[Candidates], count: int, *, rng: np.random.Gener
         picked.append(np.sort(np.concatenate(in_split)))
     idx = np.concatenate(picked)
     if idx.size < count:
-        notes.append(f"--count {count}: {idx.size} patches drawn, to keep the classes of each split equal in number")
+        notes.append(f"`count` {count}: {idx.size} patches drawn, to keep the classes of each split equal in number")
     targets = np.full((idx.size, k), -1.0, dtype=np.float32)
     targets[np.arange(idx.size), cls[idx]] = 1.0
     return Selection(image_id[idx], rows[idx], cols[idx], split[idx], targets, possible, notes)

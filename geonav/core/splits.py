@@ -50,7 +50,7 @@ class SplitSpec:
     kind : {"halves", "blocks", "images"}
     axis : {"tb", "lr"}
         For ``halves``: top/bottom (default) or left/right.
-    block_px : int or None
+    split_block_px : int or None
         For ``blocks``: block edge in pixels.
     test_share : float
         Share of blocks or images drawn for testing (``halves`` always tests on the second half).
@@ -60,21 +60,21 @@ class SplitSpec:
 
     kind: str
     axis: str = "tb"
-    block_px: int | None = None
+    split_block_px: int | None = None
     test_share: float = 0.3
     calibration_share: float = 0.15
 
     def __post_init__(self) -> None:
         if self.kind not in ("halves", "blocks", "images"):
-            raise InputError(f"--split {self.kind!r} is unknown; use halves, halves:lr, blocks:256 or images")
+            raise InputError(f"`split` {self.kind!r} is unknown; use halves, halves:lr, blocks:256 or images")
         if self.axis not in ("tb", "lr"):
-            raise InputError(f"--split halves:{self.axis} is unknown; use halves:tb (top/bottom) or halves:lr")
-        if self.kind == "blocks" and (self.block_px is None or self.block_px < 1):
-            raise InputError(f"--split blocks:{self.block_px} needs a positive block size in pixels, e.g. blocks:256")
+            raise InputError(f"`split` halves:{self.axis} is unknown; use halves:tb (top/bottom) or halves:lr")
+        if self.kind == "blocks" and (self.split_block_px is None or self.split_block_px < 1):
+            raise InputError(f"`split` blocks:{self.split_block_px} needs a positive block size in pixels, e.g. blocks:256")
         if not 0.0 < self.test_share < 1.0:
-            raise InputError(f"--test-share {self.test_share} must lie strictly between 0 and 1, e.g. 0.3")
+            raise InputError(f"`test_share` {self.test_share} must lie strictly between 0 and 1, e.g. 0.3")
         if not 0.0 <= self.calibration_share <= 0.9:
-            raise InputError(f"--calibration-share {self.calibration_share} must lie in [0, 0.9], e.g. 0.15")
+            raise InputError(f"`calibration_share` {self.calibration_share} must lie in [0, 0.9], e.g. 0.15")
 
     @classmethod
     def parse(cls, text: str, *, test_share: float = 0.3, calibration_share: float = 0.15) -> "SplitSpec":
@@ -88,17 +88,17 @@ class SplitSpec:
         t = text.strip().lower()
         m = re.fullmatch(r"(halves)(?::(tb|lr))?|(blocks):(\d+)|(images)", t)
         if m is None:
-            raise InputError(f"--split {text!r} is not understood; use halves, halves:lr, blocks:256 or images")
+            raise InputError(f"`split` {text!r} is not understood; use halves, halves:lr, blocks:256 or images")
         if m.group(1):
             return cls("halves", axis=m.group(2) or "tb", test_share=test_share, calibration_share=calibration_share)
         if m.group(3):
-            return cls("blocks", block_px=int(m.group(4)), test_share=test_share, calibration_share=calibration_share)
+            return cls("blocks", split_block_px=int(m.group(4)), test_share=test_share, calibration_share=calibration_share)
         return cls("images", test_share=test_share, calibration_share=calibration_share)
 
     def describe(self) -> dict:
         """A JSON-ready description (stored in the dataset metadata)."""
         return {"kind": self.kind, "axis": self.axis if self.kind == "halves" else None,
-                "block_px": self.block_px, "test_share": self.test_share if self.kind != "halves" else 0.5,
+                "block_px": self.split_block_px, "test_share": self.test_share if self.kind != "halves" else 0.5,
                 "calibration_share": self.calibration_share}
 
 
@@ -118,8 +118,8 @@ def assign_image_splits(n_images: int, spec: SplitSpec, *, rng: np.random.Genera
         Fewer than two images.
     """
     if n_images < 2:
-        raise InputError(f"--split images needs two or more IMAGE/LABELS pairs (got {n_images}); "
-                         "add --pair IMAGE2 LABELS2 or use --split halves")
+        raise InputError(f"`split` images needs two or more IMAGE/LABELS pairs (got {n_images}); "
+                         "add `pair` IMAGE2 LABELS2 or use `split` halves")
     order = rng.permutation(n_images)
     n_test = int(min(n_images - 1, max(1, round(n_images * spec.test_share))))
     out = np.full(n_images, TRAIN, dtype=np.int8)
@@ -164,7 +164,7 @@ def split_regions(shape: tuple[int, int], spec: SplitSpec, *, rng: np.random.Gen
         line[half:] = TEST
         region[:] = line[:, None] if spec.axis == "tb" else line[None, :]
     elif spec.kind == "blocks":
-        b = int(spec.block_px)
+        b = int(spec.split_block_px)
         nby, nbx = -(-h // b), -(-w // b)
         u = rng.random((nby, nbx))
         codes = np.where(u < spec.test_share, TEST, TRAIN).astype(np.int8)

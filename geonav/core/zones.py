@@ -98,7 +98,7 @@ def apply_zones(cost: np.ndarray, zones: ZoneMasks, *, grid: RasterGrid, margin_
     if cost.shape != zones.excluded.shape:
         raise InputError(f"cost grid {cost.shape} and zone masks {zones.excluded.shape} differ in shape")
     if margin_m < 0 or not np.isfinite(margin_m):
-        raise InputError(f"--margin-m {margin_m!r}; use a distance in metres >= 0")
+        raise InputError(f"`margin_m` {margin_m!r}; use a distance in metres >= 0")
     if margin_gain < 0:
         raise InputError(f"margin gain {margin_gain!r}; use a number >= 0")
     out = np.array(cost, dtype=np.float32, copy=True)

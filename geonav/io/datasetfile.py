@@ -33,7 +33,7 @@ Rows are ordered by split, then image, then row, then column. ``meta`` keys:
   per-band mean and standard deviation of the raw pixel values of the *train* split; normalise as
   ``(patch - mean) / std``).
 - ``images``: one entry per ``image_id``: ``image`` (absolute path), ``labels`` (absolute path of
-  the labels file or masks GeoTIFF, or the ``--label NAME=FILE`` items as given), ``crs_wkt``,
+  the labels file or masks GeoTIFF, or the ``label NAME=FILE`` items as given), ``crs_wkt``,
   ``transform`` (6 GDAL-order affine coefficients a, b, c, d, e, f), ``pixel_size`` [x, y],
   ``height``, ``width``, ``split`` (images split: the image's split code; else null).
 - ``split``: ``kind`` (halves, blocks, images), ``axis``, ``block_px``, ``test_share``,
@@ -126,7 +126,7 @@ def write_dataset(path: str | os.PathLike, ts: TrainingSet) -> None:
     DatasetError
         The arrays or metadata are inconsistent (checked as :func:`read_dataset` would).
     """
-    from geonav.io.writers import atomic_path
+    from geonav.io.atomic import atomic_path
     path = os.fspath(path)
     arrays = {k: np.ascontiguousarray(np.asarray(getattr(ts, k)).astype(ARRAYS[k][0], copy=False)) for k in ARRAYS}
     _validate(path, arrays, ts.meta)

@@ -19,7 +19,7 @@ from pyproj import CRS, Transformer
 from geonav.core.route import Route
 from geonav.errors import InputError, VectorReadError
 from geonav.grid import RasterGrid
-from geonav.io.writers import atomic_path
+from geonav.io.atomic import atomic_path
 
 log = logging.getLogger(__name__)
 

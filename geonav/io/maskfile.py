@@ -18,7 +18,7 @@ from rasterio.enums import Resampling
 from geonav.core.masks import LabelMasks
 from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
-from geonav.io.writers import GeoTiffWriter
+from geonav.io.geotiff import GeoTiffWriter
 
 __all__ = ["MASK_NODATA", "LABELLED_BAND", "MaskWriter", "write_masks_tif", "read_masks_tif", "masks_to_bands",
            "check_mask_target"]

@@ -70,7 +70,7 @@ def cost_qml(vmin: float, vmax: float, *, band: int = 1, steps: int = 5) -> str:
 
 def write_cost_qml(cost_path: str | os.PathLike, *, vmin: float, vmax: float) -> str:
     """Write ``<cost basename>.qml`` beside the cost raster (atomically); returns its path."""
-    from geonav.io.writers import atomic_path
+    from geonav.io.atomic import atomic_path
     path = os.path.splitext(os.fspath(cost_path))[0] + ".qml"
     with atomic_path(path) as tmp:
         with open(tmp, "w", encoding="utf-8") as f:

@@ -205,7 +205,7 @@ def save_quicklook(path: str | os.PathLike, rgb: np.ndarray, overlays: Sequence[
     """
     from PIL import Image, ImageDraw
 
-    from geonav.io.writers import atomic_path
+    from geonav.io.atomic import atomic_path
 
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[0] != 3 or rgb.dtype != np.uint8:

@@ -24,7 +24,7 @@ from geonav.grid import RasterGrid, Window
 log = logging.getLogger(__name__)
 _SHADOW_WARNED: set[str] = set()  # files whose nodata-over-alpha warning was given
 
-__all__ = ["RasterSource", "open_raster", "read_window", "parse_bands", "grid_of"]
+__all__ = ["RasterSource", "open_raster", "read_window", "parse_bands", "grid_of", "alpha_bands", "read_pixels"]
 
 
 def parse_bands(text: str | Sequence[int] | None, count: int | None = None, *, path: str = "") -> tuple[int, ...] | None:
@@ -35,15 +35,15 @@ def parse_bands(text: str | Sequence[int] | None, count: int | None = None, *, p
         try:
             bands = tuple(int(b) for b in text.replace(" ", "").split(","))
         except ValueError:
-            raise InputError(f"--bands {text!r} is not a comma-separated list of band numbers; use e.g. --bands 1,2,3") from None
+            raise InputError(f"`bands` {text!r} is not a comma-separated list of band numbers; use e.g. `bands` 1,2,3") from None
     else:
         bands = tuple(int(b) for b in text)
     if not bands:
-        raise InputError("--bands is empty; use e.g. --bands 1,2,3")
+        raise InputError("`bands` is empty; use e.g. `bands` 1,2,3")
     if count is not None:
         bad = [b for b in bands if b < 1 or b > count]
         if bad:
-            raise InputError(f"{path or 'raster'} has {count} band(s); band(s) {bad} do not exist; pick --bands from 1..{count}")
+            raise InputError(f"{path or 'raster'} has {count} band(s); band(s) {bad} do not exist; pick `bands` from 1..{count}")
     return bands
 
 
@@ -98,22 +98,22 @@ def grid_of(dataset, *, path: str = "", crs_override: str | CRS | None = None) -
         try:
             crs = CRS.from_user_input(crs_override)
         except Exception:
-            raise InputError(f"--crs {crs_override!r} is not a CRS pyproj understands; use e.g. --crs EPSG:32633") from None
+            raise InputError(f"`crs` {crs_override!r} is not a CRS pyproj understands; use e.g. `crs` EPSG:32633") from None
     elif dataset.crs is not None:
         crs = CRS.from_user_input(dataset.crs.to_wkt())
     elif gcps:
         crs = None
     else:
-        raise MissingCRS(f"{name} has no CRS; pass --crs EPSG:xxxx (e.g. for a JPEG with a world file) or fix the file with gdal_edit.py -a_srs")
+        raise MissingCRS(f"{name} has no CRS; pass `crs` EPSG:xxxx (e.g. for a JPEG with a world file) or fix the file with gdal_edit.py -a_srs")
     t = dataset.transform
     if gcps and (t.is_identity or crs is None):
         raise UnsupportedGeoreference(
             f"{name} is georeferenced only by {len(gcps)} GCPs; warp it to a grid first: gdalwarp -r bilinear {os.path.basename(name)} warped.tif")
     if t.is_identity and dataset.crs is None and crs_override is None:
-        raise MissingCRS(f"{name} has no georeference; pass --crs and give it a world file, or fix the file")
+        raise MissingCRS(f"{name} has no georeference; pass `crs` and give it a world file, or fix the file")
     if t.is_identity and dataset.crs is None:
         raise UnsupportedGeoreference(
-            f"{name} has no geotransform (no world file found), so --crs alone cannot place it; add a world file "
+            f"{name} has no geotransform (no world file found), so `crs` alone cannot place it; add a world file "
             f"beside it (e.g. .wld/.jgw/.pgw) or georeference it: gdal_translate -a_ullr ULX ULY LRX LRY -a_srs "
             f"{crs_override} {os.path.basename(name)} georef.tif")
     if t.b != 0 or t.d != 0:
@@ -238,3 +238,17 @@ def _combine_masks(dataset, bands: Sequence[int], masks: np.ndarray) -> np.ndarr
 
 def _first_line(exc: BaseException) -> str:
     return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+
+
+def alpha_bands(dataset) -> tuple[int, ...]:
+    """1-based indexes of the alpha bands of an open dataset (colour interpretation ``alpha``)."""
+    ci = dataset.colorinterp or ()
+    return tuple(i + 1 for i, c in enumerate(ci) if c == rasterio.enums.ColorInterp.alpha)
+
+
+def read_pixels(dataset, window: Window, *, bands: Sequence[int]) -> np.ndarray:
+    """The stored values ``(C, h, w)`` of ``bands`` in a window inside an open dataset (no mask read)."""
+    try:
+        return dataset.read(list(bands), window=window.to_rasterio())
+    except RasterioIOError as exc:
+        raise RasterReadError(f"{dataset.name}: read failed at {window} ({_first_line(exc)}); the file may be truncated") from None

@@ -5,7 +5,7 @@ import json
 import math
 import os
 
-from geonav.io.writers import atomic_path
+from geonav.io.atomic import atomic_path
 
 __all__ = ["write_json", "json_safe"]
 

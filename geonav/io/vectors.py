@@ -64,15 +64,15 @@ def parse_class_map(text: str | Sequence[tuple[object, str]] | None) -> list[tup
             continue
         value, sep, name = item.partition("=")
         if not sep or not value.strip() or not name.strip():
-            raise InputError(f"--classes item {item!r} is not VALUE=NAME; use e.g. --classes 1=forest,2=water")
+            raise InputError(f"`classes` item {item!r} is not VALUE=NAME; use e.g. `classes` 1=forest,2=water")
         pairs.append((value.strip(), name.strip()))
     if not pairs:
-        raise InputError(f"--classes {text!r} is empty; use e.g. --classes 1=forest,2=water")
+        raise InputError(f"`classes` {text!r} is empty; use e.g. `classes` 1=forest,2=water")
     names_of: dict[str, str] = {}
     for value, name in pairs:
         key = _value_key(value)
         if key in names_of and names_of[key] != name:
-            raise InputError(f"--classes {text!r} gives value {value!r} two names ({names_of[key]!r} and "
+            raise InputError(f"`classes` {text!r} gives value {value!r} two names ({names_of[key]!r} and "
                              f"{name!r}); give each value one class (several values may share a name)")
         names_of[key] = name
     return pairs
@@ -91,7 +91,7 @@ def parse_label_files(items: Iterable[str | tuple[str, str | os.PathLike]]) -> l
         if isinstance(item, str):
             name, sep, path = item.partition("=")
             if not sep or not name.strip() or not path.strip():
-                raise InputError(f"--label {item!r} is not NAME=FILE; use e.g. --label building=buildings.gpkg")
+                raise InputError(f"`label` {item!r} is not NAME=FILE; use e.g. `label` building=buildings.gpkg")
             out.append((name.strip(), path.strip()))
         else:
             out.append((str(item[0]), os.fspath(item[1])))
@@ -112,13 +112,13 @@ def same_crs(a: CRS, b: CRS) -> bool:
 
 
 def read_layer(path: str | os.PathLike, *, columns: Sequence[str] | None = None, labels_crs=None,
-               crs_option: str = "--labels-crs"):
+               crs_param: str = "labels_crs"):
     """Read one vector layer: ``(geometries ndarray, attribute DataFrame, CRS, field names)``.
 
     ``labels_crs`` is the CRS to assume for a layer without one. It also replaces a geographic CRS
     whose coordinates are plainly not longitude/latitude (a GeoJSON without a ``crs`` member is lon/lat
     by definition, RFC 7946, so projected coordinates written into one come back "in EPSG:4326").
-    ``crs_option`` is the CLI option named in the messages.
+    ``crs_param`` is the parameter named in the messages (``labels_crs`` or ``zones_crs``).
 
     Raises
     ------
@@ -145,8 +145,8 @@ def read_layer(path: str | os.PathLike, *, columns: Sequence[str] | None = None,
     geoms = np.asarray(df.geometry.values, dtype=object) if "geometry" in df else np.empty(0, dtype=object)
     if file_crs is None:
         if labels_crs is None:
-            raise MissingCRS(f"{path} has no CRS; pass {crs_option} EPSG:xxxx or fix the file")
-        crs = _parse_crs(labels_crs, crs_option)
+            raise MissingCRS(f"{path} has no CRS; pass `{crs_param}` EPSG:xxxx or fix the file", param=crs_param)
+        crs = _parse_crs(labels_crs, crs_param)
     else:
         crs = CRS.from_user_input(file_crs)
         lonlat_box = _outside_lonlat(geoms) if crs.is_geographic else None
@@ -154,13 +154,13 @@ def read_layer(path: str | os.PathLike, *, columns: Sequence[str] | None = None,
             if labels_crs is None:
                 raise InputError(
                     f"{path}: coordinates {lonlat_box} are not longitude/latitude, yet the file says "
-                    f"{crs.name} (a GeoJSON without a 'crs' member is read as lon/lat); pass {crs_option} "
-                    f"EPSG:xxxx to give their real CRS, or save the layer as GeoPackage with its CRS")
+                    f"{crs.name} (a GeoJSON without a 'crs' member is read as lon/lat); pass `{crs_param}` "
+                    f"EPSG:xxxx to give their real CRS, or save the layer as GeoPackage with its CRS", param=crs_param)
             log.warning("%s: coordinates are not lon/lat although the file says %s; using %s %s",
-                        path, crs.name, crs_option, labels_crs)
-            crs = _parse_crs(labels_crs, crs_option)
-        elif labels_crs is not None and not same_crs(crs, _parse_crs(labels_crs, crs_option)):
-            log.warning("%s declares its own CRS (%s); %s %s is ignored", path, crs.name, crs_option, labels_crs)
+                        path, crs.name, crs_param, labels_crs)
+            crs = _parse_crs(labels_crs, crs_param)
+        elif labels_crs is not None and not same_crs(crs, _parse_crs(labels_crs, crs_param)):
+            log.warning("%s declares its own CRS (%s); %s %s is ignored", path, crs.name, crs_param, labels_crs)
     attrs = df.drop(columns="geometry") if "geometry" in df else df
     return geoms, attrs, crs, fields
 
@@ -199,16 +199,16 @@ def read_labels(grid: RasterGrid, *, path: str | os.PathLike | None = None, clas
     VectorReadError, MissingCRS, ClassNameError, ExtentError, InputError
     """
     if buffer_m is not None and (not math.isfinite(buffer_m) or buffer_m <= 0):
-        raise InputError(f"--buffer-m {buffer_m} must be a positive width in metres")
+        raise InputError(f"`buffer_m` {buffer_m} must be a positive width in metres")
     pairs = parse_class_map(classes)
     files = parse_label_files(label_files)
     if path is None and not files:
-        raise InputError("no labels given; pass a LABELS file with --class-field/--classes, or --label NAME=FILE")
+        raise InputError("no labels given; pass a LABELS file with `class_field`/`classes`, or `label` NAME=FILE")
     if path is not None and (class_field is None or not pairs):
         raise InputError(f"{path}: say which attribute holds the classes and what they mean, "
-                         f"e.g. --class-field Cinqclasses --classes 1=forest,2=water")
+                         f"e.g. `class_field` Cinqclasses `classes` 1=forest,2=water")
     if path is None and (class_field is not None or pairs):
-        raise InputError("--class-field/--classes need a LABELS file; or use --label NAME=FILE per class")
+        raise InputError("`class_field`/`classes` need a LABELS file; or use `label` NAME=FILE per class")
     per_class: dict[str, list[np.ndarray]] = {}
     sources: dict[str, list[str]] = {}
     if path is not None:
@@ -251,7 +251,7 @@ def _read_by_field(path, class_field, pairs, grid, *, buffer_m, buffer_field, la
         raise ClassNameError(f"{path} holds no features (an empty layer); give a label file with polygons")
     if class_field not in attrs.columns:
         raise ClassNameError(f"{path} has no field {class_field!r}; fields are: {', '.join(fields)}; "
-                             f"pass one of them to --class-field")
+                             f"pass one of them to `class_field`")
     keys = np.array([_value_key(v) for v in attrs[class_field].tolist()], dtype=object)
     found = sorted({k for k in keys if k is not None}, key=_sort_key)
     widths = _widths(path, attrs, fields, len(geoms), buffer_m, buffer_field)
@@ -261,11 +261,11 @@ def _read_by_field(path, class_field, pairs, grid, *, buffer_m, buffer_field, la
         key = _value_key(value)
         if key not in found:
             raise ClassNameError(f"{path} field {class_field!r} has no value {value!r}; values found: "
-                                 f"{', '.join(found)}; fix --classes")
+                                 f"{', '.join(found)}; fix `classes`")
         wanted[key] = name
     skipped = int(sum(1 for k in keys if k not in wanted))
     if skipped:
-        log.info("%s: %d feature(s) with %s values not in --classes are skipped", path, skipped, class_field)
+        log.info("%s: %d feature(s) with %s values not in `classes` are skipped", path, skipped, class_field)
     for value, name in pairs:
         sel = polys[(keys == _value_key(value))]
         sel = sel[~(shapely.is_missing(sel) | shapely.is_empty(sel))] if sel.size else sel
@@ -300,12 +300,12 @@ def _widths(path, attrs, fields, n, buffer_m, buffer_field) -> np.ndarray:
     widths = np.full(n, np.nan if buffer_m is None else float(buffer_m))
     if buffer_field is not None:
         if buffer_field not in attrs.columns:
-            raise InputError(f"{path} has no field {buffer_field!r} for --buffer-field; fields are: "
+            raise InputError(f"{path} has no field {buffer_field!r} for `buffer_field`; fields are: "
                              f"{', '.join(fields)}")
         try:
             w = np.asarray(attrs[buffer_field].astype("float64").to_numpy(na_value=np.nan), dtype=np.float64)
         except (TypeError, ValueError):
-            raise InputError(f"{path} field {buffer_field!r} is not numeric; --buffer-field needs widths in metres") from None
+            raise InputError(f"{path} field {buffer_field!r} is not numeric; `buffer_field` needs widths in metres") from None
         widths = np.where(np.isfinite(w), w, widths)
     return widths
 
@@ -326,7 +326,7 @@ def _to_grid_polygons(geoms: np.ndarray, widths_m: np.ndarray, crs: CRS, grid: R
         bad = ~(np.isfinite(w) & (w > 0))
         if bad.any():
             raise InputError(f"{path} has {int(needs.sum())} line/point feature(s) ({int(bad.sum())} without a "
-                             f"positive width); pass --buffer-m WIDTH or --buffer-field FIELD (metres)")
+                             f"positive width); pass `buffer_m` WIDTH or `buffer_field` FIELD (metres)")
         geoms = geoms.copy()
         geoms[needs] = _buffer_m(geoms[needs], w / 2.0, grid.crs)
     # keep only the polygonal parts (a buffered collection may hold polygons and lines)
@@ -361,11 +361,12 @@ def _buffer_m(geoms: np.ndarray, radius_m: np.ndarray, crs: CRS) -> np.ndarray:
     return _transform(shapely.buffer(_transform(geoms, fwd), radius_m), back)
 
 
-def _parse_crs(value, option: str) -> CRS:
+def _parse_crs(value, param: str) -> CRS:
     try:
         return CRS.from_user_input(value)
     except Exception:
-        raise InputError(f"{option} {value!r} is not a CRS pyproj understands; use e.g. {option} EPSG:2953") from None
+        raise InputError(f"`{param}` {value!r} is not a CRS pyproj understands; use e.g. `{param}` EPSG:2953",
+                         param=param) from None
 
 
 def _check_overlap(labels: LabelSet, grid: RasterGrid, paths: list[str]) -> None:
@@ -373,8 +374,8 @@ def _check_overlap(labels: LabelSet, grid: RasterGrid, paths: list[str]) -> None
     gb = grid.bounds
     fmt = lambda b: "(" + ", ".join(f"{v:.1f}" for v in b) + ")"  # noqa: E731
     if any(math.isnan(v) for v in lb):
-        raise ExtentError(f"{', '.join(paths)}: no label polygons for the requested classes; check --classes / the files")
+        raise ExtentError(f"{', '.join(paths)}: no label polygons for the requested classes; check `classes` / the files")
     overlap = lb[0] < gb[2] and lb[2] > gb[0] and lb[1] < gb[3] and lb[3] > gb[1]
     if not overlap:
         raise ExtentError(f"{', '.join(paths)}: labels do not overlap the raster; label bounds {fmt(lb)}, raster "
-                          f"bounds {fmt(gb)} (both in the raster CRS {grid.crs.name}); check the files or --labels-crs")
+                          f"bounds {fmt(gb)} (both in the raster CRS {grid.crs.name}); check the files or `labels_crs`")

@@ -52,7 +52,7 @@ def read_zones(path: str | os.PathLike, grid: RasterGrid, *, kind: str = "exclus
         The zones do not overlap the raster (a safety file that misses the raster would block everything).
     """
     path = os.fspath(path)
-    geoms, _attrs, crs, _fields = read_layer(path, columns=[], labels_crs=zones_crs, crs_option="--zones-crs")
+    geoms, _attrs, crs, _fields = read_layer(path, columns=[], labels_crs=zones_crs, crs_param="zones_crs")
     if geoms.size == 0:
         raise InputError(f"{path}: the {kind} zone file holds no features; give a file with polygons")
     widths = np.full(geoms.shape, np.nan if buffer_m is None else float(buffer_m))

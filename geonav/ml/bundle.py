@@ -1,18 +1,24 @@
-"""A loaded model: network + everything needed to apply it to pixels.
+"""A loaded model: network + everything needed to apply it to pixels; reading and writing model files.
 
-Produced by :func:`geonav.io.modelfile.load_model` and by training; consumed by evaluation and the
-classification engine.
+Produced by :func:`load_model` and by training; consumed by evaluation and the classification engine.
+The file format itself (safetensors + JSON, numpy only) is :mod:`geonav.io.modelfile`; this module
+turns its arrays into a torch network and back.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
-from geonav.ml.model import ReferenceCNN
+from geonav.core.calibration import Calibration
+from geonav.errors import ModelFileError
+from geonav.io.modelfile import ModelRecord, read_model_file, write_model_file
+from geonav.ml.model import Architecture, ReferenceCNN
+from geonav.ml.weights import net_from_numpy, weights_to_numpy
 
-__all__ = ["ModelBundle"]
+__all__ = ["ModelBundle", "load_model", "save_model", "check_bands", "check_dataset_fit"]
 
 
 @dataclass
@@ -54,3 +60,140 @@ class ModelBundle:
     @property
     def n_classes(self) -> int:
         return len(self.class_names)
+
+
+def save_model(path: str | os.PathLike, bundle: ModelBundle) -> None:
+    """Write ``bundle`` to a ``.lrnav`` model file, atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        The model file to write (safetensors weights + JSON metadata, no pickle).
+    bundle : ModelBundle
+
+    Raises
+    ------
+    InputError
+        If the output folder does not exist.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> from geonav import ModelBundle, load_model, save_model
+    >>> from geonav.ml.model import ReferenceCNN
+    >>> bundle = ModelBundle(net=ReferenceCNN(), class_names=("building", "other"), method="B",
+    ...                      bands=(1, 2, 3), mean=np.zeros(3), std=np.ones(3))
+    >>> path = os.path.join(tempfile.mkdtemp(), "m.lrnav")
+    >>> save_model(path, bundle)
+    >>> load_model(path).class_names
+    ('building', 'other')
+    """
+    doc = {
+        "class_names": list(bundle.class_names), "method": bundle.method, "patch_px": bundle.patch_px,
+        "bands": [int(b) for b in bundle.bands],
+        "mean": [float(v) for v in np.asarray(bundle.mean).ravel()],
+        "std": [float(v) for v in np.asarray(bundle.std).ravel()],
+        "architecture": bundle.net.arch.to_dict(),
+        "calibration": bundle.calibration.to_dict() if bundle.calibration is not None else None,
+        "meta": dict(bundle.meta),
+    }
+    write_model_file(path, ModelRecord(arrays=weights_to_numpy(bundle.net), doc=doc))
+
+
+def load_model(path: str | os.PathLike) -> ModelBundle:
+    """Read a ``.lrnav`` model file (written by ``lrnav-geo train`` or :func:`save_model`).
+
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    ModelBundle
+        Network in eval mode on the CPU, calibration restored (or None).
+
+    Raises
+    ------
+    ModelFileError
+        If the file is missing, not a model, truncated, of an unsupported format version, or corrupt
+        (weights that do not fit the stored architecture included).
+
+    Examples
+    --------
+    >>> from geonav import load_model
+    >>> load_model("no-such-model.lrnav")
+    Traceback (most recent call last):
+    ...
+    geonav.errors.ModelFileError: no-such-model.lrnav does not exist; pass a model written by 'lrnav-geo train'
+    """
+    path = os.fspath(path)
+    record = read_model_file(path)
+    doc = record.doc
+    try:
+        arch = Architecture.from_dict(doc["architecture"])
+        calib = Calibration.from_dict(doc["calibration"]) if doc.get("calibration") else None
+        class_names = tuple(str(c) for c in doc["class_names"])
+        bands = tuple(int(b) for b in doc["bands"])
+        mean = np.asarray(doc["mean"], dtype=np.float64)
+        std = np.asarray(doc["std"], dtype=np.float64)
+        method = str(doc["method"])
+    except Exception as exc:  # noqa: BLE001 - any failure to parse the content means a corrupt file
+        detail = str(exc).splitlines()[0] if str(exc) else ""
+        raise ModelFileError(f"{path} is corrupt ({type(exc).__name__}: {detail}); retrain the model") from None
+    if len(class_names) != arch.n_classes or len(bands) != arch.in_channels or mean.shape != (arch.in_channels,) \
+            or std.shape != (arch.in_channels,):
+        raise ModelFileError(f"{path} is corrupt: {len(class_names)} class names, {len(bands)} bands and "
+                             f"{mean.size} means for a network of {arch.n_classes} outputs and "
+                             f"{arch.in_channels} channels; retrain the model")
+    net = net_from_numpy(arch, record.arrays, path=path)
+    return ModelBundle(net=net, class_names=class_names, method=method, bands=bands, mean=mean, std=std,
+                       calibration=calib, meta=doc.get("meta") or {})
+
+
+def check_bands(bundle: ModelBundle, n_bands: int, path: str | os.PathLike) -> None:
+    """Refuse an image whose band count cannot feed the model.
+
+    Parameters
+    ----------
+    bundle : ModelBundle
+    n_bands : int
+        Number of bands of the image at ``path``.
+    path : path-like
+        The image (for the message).
+
+    Raises
+    ------
+    ModelFileError
+        If the model reads a band the image does not have.
+    """
+    if max(bundle.bands) > n_bands:
+        raise ModelFileError(f"the model was made for bands {_bands(bundle.bands)} ({len(bundle.bands)} "
+                             f"channels) but {os.fspath(path)} has {n_bands} band(s); use a model trained "
+                             f"on this kind of image, or retrain with 'lrnav-geo train'")
+
+
+def check_dataset_fit(bundle: ModelBundle, *, class_names: Sequence[str], bands: Sequence[int], patch_px: int,
+                      method: str, path: str | os.PathLike) -> None:
+    """Refuse a training set whose classes, bands, patch size or method differ from the model's.
+
+    Raises
+    ------
+    ModelFileError
+        On any mismatch, naming both values.
+    """
+    path = os.fspath(path)
+    if tuple(bands) != tuple(bundle.bands):
+        raise ModelFileError(f"the model was made for bands {_bands(bundle.bands)} but {path} holds bands "
+                             f"{_bands(bands)}; build the dataset with `bands` {_bands(bundle.bands)} or "
+                             f"use a matching model")
+    if int(patch_px) != bundle.patch_px:
+        raise ModelFileError(f"the model reads {bundle.patch_px} px patches but {path} holds {patch_px} px "
+                             f"patches; rebuild the dataset with the model's patch size")
+    if tuple(class_names) != tuple(bundle.class_names) or method != bundle.method:
+        raise ModelFileError(f"the model has classes {','.join(bundle.class_names)} (method {bundle.method}) "
+                             f"but {path} has {','.join(class_names)} (method {method}); use a dataset "
+                             f"built with the same classes and method")
+
+
+def _bands(bands: Sequence[int]) -> str:
+    return ",".join(str(int(b)) for b in bands)

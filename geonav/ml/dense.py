@@ -28,27 +28,10 @@ import torch.nn.functional as F
 from geonav.errors import InputError, ModelFileError
 from geonav.ml.model import TANH_A, TANH_S, ReferenceCNN
 
-__all__ = ["TileNet", "resolve_device", "bundle_fingerprint", "DEFAULT_TILE_PX"]
+__all__ = ["TileNet", "bundle_fingerprint", "DEFAULT_TILE_PX"]
 
 #: compute tile side in output pixels, per mode (dense: 128 x 128 input pixels; fast: 64 x 64 outputs = 256 x 256 px)
 DEFAULT_TILE_PX = {"dense": 128, "fast": 64}
-
-
-def resolve_device(device: str) -> torch.device:
-    """``"auto"`` -> CUDA if available else CPU; ``"cpu"``; ``"cuda"`` (refused when absent)."""
-    if device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    if device == "cuda" and not torch.cuda.is_available():
-        raise InputError("--device cuda: no CUDA device is available to torch; use --device cpu or auto")
-    if device not in ("cpu", "cuda"):
-        raise InputError(f"--device {device!r} is unknown; use auto, cpu or cuda")
-    if device == "cuda":
-        # fixed tile shapes + deterministic kernels: block-size independent bytes on the GPU too
-        torch.backends.cudnn.benchmark = False
-        torch.backends.cudnn.deterministic = True
-        torch.backends.cuda.matmul.allow_tf32 = False
-        torch.backends.cudnn.allow_tf32 = False
-    return torch.device(device)
 
 
 class TileNet:

@@ -8,7 +8,8 @@ import torch
 
 from geonav.errors import InputError
 from geonav.ml.model import ReferenceCNN
-from geonav.ml.train import Normaliser, resolve_device
+from geonav.ml.device import resolve_device
+from geonav.ml.train import Normaliser
 
 __all__ = ["raw_outputs"]
 

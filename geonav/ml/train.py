@@ -30,9 +30,10 @@ from torch import nn
 from geonav.errors import InputError
 from geonav.ml.model import TANH_A, TANH_S, ReferenceCNN
 from geonav.ml.augment import AUGMENTS, Augmenter, dihedral
+from geonav.ml.device import resolve_device
 from geonav.ml.sdlm import SDLM, diagonal_hessian
 
-__all__ = ["TrainConfig", "TrainResult", "train_network", "train_forward", "init_weights", "resolve_device",
+__all__ = ["TrainConfig", "TrainResult", "train_network", "train_forward", "init_weights",
            "Normaliser", "dihedral", "AUGMENTS"]
 
 log = logging.getLogger(__name__)
@@ -83,8 +84,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
             raise InputError(f"optimizer {self.optimizer!r} is unknown; use one of {', '.join(OPTIMIZERS)}")
-        for option, value in (("--epochs", self.epochs), ("--batch", self.batch),
-                              ("hessian_patterns", self.hessian_patterns), ("--patience", self.patience)):
+        for option, value in (("`epochs`", self.epochs), ("`batch`", self.batch),
+                              ("hessian_patterns", self.hessian_patterns), ("`patience`", self.patience)):
             if value < 1:
                 default = getattr(TrainConfig, option.lstrip("-"))
                 raise InputError(f"{option} {value} must be >= 1, e.g. {option} {default}")
@@ -121,25 +122,6 @@ class TrainResult:
     best_epoch: int = 0
     stopped_early: bool = False
     patterns_per_s: float = 0.0
-
-
-def resolve_device(name: str) -> torch.device:
-    """``"auto"`` -> cuda if available else cpu; otherwise the named device.
-
-    Raises
-    ------
-    InputError
-        If the device is unknown or not available.
-    """
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        dev = torch.device(name)
-    except RuntimeError:
-        raise InputError(f"device {name!r} is unknown; use auto, cpu or cuda") from None
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise InputError(f"device {name!r} requested but no CUDA GPU is available; use --device cpu")
-    return dev
 
 
 class Normaliser:

@@ -3,9 +3,13 @@
 Per block: read the input window with a halo of ``P//2`` pixels (boundless), normalise, evaluate the
 network densely or at stride 4 on fixed-size compute tiles (:mod:`geonav.ml.dense`), calibrate, mask
 every output whose window touches invalid input, derive the cost, write. Reads run one block ahead
-and writes one block behind in two I/O threads while torch computes. A block is a picklable
-:class:`BlockTask` (windows + image path + bands + mode) evaluated by a :class:`BlockEngine` (the
-model), so a Dask runner or the planner's on-demand classification can reuse both.
+and writes one block behind in two I/O threads while torch computes. A processing block is a picklable
+:class:`BlockTask` (windows + mode, and the image path and bands when it reads a file) evaluated by a
+:class:`BlockEngine` (the model), so a Dask runner or the planner's on-demand classification can reuse
+both.
+
+:func:`classify_array` runs the same blocks on an in-memory image (pixels and validity), with the
+same boundless edges, so its probabilities are exactly the bytes :func:`classify_image` writes.
 """
 from __future__ import annotations
 
@@ -19,19 +23,27 @@ from typing import Callable
 
 import numpy as np
 
-from geonav.config import CostProfile
-from geonav.core.blocks import ModeGeometry, output_grid, plan_block_windows, window_valid
+from geonav.config import CostProfile, MissionProfile
+from geonav.core.blocks import ModeGeometry, output_grid, output_shape, plan_blocks, read_array_window, window_valid
 from geonav.core.calibration import raw_to_unit
-from geonav.core.cost import UINT8_NODATA, UINT8_SCALE, cost_from_probability, dequantize_probability, quantize_probability
+from geonav.core.cost import Probabilities
+from geonav.core.cost import UINT8_NODATA, UINT8_SCALE, dequantize_probability, quantize_probability
 from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
-from geonav.io.rasters import RasterSource, open_raster, read_window
+from geonav.io.rasters import alpha_bands, open_raster, read_window
 from geonav.ml.bundle import ModelBundle
 from geonav.pipeline.cache import DEFAULT_CACHE_LIMIT_BYTES, BlockCache, block_key
 
+
+def set_cpu_threads(threads: int | None) -> None:
+    """Use ``threads`` torch CPU threads for classification (None: all cores); see :mod:`geonav.ml.device`."""
+    from geonav.ml.device import set_cpu_threads as _set
+    _set(threads)
+
 log = logging.getLogger(__name__)
 
-__all__ = ["BlockTask", "BlockEngine", "ClassifyResult", "plan_tasks", "classify_image", "open_image_for"]
+__all__ = ["BlockTask", "BlockEngine", "ClassifyResult", "Probabilities", "plan_tasks", "classify_image",
+           "classify_array", "open_image_for", "set_cpu_threads"]
 
 Progress = Callable[[float, float], None]
 
@@ -51,9 +63,10 @@ class BlockTask:
     in_window : Window
         Input pixels read for ``padded``, halo included (boundless: may extend past the image).
     geometry : ModeGeometry
-    image_path : str
+    image_path : str or None
+        The image read (None for an in-memory image, :func:`classify_array`).
     bands : tuple of int
-        1-based input bands in the model's channel order.
+        1-based input bands in the model's channel order (empty for an in-memory image).
     """
 
     index: int
@@ -61,21 +74,21 @@ class BlockTask:
     padded: Window
     in_window: Window
     geometry: ModeGeometry
-    image_path: str
-    bands: tuple[int, ...]
+    image_path: str | None = None
+    bands: tuple[int, ...] = ()
 
     def read(self, dataset) -> tuple[np.ndarray, np.ndarray]:
         """``(pixels (C, h, w), valid (h, w))`` of ``in_window`` from an open dataset."""
         return read_window(dataset, self.in_window, bands=self.bands, boundless=True)
 
 
-def plan_tasks(grid: RasterGrid, geometry: ModeGeometry, *, block_px: int, image_path: str,
-               bands: tuple[int, ...]) -> tuple[RasterGrid, list[BlockTask]]:
+def plan_tasks(grid: RasterGrid, geometry: ModeGeometry, *, block_px: int, image_path: str | None = None,
+               bands: tuple[int, ...] = ()) -> tuple[RasterGrid, list[BlockTask]]:
     """Output grid and row-major block tasks for an input grid (see :mod:`geonav.core.blocks`)."""
     out = output_grid(grid, geometry)
     tasks = [BlockTask(i, w, p, geometry.input_window(p), geometry, image_path, tuple(bands))
-             for i, (w, p) in enumerate(plan_block_windows(out.height, out.width, block_px=block_px,
-                                                           tile_px=geometry.tile_px))]
+             for i, (w, p) in enumerate(plan_blocks(out.height, out.width, block_px=block_px,
+                                                    tile_px=geometry.tile_px))]
     return out, tasks
 
 
@@ -94,7 +107,8 @@ class BlockEngine:
 
     def __init__(self, bundle: ModelBundle, *, mode: str = "dense", device: str = "auto",
                  tile_px: int | None = None) -> None:
-        from geonav.ml.dense import DEFAULT_TILE_PX, TileNet, bundle_fingerprint, resolve_device
+        from geonav.ml.dense import DEFAULT_TILE_PX, TileNet, bundle_fingerprint
+        from geonav.ml.device import resolve_device
         self.bundle = bundle
         tile_px = tile_px or DEFAULT_TILE_PX.get(mode, 128)
         self.geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
@@ -172,19 +186,18 @@ def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: s
     ------
     InputError, MissingCRS, RasterReadError
     """
-    import rasterio
     path = os.fspath(image_path)
     with open_raster(path, crs=crs) as src:
         count, grid = src.dataset.count, src.grid
-        ci = src.dataset.colorinterp
+        alpha_of_image = alpha_bands(src.dataset)
         dtypes = {src.dataset.dtypes[b - 1] for b in bundle.bands if b <= count}
     if dtypes - {"uint8"}:
         # training sets hold uint8 patches, so the model's band mean/std are in 0..255 units
         raise InputError(f"{path} is {', '.join(sorted(dtypes))}, but the model was trained on uint8 (0..255) "
                          f"images; convert it first, e.g. gdal_translate -ot Byte -scale {path} image8.tif")
-    from geonav.io.modelfile import check_bands
+    from geonav.ml.bundle import check_bands
     check_bands(bundle, count, path)
-    alpha = [b for b in bundle.bands if ci and ci[b - 1] == rasterio.enums.ColorInterp.alpha]
+    alpha = [b for b in bundle.bands if b in alpha_of_image]
     if alpha:
         raise InputError(f"{path}: model band(s) {alpha} are the image's alpha band; use an image whose bands "
                          f"match the model's {list(bundle.bands)}")
@@ -196,7 +209,8 @@ def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: s
 
 def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_path: str | os.PathLike, *,
                    mode: str = "dense", block_px: int = 512, dtype: str = "float32",
-                   cost_path: str | os.PathLike | None = None, cost_profile: CostProfile | None = None,
+                   cost_path: str | os.PathLike | None = None,
+                   cost_profile: CostProfile | MissionProfile | str | os.PathLike | None = None,
                    cache_dir: str | os.PathLike | None = None,
                    cache_limit_bytes: int = DEFAULT_CACHE_LIMIT_BYTES, device: str = "auto",
                    crs: str | None = None, tile_px: int | None = None, quicklook: bool = True,
@@ -207,7 +221,7 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
     Parameters
     ----------
     bundle : ModelBundle
-        The model (see :func:`geonav.io.modelfile.load_model`).
+        The model (see :func:`geonav.ml.bundle.load_model`).
     image_path : path-like
         Input raster; must have the model's bands and a CRS.
     probs_path : path-like
@@ -220,8 +234,10 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
     dtype : {"float32", "uint8"}
     cost_path : path-like, optional
         Also write float32 cost per metre (NaN nodata), a ``.qml`` style beside it and a quicklook PNG.
-    cost_profile : CostProfile, optional
-        Weights per class name, ``c_unknown``, ``c_min``; required with ``cost_path``.
+    cost_profile : CostProfile, MissionProfile or path-like, optional
+        Weights per class name, ``c_unknown``, ``c_min``, used with ``cost_path`` (a TOML path is read
+        with :func:`geonav.load_profile`; None: the documented default profile, the thesis's urban
+        weights, refused unless they name exactly the model's classes).
     cache_dir : path-like, optional
         Block cache folder: finished blocks are reused by later (or resumed) runs.
     device : {"auto", "cpu", "cuda"}
@@ -252,20 +268,111 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
                          quicklook=quicklook, compress=compress, level=level, progress=progress, engine=engine)
 
 
+def classify_array(model: ModelBundle, pixels: np.ndarray, valid: np.ndarray | None = None, mode: str = "dense", *,
+                   block_px: int = 512, device: str = "auto", tile_px: int | None = None,
+                   progress: Progress | None = None, engine: BlockEngine | None = None) -> Probabilities:
+    """Calibrated class probabilities of an in-memory image: no file, no option names.
+
+    The image is classified in the same processing blocks, compute tiles and boundless edges as
+    :func:`classify_image`, so the result is exactly the float32 bytes ``classify_image`` writes for
+    the same pixels and validity (for any ``block_px``).
+
+    Parameters
+    ----------
+    model : ModelBundle
+        A model from :func:`geonav.load_model` (or training).
+    pixels : ndarray, shape (C, H, W) or (H, W)
+        Raw pixel values in the model's band order and units (uint8 0..255 for the reference models),
+        e.g. ``src.read(window)[0]`` of :func:`geonav.open_raster`.
+    valid : ndarray of bool, shape (H, W), optional
+        Valid pixels (default: all). An output whose ``P x P`` window touches an invalid pixel, or the
+        image edge, is NaN.
+    mode : {"dense", "fast"}
+        Every pixel, or stride 4 (output ``(i, j)`` centred on input ``(4i + P//2, 4j + P//2)``: use
+        ``grid.decimated(4, offset_px=P // 2)`` as its grid).
+    block_px : int
+        Processing block side in output pixels (memory only; the values do not depend on it).
+    device : {"auto", "cpu", "cuda"}
+    tile_px : int, optional
+        Compute tile side (default per mode); the values depend on it, as in :func:`classify_image`.
+    progress : callable(done, total), optional
+        Output pixels done and total.
+    engine : BlockEngine, optional
+        Reuse an engine built for ``model`` and ``mode``.
+
+    Returns
+    -------
+    Probabilities
+        ``.values`` float32 ``(K, H', W')`` with NaN nodata, ``.class_names`` the model's classes;
+        ``(H', W') = (H, W)`` in dense mode.
+
+    Raises
+    ------
+    InputError
+        Wrong band count or shapes, an image smaller than the window, no valid output pixel, bad mode.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from geonav import ModelBundle, classify_array
+    >>> from geonav.ml.model import ReferenceCNN
+    >>> model = ModelBundle(net=ReferenceCNN(), class_names=("building", "other"), method="B",
+    ...                     bands=(1, 2, 3), mean=np.full(3, 128.0), std=np.full(3, 64.0))
+    >>> pixels = np.random.default_rng(0).integers(0, 255, (3, 40, 40), dtype=np.uint8)
+    >>> probs = classify_array(model, pixels, device="cpu")
+    >>> probs.shape, probs.class_names
+    ((2, 40, 40), ('building', 'other'))
+    >>> bool(np.isnan(probs.values[:, 13, 20]).all()), bool(np.isfinite(probs.values[:, 14:26, 14:26]).all())
+    (True, True)
+    """
+    pixels = np.asarray(pixels)
+    if pixels.ndim == 2:
+        pixels = pixels[None]
+    if pixels.ndim != 3 or pixels.shape[0] != len(model.bands):
+        raise InputError(f"`pixels` of shape {pixels.shape} do not fit the model, which reads "
+                         f"{len(model.bands)} band(s) {list(model.bands)}; give (C, H, W) with C = "
+                         f"{len(model.bands)}", param="pixels")
+    if pixels.dtype.kind not in "uif":
+        raise InputError(f"`pixels` of dtype {pixels.dtype} are not numbers", param="pixels")
+    h, w = pixels.shape[1:]
+    valid = np.ones((h, w), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    if valid.shape != (h, w):
+        raise InputError(f"`valid` of shape {valid.shape} does not match the pixels' {(h, w)}", param="valid")
+    engine = _engine_for(engine, model, mode=mode, device=device, tile_px=tile_px)
+    out_h, out_w = output_shape(h, w, engine.geometry)
+    tasks = [BlockTask(i, win, pad, engine.geometry.input_window(pad), engine.geometry)
+             for i, (win, pad) in enumerate(plan_blocks(out_h, out_w, block_px=block_px,
+                                                        tile_px=engine.geometry.tile_px))]
+    out = np.empty((model.n_classes, out_h, out_w), dtype=np.float32)
+
+    def write(task: BlockTask, probs: np.ndarray) -> None:
+        out[(slice(None),) + task.window.slices] = probs
+
+    total = float(out_h * out_w)
+    cb = None if progress is None else (lambda done, _t: progress(done / 1.0, total))
+    stats = _run_blocks(engine, tasks, lambda t: read_array_window(pixels, valid, t.in_window), write,
+                        None, cb, total)
+    if stats["valid_px"] == 0:
+        raise InputError(f"no pixel of the {h}x{w} image has a whole {model.patch_px}x{model.patch_px} window "
+                         f"of valid pixels, so nothing was classified; check `valid`", param="valid")
+    return Probabilities(out, tuple(model.class_names))
+
+
 def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_path, cost_profile, cache_dir,
               cache_limit_bytes, device, crs, tile_px, quicklook, compress, level, progress, engine) -> ClassifyResult:
-    from geonav.io.writers import GeoTiffWriter
+    from geonav.io.costfile import CostWriter
+    from geonav.io.geotiff import GeoTiffWriter
 
     t_start = time.perf_counter()
     if dtype not in ("float32", "uint8"):
-        raise InputError(f"--dtype {dtype!r} is unknown; use float32 or uint8")
-    if cost_path is not None and cost_profile is None:
-        raise InputError("--cost needs a mission profile with class weights; pass --profile mission.toml")
+        raise InputError(f"`dtype` {dtype!r} is unknown; use float32 or uint8", param="dtype")
+    if cost_path is not None:
+        from geonav.pipeline.costmap import as_cost_profile
+        cost_profile = as_cost_profile(cost_profile)
     weights = (cost_profile.weights_for(bundle.class_names, source=f"the model ({', '.join(bundle.class_names)})")
-               if cost_profile is not None and cost_path is not None else None)
+               if cost_path is not None else None)
     probs_path = os.fspath(probs_path)
-    if engine is None or engine.bundle is not bundle or engine.geometry.mode != mode:
-        engine = BlockEngine(bundle, mode=mode, device=device, tile_px=tile_px)
+    engine = _engine_for(engine, bundle, mode=mode, device=device, tile_px=tile_px)
     cache = BlockCache(cache_dir, limit_bytes=cache_limit_bytes) if cache_dir is not None else None
     computed0 = engine.blocks_computed
     with open_image_for(bundle, image_path, crs=crs) as src:
@@ -277,42 +384,68 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
                 "lrnav_classes": ",".join(names), "lrnav_patch_px": bundle.patch_px}
         if dtype == "uint8":
             pw = GeoTiffWriter(probs_path, out_grid, count=len(names), dtype="uint8", nodata=UINT8_NODATA,
-                               band_names=names, block_px=512, cog=True, tags=tags, compress=compress, level=level,
-                               scales=[UINT8_SCALE] * len(names), offsets=[0.0] * len(names))
+                               band_names=names, geotiff_tile_px=512, cog=True, tags=tags, compress=compress,
+                               level=level, scales=[UINT8_SCALE] * len(names), offsets=[0.0] * len(names))
         else:
             pw = GeoTiffWriter(probs_path, out_grid, count=len(names), dtype="float32", nodata=float("nan"),
-                               band_names=names, block_px=512, cog=True, tags=tags, compress=compress, level=level)
+                               band_names=names, geotiff_tile_px=512, cog=True, tags=tags, compress=compress,
+                               level=level)
         cw = None
         if weights is not None:
-            from geonav.pipeline.costmap import open_cost_writer
-            cw = open_cost_writer(cost_path, out_grid, cost_profile, names, weights, compress=compress, level=level)
-        stats = _run_blocks(engine, tasks, src, pw, cw, weights, cost_profile, cache, dtype, progress, area_km2)
+            cw = CostWriter(cost_path, out_grid, cost_profile, names, weights, compress=compress, level=level)
+
+        def write(task: BlockTask, probs: np.ndarray) -> None:
+            stored = quantize_probability(probs) if dtype == "uint8" else probs
+            pw.write(stored, task.window)
+            if cw is not None:
+                cw.write(dequantize_probability(stored) if dtype == "uint8" else probs, task.window)
+
+        with pw, (cw if cw is not None else _Null()):
+            stats = _run_blocks(engine, tasks, lambda t: t.read(src.dataset), write, cache, progress, area_km2)
+            if stats["valid_px"] == 0:  # raised inside the writers' block: no all-nodata file is left behind
+                raise _nothing_valid(engine, f"{src.path}", src.dataset.nodata)
     result = ClassifyResult(probs_path=probs_path, grid=out_grid, class_names=names, mode=mode,
                             n_blocks=len(tasks), computed_blocks=engine.blocks_computed - computed0,
                             cached_blocks=len(tasks) - (engine.blocks_computed - computed0),
                             corrupt_blocks=cache.stats.corrupt if cache else 0, area_km2=area_km2,
                             timings=stats)
     if cw is not None:
-        from geonav.pipeline.costmap import write_cost_extras
-        result.cost_path = os.fspath(cost_path)
-        result.cost_range, result.qml_path, result.quicklook_path = write_cost_extras(
-            result.cost_path, stats["cost_min"], stats["cost_max"], cost_profile, weights, quicklook=quicklook)
+        result.cost_path = cw.path
+        result.cost_range, result.qml_path, result.quicklook_path = cw.write_extras(quicklook=quicklook)
     result.seconds = time.perf_counter() - t_start
     log.info("classified %.3f km2 in %.1f s (%d blocks, %d from cache)", area_km2, result.seconds,
              result.n_blocks, result.cached_blocks)
     return result
 
 
-def _run_blocks(engine: BlockEngine, tasks: list[BlockTask], src: RasterSource, pw, cw, weights,
-                cost_profile, cache: BlockCache | None, dtype: str, progress: Progress | None,
-                area_km2: float) -> dict:
-    """The block loop: reads one ahead and writes one behind in I/O threads while the main thread computes."""
+def _engine_for(engine: BlockEngine | None, bundle: ModelBundle, *, mode: str, device: str,
+                tile_px: int | None) -> BlockEngine:
+    if engine is None or engine.bundle is not bundle or engine.geometry.mode != mode:
+        engine = BlockEngine(bundle, mode=mode, device=device, tile_px=tile_px)
+    return engine
+
+
+def _nothing_valid(engine: BlockEngine, what: str, nodata) -> InputError:
+    p = engine.bundle.patch_px
+    return InputError(f"{what}: no pixel has a whole {p}x{p} window of valid data (nodata {nodata}), so nothing "
+                      f"was classified; check the image's nodata value (gdalinfo {what}) or its mask")
+
+
+def _run_blocks(engine: BlockEngine, tasks: list[BlockTask],
+                read_block: Callable[[BlockTask], tuple[np.ndarray, np.ndarray]],
+                write_block: Callable[[BlockTask, np.ndarray], None], cache: BlockCache | None,
+                progress: Progress | None, area_km2: float) -> dict:
+    """The block loop: reads one ahead and writes one behind in I/O threads while the main thread computes.
+
+    ``read_block(task)`` gives the block's input ``(pixels, valid)``; ``write_block(task, probs)``
+    stores its calibrated probabilities. Returns timings and the count of valid output pixels.
+    """
     n_px_total = sum(t.window.height * t.window.width for t in tasks)
-    stats = {"compute_s": 0.0, "cost_min": math.inf, "cost_max": -math.inf, "valid_px": 0}
+    stats = {"compute_s": 0.0, "valid_px": 0}
     shape_of = lambda t: (engine.bundle.n_classes, t.window.height, t.window.width)  # noqa: E731
 
     def read(task: BlockTask):
-        pixels, valid = task.read(src.dataset)
+        pixels, valid = read_block(task)
         key = cached = None
         if cache is not None:
             import hashlib
@@ -329,18 +462,9 @@ def _run_blocks(engine: BlockEngine, tasks: list[BlockTask], src: RasterSource, 
         if fresh and cache is not None:
             cache.put(key, probs)
         stats["valid_px"] += int(np.count_nonzero(~np.isnan(probs[0])))
-        stored = quantize_probability(probs) if dtype == "uint8" else probs
-        pw.write(stored, task.window)
-        if cw is not None:
-            p = dequantize_probability(stored) if dtype == "uint8" else probs
-            cost = cost_from_probability(p, weights, cost_profile.c_unknown, cost_profile.c_min)
-            if np.any(~np.isnan(cost)):
-                stats["cost_min"] = min(stats["cost_min"], float(np.nanmin(cost)))
-                stats["cost_max"] = max(stats["cost_max"], float(np.nanmax(cost)))
-            cw.write(cost[None], task.window)
+        write_block(task, probs)
 
-    with pw, (cw if cw is not None else _Null()), ThreadPoolExecutor(1, "lrnav-read") as rpool, \
-            ThreadPoolExecutor(1, "lrnav-write") as wpool:
+    with ThreadPoolExecutor(1, "lrnav-read") as rpool, ThreadPoolExecutor(1, "lrnav-write") as wpool:
         reads: list[Future] = [rpool.submit(read, t) for t in tasks[:2]]
         pending: Future | None = None
         done_px = 0
@@ -364,10 +488,6 @@ def _run_blocks(engine: BlockEngine, tasks: list[BlockTask], src: RasterSource, 
                 progress(area_km2 * done_px / n_px_total, area_km2)
         if pending is not None:
             pending.result()
-        if stats["valid_px"] == 0:  # raised inside the writers' block: no all-nodata file is left behind
-            raise InputError(f"{src.path}: no pixel has a whole {engine.bundle.patch_px}x{engine.bundle.patch_px} "
-                             f"window of valid data (nodata {src.dataset.nodata}), so nothing was classified; "
-                             f"check the image's nodata value (gdalinfo {src.path}) or its mask")
     return stats
 
 

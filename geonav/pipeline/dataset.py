@@ -47,7 +47,7 @@ def is_mask_file(path: str | os.PathLike) -> bool:
 @dataclass(frozen=True)
 class ImagePair:
     """One image and its labels: a vector file (read with the class options), a masks GeoTIFF
-    (``rasterize`` output), or None (the ``--label NAME=FILE`` files of the class options)."""
+    (``rasterize`` output), or None (the ``label NAME=FILE`` files of the class options)."""
 
     image: str
     labels: str | None = None
@@ -97,19 +97,19 @@ class DatasetConfig:
     def __post_init__(self) -> None:
         method = str(self.method).upper()
         if method not in ("A", "B"):
-            raise InputError(f"--method {self.method!r} is unknown; use A (presence) or B (centre pixel)")
+            raise InputError(f"`method` {self.method!r} is unknown; use A (presence) or B (centre pixel)")
         object.__setattr__(self, "method", method)
         check_patch_px(self.patch_px)
         if int(self.count) < 1:
-            raise InputError(f"--count {self.count} must be a positive number of patches, e.g. --count 30000")
+            raise InputError(f"`count` {self.count} must be a positive number of patches, e.g. `count` 30000")
         self.unlabelled_share  # validates
         if self.background is not None and method != "B":
-            raise InputError("--background names a class for Method B centres; with --method A use --unlabelled")
+            raise InputError("`background` names a class for Method B centres; with `method` A use `unlabelled`")
         if self.balance is not None and method != "A":
-            raise InputError("--balance is for Method A; Method B sets are always balanced (equal count per class)")
+            raise InputError("`balance` is for Method A; Method B sets are always balanced (equal count per class)")
         if method == "B" and self.unlabelled != "absent":
-            raise InputError("--unlabelled applies to Method A; Method B always discards unlabelled centres, "
-                             "or keeps them as a class with --background NAME")
+            raise InputError("`unlabelled` applies to Method A; Method B always discards unlabelled centres, "
+                             "or keeps them as a class with `background` NAME")
 
     @property
     def unlabelled_share(self) -> float | None:
@@ -118,7 +118,7 @@ class DatasetConfig:
             return None
         m = re.fullmatch(r"discard:(\d+(?:\.\d*)?)%?", str(self.unlabelled).strip())
         if m is None or not 0.0 <= float(m.group(1)) < 100.0:
-            raise InputError(f"--unlabelled {self.unlabelled!r} is not understood; use 'absent' (fully labelled scenes) "
+            raise InputError(f"`unlabelled` {self.unlabelled!r} is not understood; use 'absent' (fully labelled scenes) "
                              "or 'discard:X' with X a percentage below 100, e.g. discard:20")
         return float(m.group(1)) / 100.0
 
@@ -160,7 +160,7 @@ def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
         grid = src.grid
         if grid.height < cfg.patch_px or grid.width < cfg.patch_px:
             raise InputError(f"{pair.image} is {grid.height}x{grid.width} px, smaller than one {cfg.patch_px}x{cfg.patch_px} "
-                             "patch; use a smaller --patch-px or a larger image")
+                             "patch; use a smaller `patch_px` or a larger image")
         if src.dataset.dtypes[src.bands[0] - 1] != "uint8":
             raise InputError(f"{pair.image} is {src.dataset.dtypes[src.bands[0] - 1]}, but patches are stored as uint8; "
                              f"convert it first, e.g. gdal_translate -ot Byte -scale {pair.image} image8.tif")
@@ -168,7 +168,7 @@ def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
         band_names, bands = src.band_names, src.bands
     if pair.labels is not None and is_mask_file(pair.labels):
         if opts.given:
-            raise InputError(f"{pair.labels} is a masks GeoTIFF that defines its own classes; drop --class-field/--classes/--label "
+            raise InputError(f"{pair.labels} is a masks GeoTIFF that defines its own classes; drop `class_field`/`classes`/`label` "
                              "or give the vector labels instead")
         lm, mgrid = read_masks_tif(pair.labels)
         if not mgrid.same_as(grid):
@@ -195,10 +195,10 @@ def _check_regions(regions: list[np.ndarray], cfg: DatasetConfig) -> str | None:
     never silent: the note is printed by the CLI and stored in the file's ``counts.notes``.)
     """
     spec = cfg.split
-    if spec.kind == "blocks" and spec.block_px < cfg.patch_px:
-        raise InputError(f"--split blocks:{spec.block_px} is smaller than the {cfg.patch_px}-px patch, so patches "
+    if spec.kind == "blocks" and spec.split_block_px < cfg.patch_px:
+        raise InputError(f"`split` blocks:{spec.split_block_px} is smaller than the {cfg.patch_px}-px patch, so patches "
                          f"only fit where neighbouring blocks share a split; use blocks several times the patch, "
-                         f"e.g. --split blocks:256")
+                         f"e.g. `split` blocks:256")
     present = set()
     for r in regions:
         present.update(int(v) for v in np.unique(r))
@@ -206,10 +206,10 @@ def _check_regions(regions: list[np.ndarray], cfg: DatasetConfig) -> str | None:
     missing = [name for code, name in wanted.items() if code not in present]
     if not missing:
         return None
-    hint = (f"use smaller blocks (e.g. --split blocks:{max(cfg.patch_px * 2, min(256, spec.block_px // 4))})"
-            if spec.kind == "blocks" else "use --split halves or blocks, or give more images")
-    label = f"blocks:{spec.block_px}" if spec.kind == "blocks" else spec.kind
-    note = f"--split {label} leaves no {' and no '.join(missing)} region on these images; {hint}"
+    hint = (f"use smaller blocks (e.g. `split` blocks:{max(cfg.patch_px * 2, min(256, spec.split_block_px // 4))})"
+            if spec.kind == "blocks" else "use `split` halves or blocks, or give more images")
+    label = f"blocks:{spec.split_block_px}" if spec.kind == "blocks" else spec.kind
+    note = f"`split` {label} leaves no {' and no '.join(missing)} region on these images; {hint}"
     log.info(note)  # the CLI prints it as a warning
     return note
 
@@ -231,7 +231,7 @@ def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetCo
     Raises
     ------
     InputError, ClassNameError, RasterReadError, VectorReadError, ...
-        Bad options or inputs; ``--count`` above what the data can give (the message says how many).
+        Bad options or inputs; ``count`` above what the data can give (the message says how many).
     """
     if not pairs:
         raise InputError("no image given; pass IMAGE LABELS")
@@ -248,7 +248,7 @@ def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetCo
                                  f"{list(loaded[0].class_names)}; every image needs the same classes in the same order")
         if loaded and item.pixels.shape[0] != loaded[0].pixels.shape[0]:
             raise InputError(f"{item.path} gives {item.pixels.shape[0]} bands but {loaded[0].path} gives "
-                             f"{loaded[0].pixels.shape[0]}; pick the same --bands for every image")
+                             f"{loaded[0].pixels.shape[0]}; pick the same `bands` for every image")
         region = split_regions(item.grid.shape, cfg.split, rng=rng,
                                image_split=None if image_splits is None else int(image_splits[i]))
         if cfg.method == "A":
@@ -274,14 +274,14 @@ def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetCo
     empty = [n for k, n in enumerate(class_names) if not any(item.masks[k].any() for item in loaded)]
     if empty:
         raise ClassNameError(f"class(es) {', '.join(repr(n) for n in empty)} cover no pixel of "
-                             f"{', '.join(item.path for item in loaded)}; drop them from --classes or check the labels")
+                             f"{', '.join(item.path for item in loaded)}; drop them from `classes` or check the labels")
     if cfg.method == "B" and cfg.background is not None:
         if cfg.background in class_names:
-            raise ClassNameError(f"--background {cfg.background!r} is already a class name; pick another, e.g. other")
+            raise ClassNameError(f"`background` {cfg.background!r} is already a class name; pick another, e.g. other")
         class_names = class_names + (cfg.background,)
     if cfg.method == "B" and len(class_names) < 2:
         raise ClassNameError(f"Method B needs two or more classes, got only {list(class_names)}; add a class for the "
-                             "unlabelled rest with --background other, or use --method A")
+                             "unlabelled rest with `background` other, or use `method` A")
     if cfg.method == "A":
         sel = select_method_a(cands, int(cfg.count), rng=rng, class_names=class_names, balance=cfg.balance)
     else:

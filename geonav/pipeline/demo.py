@@ -89,8 +89,8 @@ def run_demo(out_dir: str | os.PathLike, *, samples_dir: str | os.PathLike | Non
     InputError
         Sample data missing.
     """
-    from geonav.config import load_profile
-    from geonav.io.modelfile import load_model
+    from geonav.io.profiles import load_profile
+    from geonav.ml.bundle import load_model
     from geonav.ml.train import TrainConfig
     from geonav.pipeline.classify import classify_image
     from geonav.pipeline.dataset import ClassOptions, DatasetConfig, ImagePair, make_dataset
@@ -104,7 +104,7 @@ def run_demo(out_dir: str | os.PathLike, *, samples_dir: str | os.PathLike | Non
     profile_path, exclusion = samples / plan.profile, samples / plan.exclusion
     for p in (image, labels, profile_path, exclusion):
         if not p.exists():
-            raise InputError(f"demo input {p} is missing; run the demo from a full checkout or pass --samples DIR")
+            raise InputError(f"demo input {p} is missing; run the demo from a full checkout or pass `samples` DIR")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     res = DemoResult(out_dir=str(out))

@@ -13,7 +13,7 @@ from geonav.core.calibration import (Calibration, brier_score, expected_calibrat
 from geonav.core.metrics import classification_report
 from geonav.errors import DatasetError
 from geonav.io.datasetfile import TrainingSet, read_dataset
-from geonav.io.modelfile import check_dataset_fit, load_model, save_model
+from geonav.ml.bundle import check_dataset_fit, load_model, save_model
 from geonav.ml.bundle import ModelBundle
 from geonav.ml.evaluate import raw_outputs
 
@@ -61,15 +61,15 @@ def resolve_prior(spec: str | Sequence[float], ts: TrainingSet, *, source: str =
         try:
             vals = [float(v) for v in spec.split(",")] if isinstance(spec, str) else [float(v) for v in spec]
         except ValueError:
-            raise DatasetError(f"--prior {spec!r} is not understood; use {', '.join(PRIOR_SOURCES)} or {k} "
+            raise DatasetError(f"`prior` {spec!r} is not understood; use {', '.join(PRIOR_SOURCES)} or {k} "
                                f"probabilities like 0.25") from None
         if len(vals) != k:
-            raise DatasetError(f"--prior {spec!r} has {len(vals)} value(s) but the model has {k} class(es) "
+            raise DatasetError(f"`prior` {spec!r} has {len(vals)} value(s) but the model has {k} class(es) "
                                f"({', '.join(ts.class_names)}); give one probability per class")
         prior = np.asarray(vals, dtype=np.float64)
     if not np.all((prior > 0) & (prior < 1)):
-        raise DatasetError(f"{source}: prior {np.round(prior, 4).tolist()} from --prior {spec!r} must lie strictly "
-                           f"between 0 and 1 for every class ({', '.join(ts.class_names)}); use --prior split "
+        raise DatasetError(f"{source}: prior {np.round(prior, 4).tolist()} from `prior` {spec!r} must lie strictly "
+                           f"between 0 and 1 for every class ({', '.join(ts.class_names)}); use `prior` split "
                            f"or give the probabilities")
     return prior
 
@@ -116,7 +116,7 @@ def load_split(path: str | os.PathLike, split: str, *, bundle: ModelBundle | Non
                           method=ts.method, path=path)
     part = ts.select(split)
     if len(part) == 0:
-        raise DatasetError(f"{os.fspath(path)} has no patterns in the {split} split; choose another --split "
+        raise DatasetError(f"{os.fspath(path)} has no patterns in the {split} split; choose another `split` "
                            f"or rebuild it with a non-zero share for that split")
     return part
 
@@ -182,7 +182,7 @@ def calibrate_bundle(bundle: ModelBundle, part: TrainingSet, *, method: str = "b
             state = "never present" if cnt == 0 else "never absent"
             raise DatasetError(f"{source}: class {name!r} is {state} in the calibration split ({len(part)} "
                                f"patterns), so its posterior cannot be estimated; rebuild the dataset with a "
-                               f"larger --calibration-share")
+                               f"larger `calibration_share`")
     raw = raw_outputs(bundle.net, part.patches, mean=bundle.mean, std=bundle.std, device=device)
     return fit_calibration(raw, part.targets, method=method, bins=bins, prior=prior,
                            exclusive=bundle.method == "B")

@@ -14,6 +14,7 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
+from geonav.core.blocks import plan_blocks
 from geonav.core.masks import burn_labels
 from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
@@ -24,7 +25,7 @@ from geonav.io.vectors import read_labels
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RasterizeSummary", "rasterize_labels", "image_validity", "block_windows", "QUICKLOOK_PX"]
+__all__ = ["RasterizeSummary", "rasterize_labels", "image_validity", "QUICKLOOK_PX"]
 
 ProgressFn = Callable[[float, float], None]
 
@@ -67,12 +68,6 @@ def image_validity(source: RasterSource, *, strip_px: int = 512) -> np.ndarray:
         _, v = source.read(win, boundless=False)
         valid[win.slices] = v
     return valid
-
-
-def block_windows(grid: RasterGrid, block_px: int) -> list[Window]:
-    """Row-major ``block_px`` x ``block_px`` windows covering ``grid`` (the last ones clipped)."""
-    return [Window(r, c, min(block_px, grid.height - r), min(block_px, grid.width - c))
-            for r in range(0, grid.height, block_px) for c in range(0, grid.width, block_px)]
 
 
 def rasterize_labels(image_path: str | os.PathLike, out_path: str | os.PathLike, *,
@@ -122,9 +117,10 @@ def rasterize_labels(image_path: str | os.PathLike, out_path: str | os.PathLike,
     image_path = os.fspath(image_path)
     out_path = os.fspath(out_path)
     if os.path.abspath(out_path) == os.path.abspath(image_path):
-        raise InputError(f"-o {out_path} would overwrite the input image; choose another output name")
+        raise InputError(f"`out_path` {out_path} would overwrite the input image; choose another output name",
+                         param="out_path")
     if block_px < 16:
-        raise InputError(f"block size {block_px} px is too small; use at least 16")
+        raise InputError(f"`block_px` {block_px} px is too small; use at least 16", param="block_px")
     check_mask_target(out_path, ())
     with open_raster(image_path, bands=bands, crs=crs) as src:
         grid = src.grid
@@ -139,7 +135,7 @@ def rasterize_labels(image_path: str | os.PathLike, out_path: str | os.PathLike,
             preview = np.zeros((k + 1, -(-grid.height // step), -(-grid.width // step)), dtype=bool)
         pixels = np.zeros(k + 2, dtype=np.int64)  # classes, unlabelled, overspecified
         n_valid = 0
-        windows = block_windows(grid, block_px)
+        windows = [w for w, _ in plan_blocks(grid.height, grid.width, block_px=block_px)]
         tags = {"LRNAV_SOURCE_IMAGE": os.path.basename(image_path), "LRNAV_ALL_TOUCHED": str(bool(all_touched))}
         with MaskWriter(out_path, grid, label_set.class_names, tags=tags) as writer:
             for i, win in enumerate(windows):

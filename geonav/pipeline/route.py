@@ -19,7 +19,9 @@ from typing import Callable, Sequence
 import numpy as np
 from pyproj import CRS, Transformer
 
-from geonav.config import MissionProfile, load_profile
+from geonav.config import MissionProfile
+from geonav.io.profiles import load_profile
+from geonav.core.blocks import read_array_window
 from geonav.core.route import CostPatch, Leg, Route, measure_path, plan_route
 from geonav.core.zones import ZoneMasks, apply_zones, margin_factor, rasterize_zones
 from geonav.errors import ExtentError, InputError
@@ -30,7 +32,7 @@ from geonav.io.zonefile import read_zones
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RouteSummary", "route_on_raster", "estimate_route", "parse_xy", "read_points"]
+__all__ = ["RouteSummary", "route_on_raster", "route_on_array", "estimate_route", "parse_xy", "read_points"]
 
 ProgressFn = Callable[[float, float], None]
 
@@ -47,8 +49,8 @@ class RouteSummary:
     read_px: int = 0
 
 
-def parse_xy(text: str, option: str) -> tuple[float, float]:
-    """``"X,Y"`` -> ``(x, y)``; refuse anything else, naming the option."""
+def parse_xy(text: str, param: str) -> tuple[float, float]:
+    """``"X,Y"`` -> ``(x, y)``; refuse anything else, naming the parameter (``start``, ``via``, ``goal``)."""
     parts = str(text).replace(" ", "").split(",")
     try:
         if len(parts) != 2:
@@ -57,8 +59,8 @@ def parse_xy(text: str, option: str) -> tuple[float, float]:
         if not (math.isfinite(x) and math.isfinite(y)):
             raise ValueError
     except ValueError:
-        raise InputError(f"{option} {text!r} is not X,Y; give two numbers in --crs order, e.g. {option} -66.65,45.95 "
-                         "(lon,lat for EPSG:4326)") from None
+        raise InputError(f"`{param}` {text!r} is not X,Y; give two numbers in `crs` order, e.g. `{param}` -66.65,45.95 "
+                         "(lon,lat for EPSG:4326)", param=param) from None
     return x, y
 
 
@@ -67,9 +69,9 @@ def read_points(path: str | os.PathLike, order_field: str, *, points_crs=None) -
     from geonav.io.vectors import read_layer
     import shapely
     path = os.fspath(path)
-    geoms, attrs, crs, fields = read_layer(path, labels_crs=points_crs, crs_option="--zones-crs")
+    geoms, attrs, crs, fields = read_layer(path, labels_crs=points_crs, crs_param="zones_crs")
     if order_field not in fields:
-        raise InputError(f"{path} has no field {order_field!r}; its fields are {fields}; pass --order-field FIELD")
+        raise InputError(f"{path} has no field {order_field!r}; its fields are {fields}; pass `order_field` FIELD")
     types = shapely.get_type_id(geoms)
     if geoms.size < 2 or not np.all(types == 0):
         raise InputError(f"{path}: waypoints must be at least two Point features (found {geoms.size} feature(s) "
@@ -135,26 +137,26 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
     """
     prof = profile if isinstance(profile, MissionProfile) else load_profile(profile)
     if connectivity not in (8, 16):
-        raise InputError(f"--connectivity {connectivity!r}; use 8 or 16")
+        raise InputError(f"`connectivity` {connectivity!r}; use 8 or 16")
     if not (margin_m >= 0 and math.isfinite(margin_m)):
-        raise InputError(f"--margin-m {margin_m:g} must be a distance >= 0 in metres, e.g. --margin-m 20")
+        raise InputError(f"`margin_m` {margin_m:g} must be a distance >= 0 in metres, e.g. `margin_m` 20")
     cost_path = os.fspath(cost_path)
     if points is not None:
         if start is not None or goal is not None or via:
-            raise InputError("give either --points FILE --order-field F or --start/--via/--goal, not both")
+            raise InputError("give either `points` FILE `order_field` F or `start`/`via`/`goal`, not both")
         if not order_field:
-            raise InputError(f"--points {points} needs --order-field FIELD (the visiting order)")
+            raise InputError(f"`points` {points} needs `order_field` FIELD (the visiting order)")
         xy, pts_crs, names = read_points(points, order_field, points_crs=zones_crs)
     else:
         if start is None or goal is None:
-            raise InputError("a route needs --start X,Y and --goal X,Y (or --points FILE --order-field F)")
+            raise InputError("a route needs `start` X,Y and `goal` X,Y (or `points` FILE `order_field` F)")
         xy = [tuple(start)] + [tuple(v) for v in via] + [tuple(goal)]
         names = ([f"start {_fmt_xy(start)}"] + [f"via {i + 1} {_fmt_xy(v)}" for i, v in enumerate(via)]
                  + [f"goal {_fmt_xy(goal)}"])
         try:
             pts_crs = CRS.from_user_input(crs)
         except Exception:
-            raise InputError(f"--crs {crs!r} is not a CRS pyproj understands; use e.g. --crs EPSG:4326") from None
+            raise InputError(f"`crs` {crs!r} is not a CRS pyproj understands; use e.g. `crs` EPSG:4326") from None
     with open_raster(cost_path, bands=[1]) as src:
         _check_cost_raster(src.dataset, cost_path)
         grid = src.grid
@@ -164,7 +166,8 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
 
         def load(win: Window) -> CostPatch:
             read_px[0] += win.height * win.width
-            return _patch(src, cost_path, win, excl, safe, margin_m)
+            return _patch(lambda w: read_window(src.dataset, w, bands=[1]), grid, cost_path, win, excl, safe,
+                          margin_m)
 
         cells = _to_cells(xy, pts_crs, grid, names, cost_path, load)
         c_floor = _cost_floor(src.dataset, prof.cost.c_min)
@@ -179,6 +182,97 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
         write_route(out, route, grid, meta=meta, gpkg=gpkg)
     return RouteSummary(route, grid, tuple(names), os.fspath(out) if out else None,
                         os.fspath(gpkg) if gpkg else None, read_px[0])
+
+
+def route_on_array(cost: np.ndarray, grid: RasterGrid, waypoints: Sequence[tuple[float, float]], *,
+                   exclude: Sequence | None = None, safety: Sequence | None = None, margin_m: float = 0.0,
+                   connectivity: int = 8, profile: MissionProfile | str | os.PathLike | None = None,
+                   waypoints_crs=None, names: Sequence[str] | None = None,
+                   progress: ProgressFn | None = None) -> Route:
+    """The exact least-cost route through waypoints on an in-memory cost array: no file, no option names.
+
+    The same search, zones and measures as :func:`route_on_raster` (which reads the array from a
+    cost GeoTIFF): step length in metres x mean of the two cells' costs.
+
+    Parameters
+    ----------
+    cost : ndarray, shape (H, W)
+        Cost per metre on ``grid`` (> 0); NaN and inf are impassable.
+    grid : RasterGrid
+        Georeferencing of ``cost``.
+    waypoints : sequence of (x, y)
+        Start, via points in order, goal, in ``grid.crs`` (or ``waypoints_crs``).
+    exclude, safety : sequence of shapely geometries, optional
+        Exclusion zones (never entered, nor any pixel touching them) and safety zones (travel only
+        on pixels wholly inside their union), in ``grid.crs``.
+    margin_m : float
+        Soft margin around exclusion zones in metres: the cost rises up to x2 near them.
+    connectivity : {8, 16}
+    profile : MissionProfile or path-like, optional
+        ``c_unknown`` and mobility for the time, energy and battery figures (default: the documented one).
+    waypoints_crs : CRS-like, optional
+        CRS of ``waypoints`` when it is not ``grid.crs`` (e.g. ``"EPSG:4326"``, x = lon, y = lat).
+    names : sequence of str, optional
+        Waypoint names for messages.
+
+    Returns
+    -------
+    Route
+        ``.legs`` (pixel ``rows``/``cols``, ``length_m``, ``cost``, ``time_s``, ``energy_kj``, ...),
+        ``.rows``/``.cols`` of the whole route; write it with :func:`geonav.write_route`.
+
+    Raises
+    ------
+    InputError
+        A waypoint on impassable ground, in an exclusion zone or outside the safety zones; cost <= 0;
+        bad parameters (named in ``param``).
+    ExtentError
+        A waypoint outside the grid.
+    NoRouteError
+        A leg's goal is unreachable.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from affine import Affine
+    >>> from pyproj import CRS
+    >>> from geonav import RasterGrid, route_on_array
+    >>> grid = RasterGrid(50, 50, Affine(1.0, 0, 0, 0, -1.0, 50), CRS.from_epsg(32633))
+    >>> cost = np.ones((50, 50), np.float32)
+    >>> route = route_on_array(cost, grid, [(0.5, 49.5), (49.5, 49.5)])
+    >>> round(route.legs[0].length_m, 3), int(route.rows.max())
+    (49.0, 0)
+    """
+    prof = profile if isinstance(profile, MissionProfile) else load_profile(profile)
+    if connectivity not in (8, 16):
+        raise InputError(f"`connectivity` {connectivity!r}; use 8 or 16", param="connectivity")
+    if not (margin_m >= 0 and math.isfinite(margin_m)):
+        raise InputError(f"`margin_m` {margin_m:g} must be a distance >= 0 in metres, e.g. `margin_m` 20",
+                         param="margin_m")
+    cost = np.asarray(cost)
+    if cost.shape != grid.shape:
+        raise InputError(f"`cost` of shape {cost.shape} does not match the grid's {grid.shape}", param="cost")
+    if len(waypoints) < 2:
+        raise InputError("`waypoints` needs at least a start and a goal", param="waypoints")
+    pts_crs = grid.crs if waypoints_crs is None else CRS.from_user_input(waypoints_crs)
+    xy = [(float(x), float(y)) for x, y in waypoints]
+    if names is None:
+        names = ([f"start {_fmt_xy(xy[0])}"] + [f"via {i + 1} {_fmt_xy(v)}" for i, v in enumerate(xy[1:-1])]
+                 + [f"goal {_fmt_xy(xy[-1])}"])
+    excl = np.asarray(list(exclude), dtype=object) if exclude is not None and len(exclude) else None
+    safe = np.asarray(list(safety), dtype=object) if safety is not None and len(safety) else None
+    data = cost.astype(np.float32, copy=False)[None]
+    valid = np.ones(grid.shape, dtype=bool)
+
+    def load(win: Window) -> CostPatch:
+        return _patch(lambda w: read_array_window(data, valid, w), grid, "the cost array", win, excl, safe,
+                      margin_m)
+
+    cells = _to_cells(xy, pts_crs, grid, names, "the cost array", load)
+    finite = data[0][np.isfinite(data[0]) & (data[0] > 0)]
+    c_floor = float(min(prof.cost.c_min, finite.min())) if finite.size else float(prof.cost.c_min)
+    return plan_route(grid, cells, load, names=names, connectivity=connectivity, c_floor=c_floor,
+                      mobility=prof.mobility, c_unknown=prof.cost.c_unknown, progress=progress)
 
 
 def estimate_route(route_path: str | os.PathLike, cost_path: str | os.PathLike, *,
@@ -245,7 +339,8 @@ def _check_cost_raster(dataset, cost_path: str) -> None:
         names = ", ".join(d or f"band {i + 1}" for i, d in enumerate(dataset.descriptions))
         kind = "a probability GeoTIFF" if probs else f"{dataset.count} bands ({names})"
         raise InputError(f"{cost_path} is {kind}, not a one-band cost raster (cost per metre); make one with "
-                         f"lrnav-geo costmap PROBS --profile mission.toml -o cost.tif, or classify --cost")
+                         f"'lrnav-geo costmap' (geonav.recompute_cost) from the probabilities and a mission profile, "
+                         f"or classify with a cost output (`cost_path`)")
 
 
 def _zones(paths, grid: RasterGrid, kind: str, zones_crs) -> np.ndarray | None:
@@ -254,8 +349,9 @@ def _zones(paths, grid: RasterGrid, kind: str, zones_crs) -> np.ndarray | None:
     return np.concatenate([read_zones(p, grid, kind=kind, zones_crs=zones_crs) for p in paths])
 
 
-def _patch(src, cost_path: str, win: Window, excl, safe, margin_m: float) -> CostPatch:
-    data, valid = read_window(src.dataset, win, bands=[1])
+def _patch(read, grid: RasterGrid, cost_path: str, win: Window, excl, safe, margin_m: float) -> CostPatch:
+    """The searchable costs of a window: ``read(win) -> (data (1, h, w), valid (h, w))`` boundless."""
+    data, valid = read(win)
     raw = data[0].astype(np.float32)
     ground = ~valid | ~np.isfinite(raw)
     bad = ~ground & (raw <= 0)
@@ -263,17 +359,17 @@ def _patch(src, cost_path: str, win: Window, excl, safe, margin_m: float) -> Cos
         r, c = (int(v[0]) for v in np.nonzero(bad))
         raise InputError(f"{cost_path}: cost <= 0 at {int(bad.sum())} pixel(s) of the part read for the route "
                          f"(smallest {float(raw[bad].min()):g}, e.g. row {win.row_off + r}, col {win.col_off + c}); "
-                         "costs must be > 0 per metre: rebuild it with lrnav-geo costmap (which applies c_min) or set them to nodata")
+                         "costs must be > 0 per metre: rebuild it with a cost floor c_min (lrnav-geo costmap applies it) or set them to nodata")
     raw[ground] = np.inf
-    wgrid = src.grid.window_grid(win)
+    wgrid = grid.window_grid(win)
     if margin_m > 0 and excl is not None:
         # rasterise the zones on the window grown by the margin, so zones just outside still count
-        dx, dy = src.grid.step_lengths_m()
+        dx, dy = grid.step_lengths_m()
         pad = int(math.ceil(margin_m / float(min(dx.min(), dy.min())))) + 1
         big = win.grow(pad)
-        zb = rasterize_zones(src.grid.window_grid(big), exclude=excl, safety=safe)
+        zb = rasterize_zones(grid.window_grid(big), exclude=excl, safety=safe)
         sl = (slice(pad, pad + win.height), slice(pad, pad + win.width))
-        factor = margin_factor(zb.excluded, src.grid.window_grid(big), margin_m)[sl]
+        factor = margin_factor(zb.excluded, grid.window_grid(big), margin_m)[sl]
         zones = ZoneMasks(zb.excluded[sl], zb.outside_safety[sl], zb.has_exclusion, zb.has_safety)
         cost = apply_zones(raw * factor, zones, grid=wgrid)
     else:
@@ -292,7 +388,7 @@ def _to_cells(xy, pts_crs: CRS, grid: RasterGrid, names, cost_path: str, load) -
         if not (math.isfinite(gx) and math.isfinite(gy)) or not grid.contains_rowcol(r, c):
             b = grid.bounds
             raise ExtentError(f"{name} is outside the cost raster {cost_path} (raster bounds {tuple(round(v, 1) for v in b)} "
-                              f"in {_crs_name(grid.crs)}; the point is ({gx:.1f}, {gy:.1f}) there); check --crs and the x,y order")
+                              f"in {_crs_name(grid.crs)}; the point is ({gx:.1f}, {gy:.1f}) there); check `crs` and the x,y order")
         p = load(Window(r, c, 1, 1))
         if p.ground_blocked[0, 0]:
             raise InputError(f"{name} is on nodata or impassable ground of {cost_path} (pixel row {r}, col {c}); move it")

@@ -17,7 +17,7 @@ import numpy as np
 
 from geonav.errors import DatasetError, InputError
 from geonav.io.datasetfile import read_dataset
-from geonav.io.modelfile import check_dataset_fit, load_model, save_model
+from geonav.ml.bundle import check_dataset_fit, load_model, save_model
 from geonav.ml.bundle import ModelBundle
 from geonav.ml.model import Architecture, ReferenceCNN
 from geonav.ml.train import TrainConfig, train_network
@@ -51,7 +51,7 @@ def architecture_for(channels: int, n_classes: int, patch_px: int, *, width: flo
         If ``width`` is not positive.
     """
     if not width > 0:
-        raise InputError(f"--width must be > 0 (0.5 halves, 2 doubles the layers), got {width}")
+        raise InputError(f"`width` must be > 0 (0.5 halves, 2 doubles the layers), got {width}")
     base = Architecture()
     return Architecture(in_channels=channels, n_classes=n_classes, patch_px=patch_px,
                         conv1_maps=max(1, round(base.conv1_maps * width)),

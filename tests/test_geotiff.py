@@ -1,4 +1,4 @@
-"""geonav.io.writers: atomic, tiled, compressed GeoTIFFs; failures at any stage leave nothing behind."""
+"""geonav.io.geotiff: tiled, compressed GeoTIFFs / COGs; failures at any stage leave nothing behind."""
 import os
 
 import numpy as np
@@ -9,7 +9,7 @@ from pyproj import CRS
 
 from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
-from geonav.io.writers import GeoTiffWriter, atomic_path, write_geotiff
+from geonav.io.geotiff import GeoTiffWriter, write_geotiff
 
 GRID = RasterGrid(40, 50, Affine(2.0, 0, 300000.0, 0, -2.0, 5000000.0), CRS.from_epsg(32620))
 
@@ -18,7 +18,7 @@ def test_window_by_window_write_with_names_tags_and_nodata(tmp_path):
     p = tmp_path / "out.tif"
     data = np.arange(2 * 40 * 50, dtype=np.float32).reshape(2, 40, 50)
     with GeoTiffWriter(p, GRID, count=2, dtype="float32", nodata=-1.0, band_names=["a", "b"],
-                       tags={"K": 1}, block_px=16) as w:
+                       tags={"K": 1}, geotiff_tile_px=16) as w:
         assert not p.exists()  # nothing at the target until the block ends
         w.write(data[:, :20], Window(0, 0, 20, 50))
         w.write(data[:, 20:], Window(20, 0, 20, 50))
@@ -57,24 +57,7 @@ def test_a_failure_at_any_stage_leaves_no_file_and_no_temporary(tmp_path, monkey
     assert os.listdir(tmp_path) == []
 
 
-def test_atomic_path_keeps_the_previous_file_on_failure(tmp_path):
-    p = tmp_path / "x.png"
-    p.write_bytes(b"old")
-    with pytest.raises(RuntimeError):
-        with atomic_path(p) as tmp:
-            assert tmp.endswith(".tmp.png") and os.path.dirname(tmp) == str(tmp_path)
-            open(tmp, "wb").write(b"new, half")
-            raise RuntimeError("boom")
-    assert p.read_bytes() == b"old" and os.listdir(tmp_path) == ["x.png"]
-    with atomic_path(p) as tmp:
-        open(tmp, "wb").write(b"new")
-    assert p.read_bytes() == b"new"
-
-
 def test_refusals(tmp_path):
-    with pytest.raises(InputError, match="does not exist"):
-        with atomic_path(tmp_path / "missing" / "x.tif"):
-            pass
     with pytest.raises(InputError, match="band names"):
         GeoTiffWriter(tmp_path / "x.tif", GRID, count=2, dtype="uint8", band_names=["a"])
     with pytest.raises(InputError, match="writing 3 bands into a 1-band file"):

@@ -1,16 +1,13 @@
-"""Atomic, tiled, compressed GeoTIFF writing, window by window.
+"""Tiled, compressed GeoTIFF / Cloud-Optimized GeoTIFF writing, window by window, atomically.
 
-Every output is written to a temporary name beside the target and renamed only when complete, so an
-interrupted run never leaves a half-written file at the target path.
+A *GeoTIFF tile* (``geotiff_tile_px``) is the internal tile of the file (``BLOCKXSIZE``); it is unrelated
+to the processing blocks a pipeline reads and writes (:mod:`geonav.core.blocks`). The file is written
+through :func:`geonav.io.atomic.atomic_path`, so it appears at its target only when complete.
 """
 from __future__ import annotations
 
-import contextlib
 import os
-import signal
-import threading
-import uuid
-from typing import Iterator, Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 import rasterio
@@ -19,118 +16,22 @@ from rasterio.enums import Resampling
 
 from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
+from geonav.io.atomic import atomic_path
 
-__all__ = ["atomic_path", "refuse_overwrite", "GeoTiffWriter", "write_geotiff"]
-
-
-@contextlib.contextmanager
-def atomic_path(target: str | os.PathLike) -> Iterator[str]:
-    """Yield a temporary path beside ``target``; rename it onto ``target`` only if the block succeeds.
-
-    The temporary name ends in ``.tmp.<ext>`` so GDAL still picks the right driver, and is removed on
-    any failure (including KeyboardInterrupt).
-    """
-    target = os.fspath(target)
-    parent = os.path.dirname(os.path.abspath(target))
-    if not os.path.isdir(parent):
-        raise InputError(f"{target}: output folder {parent} does not exist; create it first")
-    base, ext = os.path.splitext(os.path.basename(target))
-    tmp = os.path.join(parent, f".{base}.{uuid.uuid4().hex[:8]}.tmp{ext}")
-    previous = _raise_on_sigterm()
-    try:
-        yield tmp
-        os.replace(tmp, target)
-    finally:
-        for leftover in (tmp, tmp + ".aux.xml", tmp + ".ovr"):
-            if os.path.exists(leftover):
-                os.remove(leftover)
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
-    aux = target + ".aux.xml"
-    if os.path.exists(aux) and os.path.getmtime(aux) < os.path.getmtime(target):
-        os.remove(aux)  # a stale sidecar from an earlier file would override the new metadata
-
-
-def _sigterm(signum, frame) -> None:
-    raise SystemExit(128 + signum)  # unwinds through atomic_path, which removes its temporary
-
-
-def _raise_on_sigterm():
-    """Turn SIGTERM (``kill``, a scheduler's time limit) into ``SystemExit`` while a temporary exists.
-
-    Returns the handler to restore, or ``None`` when nothing was installed (not the main thread, or
-    someone else already handles SIGTERM).
-    """
-    if threading.current_thread() is not threading.main_thread():
-        return None
-    try:
-        if signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
-            return None
-        return signal.signal(signal.SIGTERM, _sigterm)
-    except (ValueError, OSError):
-        return None
-
-
-def refuse_overwrite(outputs: Mapping[str, str | os.PathLike | None],
-                     inputs: Mapping[str, str | os.PathLike | Sequence[str | os.PathLike] | None]) -> None:
-    """Refuse outputs that would replace an input file, two outputs naming one file, or a missing folder.
-
-    Checked before any work, so a run never writes its first output and then fails on the second.
-
-    Parameters
-    ----------
-    outputs : mapping option name -> output path (``None`` entries are ignored), e.g. ``{"-o": "x.tif"}``
-    inputs : mapping description -> input path or paths, e.g. ``{"the input image": "ortho.tif"}``;
-        a shapefile input protects its ``.shx``/``.dbf``/``.prj``/``.cpg`` sidecars too.
-
-    Raises
-    ------
-    InputError
-        Naming the option, the file and what to do.
-    """
-    def paths(v):
-        if v is None:
-            return []
-        return [os.fspath(x) for x in ([v] if isinstance(v, (str, os.PathLike)) else v) if x is not None]
-
-    def same(a: str, b: str) -> bool:
-        if os.path.exists(a) and os.path.exists(b):
-            return os.path.samefile(a, b)
-        return os.path.normcase(os.path.realpath(a)) == os.path.normcase(os.path.realpath(b))
-
-    protected = []
-    for what, value in inputs.items():
-        for p in paths(value):
-            protected.append((what, p, p))
-            stem, ext = os.path.splitext(p)
-            if ext.lower() == ".shp":
-                protected += [(what, p, stem + e) for e in (".shx", ".dbf", ".prj", ".cpg")]
-    seen: list[tuple[str, str]] = []
-    for option, value in outputs.items():
-        for out in paths(value):
-            parent = os.path.dirname(os.path.abspath(out))
-            if not os.path.isdir(parent):
-                raise InputError(f"{out}: output folder {parent} does not exist; create it first")
-            for what, shown, p in protected:
-                if same(out, p):
-                    raise InputError(f"{option} {out} would overwrite {what} {shown}; choose another output name")
-            for other_opt, other in seen:
-                if same(out, other):
-                    raise InputError(f"{other_opt} and {option} both name {out}; give each output its own name")
-            seen.append((option, out))
+__all__ = ["GeoTiffWriter", "write_geotiff"]
 
 
 class GeoTiffWriter:
     """Write a multi-band GeoTIFF window by window on a :class:`RasterGrid`.
 
     Use as a context manager; the file appears at ``path`` only when the ``with`` block ends without
-    error. Tiled (``block_px``), DEFLATE-compressed with a predictor, band descriptions set, optional
+    error. Tiled (``geotiff_tile_px`` square GeoTIFF tiles), DEFLATE-compressed with a predictor, band descriptions set, optional
     overviews, and, with ``cog=True``, rewritten as a Cloud-Optimized GeoTIFF.
     """
 
     def __init__(self, path: str | os.PathLike, grid: RasterGrid, *, count: int, dtype: str,
                  nodata: float | int | None = None, band_names: Sequence[str] | None = None,
-                 block_px: int = 256, overviews: bool = False, cog: bool = False,
+                 geotiff_tile_px: int = 256, overviews: bool = False, cog: bool = False,
                  tags: dict | None = None, band_tags: Sequence[dict] | None = None,
                  scales: Sequence[float] | None = None, offsets: Sequence[float] | None = None,
                  overview_resampling: Resampling = Resampling.average,
@@ -145,7 +46,7 @@ class GeoTiffWriter:
         self.dtype = np.dtype(dtype).name
         self.nodata = nodata
         self.band_names = list(band_names) if band_names else None
-        self.block_px = block_px
+        self.geotiff_tile_px = geotiff_tile_px
         self.overviews = overviews or cog
         self.cog = cog
         self.tags = tags or {}
@@ -171,7 +72,7 @@ class GeoTiffWriter:
         elif self.level is not None and self.compress in ("deflate", "zstd"):
             prof["zlevel" if self.compress == "deflate" else "zstd_level"] = self.level
         if tiled:
-            bs = max(16, min(self.block_px, 512) // 16 * 16)
+            bs = max(16, min(self.geotiff_tile_px, 512) // 16 * 16)
             prof.update(tiled=True, blockxsize=bs, blockysize=bs)
         if self.nodata is not None:
             prof["nodata"] = self.nodata
@@ -239,7 +140,7 @@ class GeoTiffWriter:
             try:
                 level = {} if self.level is None else {"level": self.level}
                 rasterio.shutil.copy(self._tmp, cog_tmp, driver="COG", compress=self.compress.upper(),
-                                     predictor="YES", **level, blocksize=max(16, min(self.block_px, 512) // 16 * 16),
+                                     predictor="YES", **level, blocksize=max(16, min(self.geotiff_tile_px, 512) // 16 * 16),
                                      overviews="FORCE_USE_EXISTING", BIGTIFF="IF_SAFER")
                 os.replace(cog_tmp, self._tmp)
             finally:
