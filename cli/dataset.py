@@ -5,7 +5,7 @@ import os
 
 import click
 
-from geonav_cli.options import class_options, echo_table, progress, raster_options
+from geonav_cli.options import as_options, class_options, echo_table, progress, raster_options
 
 
 @click.command(name="dataset")
@@ -130,6 +130,6 @@ def _report(build, output: str, quicklook: str | None) -> None:
     echo_table(["discarded because", "candidates", "share"], rows,
                title=f"{counts['candidates']} candidate patches (every centre whose patch lies inside an image)")
     for note in counts["notes"]:
-        click.echo(f"warning: {note}", err=True)
+        click.echo(f"warning: {as_options(note)}", err=True)
     if quicklook:
         click.echo(f"quicklook: {quicklook}")

@@ -72,7 +72,16 @@ def group(ctx: click.Context, verbose: int) -> None:
     ctx.obj["verbose"] = verbose
     level = logging.WARNING if verbose == 0 else (logging.INFO if verbose == 1 else logging.DEBUG)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    for handler in logging.getLogger().handlers:  # library log text names parameters; show them as options
+        if type(handler) is logging.StreamHandler and not isinstance(handler.formatter, _OptionFormatter):
+            handler.setFormatter(_OptionFormatter("%(levelname)s %(name)s: %(message)s"))
     logging.getLogger("geonav").setLevel(level)
+
+
+class _OptionFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        from geonav_cli.options import as_options
+        return as_options(super().format(record))
 
 
 def cli(argv=None) -> None:

@@ -23,6 +23,12 @@ def flag_for(param: str) -> str:
     return PARAM_FLAGS.get(param, "--" + param.replace("_", "-"))
 
 
+def as_options(text: str) -> str:
+    """Library text (a warning, a note) with its ```param``` references shown as options."""
+    from geonav.errors import PARAM_REF
+    return PARAM_REF.sub(lambda m: flag_for(m.group(1)), str(text))
+
+
 def class_options(f):
     """--class-field/--classes/--label/--buffer-m/--all-touched, shared by rasterize and dataset."""
     f = click.option("--all-touched", is_flag=True, help="Burn every pixel a polygon touches (default: pixel centres).")(f)

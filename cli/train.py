@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from geonav_cli.options import progress
+from geonav_cli.options import as_options, progress
 
 
 @click.command(name="train")
@@ -84,7 +84,7 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
     click.echo(f"wrote {output}: best epoch {res.best_epoch} of {epochs}{stop}, "
                f"{res.patterns_per_s:,.0f} patterns/s, {res.seconds:.0f} s")
     for note in res.notes:
-        click.echo(f"note: {note}")
+        click.echo(f"note: {as_options(note)}")
     render_evaluation(res.evaluation)
     if json_file:
         write_json(json_file, res.bundle.meta)

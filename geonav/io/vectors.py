@@ -156,11 +156,11 @@ def read_layer(path: str | os.PathLike, *, columns: Sequence[str] | None = None,
                     f"{path}: coordinates {lonlat_box} are not longitude/latitude, yet the file says "
                     f"{crs.name} (a GeoJSON without a 'crs' member is read as lon/lat); pass `{crs_param}` "
                     f"EPSG:xxxx to give their real CRS, or save the layer as GeoPackage with its CRS", param=crs_param)
-            log.warning("%s: coordinates are not lon/lat although the file says %s; using %s %s",
+            log.warning("%s: coordinates are not lon/lat although the file says %s; using `%s` %s",
                         path, crs.name, crs_param, labels_crs)
             crs = _parse_crs(labels_crs, crs_param)
         elif labels_crs is not None and not same_crs(crs, _parse_crs(labels_crs, crs_param)):
-            log.warning("%s declares its own CRS (%s); %s %s is ignored", path, crs.name, crs_param, labels_crs)
+            log.warning("%s declares its own CRS (%s); `%s` %s is ignored", path, crs.name, crs_param, labels_crs)
     attrs = df.drop(columns="geometry") if "geometry" in df else df
     return geoms, attrs, crs, fields
 

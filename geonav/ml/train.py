@@ -84,11 +84,11 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
             raise InputError(f"optimizer {self.optimizer!r} is unknown; use one of {', '.join(OPTIMIZERS)}")
-        for option, value in (("`epochs`", self.epochs), ("`batch`", self.batch),
-                              ("hessian_patterns", self.hessian_patterns), ("`patience`", self.patience)):
+        for param, value in (("epochs", self.epochs), ("batch", self.batch),
+                             ("hessian_patterns", self.hessian_patterns), ("patience", self.patience)):
             if value < 1:
-                default = getattr(TrainConfig, option.lstrip("-"))
-                raise InputError(f"{option} {value} must be >= 1, e.g. {option} {default}")
+                default = getattr(TrainConfig, param)
+                raise InputError(f"`{param}` {value} must be >= 1, e.g. `{param}` {default}", param=param)
         if self.lr is not None and not self.lr > 0:
             raise InputError(f"learning rate must be > 0, got {self.lr}")
         if self.augment not in AUGMENTS:
