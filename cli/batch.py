@@ -51,7 +51,7 @@ def command(model, inputs, outdir, profile, mode, dtype, block_px, device, worke
     Tiles on one grid form one seamless mosaic: each tile's halo is read from its neighbours, so the
     tiles equal a classification of the merged image. A rerun skips finished tiles (manifest.jsonl).
     """
-    from geonav.config import load_profile
+    from geonav import load_profile
     from geonav.errors import ConfigError, InputError
     from geonav.pipeline.batch import run_batch
 

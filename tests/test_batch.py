@@ -25,7 +25,7 @@ from rasterio.windows import Window
 from classify_helpers import write_calibrated_model
 from conftest import MA_IMAGE, NB1
 from geonav.config import CostProfile, THESIS_URBAN_WEIGHTS
-from geonav.io.modelfile import load_model
+from geonav import load_model
 from geonav.pipeline.batch import run_batch
 from geonav.pipeline.classify import classify_image
 

@@ -23,7 +23,7 @@ from geonav.errors import InputError
 log = logging.getLogger(__name__)
 
 __all__ = ["file_sha256", "file_fingerprint", "read_manifest", "ManifestWriter", "expand_inputs", "RASTER_EXTENSIONS",
-           "remove_stale_temporaries"]
+           "remove_stale_temporaries", "prepare_outdir", "scratch_folder"]
 
 #: file endings taken from folders given as INPUT
 RASTER_EXTENSIONS = (".tif", ".tiff")
@@ -105,7 +105,7 @@ class ManifestWriter:
         self._f = None
 
     def start(self, header: dict, kept: Iterable[dict]) -> None:
-        from geonav.io.writers import atomic_path
+        from geonav.io.atomic import atomic_path
         with atomic_path(self.path) as tmp:
             with open(tmp, "w", encoding="utf-8") as f:
                 for rec in [header, *kept]:
@@ -201,7 +201,7 @@ _TEMPORARY = re.compile(r"^\..+\.[0-9a-f]{8}\.tmp\.tif(\.cog\.tif|\.aux\.xml|\.o
 
 def remove_stale_temporaries(folder: str | os.PathLike) -> int:
     """Remove the temporaries a killed run left in a tiles folder (``.<name>.<8 hex>.tmp.tif``, see
-    :func:`geonav.io.writers.atomic_path`); never a final name. Returns how many were removed."""
+    :func:`geonav.io.atomic.atomic_path`); never a final name. Returns how many were removed."""
     n = 0
     for name in os.listdir(folder):
         if _TEMPORARY.match(name):
@@ -211,3 +211,30 @@ def remove_stale_temporaries(folder: str | os.PathLike) -> int:
             except OSError:
                 pass
     return n
+
+
+def prepare_outdir(outdir: str | os.PathLike) -> tuple[str, str]:
+    """Create ``OUTDIR/tiles`` and ``OUTDIR/.batch``; returns their paths.
+
+    Raises
+    ------
+    InputError
+        ``tiles`` resolves outside ``outdir`` (a link), or a folder cannot be created.
+    """
+    outdir = os.fspath(outdir)
+    tiles, work = os.path.join(outdir, "tiles"), os.path.join(outdir, ".batch")
+    try:
+        os.makedirs(tiles, exist_ok=True)
+        os.makedirs(work, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{outdir}: cannot create the output folders ({exc.strerror}); pick a writable `outdir`",
+                         param="outdir") from None
+    if not os.path.realpath(tiles).startswith(os.path.realpath(outdir) + os.sep):
+        raise InputError(f"{tiles} points outside {outdir} (a link?); remove it", param="outdir")
+    return tiles, work
+
+
+def scratch_folder():
+    """A temporary folder (context manager yielding its path), removed afterwards."""
+    import tempfile
+    return tempfile.TemporaryDirectory(prefix="lrnav-batch-")

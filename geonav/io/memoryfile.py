@@ -28,7 +28,7 @@ _ARRAYS = {"patches": ("uint8", 5), "targets": ("float32", 3), "filled": ("bool"
 
 def save_memory(path: str | os.PathLike, memory: PatternMemory) -> None:
     """Write ``memory`` to ``path`` atomically."""
-    from geonav.io.writers import atomic_path
+    from geonav.io.atomic import atomic_path
     meta = {"format": FORMAT, "version": VERSION, "class_names": list(memory.class_names), "method": memory.method,
             "fingerprint": memory.fingerprint, "short_per_class": memory.short_per_class,
             "long_per_class": memory.long_per_class, "meta": memory.meta}

@@ -129,7 +129,7 @@ def vrt_xml(grid: RasterGrid, sources: Sequence[VrtSource], *, count: int, dtype
 
 def write_vrt(path: str | os.PathLike, grid: RasterGrid, sources: Sequence[VrtSource], **kwargs) -> str:
     """Write a VRT mosaic atomically (see :func:`vrt_xml` for the options); returns the path."""
-    from geonav.io.writers import atomic_path
+    from geonav.io.atomic import atomic_path
     path = os.fspath(path)
     text = vrt_xml(grid, sources, **kwargs)
     with atomic_path(path) as tmp:

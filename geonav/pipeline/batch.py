@@ -29,7 +29,8 @@ from typing import Callable
 from geonav.config import CostProfile
 from geonav.core.blocks import ModeGeometry
 from geonav.errors import InputError, ModelFileError
-from geonav.io.manifest import ManifestWriter, expand_inputs, file_sha256, read_manifest, remove_stale_temporaries
+from geonav.io.manifest import (ManifestWriter, expand_inputs, file_sha256, prepare_outdir, read_manifest,
+                                remove_stale_temporaries, scratch_folder)
 from geonav.pipeline.batch_plan import TileGroup, plan_groups, write_group_mosaic
 from geonav.pipeline.batch_tiles import TileJob, classify_tile, cost_tile
 
@@ -151,13 +152,13 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     """
     t0 = time.perf_counter()
     emit = on_event or (lambda e: None)
-    from geonav.io.modelfile import load_model
+    from geonav.ml.bundle import load_model
     from geonav.ml.dense import DEFAULT_TILE_PX, bundle_fingerprint
     from geonav.pipeline.classify import open_image_for
 
     model_path = os.path.abspath(os.fspath(model_path))
     if dtype not in ("float32", "uint8"):
-        raise InputError(f"dtype {dtype!r} is unknown; use float32 or uint8")
+        raise InputError(f"`dtype` {dtype!r} is unknown; use float32 or uint8", param="dtype")
     paths = expand_inputs(inputs)
     bundle = load_model(model_path)
     model_sha = file_sha256(model_path)
@@ -166,14 +167,14 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     profile.weights_for(names, source=f"the model ({', '.join(names)})")
     prof_fp = profile_fingerprint(profile)
     tile_px = tile_px or DEFAULT_TILE_PX.get(mode, 128)
-    from geonav.ml.dense import resolve_device
+    from geonav.ml.device import resolve_device
     from geonav.ml.precision import resolve_precision
     precision = resolve_precision(precision, resolve_device(device)).name
     geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
 
     outdir = os.path.abspath(os.fspath(outdir))
     if os.path.exists(outdir) and not os.path.isdir(outdir):
-        raise InputError(f"output folder {outdir} is a file; choose a folder name")
+        raise InputError(f"output folder {outdir} is a file; choose a folder name for `outdir`", param="outdir")
     tiles_dir = os.path.join(outdir, "tiles")
     header = {"kind": "batch", "version": 1, "model": model_fp, "model_file": os.path.basename(model_path),
               "mode": mode, "dtype": dtype, "tile_px": tile_px, "device": device, "precision": precision}
@@ -183,21 +184,22 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
             if old_header.get(k, "fp32" if k == "precision" else None) != header[k]:
                 what = "another model" if k == "model" else f"{k} {old_header.get(k)} (this run: {header[k]})"
                 raise InputError(f"{outdir} holds a batch of {what} ({os.path.join(outdir, MANIFEST)}); nothing was "
-                                 f"changed: use another output folder, or delete that folder to start over")
+                                 f"changed: use another output folder (`outdir`), or delete that folder to start over",
+                                 param="outdir")
     if costmap_only and not records:
         raise InputError(f"{outdir} holds no batch to recompute costs for (no {MANIFEST}); run lrnav-geo batch "
-                         f"without costmap_only first")
+                         f"without `costmap_only` first", param="costmap_only")
 
     groups, unreadable = plan_groups(paths, geometry)
     inside = [p for p in paths if os.path.realpath(p).startswith(os.path.realpath(outdir) + os.sep)]
     if inside:
-        raise InputError(f"input {inside[0]} lies inside the output folder {outdir}; choose an output folder apart "
-                         f"from the inputs")
-    import tempfile
-    scratch = tempfile.TemporaryDirectory(prefix="lrnav-batch-") if dry_run else None
-    work = scratch.name if scratch is not None else os.path.join(outdir, ".batch")
-    if scratch is None:
-        os.makedirs(work, exist_ok=True)
+        raise InputError(f"input {inside[0]} lies inside the output folder {outdir}; choose an `outdir` apart "
+                         f"from the inputs", param="outdir")
+    scratch = scratch_folder() if dry_run else None
+    if scratch is not None:
+        work = scratch.name
+    else:
+        tiles_dir, work = prepare_outdir(outdir)
     try:
         for g in groups:  # the VRT each group's tiles are read through; the model must fit it
             write_group_mosaic(g, os.path.join(work, f"mosaic-{g.label}.vrt"))
@@ -225,7 +227,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
         elif action.startswith("failed:"):
             res.kept_failed.append((name, action[7:]))
         elif action == "missing":
-            res.failed.append((name, "no probability tile recorded; run lrnav-geo batch without costmap_only first"))
+            res.failed.append((name, "no probability tile recorded; run lrnav-geo batch without `costmap_only` first"))
         else:
             plan[name] = action
     res.to_do = [n for n, a in plan.items() if a == "classify"]
@@ -240,9 +242,6 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
         return res
 
     # --- run -----------------------------------------------------------------------------------
-    os.makedirs(tiles_dir, exist_ok=True)
-    if not os.path.realpath(tiles_dir).startswith(os.path.realpath(outdir) + os.sep):
-        raise InputError(f"{tiles_dir} points outside {outdir} (a link?); remove it")
     remove_stale_temporaries(tiles_dir)
     base = {"model": model_fp, "mode": mode, "dtype": dtype, "profile": prof_fp}
     kept = [r for n, r in records.items() if n not in plan]  # tiles not in this INPUT keep their records
@@ -355,11 +354,12 @@ class _cluster:
         scheduler, tls, w, t, tt, dashboard = self.args
         if scheduler:
             if not scheduler.startswith(("tcp://", "tls://")):
-                raise InputError(f"scheduler {scheduler!r} is not a Dask address; use tcp://HOST:PORT or tls://HOST:PORT")
+                raise InputError(f"`scheduler` {scheduler!r} is not a Dask address; use tcp://HOST:PORT or "
+                                 f"tls://HOST:PORT", param="scheduler")
             security = None
             if scheduler.startswith("tls://"):
                 if not tls:
-                    raise InputError(f"scheduler {scheduler} uses TLS; give tls_ca_file, tls_cert and tls_key")
+                    raise InputError(f"scheduler {scheduler} uses TLS; give `tls` (CA file, certificate, key)", param="tls")
                 from distributed.security import Security
                 for f in tls:
                     if not os.path.isfile(f):

@@ -21,10 +21,8 @@ import time
 import traceback
 from dataclasses import dataclass
 
-import numpy as np
-
 from geonav.config import CostProfile
-from geonav.core.cost import cost_from_probability, dequantize_probability, quantize_probability
+from geonav.core.cost import dequantize_probability, quantize_probability
 from geonav.errors import GeonavError, ModelFileError
 from geonav.grid import RasterGrid, Window
 
@@ -73,11 +71,11 @@ def engine_for(job: TileJob):
         if engine is not None:
             return engine
         from geonav.io.manifest import file_sha256
-        from geonav.io.modelfile import load_model
+        from geonav.ml.bundle import load_model
         from geonav.pipeline.classify import BlockEngine
         if job.torch_threads:
-            import torch
-            torch.set_num_threads(job.torch_threads)
+            from geonav.ml.device import set_cpu_threads
+            set_cpu_threads(job.torch_threads)
         if file_sha256(job.model_path) != job.model_sha256:
             raise ModelFileError(f"{job.model_path} changed while the batch ran (its SHA-256 differs from the one "
                                  f"the batch started with); rerun the batch")
@@ -143,9 +141,9 @@ def classify_tile(job: TileJob) -> dict:
 
 
 def _classify_tile(job: TileJob) -> dict:
+    from geonav.io.costfile import CostWriter
     from geonav.io.rasters import open_raster
     from geonav.pipeline.classify import BlockTask, open_probs_writer
-    from geonav.pipeline.costmap import open_cost_writer
 
     engine = engine_for(job)
     g = engine.geometry
@@ -153,13 +151,12 @@ def _classify_tile(job: TileJob) -> dict:
     weights = job.profile.weights_for(names, source=f"the model ({', '.join(names)})")
     ow = job.out_window
     tile_grid = job.out_grid.window_grid(ow)
-    lo, hi = math.inf, -math.inf
     done0, skipped0 = engine.tiles_computed, engine.tiles_skipped
     with open_raster(job.mosaic_path, bands=job.bands) as src, \
             open_probs_writer(job.probs_path, tile_grid, engine, dtype=job.dtype, compress=job.compress,
                               level=job.level) as pw, \
-            open_cost_writer(job.cost_path, tile_grid, job.profile, names, weights, compress=job.compress,
-                             level=job.level) as cw:
+            CostWriter(job.cost_path, tile_grid, job.profile, names, weights, compress=job.compress,
+                       level=job.level, extra_tags={"lrnav_precision": engine.precision.name}) as cw:
         for i, (win, padded) in enumerate(_blocks(ow, job.block_px, g.tile_px)):
             task = BlockTask(i, win, padded, g.input_window(padded), g, src.path, src.bands)
             pixels, valid = task.read(src.dataset)
@@ -168,11 +165,8 @@ def _classify_tile(job: TileJob) -> dict:
             stored = quantize_probability(probs) if job.dtype == "uint8" else probs
             at = Window(win.row_off - ow.row_off, win.col_off - ow.col_off, win.height, win.width)
             pw.write(stored, at)
-            p = dequantize_probability(stored) if job.dtype == "uint8" else probs
-            cost = cost_from_probability(p, weights, job.profile.c_unknown, job.profile.c_min)
-            if np.any(~np.isnan(cost)):
-                lo, hi = min(lo, float(np.nanmin(cost))), max(hi, float(np.nanmax(cost)))
-            cw.write(cost[None], at)
+            cw.write(dequantize_probability(stored) if job.dtype == "uint8" else probs, at)
+    lo, hi = cw.cost_min, cw.cost_max
     return {"cost_min": lo if math.isfinite(lo) else None, "cost_max": hi if math.isfinite(hi) else None,
             "precision_ran": engine.precision.name,
             "cnn_tiles": engine.tiles_computed - done0, "cnn_tiles_skipped": engine.tiles_skipped - skipped0}
@@ -194,23 +188,20 @@ def cost_tile(job: TileJob) -> dict:
 
 
 def _cost_tile(job: TileJob) -> tuple[float | None, float | None]:
-    from geonav.core.blocks import plan_block_windows
-    from geonav.io.rasters import open_raster
-    from geonav.pipeline.costmap import open_cost_writer
+    from geonav.core.blocks import plan_blocks
+    from geonav.io.costfile import CostWriter
+    from geonav.io.rasters import open_raster, read_pixels
 
-    lo, hi = math.inf, -math.inf
     with open_raster(job.probs_path) as src:
         ds = src.dataset
         names = tuple(d or "" for d in ds.descriptions)
         weights = job.profile.weights_for(names, source=f"{job.probs_path} (classes {', '.join(names)})")
         uint8 = ds.dtypes[0] == "uint8"
-        with open_cost_writer(job.cost_path, src.grid, job.profile, names, weights, compress=job.compress,
-                              level=job.level) as cw:
-            for window, _ in plan_block_windows(src.grid.height, src.grid.width, block_px=job.block_px, tile_px=1):
-                stored = ds.read(list(range(1, ds.count + 1)), window=window.to_rasterio())
-                p = dequantize_probability(stored) if uint8 else stored
-                cost = cost_from_probability(p, weights, job.profile.c_unknown, job.profile.c_min)
-                if np.any(~np.isnan(cost)):
-                    lo, hi = min(lo, float(np.nanmin(cost))), max(hi, float(np.nanmax(cost)))
-                cw.write(cost[None], window)
+        extra = {k: v for k, v in ds.tags().items() if k == "lrnav_precision"}
+        with CostWriter(job.cost_path, src.grid, job.profile, names, weights, compress=job.compress,
+                        level=job.level, extra_tags=extra) as cw:
+            for window, _ in plan_blocks(src.grid.height, src.grid.width, block_px=job.block_px):
+                stored = read_pixels(ds, window, bands=list(range(1, ds.count + 1)))
+                cw.write(dequantize_probability(stored) if uint8 else stored, window)
+    lo, hi = cw.cost_min, cw.cost_max
     return (lo if math.isfinite(lo) else None, hi if math.isfinite(hi) else None)
