@@ -10,7 +10,7 @@ from geonav_cli.options import echo_table, progress as progress_bar
 @click.option("--out", "out_dir", default="demo_out", show_default=True, type=click.Path(file_okay=False),
               help="Folder for every output.")
 @click.option("--samples", "samples_dir", default=None, type=click.Path(file_okay=False, exists=True),
-              help="The sample_tiles/ folder (default: the checkout's).")
+              help="The sample_tiles/ folder (default: the sample tiles installed with lrnav-geo).")
 @click.option("--force", is_flag=True, help="Redo steps whose outputs already exist (default: resume).")
 @click.option("--epochs", type=int, default=None, help="Most training epochs (default 20; early stop on the test half).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)

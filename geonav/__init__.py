@@ -8,7 +8,7 @@ functions take arrays and a :class:`RasterGrid` and return arrays or dataclasses
 
 >>> import geonav
 >>> sorted(geonav.__all__)[:4]
-['ModelBundle', 'Probabilities', 'RasterGrid', 'Route']
+['GeonavError', 'ModelBundle', 'Probabilities', 'RasterGrid']
 
 The library logs through :mod:`logging` and never prints; the ``lrnav-geo`` CLI renders progress.
 Errors are :class:`geonav.errors.GeonavError` subclasses whose ``param`` names the parameter at fault.

@@ -14,8 +14,8 @@ user reads the same sentence with the command's option for ``labels_crs``.
 >>> exc = InputError("labels.gpkg has no CRS; pass `labels_crs` EPSG:xxxx", param="labels_crs")
 >>> exc.param
 'labels_crs'
->>> exc.render(lambda name: "--" + name.replace("_", "-"))
-'labels.gpkg has no CRS; pass `labels_crs` EPSG:xxxx'
+>>> exc.render(lambda name: "<" + name.replace("_", "-") + ">")   # the CLI passes its option names
+'labels.gpkg has no CRS; pass <labels-crs> EPSG:xxxx'
 >>> isinstance(exc, ValueError)
 True
 """
@@ -33,7 +33,7 @@ PARAM_REF = re.compile(r"(?<![:`\w])`([A-Za-z_][A-Za-z0-9_]*)`(?!`)")
 
 
 class GeonavError(Exception):
-    """Root of all lrnav-geo errors.
+    """Root of all lrnav-geo errors (see the module docstring for an example).
 
     Parameters
     ----------

@@ -19,7 +19,18 @@ __all__ = ["RasterGrid", "Window", "GroundSteps", "ground_steps", "ground_scale"
 
 @dataclass(frozen=True)
 class Window:
-    """A rectangular pixel window: ``row_off, col_off, height, width`` (pixels)."""
+    """A rectangular pixel window: ``row_off, col_off, height, width`` (pixels), frozen.
+
+    Examples
+    --------
+    >>> w = Window(10, 20, 5, 8)
+    >>> w.slices
+    (slice(10, 15, None), slice(20, 28, None))
+    >>> w.grow(2)
+    Window(row_off=8, col_off=18, height=9, width=12)
+    >>> w.intersection(Window(0, 0, 12, 24))
+    Window(row_off=10, col_off=20, height=2, width=4)
+    """
 
     row_off: int
     col_off: int
@@ -65,6 +76,18 @@ class RasterGrid:
         Pixel-corner to world transform; must be north-up (no rotation or shear).
     crs : pyproj.CRS
         Coordinate reference system of the world coordinates.
+
+    Examples
+    --------
+    >>> from affine import Affine
+    >>> from pyproj import CRS
+    >>> grid = RasterGrid(100, 200, Affine(0.5, 0, 300000.0, 0, -0.5, 5000000.0), CRS.from_epsg(32619))
+    >>> tuple(float(v) for v in grid.xy(0, 0))    # centre of the top-left pixel (x, y)
+    (300000.25, 4999999.75)
+    >>> [int(v) for v in grid.rowcol(300010.0, 4999990.0)]
+    [20, 20]
+    >>> grid.window_grid(Window(10, 10, 20, 30)).shape
+    (20, 30)
     """
 
     height: int

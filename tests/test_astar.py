@@ -12,7 +12,9 @@ from scipy.sparse.csgraph import dijkstra
 from skimage.graph import MCP_Geometric
 
 from geonav.config import MobilityProfile
-from geonav.core.astar import DIRECTIONS_16, DIRECTIONS_8, search, _step_lengths
+from pyproj import Geod
+
+from geonav.core.astar import DIRECTIONS_16, DIRECTIONS_8, search
 from geonav.core.route import measure_path
 from geonav.errors import InputError, NoRouteError
 
@@ -36,11 +38,22 @@ def _mcp_cost(c: np.ndarray, s, t, dy=1.0, dx=1.0) -> float:
     return float(cum[t])
 
 
+def _edge_length(dx, dy, r: int, r2: int, dc: int) -> float:
+    """The documented step length, written out independently of the implementation: ``|dc|`` times the
+    mean ``dx`` of the spanned rows, and the centre-to-centre ``dy`` (half of each end row plus the rows
+    between)."""
+    if r == r2:
+        return abs(dc) * float(dx[r])
+    lo, hi = min(r, r2), max(r, r2)
+    ddx = abs(dc) * float(np.mean(dx[lo:hi + 1]))
+    ddy = float(dy[lo]) / 2 + float(dy[hi]) / 2 + float(np.sum(dy[lo + 1:hi]))
+    return math.hypot(ddx, ddy)
+
+
 def _graph_cost(c: np.ndarray, s, t, dx, dy, connectivity) -> float:
     """Reference: explicit graph with the documented edge costs, scipy Dijkstra."""
     H, W = c.shape
     dirs = np.array(DIRECTIONS_16 if connectivity == 16 else DIRECTIONS_8)
-    lens = _step_lengths(dx, dy, dirs)
     src, dst, wts = [], [], []
     for r in range(H):
         for q in range(W):
@@ -58,7 +71,7 @@ def _graph_cost(c: np.ndarray, s, t, dx, dy, connectivity) -> float:
                     if not (np.isfinite(m1) and np.isfinite(m2)):
                         continue
                     mean = (float(c[r, q]) + float(m1) + float(m2) + float(c[r2, q2])) / 4
-                src.append(r * W + q); dst.append(r2 * W + q2); wts.append(lens[d, r] * mean)
+                src.append(r * W + q); dst.append(r2 * W + q2); wts.append(_edge_length(dx, dy, r, r2, b) * mean)
     g = coo_matrix((wts, (src, dst)), shape=(H * W, H * W)).tocsr()
     return float(dijkstra(g, indices=s[0] * W + s[1])[t[0] * W + t[1]])
 
@@ -96,13 +109,13 @@ def test_optimal_like_mcp_geometric(seed, h, w, p_block, blocky, k, aniso):
 @given(seed=st.integers(0, 10**6), h=st.integers(3, 14), w=st.integers(3, 14),
        p_block=st.sampled_from([0.0, 0.2]), connectivity=st.sampled_from([8, 16]))
 def test_optimal_on_explicit_graph_with_per_row_lengths(seed, h, w, p_block, connectivity):
-    """16-connectivity and geographic-style per-row dx against an explicit scipy graph."""
+    """16-connectivity on a real geographic grid (1° pixels from 75° N: dx shrinks by half over the rows)
+    against an explicit scipy graph whose pixel sizes come from pyproj.Geod, not from the implementation."""
     c = _grid(seed, h, w, p_block)
     if np.isfinite(c).sum() < 2:
         return
     s, t = _pick(c, np.random.default_rng(seed + 1))
-    dx = np.linspace(1.0, 0.6, h)  # dx shrinking with latitude
-    dy = np.full(h, 1.1)
+    dx, dy = _geodesic_pixel_sizes(h)
     ref = _graph_cost(c, s, t, dx, dy, connectivity)
     if not math.isfinite(ref):
         with pytest.raises(NoRouteError):
@@ -110,6 +123,27 @@ def test_optimal_on_explicit_graph_with_per_row_lengths(seed, h, w, p_block, con
         return
     res = search(c, s, t, dx_m=dx, dy_m=dy, connectivity=connectivity)
     assert res.cost == pytest.approx(ref, rel=1e-9)
+
+
+def _geodesic_pixel_sizes(h: int, north: float = 75.0, res: float = 1.0):
+    """East-west and north-south ground size of 1° pixels in rows from ``north`` southwards (WGS84 geodesics)."""
+    geod = Geod(ellps="WGS84")
+    lat = north - res * (np.arange(h) + 0.5)
+    dx = geod.inv(np.zeros(h), lat, np.full(h, res), lat)[2]
+    dy = geod.inv(np.zeros(h), lat - res / 2, np.zeros(h), lat + res / 2)[2]
+    return np.asarray(dx), np.asarray(dy)
+
+
+def test_geographic_vertical_steps_are_geodesics_between_centres():
+    """The documented centre-to-centre dy is the meridian geodesic between the two pixel centres."""
+    h = 12
+    dx, dy = _geodesic_pixel_sizes(h)
+    assert dx[-1] / dx[0] > 1.5  # strongly varying with latitude
+    c = np.ones((h, 3), np.float32)
+    res = search(c, (0, 1), (h - 1, 1), dx_m=dx, dy_m=dy)
+    geod = Geod(ellps="WGS84")
+    centre_to_centre = geod.inv(0.0, 75.0 - 0.5, 0.0, 75.0 - (h - 0.5))[2]
+    assert res.cost == pytest.approx(centre_to_centre, rel=1e-5)
 
 
 def test_uniform_cost_length_is_octile_distance():

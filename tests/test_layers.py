@@ -32,7 +32,7 @@ FILE_CALLS = {("", "open"), ("io", "open"), ("os", "open"), ("os", "replace"), (
               ("np", "savez"), ("np", "savez_compressed"), ("np", "fromfile"), ("np", "memmap"), ("np", "loadtxt"),
               ("np", "savetxt"), ("json", "load"), ("json", "dump"), ("tomllib", "load"), ("rasterio", "open"),
               ("pathlib", "Path")}
-FILE_METHODS = {"read_text", "write_text", "read_bytes", "write_bytes", "tofile"}
+FILE_METHODS = {"read_text", "write_text", "read_bytes", "write_bytes", "tofile", "mkdir", "unlink", "rmdir", "touch"}
 
 
 def _imports(tree: ast.AST) -> list[str]:

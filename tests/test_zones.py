@@ -53,19 +53,33 @@ def test_tiled_classification_equals_per_pixel_shapely(which):
 
 
 def test_soft_margin_raises_cost_near_exclusions_only():
+    """Through the path routing takes (route_on_raster / route_on_array build every window's costs with
+    pipeline.route._patch): exact values, and a zone just outside a window still raises its cost."""
+    from geonav.core.blocks import read_array_window
+    from geonav.grid import Window
+    from geonav.pipeline.route import _patch
     # 2 m pixels on the central meridian of a transverse Mercator with scale 1 there, so that projected
     # metres are ground metres (margins are ground metres, and EPSG:32633 at x = 0 is 500 km off its meridian)
     tm = "+proj=tmerc +lat_0=0 +lon_0=15 +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs"
     grid = RasterGrid(40, 40, Affine(2, 0, 0, 0, -2, 80), tm)
-    z = rasterize_zones(grid, exclude=[shapely.box(38.5, 38.5, 41.5, 41.5)])
-    cost = np.full((40, 40), 3.0, np.float32)
-    out = apply_zones(cost, z, grid=grid, margin_m=10.0)
-    assert np.isinf(out[z.excluded]).all()
-    # blocked pixels are rows 19-20, cols 19-20; (20, 21) is 2 m from (20, 20), (20, 22) 4 m
-    assert out[20, 21] == pytest.approx(3.0 * (1 + (1 - 2 / 10)))
-    assert out[20, 22] == pytest.approx(3.0 * (1 + (1 - 4 / 10)))
-    assert np.all(out[:, :10] == 3.0) and out[0, 0] == 3.0  # far away: unchanged
-    assert np.all(apply_zones(cost, z, grid=grid)[~z.excluded] == 3.0)
+    zone = shapely.box(38.5, 38.5, 41.5, 41.5)          # blocks pixels rows 19-20, cols 19-20
+    cost = np.full((1, 40, 40), 3.0, np.float32)
+    valid = np.ones((40, 40), bool)
+    read = lambda w: read_array_window(cost, valid, w)  # noqa: E731
+    excl = np.array([zone], dtype=object)
+    whole = _patch(read, grid, "cost", grid.full_window(), excl, None, 10.0)
+    assert np.isinf(whole.cost[whole.excluded]).all() and whole.excluded[19:21, 19:21].all()
+    # (20, 21) is 2 m from the zone's pixel (20, 20), (20, 22) 4 m: cost x (1 + (1 - d / margin))
+    assert whole.cost[20, 21] == pytest.approx(3.0 * (1 + (1 - 2 / 10)))
+    assert whole.cost[20, 22] == pytest.approx(3.0 * (1 + (1 - 4 / 10)))
+    assert np.all(whole.cost[:, :10] == 3.0)              # far away: unchanged
+    assert np.all(whole.raw == 3.0)                       # legs are measured on the raster's own cost
+    beside = Window(15, 21, 10, 10)                       # the zone lies just outside this window
+    part = _patch(read, grid, "cost", beside, excl, None, 10.0)
+    assert not part.excluded.any()
+    assert np.array_equal(part.cost, whole.cost[beside.slices])
+    plain = _patch(read, grid, "cost", beside, excl, None, 0.0)
+    assert np.all(plain.cost == 3.0)
 
 
 def _loader(cost, grid, excl=None, safe=None, reads=None):

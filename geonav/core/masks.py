@@ -192,6 +192,17 @@ def burn_labels(labels: LabelSet | Mapping[str, Sequence], grid: RasterGrid, *, 
     ------
     InputError
         ``valid`` has the wrong shape.
+
+    Examples
+    --------
+    >>> from affine import Affine
+    >>> from pyproj import CRS
+    >>> from shapely.geometry import box
+    >>> from geonav import RasterGrid, burn_labels
+    >>> grid = RasterGrid(10, 10, Affine(1.0, 0, 0, 0, -1.0, 10.0), CRS.from_epsg(32633))
+    >>> masks = burn_labels({"pond": [box(2, 2, 6, 5)]}, grid)    # x 2..6, y 2..5: 4 x 3 pixel centres
+    >>> masks.class_names, int(masks.masks[0].sum()), masks.masks[0][5:8, 2:6].all()
+    (('pond',), 12, np.True_)
     """
     if isinstance(labels, LabelSet):
         names, geoms = labels.class_names, labels.geometries

@@ -80,7 +80,15 @@ class Leg:
 
 @dataclass(frozen=True)
 class Route:
-    """Legs in order; totals over the whole route."""
+    """Legs in order; totals over the whole route (from :func:`geonav.route_on_array` and friends).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> leg = Leg(1, np.array([0, 0]), np.array([0, 1]), 1.0, 2.0, 1.5, 0.4, 0.0, 0.0)
+    >>> Route((leg,)).properties()["length_m"], Route((leg,)).total("cost")
+    (1.0, 2.0)
+    """
 
     legs: tuple[Leg, ...]
     battery_kj: float = math.inf

@@ -15,7 +15,7 @@ from typing import Iterator, Mapping, Sequence
 
 from geonav.errors import InputError
 
-__all__ = ["atomic_path", "refuse_overwrite", "write_bytes_atomic"]
+__all__ = ["atomic_path", "refuse_overwrite", "write_bytes_atomic", "ensure_folder"]
 
 
 @contextlib.contextmanager
@@ -123,3 +123,18 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             f.write(data)
+
+
+def ensure_folder(path: str | os.PathLike) -> None:
+    """Create an output folder (and its parents) if missing.
+
+    Raises
+    ------
+    InputError
+        If it cannot be created (a file of that name, no permission).
+    """
+    try:
+        os.makedirs(os.fspath(path), exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{os.fspath(path)}: cannot create the output folder ({exc.strerror}); "
+                         f"pick a writable folder") from None

@@ -54,10 +54,39 @@ def write_route(path: str | os.PathLike, route: Route, grid: RasterGrid, *, meta
                 gpkg: str | os.PathLike | None = None) -> dict:
     """Write the route GeoJSON (and optionally a GeoPackage in the raster CRS); returns the dict written.
 
+    The GeoJSON is RFC 7946: EPSG:4326 lon/lat, one LineString per leg plus the whole route, with
+    ``length_m``, ``cost``, ``time_s``, ``energy_kj`` and the low-confidence / high-cost shares.
+
+    Parameters
+    ----------
+    path : path-like
+        The GeoJSON file (written atomically).
+    route : Route
+        From :func:`geonav.route_on_array` or :func:`geonav.route_on_raster`.
+    grid : RasterGrid
+        The grid the route's pixel rows and columns refer to.
+    meta : dict, optional
+        Recorded in the file's top-level ``lrnav`` member.
+    gpkg : path-like, optional
+        Also a GeoPackage in the grid's CRS.
+
     Raises
     ------
     InputError
         The output folder does not exist.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> import numpy as np
+    >>> from affine import Affine
+    >>> from pyproj import CRS
+    >>> from geonav import RasterGrid, route_on_array, write_route
+    >>> grid = RasterGrid(20, 20, Affine(1.0, 0, 300000.0, 0, -1.0, 5000020.0), CRS.from_epsg(32619))
+    >>> route = route_on_array(np.ones((20, 20), np.float32), grid, [grid.xy(0, 0), grid.xy(19, 19)])
+    >>> fc = write_route(os.path.join(tempfile.mkdtemp(), "route.geojson"), route, grid)
+    >>> fc["type"], [f["properties"]["name"] for f in fc["features"]]
+    ('FeatureCollection', ['leg 1', 'route'])
     """
     fc = route_feature_collection(route, grid, meta=meta)
     with atomic_path(path) as tmp:

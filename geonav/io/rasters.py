@@ -136,9 +136,26 @@ def open_raster(path: str | os.PathLike, *, bands: str | Sequence[int] | None = 
     crs : CRS-like, optional
         CRS to assume when the file has none (e.g. a JPEG with a world file).
 
+    Yields
+    ------
+    RasterSource
+        ``.grid`` (:class:`~geonav.grid.RasterGrid`), ``.bands``, ``.read(window)`` -> ``(pixels (C, h, w),
+        valid (h, w))``, ``.dataset`` (the open rasterio dataset).
+
     Raises
     ------
     RasterReadError, MissingCRS, UnsupportedGeoreference, InputError
+
+    Examples
+    --------
+    >>> from geonav import Window, open_raster
+    >>> from geonav.io.samples import sample_path
+    >>> with open_raster(sample_path("massachusetts-buildings", "22978945_15.tif")) as src:
+    ...     pixels, valid = src.read(Window(0, 0, 64, 96))
+    ...     src.grid.shape, src.grid.crs.to_epsg(), src.bands
+    ((901, 1182), 26986, (1, 2, 3))
+    >>> pixels.shape, pixels.dtype, valid.shape
+    ((3, 64, 96), dtype('uint8'), (64, 96))
     """
     path = os.fspath(path)
     if not os.path.exists(path) and "://" not in path and not path.startswith("/vsi"):

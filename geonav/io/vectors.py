@@ -197,6 +197,16 @@ def read_labels(grid: RasterGrid, *, path: str | os.PathLike | None = None, clas
     Raises
     ------
     VectorReadError, MissingCRS, ClassNameError, ExtentError, InputError
+
+    Examples
+    --------
+    >>> from geonav import open_raster, read_labels
+    >>> from geonav.io.samples import sample_path
+    >>> with open_raster(sample_path("massachusetts-buildings", "22978945_15.tif")) as src:
+    ...     labels = read_labels(src.grid, path=sample_path("massachusetts-buildings", "buildings_22978945_15.gpkg"),
+    ...                          class_field="class", classes="1=building")
+    >>> labels.class_names, labels.counts[0] > 100
+    (('building',), True)
     """
     if buffer_m is not None and (not math.isfinite(buffer_m) or buffer_m <= 0):
         raise InputError(f"`buffer_m` {buffer_m} must be a positive width in metres")

@@ -42,6 +42,14 @@ class ModelBundle:
         probabilities (``calibration.apply(raw, axis=0)``), or None if uncalibrated.
     meta : dict
         Everything else stored in the model file (training report, provenance, version).
+
+    Examples
+    --------
+    >>> from geonav.ml.model import Architecture, ReferenceCNN
+    >>> bundle = ModelBundle(net=ReferenceCNN(Architecture(n_classes=2)), class_names=("building", "other"), method="B",
+    ...                      bands=(1, 2, 3), mean=np.zeros(3), std=np.ones(3))
+    >>> bundle.patch_px, bundle.n_classes
+    (29, 2)
     """
 
     net: ReferenceCNN
@@ -80,8 +88,8 @@ def save_model(path: str | os.PathLike, bundle: ModelBundle) -> None:
     --------
     >>> import os, tempfile
     >>> from geonav import ModelBundle, load_model, save_model
-    >>> from geonav.ml.model import ReferenceCNN
-    >>> bundle = ModelBundle(net=ReferenceCNN(), class_names=("building", "other"), method="B",
+    >>> from geonav.ml.model import Architecture, ReferenceCNN
+    >>> bundle = ModelBundle(net=ReferenceCNN(Architecture(n_classes=2)), class_names=("building", "other"), method="B",
     ...                      bands=(1, 2, 3), mean=np.zeros(3), std=np.ones(3))
     >>> path = os.path.join(tempfile.mkdtemp(), "m.lrnav")
     >>> save_model(path, bundle)

@@ -234,6 +234,20 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
     ------
     InputError
         If the arrays do not fit the network or a split is empty.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from geonav import train_network
+    >>> from geonav.ml.model import Architecture, ReferenceCNN
+    >>> rng = np.random.default_rng(0)
+    >>> x = rng.integers(0, 255, (64, 3, 29, 29), dtype=np.uint8)
+    >>> t = np.where(x.mean(axis=(1, 2, 3)) > 127, 1.0, -1.0).astype(np.float32)[:, None]  # bright or not
+    >>> net = ReferenceCNN(Architecture(in_channels=3, n_classes=1))
+    >>> res = train_network(net, x[:48], t[:48], x[48:], t[48:], mean=np.full(3, 127.0), std=np.full(3, 74.0),
+    ...                     config=TrainConfig(epochs=2, batch=16, seed=0, device="cpu"))
+    >>> len(res.history), res.best_epoch in (1, 2)
+    (2, True)
     """
     a = net.arch
     for name, x, t in (("train", train_x, train_t), ("test", test_x, test_t)):

@@ -258,6 +258,27 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
     ------
     InputError, MissingCRS, RasterReadError, ConfigError, CacheError
         Bands, CRS or size do not fit the model; bad options; unusable cache folder.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> import numpy as np
+    >>> from geonav import ModelBundle, Window, classify_image, open_raster
+    >>> from geonav.config import CostProfile
+    >>> from geonav.io.geotiff import write_geotiff
+    >>> from geonav.io.samples import sample_path
+    >>> from geonav.ml.model import Architecture, ReferenceCNN
+    >>> tmp = tempfile.mkdtemp()
+    >>> with open_raster(sample_path("massachusetts-buildings", "22978945_15.tif")) as src:
+    ...     pixels, _ = src.read(Window(0, 0, 96, 96))
+    ...     write_geotiff(os.path.join(tmp, "crop.tif"), pixels, src.grid.window_grid(Window(0, 0, 96, 96)))
+    >>> model = ModelBundle(net=ReferenceCNN(Architecture(n_classes=2)), class_names=("building", "other"), method="B",
+    ...                     bands=(1, 2, 3), mean=np.full(3, 128.0), std=np.full(3, 64.0))
+    >>> res = classify_image(model, os.path.join(tmp, "crop.tif"), os.path.join(tmp, "probs.tif"), device="cpu",
+    ...                      cost_path=os.path.join(tmp, "cost.tif"),
+    ...                      cost_profile=CostProfile({"building": 30.0, "other": -25.0}), quicklook=False)
+    >>> res.grid.shape, res.class_names, os.path.basename(res.qml_path)
+    ((96, 96), ('building', 'other'), 'cost.qml')
     """
     from geonav.io.gdalenv import bounded_gdal_cache
 
@@ -315,8 +336,8 @@ def classify_array(model: ModelBundle, pixels: np.ndarray, valid: np.ndarray | N
     --------
     >>> import numpy as np
     >>> from geonav import ModelBundle, classify_array
-    >>> from geonav.ml.model import ReferenceCNN
-    >>> model = ModelBundle(net=ReferenceCNN(), class_names=("building", "other"), method="B",
+    >>> from geonav.ml.model import Architecture, ReferenceCNN
+    >>> model = ModelBundle(net=ReferenceCNN(Architecture(n_classes=2)), class_names=("building", "other"), method="B",
     ...                     bands=(1, 2, 3), mean=np.full(3, 128.0), std=np.full(3, 64.0))
     >>> pixels = np.random.default_rng(0).integers(0, 255, (3, 40, 40), dtype=np.uint8)
     >>> probs = classify_array(model, pixels, device="cpu")

@@ -76,6 +76,24 @@ def recompute_cost(probs_path: str | os.PathLike, cost_path: str | os.PathLike,
         Profile weights missing or unknown for the file's classes.
     InputError, RasterReadError
         Not a readable probability raster.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> import numpy as np
+    >>> from affine import Affine
+    >>> from pyproj import CRS
+    >>> from geonav import RasterGrid, recompute_cost
+    >>> from geonav.config import CostProfile
+    >>> from geonav.io.geotiff import write_geotiff
+    >>> tmp = tempfile.mkdtemp()
+    >>> grid = RasterGrid(20, 30, Affine(1.0, 0, 0, 0, -1.0, 20.0), CRS.from_epsg(32633))
+    >>> probs = np.stack([np.full((20, 30), 0.25, np.float32), np.full((20, 30), 0.75, np.float32)])
+    >>> write_geotiff(os.path.join(tmp, "p.tif"), probs, grid, band_names=["building", "other"])
+    >>> res = recompute_cost(os.path.join(tmp, "p.tif"), os.path.join(tmp, "c.tif"),
+    ...                      CostProfile({"building": 30.0, "other": -25.0}, c_unknown=30.0), quicklook=False)
+    >>> res.cost_range                                   # 30 + 0.25 * 30 - 0.75 * 25
+    (18.75, 18.75)
     """
     from geonav.io.gdalenv import bounded_gdal_cache
 

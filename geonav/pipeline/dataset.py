@@ -346,12 +346,48 @@ def _assemble(sel: Selection, loaded: list[_Loaded], cands: list[Candidates], cl
 
 def make_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetConfig, output: str | os.PathLike, *,
                  quicklook: str | os.PathLike | None = None, progress: ProgressFn | None = None) -> DatasetBuild:
-    """Build the set, write it to ``output`` (atomic) and, if asked, a quicklook PNG.
+    """Build a training set (Method A or B, disjoint splits), write it to ``output`` (atomic) and, if
+    asked, a quicklook PNG.
+
+    Parameters
+    ----------
+    pairs : sequence of ImagePair
+        Images and their labels (vector file, masks GeoTIFF, or None with ``opts.label_files``).
+    opts : ClassOptions
+        Class field and value map (or one file per class), buffers, ``labels_crs``.
+    cfg : DatasetConfig
+        Method, pattern count, split, seed, patch size and the discard rules.
+    output : path-like
+        The ``.npz`` training-set file.
+    quicklook : path-like, optional
+        A PNG of the split regions and sampled centres.
+    progress : callable(done, total), optional
+
+    Returns
+    -------
+    DatasetBuild
+        ``.training_set`` (patches ``(N, C, P, P)`` uint8, targets ``(N, K)``, splits), ``.notes``.
 
     Raises
     ------
     InputError
         As :func:`build_dataset`, or an output folder that does not exist.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> from geonav import make_dataset
+    >>> from geonav.io.samples import sample_path
+    >>> from geonav.pipeline.dataset import ClassOptions, DatasetConfig, ImagePair
+    >>> ma = "massachusetts-buildings"
+    >>> build = make_dataset([ImagePair(str(sample_path(ma, "22978945_15.tif")),
+    ...                                 str(sample_path(ma, "buildings_22978945_15.gpkg")))],
+    ...                      ClassOptions(class_field="class", classes="1=building"),
+    ...                      DatasetConfig(method="B", background="other", count=200, seed=0),
+    ...                      os.path.join(tempfile.mkdtemp(), "train.npz"))
+    >>> ts = build.training_set
+    >>> ts.class_names, ts.patches.shape[1:], len(ts) <= 200     # equal counts per class and split
+    (('building', 'other'), (3, 29, 29), True)
     """
     output = os.fspath(output)
     if not os.path.isdir(os.path.dirname(os.path.abspath(output))):

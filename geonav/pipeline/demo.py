@@ -31,8 +31,9 @@ StepProgress = Callable[[str], Callable[[float, float], None] | None]
 
 
 def default_samples_dir() -> Path:
-    """``sample_tiles/`` of a source checkout (the demo's data)."""
-    return Path(__file__).resolve().parents[2] / "sample_tiles"
+    """The demo's data: the sample tiles installed with the package, or a checkout's ``sample_tiles/``."""
+    from geonav.io.samples import sample_tiles_dir
+    return sample_tiles_dir()
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,7 @@ def run_demo(out_dir: str | os.PathLike, *, samples_dir: str | os.PathLike | Non
     InputError
         Sample data missing.
     """
+    from geonav.io.atomic import ensure_folder
     from geonav.io.profiles import load_profile
     from geonav.ml.bundle import load_model
     from geonav.ml.train import TrainConfig
@@ -104,9 +106,10 @@ def run_demo(out_dir: str | os.PathLike, *, samples_dir: str | os.PathLike | Non
     profile_path, exclusion = samples / plan.profile, samples / plan.exclusion
     for p in (image, labels, profile_path, exclusion):
         if not p.exists():
-            raise InputError(f"demo input {p} is missing; run the demo from a full checkout or pass `samples` DIR")
+            raise InputError(f"demo input {p} is missing; reinstall lrnav-geo or pass `samples_dir` DIR",
+                             param="samples_dir")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    ensure_folder(out)
     res = DemoResult(out_dir=str(out))
     f = {k: str(out / v) for k, v in dict(
         masks="masks.tif", masks_png="masks.png", dataset="train.npz", dataset_png="train.png",

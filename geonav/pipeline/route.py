@@ -134,6 +134,22 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
     NoRouteError
         ``goal unreachable: blocked by ...``.
     RasterReadError, VectorReadError, MissingCRS, ConfigError
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> import numpy as np
+    >>> from affine import Affine
+    >>> from pyproj import CRS
+    >>> from geonav import RasterGrid, route_on_raster
+    >>> from geonav.io.geotiff import write_geotiff
+    >>> tmp = tempfile.mkdtemp()
+    >>> grid = RasterGrid(40, 60, Affine(1.0, 0, 500000.0, 0, -1.0, 5000040.0), CRS.from_epsg(32619))
+    >>> write_geotiff(os.path.join(tmp, "cost.tif"), np.full((1, 40, 60), 2.0, np.float32), grid)
+    >>> summary = route_on_raster(os.path.join(tmp, "cost.tif"), start=grid.xy(20, 0), goal=grid.xy(20, 59),
+    ...                           crs="EPSG:32619", out=os.path.join(tmp, "route.geojson"))
+    >>> round(summary.route.total("length_m"), 1), round(summary.route.total("cost"), 0)   # ~1 m steps, cost 2/m
+    (59.0, 118.0)
     """
     prof = profile if isinstance(profile, MissionProfile) else load_profile(profile)
     if connectivity not in (8, 16):
@@ -237,10 +253,10 @@ def route_on_array(cost: np.ndarray, grid: RasterGrid, waypoints: Sequence[tuple
     >>> from affine import Affine
     >>> from pyproj import CRS
     >>> from geonav import RasterGrid, route_on_array
-    >>> grid = RasterGrid(50, 50, Affine(1.0, 0, 0, 0, -1.0, 50), CRS.from_epsg(32633))
+    >>> grid = RasterGrid(50, 50, Affine(1.0, 0, 500000.0, 0, -1.0, 5000050.0), CRS.from_epsg(32633))
     >>> cost = np.ones((50, 50), np.float32)
-    >>> route = route_on_array(cost, grid, [(0.5, 49.5), (49.5, 49.5)])
-    >>> round(route.legs[0].length_m, 3), int(route.rows.max())
+    >>> route = route_on_array(cost, grid, [grid.xy(0, 0), grid.xy(0, 49)])   # along the top row
+    >>> round(route.legs[0].length_m, 1), int(route.rows.max())                 # 49 steps of ~1 m ground
     (49.0, 0)
     """
     prof = profile if isinstance(profile, MissionProfile) else load_profile(profile)

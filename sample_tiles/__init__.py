@@ -1,0 +1,1 @@
+"""Sample tiles shipped with lrnav-geo as package data (``geonav.sample_tiles``); see README.md here."""
