@@ -48,6 +48,8 @@ class CostWriter:
         Weight per class in that order (``profile.weights_for(names)``).
     compress, level : str, int or None
         GeoTIFF compression and level.
+    extra_tags : dict, optional
+        Recorded beside the profile's tags (e.g. the CNN's ``lrnav_precision``).
 
     Attributes
     ----------
@@ -56,15 +58,16 @@ class CostWriter:
     """
 
     def __init__(self, path: str | os.PathLike, grid: RasterGrid, profile: CostProfile, names: Sequence[str],
-                 weights: np.ndarray, *, compress: str = "zstd", level: int | None = 1) -> None:
+                 weights: np.ndarray, *, compress: str = "zstd", level: int | None = 1,
+                 extra_tags: dict | None = None) -> None:
         self.path = os.fspath(path)
         self.profile = profile
         self.weights = np.asarray(weights)
         self.cost_min, self.cost_max = math.inf, -math.inf
         self._writer = GeoTiffWriter(self.path, grid, count=1, dtype="float32", nodata=float("nan"),
                                      band_names=[COST_BAND], geotiff_tile_px=512, cog=True,
-                                     tags=cost_tags(profile, tuple(names), self.weights), compress=compress,
-                                     level=level)
+                                     tags={**cost_tags(profile, tuple(names), self.weights), **(extra_tags or {})},
+                                     compress=compress, level=level)
 
     def __enter__(self) -> "CostWriter":
         self._writer.__enter__()
