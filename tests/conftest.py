@@ -63,3 +63,21 @@ def run_cli(capsys):
         return code, out.out, out.err
 
     return _run
+
+
+@pytest.fixture
+def model(tmp_path):
+    """A random-weight 4-class model with a monotone calibration, saved as ``model.lrnav`` (classify CLI tests)."""
+    from classify_helpers import write_calibrated_model
+    return write_calibrated_model(tmp_path / "model.lrnav")
+
+
+@pytest.fixture
+def small_image(tmp_path):
+    """Factory: ``small_image(h, w, seed=3)`` -> path of a structured uint8 RGB GeoTIFF (0.8 m, EPSG:32633)."""
+    from classify_helpers import smooth_image, write_image
+
+    def _make(height: int = 100, width: int = 120, *, seed: int = 3, name: str = "img.tif") -> str:
+        return write_image(tmp_path / name, smooth_image(height, width, seed=seed))
+
+    return _make

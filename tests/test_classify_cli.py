@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import rasterio
 
-from classify_helpers import write_calibrated_model, make_bundle, read_all, smooth_image, write_image
+from classify_helpers import make_bundle, read_all, smooth_image, write_image
 
 PROFILE = """[cost]
 c_unknown = 30.0
@@ -17,13 +17,8 @@ debris = 20.0
 
 
 @pytest.fixture
-def model(tmp_path):
-    return write_calibrated_model(tmp_path / "model.lrnav")
-
-
-@pytest.fixture
-def image(tmp_path):
-    return write_image(tmp_path / "img.tif", smooth_image(100, 120, seed=3))
+def image(small_image):
+    return small_image(100, 120)
 
 
 def _profile(tmp_path, name="mission.toml", building=30.0, extra=""):

@@ -8,14 +8,24 @@ from geonav.grid import RasterGrid
 from geonav_cli.options import format_resolution
 
 
-@pytest.mark.parametrize("epsg, res, expected", [
-    (32633, 0.5, "0.5 m"),
-    (2249, 1.0, "1 US ft (0.305 m)"),       # Massachusetts State Plane, US survey feet
-    (2272, 2.0, "2 US ft (0.61 m)"),
-])
-def test_projected_units(epsg, res, expected):
-    grid = RasterGrid(10, 10, Affine(res, 0, 1000.0, 0, -res, 1000.0), CRS.from_epsg(epsg))
-    assert format_resolution(grid) == expected
+def test_metre_crs_prints_metres_only():
+    grid = RasterGrid(10, 10, Affine(0.5, 0, 500000.0, 0, -0.5, 5000000.0), CRS.from_epsg(32633))
+    assert format_resolution(grid) == "0.5 m"
+
+
+@pytest.mark.parametrize("epsg, res", [(2249, 1.0), (2272, 2.0)])  # State Plane MA / PA, US survey feet
+def test_feet_crs_prints_feet_and_ground_metres(epsg, res):
+    from pyproj import Proj, Transformer
+    crs = CRS.from_epsg(epsg)
+    x0, y0 = Transformer.from_crs(4326, crs, always_xy=True).transform(*crs.area_of_use.bounds[:2])
+    x0, y0 = x0 + 100000.0, y0 + 100000.0                   # inside the zone
+    grid = RasterGrid(10, 10, Affine(res, 0, x0, 0, -res, y0), crs)
+    # oracle: the projection's scale factor along the parallel at the grid's centre (pyproj get_factors)
+    lon, lat = Transformer.from_crs(crs, 4326, always_xy=True).transform(*grid.xy(5, 5))
+    k = Proj(crs).get_factors(lon, lat).parallel_scale
+    ground = res * 1200 / 3937 / k                           # one US survey foot = 1200/3937 m of the map
+    assert format_resolution(grid) == f"{res:g} US ft ({ground:.3g} m)"
+    assert 0.29 * res < ground < 0.32 * res
 
 
 def test_lon_lat_shows_degrees_and_ground_metres():

@@ -13,7 +13,7 @@ import pytest
 import rasterio
 import shapely
 
-from classify_helpers import write_calibrated_model, make_bundle, smooth_image, write_image
+from classify_helpers import make_bundle, smooth_image, write_image
 from conftest import MA_IMAGE, MA_LABELS
 from geonav.io.atomic import atomic_path
 
@@ -31,13 +31,8 @@ def _refused(run_cli, *args, must=()):
 
 
 @pytest.fixture
-def model(tmp_path):
-    return write_calibrated_model(tmp_path / "model.lrnav")
-
-
-@pytest.fixture
-def image(tmp_path):
-    return write_image(tmp_path / "img.tif", smooth_image(60, 70, seed=3))
+def image(small_image):
+    return small_image(60, 70)
 
 
 @pytest.fixture
