@@ -118,13 +118,13 @@ def plain_passes(net, repeat):
     return td, n_dense, tf, n_fast
 
 
-def ours_compute(b, pixels, mode, repeat):
+def ours_compute(b, pixels, mode, repeat, precision="fp32"):
     from geonav.grid import RasterGrid
     from geonav.pipeline.classify import BlockEngine, plan_tasks
     from geonav.io.rasters import open_raster
     from affine import Affine
     from pyproj import CRS
-    eng = BlockEngine(b, mode=mode, device="cpu")
+    eng = BlockEngine(b, mode=mode, device="cpu", precision=precision)
     side = pixels.shape[1]
     grid = RasterGrid(side, side, Affine(0.8, 0, 0, 0, -0.8, 0), CRS.from_epsg(32633))
     out, tasks = plan_tasks(grid, eng.geometry, block_px=512, image_path="mem", bands=(1, 2, 3))
@@ -194,6 +194,7 @@ def main() -> int:
     ap.add_argument("--side", type=int, default=640, help="scene side in px (640 px = 0.26 km2 at 0.8 m)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--memory", action="store_true", help="also peak memory of 1 km2 vs 16 km2 fast runs")
+    ap.add_argument("--precisions", default="fp32,bf16", help="CNN precisions to measure (bf16 only where supported)")
     ap.add_argument("--memory-child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--tmp", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -201,6 +202,11 @@ def main() -> int:
         memory_child(args.memory_child, args.tmp)
         return 0
     torch.set_num_threads(args.threads)
+    from geonav.ml.precision import bf16_support
+    ok16, why16 = bf16_support("cpu")
+    precisions = [p for p in args.precisions.split(",") if p and (p != "bf16" or ok16)]
+    if "bf16" in args.precisions and not ok16:
+        print(f"bf16 skipped: {why16}")
     ceiling = Ceiling()
     b = bundle()
     # the same number of output pixels in both modes: the fast scene has 4x the side
@@ -221,22 +227,26 @@ def main() -> int:
         engines = {}
         internal = {}
         e2e = {}
+        e2e_x = {}
         for rep in range(args.repeat):
             td, nd, tf, nf = plain_passes(b.net, 1)
             record("plain torch dense pass", td, ceiling(), nd, DENSE_FLOP, 1)
             record("plain torch fast pass", tf, ceiling(), nf, FAST_FLOP, 16)
-            for mode, flop, px in (("dense", DENSE_FLOP, 1), ("fast", FAST_FLOP, 16)):
-                tc, n_out, engines[mode] = ours_compute(b, pixels[mode], mode, 1)
-                net = engines[mode].net  # one compute tile alone, best of 5 short runs: the kernel's own speed
-                tile = pixels[mode][:, :net.tile_input_px, :net.tile_input_px]
-                tt = best(lambda: net(tile, mean=engines[mode].mean, inv_std=engines[mode].inv_std), 5)
-                record(f"ours {mode}, one compute tile", tt, ceiling(), net.tile_px ** 2, flop, px)
-                c = ceiling()
-                record(f"ours {mode}, compute", tc, c, n_out, flop, px)
-                te, res = ours_end_to_end(b, imgs[mode], mode, 1, engines[mode], tmp)
-                record(f"ours {mode}, end to end (+cost, 2 COGs)", te, c, n_out, flop, px)
-                e2e.setdefault(mode, []).append(te / tc)
-                internal.setdefault(mode, []).append(res.seconds / res.timings["compute_s"])
+            for prec in precisions:
+                for mode, flop, px in (("dense", DENSE_FLOP, 1), ("fast", FAST_FLOP, 16)):
+                    key = (mode, prec)
+                    tc, n_out, engines[key] = ours_compute(b, pixels[mode], mode, 1, prec)
+                    net = engines[key].net  # one compute tile alone, best of 5 short runs: the kernel's own speed
+                    tile = pixels[mode][:, :net.tile_input_px, :net.tile_input_px]
+                    tt = best(lambda: net(tile, mean=engines[key].mean, inv_std=engines[key].inv_std), 5)
+                    record(f"ours {mode} {prec}, one compute tile", tt, ceiling(), net.tile_px ** 2, flop, px)
+                    c = ceiling()
+                    record(f"ours {mode} {prec}, compute", tc, c, n_out, flop, px)
+                    te, res = ours_end_to_end(b, imgs[mode], mode, 1, engines[key], tmp)
+                    record(f"ours {mode} {prec}, end to end (+cost, 2 COGs)", te, c, n_out, flop, px)
+                    e2e_x.setdefault(key, []).append(n_out * flop / te / 1e9 / c)
+                    e2e.setdefault(key, []).append(te / tc)
+                    internal.setdefault(key, []).append(res.seconds / res.timings["compute_s"])
         print(f"torch {torch.__version__}, {args.threads} threads; scenes tiled from the Massachusetts sample: "
               f"dense {args.side} px square ({args.side ** 2 / PX_PER_KM2:.3f} km2 at 0.8 m), fast {4 * args.side} px "
               f"square ({(4 * args.side) ** 2 / PX_PER_KM2:.2f} km2); best of {args.repeat} interleaved runs")
@@ -246,10 +256,17 @@ def main() -> int:
         print(f"{'what':42s} {'seconds':>8s} {'GFLOP/s':>8s} {'x ceiling':>9s} {'s/km2@0.8m':>10s}")
         for name, (s_, g, r, k) in rows.items():
             print(f"{name:42s} {s_:8.3f} {g:8.1f} {r:9.2f} {k:10.3f}")
-        for mode in ("dense", "fast"):
-            print(f"end to end / compute alone, {mode}: best {min(e2e[mode]):.3f}, median "
-                  f"{sorted(e2e[mode])[len(e2e[mode]) // 2]:.3f}; end to end / its own compute time: best "
-                  f"{min(internal[mode]):.3f}")
+        bf_a, bf_b = torch.randn(2048, 2048, dtype=torch.bfloat16), torch.randn(2048, 2048, dtype=torch.bfloat16)
+        if "bf16" in precisions:
+            print(f"(bf16 matmul 2048^2 for reference: {2 * 2048 ** 3 / best(lambda: bf_a @ bf_b, 2) / 1e9:.0f} GFLOP/s)")
+        targets = {"fp32": 0.6, "bf16": 1.5}
+        for (mode, prec) in e2e:
+            med = lambda v: sorted(v)[len(v) // 2]  # noqa: E731
+            x, r = med(e2e_x[(mode, prec)]), med(e2e[(mode, prec)])
+            print(f"{mode} {prec}: end to end x ceiling median {x:.2f} (target >= {targets[prec]}: "
+                  f"{'met' if x >= targets[prec] else 'MISSED'}); end to end / compute alone median {r:.3f}, best "
+                  f"{min(e2e[(mode, prec)]):.3f} (target <= 1.15: {'met' if r <= 1.15 else 'MISSED'}); "
+                  f"end to end / its own compute time: best {min(internal[(mode, prec)]):.3f}")
         if args.memory:
             env = dict(os.environ, BENCH_THREADS=str(args.threads))
             for side in (1250, 5000):

@@ -81,3 +81,67 @@ def test_refusals(tmp_path):
         with GeoTiffWriter(tmp_path / "x.tif", GRID, count=1, dtype="uint8") as w:
             w.write(np.zeros((3, 40, 50), np.uint8))
     assert os.listdir(tmp_path) == []
+
+
+def _gdal_average_overviews(tmp_path, data, grid, nodata, factors):
+    """Oracle: GDAL's own average overviews of the same pixels."""
+    from rasterio.enums import Resampling
+    p = tmp_path / "oracle.tif"
+    with rasterio.open(p, "w", driver="GTiff", height=grid.height, width=grid.width, count=data.shape[0],
+                       dtype=data.dtype.name, nodata=nodata, crs=grid.crs.to_wkt(), transform=grid.transform) as ds:
+        ds.write(data)
+        ds.build_overviews(factors, Resampling.average)
+    with rasterio.open(p) as ds:
+        return [ds.read(out_shape=(data.shape[0], -(-grid.height // f), -(-grid.width // f))) for f in factors]
+
+
+@pytest.mark.parametrize("dtype,nodata", [("float32", float("nan")), ("uint8", 255)])
+def test_cog_overviews_built_from_the_blocks_match_gdals(tmp_path, dtype, nodata):
+    """Blocks on the coarsest overview grid: overviews are averaged from the blocks as written (no re-read);
+    the first level equals GDAL's average of the same pixels, and the file is a COG."""
+    grid = RasterGrid(1100, 1300, Affine(1, 0, 0, 0, -1, 1100), CRS.from_epsg(32620))
+    rng = np.random.default_rng(4)
+    data = rng.integers(0, 250, (2, 1100, 1300)).astype(dtype)
+    data[:, rng.random((1100, 1300)) < 0.2] = nodata
+    data[:, 100:300, 200:600] = nodata
+    with GeoTiffWriter(tmp_path / "cog.tif", grid, count=2, dtype=dtype, nodata=nodata, block_px=512, cog=True) as w:
+        assert w._block_ovr is not None
+        for r in range(0, 1100, 512):
+            for c in range(0, 1300, 512):
+                win = Window(r, c, min(512, 1100 - r), min(512, 1300 - c))
+                w.write(data[:, win.row_off:win.row_off + win.height, win.col_off:win.col_off + win.width], win)
+        assert w._block_ovr is not None  # every block was on the grid: no GDAL overview pass
+    with rasterio.open(tmp_path / "cog.tif") as ds:
+        assert ds.tags(ns="IMAGE_STRUCTURE").get("LAYOUT") == "COG" and ds.compression is not None
+        factors = ds.overviews(1)
+        assert factors == [2, 4, 8]
+        np.testing.assert_array_equal(ds.read(), data)
+        levels = [ds.read(out_shape=(2, -(-1100 // f), -(-1300 // f))) for f in factors]
+    oracle = _gdal_average_overviews(tmp_path, data, grid, nodata, factors)
+    np.testing.assert_allclose(levels[0].astype(float), oracle[0].astype(float), atol=1 if dtype == "uint8" else 1e-4)
+    assert np.array_equal(np.isnan(levels[0]) if dtype == "float32" else levels[0] == 255,
+                          np.isnan(oracle[0]) if dtype == "float32" else oracle[0] == 255)
+    assert sorted(os.listdir(tmp_path)) == ["cog.tif", "oracle.tif"]
+
+
+def test_cog_overviews_fall_back_to_gdal_for_windows_off_the_grid(tmp_path):
+    grid = RasterGrid(600, 700, Affine(1, 0, 0, 0, -1, 600), CRS.from_epsg(32620))
+    data = np.random.default_rng(0).random((1, 600, 700)).astype(np.float32)
+    with GeoTiffWriter(tmp_path / "cog.tif", grid, count=1, dtype="float32", nodata=float("nan"), cog=True) as w:
+        w.write(data[:, :301], Window(0, 0, 301, 700))
+        w.write(data[:, 301:], Window(301, 0, 299, 700))
+        assert w._block_ovr is None
+    with rasterio.open(tmp_path / "cog.tif") as ds:
+        assert ds.overviews(1) == [2, 4] and ds.tags(ns="IMAGE_STRUCTURE").get("LAYOUT") == "COG"
+        np.testing.assert_array_equal(ds.read(), data)
+    assert sorted(os.listdir(tmp_path)) == ["cog.tif"]
+
+
+def test_a_failure_while_averaging_blocks_leaves_no_temporary(tmp_path, monkeypatch):
+    from geonav.io.overviews import BlockOverviews
+    grid = RasterGrid(600, 700, Affine(1, 0, 0, 0, -1, 600), CRS.from_epsg(32620))
+    monkeypatch.setattr(BlockOverviews, "add", lambda *a, **k: (_ for _ in ()).throw(OSError("disk full")))
+    with pytest.raises(OSError, match="disk full"):
+        with GeoTiffWriter(tmp_path / "out.tif", grid, count=1, dtype="uint8", cog=True) as w:
+            w.write(np.zeros((1, 600, 700), np.uint8))
+    assert os.listdir(tmp_path) == []

@@ -42,7 +42,7 @@ from geonav.errors import InputError, NoRouteError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SearchResult", "search", "DIRECTIONS_8", "DIRECTIONS_16"]
+__all__ = ["SearchResult", "search", "warm_up", "DIRECTIONS_8", "DIRECTIONS_16"]
 
 #: (drow, dcol) of the moves; the index is the parent-direction code.
 DIRECTIONS_8 = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
@@ -194,6 +194,14 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     path = np.stack([rr - P, cc - P], axis=1).astype(np.int64)
     total = float(g[t])
     return SearchResult(path, total, int(expanded), bool(border_f >= total * (1 - 1e-12)), state_bytes, grown)
+
+
+def warm_up() -> None:
+    """Load the compiled kernels (numba's on-disk cache; compiled once per clone) with a 4 x 4 search.
+
+    The first call of any numba function pays for initialising numba's target (~0.3 s); callers that
+    read a raster first can run this in a thread meanwhile (the read releases the GIL)."""
+    search(np.ones((4, 4), np.float32), (0, 0), (3, 3))
 
 
 def _per_row(v, H: int, name: str) -> np.ndarray:

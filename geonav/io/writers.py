@@ -22,6 +22,9 @@ from geonav.grid import RasterGrid, Window
 
 __all__ = ["atomic_path", "refuse_overwrite", "GeoTiffWriter", "write_geotiff"]
 
+#: a COG's intermediate file is left uncompressed up to this many bytes of pixels
+INTERMEDIATE_RAW_MAX_BYTES = 2 * 1024 ** 3
+
 
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike) -> Iterator[str]:
@@ -157,6 +160,7 @@ class GeoTiffWriter:
         self.level = level
         self._atomic = None
         self._ds = None
+        self._block_ovr = None
 
     def profile(self) -> dict:
         kind = np.dtype(self.dtype).kind
@@ -166,8 +170,15 @@ class GeoTiffWriter:
                     dtype=self.dtype, crs=self.grid.crs.to_wkt(), transform=self.grid.transform,
                     compress=self.compress, predictor=predictor, BIGTIFF="IF_SAFER")
         if self.cog:
-            # the intermediate is rewritten by the COG driver: compress it cheaply, compress once for real
-            prof.update(compress="zstd", zstd_level=1)
+            # the intermediate is rewritten by the COG driver, which compresses once for real: keep it
+            # uncompressed (measured: half the CPU of a zstd-1 intermediate, write + COG copy), or, when
+            # that would take much disk, zstd level 1 without a predictor (the cheapest compressed form)
+            raw = self.grid.height * self.grid.width * self.count * np.dtype(self.dtype).itemsize
+            del prof["predictor"]
+            if raw <= INTERMEDIATE_RAW_MAX_BYTES:
+                del prof["compress"]
+            else:
+                prof.update(compress="zstd", zstd_level=1)
         elif self.level is not None and self.compress in ("deflate", "zstd"):
             prof["zlevel" if self.compress == "deflate" else "zstd_level"] = self.level
         if tiled:
@@ -204,6 +215,12 @@ class GeoTiffWriter:
             self._ds.scales = tuple(self.scales)
         if self.offsets is not None:
             self._ds.offsets = tuple(self.offsets)
+        factors = _overview_factors(self.grid.height, self.grid.width) if self.cog else []
+        if factors and self.overview_resampling == Resampling.average:
+            # average overviews from the blocks as they arrive: finishing never re-reads the file
+            from geonav.io.overviews import BlockOverviews
+            self._block_ovr = BlockOverviews(tmp, self.grid, factors, count=self.count, dtype=self.dtype,
+                                             nodata=self.nodata).open()
 
     def write(self, data: np.ndarray, window: Window | None = None) -> None:
         """Write ``(C, h, w)`` (or ``(h, w)`` for one band) at ``window`` (default: whole grid)."""
@@ -212,22 +229,33 @@ class GeoTiffWriter:
         if data.shape[0] != self.count:
             raise InputError(f"writing {data.shape[0]} bands into a {self.count}-band file")
         window = window or self.grid.full_window()
-        self._ds.write(data.astype(self.dtype, copy=False), window=window.to_rasterio())
+        data = data.astype(self.dtype, copy=False)
+        self._ds.write(data, window=window.to_rasterio())
+        if self._block_ovr is not None:
+            if self._block_ovr.accepts(window):
+                self._block_ovr.add(data, window)
+            else:  # a window off the coarsest level's grid: GDAL builds the overviews at the end instead
+                self._block_ovr.remove()
+                self._block_ovr = None
 
     def __exit__(self, exc_type, exc, tb) -> bool:
-        if exc_type is None:
-            try:
-                self._finish()
-            except BaseException as fin_exc:  # a failure while finishing must still remove the temporary
-                self._atomic.__exit__(type(fin_exc), fin_exc, fin_exc.__traceback__)
-                raise
-        else:
-            self._ds.close()
-        return bool(self._atomic.__exit__(exc_type, exc, tb))
+        try:
+            if exc_type is None:
+                try:
+                    self._finish()
+                except BaseException as fin_exc:  # a failure while finishing must still remove the temporary
+                    self._atomic.__exit__(type(fin_exc), fin_exc, fin_exc.__traceback__)
+                    raise
+            else:
+                self._ds.close()
+            return bool(self._atomic.__exit__(exc_type, exc, tb))
+        finally:
+            if self._block_ovr is not None:
+                self._block_ovr.remove()  # the per-level temporaries, on every exit path
 
     def _finish(self) -> None:
         try:
-            if self.overviews:
+            if self.overviews and self._block_ovr is None:
                 factors = _overview_factors(self.grid.height, self.grid.width)
                 if factors:
                     self._ds.build_overviews(factors, self.overview_resampling)
@@ -236,15 +264,20 @@ class GeoTiffWriter:
             self._ds.close()
         if self.cog:
             cog_tmp = self._tmp + ".cog.tif"
+            src = self._tmp
             try:
+                if self._block_ovr is not None:
+                    src = self._block_ovr.attach(self._tmp + ".vrt")
                 level = {} if self.level is None else {"level": self.level}
-                rasterio.shutil.copy(self._tmp, cog_tmp, driver="COG", compress=self.compress.upper(),
+                # NUM_THREADS: the COG driver compresses tiles on all cores (nothing else runs by now)
+                rasterio.shutil.copy(src, cog_tmp, driver="COG", compress=self.compress.upper(),
                                      predictor="YES", **level, blocksize=max(16, min(self.block_px, 512) // 16 * 16),
-                                     overviews="FORCE_USE_EXISTING", BIGTIFF="IF_SAFER")
+                                     overviews="FORCE_USE_EXISTING", BIGTIFF="IF_SAFER", num_threads="ALL_CPUS")
                 os.replace(cog_tmp, self._tmp)
             finally:
-                if os.path.exists(cog_tmp):
-                    os.remove(cog_tmp)
+                for leftover in (cog_tmp, self._tmp + ".vrt"):
+                    if os.path.exists(leftover):
+                        os.remove(leftover)
 
 
 def _overview_factors(height: int, width: int, min_px: int = 256) -> list[int]:

@@ -153,6 +153,7 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
             pts_crs = CRS.from_user_input(crs)
         except Exception:
             raise InputError(f"--crs {crs!r} is not a CRS pyproj understands; use e.g. --crs EPSG:4326") from None
+    _warm_up_search()  # not joined: the first search waits on numba's compiler lock if it must
     with open_raster(cost_path, bands=[1]) as src:
         _check_cost_raster(src.dataset, cost_path)
         grid = src.grid
@@ -235,6 +236,15 @@ def estimate_route(route_path: str | os.PathLike, cost_path: str | os.PathLike, 
 
 
 # --- helpers -------------------------------------------------------------------------------------
+def _warm_up_search():
+    """Load the search's compiled kernels in a thread while the cost raster is opened and read."""
+    import threading
+    from geonav.core.astar import warm_up
+    t = threading.Thread(target=warm_up, name="lrnav-numba-warm-up", daemon=True)
+    t.start()
+    return t
+
+
 def _check_cost_raster(dataset, cost_path: str) -> None:
     """Refuse rasters that are plainly not a cost raster (several bands, or a probability GeoTIFF)."""
     tags = dataset.tags()

@@ -1,0 +1,139 @@
+"""Average overviews built from the blocks as they are written, so finishing a COG never re-reads it.
+
+GDAL's ``BuildOverviews`` reads the whole full-resolution file back (decompressing it) to average it
+down; for a classification that pass took about as long as compressing the output. Here every block
+handed to :meth:`BlockOverviews.add` is averaged down in memory, level by level, the way GDAL does it
+(level ``2f`` from level ``f``; a coarse pixel is the mean of the valid pixels under it, nodata where
+there is none; integer data rounded to nearest), and written into one uncompressed GeoTIFF per level.
+:meth:`BlockOverviews.attach` then returns a VRT of the full-resolution file that lists those files
+as its overviews; GDAL's COG driver copies them (``OVERVIEWS=FORCE_USE_EXISTING``) instead of
+computing them, and the result is an ordinary COG.
+
+This only works when every block starts on a multiple of the largest overview factor (otherwise a
+coarse pixel would straddle two blocks); :meth:`accepts` says whether a window does, and the writer
+falls back to GDAL's own overview building when one does not.
+"""
+from __future__ import annotations
+
+import os
+import warnings
+import xml.etree.ElementTree as ET
+from typing import Sequence
+
+import numpy as np
+import rasterio
+import rasterio.shutil
+from affine import Affine
+
+from geonav.grid import RasterGrid, Window
+
+__all__ = ["BlockOverviews"]
+
+
+class BlockOverviews:
+    """Average overview levels of a raster written block by block.
+
+    Parameters
+    ----------
+    base_path : str
+        The full-resolution (temporary) GeoTIFF; the levels are written beside it as
+        ``<base_path>.ovr<factor>.tif``.
+    grid : RasterGrid
+        Grid of the full-resolution raster.
+    factors : sequence of int
+        Overview factors, powers of two in increasing order (e.g. ``[2, 4, 8]``).
+    count : int
+    dtype : str
+    nodata : float or int, optional
+        Pixels with this value (NaN included) do not enter the averages.
+    """
+
+    def __init__(self, base_path: str, grid: RasterGrid, factors: Sequence[int], *, count: int, dtype: str,
+                 nodata: float | int | None) -> None:
+        self.base_path = base_path
+        self.grid = grid
+        self.factors = [int(f) for f in factors]
+        if any(f & (f - 1) or f < 2 for f in self.factors) or self.factors != sorted(self.factors):
+            raise ValueError(f"overview factors {self.factors} must be increasing powers of two")
+        self.count, self.dtype, self.nodata = count, np.dtype(dtype), nodata
+        self.paths = [f"{base_path}.ovr{f}.tif" for f in self.factors]
+        self._ds = []
+
+    def accepts(self, window: Window) -> bool:
+        """Whether ``window`` starts on the coarsest level's pixel grid and ends on it or at the raster edge."""
+        f = self.factors[-1] if self.factors else 1
+        end_r, end_c = window.row_off + window.height, window.col_off + window.width
+        return (window.row_off % f == 0 and window.col_off % f == 0
+                and (end_r % f == 0 or end_r == self.grid.height) and (end_c % f == 0 or end_c == self.grid.width))
+
+    def open(self) -> "BlockOverviews":
+        for f, path in zip(self.factors, self.paths):
+            h, w = -(-self.grid.height // f), -(-self.grid.width // f)
+            prof = dict(driver="GTiff", height=h, width=w, count=self.count, dtype=self.dtype.name,
+                        crs=self.grid.crs.to_wkt(), transform=self.grid.transform @ Affine.scale(f),
+                        BIGTIFF="IF_SAFER")
+            if self.nodata is not None:
+                prof["nodata"] = self.nodata
+            self._ds.append(rasterio.open(path, "w", **prof))
+        return self
+
+    def add(self, data: np.ndarray, window: Window) -> None:
+        """Average ``data`` ``(C, h, w)`` at ``window`` (see :meth:`accepts`) into every level."""
+        level = data
+        prev = 1
+        for f, ds in zip(self.factors, self._ds):
+            level = _halve_until(level, f // prev, self.nodata)
+            prev = f
+            r0, c0 = window.row_off // f, window.col_off // f
+            ds.write(level, window=rasterio.windows.Window(c0, r0, level.shape[2], level.shape[1]))
+
+    def close(self) -> None:
+        for ds in self._ds:
+            ds.close()
+        self._ds = []
+
+    def remove(self) -> None:
+        self.close()
+        for p in self.paths:
+            if os.path.exists(p):
+                os.remove(p)
+
+    def attach(self, vrt_path: str) -> str:
+        """Write ``vrt_path``: the full-resolution file with the levels as its overviews (all metadata kept)."""
+        self.close()
+        rasterio.shutil.copy(self.base_path, vrt_path, driver="VRT")
+        tree = ET.parse(vrt_path)
+        root = tree.getroot()
+        for band in root.findall("VRTRasterBand"):
+            for path in self.paths:
+                ov = ET.SubElement(band, "Overview")
+                ET.SubElement(ov, "SourceFilename", relativeToVRT="0").text = os.path.abspath(path)
+                ET.SubElement(ov, "SourceBand").text = band.get("band")
+        tree.write(vrt_path)
+        return vrt_path
+
+
+def _halve_until(a: np.ndarray, k: int, nodata) -> np.ndarray:
+    """``k`` (a power of two) halvings of ``(C, h, w)``: each a 2 x 2 mean of the valid pixels."""
+    while k > 1:
+        a = _halve(a, nodata)
+        k //= 2
+    return a
+
+
+def _halve(a: np.ndarray, nodata) -> np.ndarray:
+    C, h, w = a.shape
+    h2, w2 = -(-h // 2), -(-w // 2)
+    x = a.astype(np.float32, copy=False) if a.dtype.kind != "f" else a
+    if nodata is not None and not (isinstance(nodata, float) and np.isnan(nodata)):
+        x = np.where(a == nodata, np.float32(np.nan), x.astype(np.float32, copy=False))
+    if h % 2 or w % 2:  # a partial last row/column: its coarse pixel averages what is there
+        x = np.pad(x, ((0, 0), (0, h2 * 2 - h), (0, w2 * 2 - w)), constant_values=np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-nodata 2 x 2 cells: NaN, as intended
+        m = np.nanmean(x.reshape(C, h2, 2, w2, 2), axis=(2, 4))
+    if a.dtype.kind == "f":
+        return m.astype(a.dtype, copy=False)
+    fill = nodata if nodata is not None else 0
+    out = np.where(np.isnan(m), fill, np.floor(m + 0.5))
+    return out.astype(a.dtype)
