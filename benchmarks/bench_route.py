@@ -108,6 +108,7 @@ def cli_route(n: int, repeat: int) -> dict:
     """Whole ``lrnav-geo route`` processes vs MCP_Geometric in process, interleaved."""
     import json
     import os
+    import resource
     import subprocess
     import tempfile
     from skimage.graph import MCP_Geometric
@@ -130,6 +131,20 @@ def cli_route(n: int, repeat: int) -> dict:
             subprocess.run(cmd, check=True, capture_output=True, env=env)
             return time.perf_counter() - t0
 
+        # start-up alone: the whole process on a 64 x 64 raster (imports, numba cache load, read, write)
+        tiny = os.path.join(tmp, "tiny.tif")
+        write_cost_tif(tiny, blocky_grid(64))
+        tiny_cmd = [exe, "route", tiny, "--crs", "EPSG:32633", "--start", start,
+                    "--goal", f"{500000.5 + 63},{6000000 - 0.5 - 63}", "-o", os.path.join(tmp, "t.geojson")]
+        out["startup_s"] = []
+        for _ in range(3):
+            if os.path.exists(os.path.join(tmp, "t.geojson")):
+                os.remove(os.path.join(tmp, "t.geojson"))
+            t0 = time.perf_counter()
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            subprocess.run(tiny_cmd, check=True, capture_output=True)
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            out["startup_s"].append((time.perf_counter() - t0, r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime))
         # a fresh clone: an empty numba cache folder (compile + write it), then the same folder again
         fresh = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(tmp, "numba-cache"))
         out["cold_s"] = run_cli(fresh)
@@ -202,6 +217,9 @@ def main(argv=None) -> int:
         print(f"  fresh numba cache: first process {o['cold_s']:.2f} s (compiles, writes the cache), "
               f"second {o['cold_again_s']:.2f} s; imports alone {o['imports_s']:.2f} s; "
               f"search() in process {o['kernel_s']:.2f} s (queue grown in place {o['queue_grown']}x)")
+        su = sorted(o["startup_s"])
+        print(f"  start-up alone (whole process on a 64² raster): median {su[1][0]:.2f} s wall, "
+              f"{su[1][1]:.2f} s CPU (runs {', '.join(f'{w:.2f}/{c:.2f}' for w, c in o['startup_s'])})")
         print(f"  cost: CLI {o['cli_cost']:.3f}, MCP {o['mcp_cost']:.3f} "
               f"(rel. diff {abs(o['cli_cost'] - o['mcp_cost']) / o['mcp_cost']:.1e})")
         if abs(o["cli_cost"] - o["mcp_cost"]) > 1e-6 * o["mcp_cost"] + 1e-3:
