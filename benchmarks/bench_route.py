@@ -153,10 +153,17 @@ def cli_route(n: int, repeat: int) -> dict:
         subprocess.run([sys.executable, "-c", "import geonav_cli.route, geonav.pipeline.route"], check=True)
         out["imports_s"] = time.perf_counter() - t0
         arr = np.where(np.isfinite(c), c, np.inf).astype(np.float64)
+        # the router measures steps in ground metres (UTM's scale factor: 1 grid m = 1/0.9996 ground m here);
+        # MCP gets the same lengths (constant over this small tile to < 1e-7)
+        from geonav.io.rasters import open_raster
+        with open_raster(tif, bands=[1]) as src:
+            dx, dy = src.grid.step_lengths_m()
+        sampling = (float(np.mean(dy)), float(np.mean(dx)))
+        out["sampling"] = sampling
         for _ in range(repeat):
             tc = run_cli()
             t0 = time.perf_counter()
-            m = MCP_Geometric(arr, fully_connected=True)
+            m = MCP_Geometric(arr, fully_connected=True, sampling=sampling)
             cum, _ = m.find_costs([s], [t])
             tm = time.perf_counter() - t0
             out["cli_s"].append(tc)
@@ -220,7 +227,8 @@ def main(argv=None) -> int:
         su = sorted(o["startup_s"])
         print(f"  start-up alone (whole process on a 64² raster): median {su[1][0]:.2f} s wall, "
               f"{su[1][1]:.2f} s CPU (runs {', '.join(f'{w:.2f}/{c:.2f}' for w, c in o['startup_s'])})")
-        print(f"  cost: CLI {o['cli_cost']:.3f}, MCP {o['mcp_cost']:.3f} "
+        print(f"  cost: CLI {o['cli_cost']:.3f}, MCP {o['mcp_cost']:.3f} with the same ground step lengths "
+              f"(dy, dx = {o['sampling'][0]:.7f}, {o['sampling'][1]:.7f} m) "
               f"(rel. diff {abs(o['cli_cost'] - o['mcp_cost']) / o['mcp_cost']:.1e})")
         if abs(o["cli_cost"] - o["mcp_cost"]) > 1e-6 * o["mcp_cost"] + 1e-3:
             bad.append({"grid": f"CLI {o['n']}²"})
