@@ -87,7 +87,7 @@ def test_cog_overviews_built_from_the_blocks_match_gdals(tmp_path, dtype, nodata
     data = rng.integers(0, 250, (2, 1100, 1300)).astype(dtype)
     data[:, rng.random((1100, 1300)) < 0.2] = nodata
     data[:, 100:300, 200:600] = nodata
-    with GeoTiffWriter(tmp_path / "cog.tif", grid, count=2, dtype=dtype, nodata=nodata, block_px=512, cog=True) as w:
+    with GeoTiffWriter(tmp_path / "cog.tif", grid, count=2, dtype=dtype, nodata=nodata, geotiff_tile_px=512, cog=True) as w:
         assert w._block_ovr is not None
         for r in range(0, 1100, 512):
             for c in range(0, 1300, 512):
