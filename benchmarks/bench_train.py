@@ -54,12 +54,47 @@ def ours(x8: np.ndarray, t: np.ndarray, batch: int, epochs: int, optimizer: str)
     return res.patterns_per_s
 
 
+def autocast_ratio(batch: int, rounds: int = 5, steps: int = 20) -> tuple[float, float]:
+    """Patterns/s of one plain SGD step (forward, MSE, backward, update) in fp32 and under
+    ``torch.autocast("cpu", dtype=torch.bfloat16)``, interleaved; best of ``rounds`` each."""
+    torch.manual_seed(0)
+    net = ReferenceCNN(Architecture())
+    opt = torch.optim.SGD(net.parameters(), lr=0.01)
+    x, t = torch.randn(batch, 3, 29, 29), torch.randn(batch, 4).clamp(-1, 1)
+
+    def step(bf16: bool) -> None:
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            y = net(x)
+        loss = F.mse_loss(y.float(), t)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    best = {False: 0.0, True: 0.0}
+    for _ in range(rounds):
+        for bf16 in (False, True):
+            step(bf16)
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                step(bf16)
+            best[bf16] = max(best[bf16], steps * batch / (time.perf_counter() - t0))
+    return best[False], best[True]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--patterns", type=int, default=12000, help="patterns per epoch (one epoch per round)")
     ap.add_argument("--rounds", type=int, default=4, help="alternating baseline/ours rounds per configuration")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--bf16-autocast", action="store_true",
+                    help="only compare a plain SGD step in fp32 and under bf16 autocast (batch 64 and 256)")
     args = ap.parse_args()
+    if args.bf16_autocast:
+        torch.set_num_threads(args.threads)
+        for batch in (64, 256):
+            f32, b16 = autocast_ratio(batch)
+            print(f"batch {batch}: fp32 {f32:.0f} patterns/s, bf16 autocast {b16:.0f} patterns/s, ratio {b16 / f32:.2f}")
+        return
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
     x8 = rng.integers(0, 256, size=(args.patterns, 3, 29, 29), dtype=np.uint8)
