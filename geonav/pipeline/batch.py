@@ -42,7 +42,7 @@ MANIFEST = "manifest.jsonl"
 #: seconds of one core per million input pixels, per mode, for the dry-run estimate when the manifest
 #: holds no finished tile of the mode yet (benchmarks/bench_batch.py on the 2-core machine, see
 #: docs/benchmarks.md; a GPU or a quieter machine is faster)
-DEFAULT_S_PER_MPX_CORE = {"dense": 6.0, "fast": 0.5}
+DEFAULT_S_PER_MPX_CORE = {"dense": 68.0, "fast": 4.1}
 
 Progress = Callable[[float, float], None]
 Events = Callable[[dict], None]
