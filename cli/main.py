@@ -61,14 +61,21 @@ def _unavailable(name: str) -> click.Command:
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="lrnav-geo")
 @click.option("-v", "--verbose", count=True, help="More logging; show tracebacks on errors.")
+@click.option("--progress", "progress_mode", type=click.Choice(["bar", "json", "none"]), default="bar",
+              show_default=True, envvar="LRNAV_PROGRESS",
+              help="bar: progress bars; json: one JSON event per line on stderr (progress, error) for "
+                   "programs such as the QGIS plugin; none: quiet.")
 @click.pass_context
-def group(ctx: click.Context, verbose: int) -> None:
+def group(ctx: click.Context, verbose: int, progress_mode: str) -> None:
     """lrnav-geo: overhead imagery to navigation cost maps and robot routes.
 
     Typical run: rasterize -> dataset -> train -> classify -> route. See docs/ for a user guide.
     """
+    from geonav_cli.options import set_progress_mode
+
     ctx.ensure_object(dict)
     ctx.obj["verbose"] = verbose
+    set_progress_mode(progress_mode)
     level = logging.WARNING if verbose == 0 else (logging.INFO if verbose == 1 else logging.DEBUG)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("geonav").setLevel(level)
@@ -79,29 +86,34 @@ def cli(argv=None) -> None:
     args = sys.argv[1:] if argv is None else list(argv)
     verbose = any(a in ("-v", "-vv", "--verbose") for a in args[:1]) or any(
         a.startswith("-v") and set(a[1:]) == {"v"} for a in args[:1])
+    from geonav_cli.options import emit_event
+
+    interrupted = ("interrupted: no half-written output was left; finished outputs (and, with --cache, "
+                   "finished blocks) are kept")
     try:
         group.main(args=args, prog_name="lrnav-geo", standalone_mode=False)
-    except click.exceptions.Abort:
-        click.echo("interrupted: no half-written output was left; finished outputs (and, with --cache, finished blocks) are kept", err=True)
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        emit_event("error", message=interrupted, exit_code=130)
+        click.echo(interrupted, err=True)
         sys.exit(130)
     except click.ClickException as exc:
+        emit_event("error", message=exc.format_message(), exit_code=exc.exit_code)
         exc.show()
         sys.exit(exc.exit_code)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
-    except KeyboardInterrupt:
-        click.echo("interrupted: no half-written output was left; finished outputs (and, with --cache, finished blocks) are kept", err=True)
-        sys.exit(130)
     except Exception as exc:  # noqa: BLE001 - the one place that turns errors into messages
         from geonav.errors import GeonavError
         if verbose:
             raise
         if isinstance(exc, GeonavError):
+            emit_event("error", message=str(exc), exit_code=1)
             click.echo(f"error: {exc}", err=True)
             sys.exit(1)
-        click.echo(f"internal error: {type(exc).__name__}: {exc} (rerun with -v for the traceback, and report it)", err=True)
+        message = f"internal error: {type(exc).__name__}: {exc} (rerun with -v for the traceback, and report it)"
+        emit_event("error", message=message, exit_code=3)
+        click.echo(message, err=True)
         sys.exit(3)
-
 
 if __name__ == "__main__":
     cli()

@@ -2,10 +2,41 @@
 from __future__ import annotations
 
 import contextlib
+import json
+import sys
 import time
 from typing import Callable, Iterator, Sequence
 
 import click
+
+#: how progress is rendered: "bar" (tqdm, default), "json" (JSON lines on stderr, for the QGIS plugin and
+#: other programs) or "none"; set once by the ``--progress`` option of the command group
+PROGRESS_MODES = ("bar", "json", "none")
+_progress_mode = "bar"
+
+
+def set_progress_mode(mode: str) -> None:
+    """Choose how :class:`Progress` renders (see :data:`PROGRESS_MODES`)."""
+    global _progress_mode
+    if mode not in PROGRESS_MODES:
+        raise ValueError(f"progress mode {mode!r} is not one of {PROGRESS_MODES}")
+    _progress_mode = mode
+
+
+def progress_mode() -> str:
+    return _progress_mode
+
+
+def emit_event(event: str, **fields) -> None:
+    """Write one JSON-lines event to stderr when ``--progress json`` is on (else nothing).
+
+    Events: ``{"event": "progress", "step": ..., "done": ..., "total": ..., "unit": ...}``,
+    ``{"event": "error", "message": ..., "exit_code": ...}``; one object per line, flushed at once.
+    """
+    if _progress_mode != "json":
+        return
+    sys.stderr.write(json.dumps({"event": event, **fields}, allow_nan=False, default=str) + "\n")
+    sys.stderr.flush()
 
 
 def class_options(f):
@@ -29,15 +60,32 @@ def raster_options(f):
 
 
 class Progress:
-    """A tqdm bar behind the library's ``progress(done, total)`` callback protocol."""
+    """A tqdm bar (or JSON-lines events, see :func:`set_progress_mode`) behind the library's
+    ``progress(done, total)`` callback protocol.
+
+    JSON events are thinned to at most one per :attr:`JSON_INTERVAL_S` seconds, plus the first and the
+    last (``done == total``), so a fast loop does not flood the reader.
+    """
+
+    JSON_INTERVAL_S = 0.2
 
     def __init__(self, desc: str, unit: str = "it", scale: float = 1.0, unit_fmt: str | None = None) -> None:
         self.desc = desc
         self.unit = unit
         self.scale = scale
         self._bar = None
+        self._last_emit = None
 
     def __call__(self, done: float, total: float) -> None:
+        if _progress_mode == "none":
+            return
+        if _progress_mode == "json":
+            now = time.monotonic()
+            if self._last_emit is None or done >= total or now - self._last_emit >= self.JSON_INTERVAL_S:
+                self._last_emit = now
+                emit_event("progress", step=self.desc, done=_finite(done * self.scale),
+                           total=_finite(total * self.scale), unit=self.unit)
+            return
         from tqdm import tqdm
         if self._bar is None:
             self._bar = tqdm(total=total * self.scale, desc=self.desc, unit=self.unit, unit_scale=False,
@@ -59,6 +107,11 @@ def progress(desc: str, unit: str = "it", scale: float = 1.0) -> Iterator[Callab
         yield p
     finally:
         p.close()
+
+
+def _finite(v: float):
+    v = float(v)
+    return v if v == v and abs(v) != float("inf") else None
 
 
 def echo_table(headers: Sequence[str], rows: Sequence[Sequence], *, title: str | None = None) -> None:

@@ -3,7 +3,7 @@
 File layout: the image's exact grid; one uint8 band per class in class order (1 = class present,
 0 = absent), each band's description set to the class name; a last band described ``labelled``
 (1 where any class covers the pixel). Pixels where the image has no data are :data:`MASK_NODATA` (255)
-in every band. Tiled, DEFLATE-compressed, written atomically.
+in every band. A Cloud-Optimized GeoTIFF (tiled, DEFLATE, overviews by nearest value), written atomically.
 
 API: :func:`write_masks_tif` ``(path, label_masks, grid)``, :class:`MaskWriter` (the same, block by
 block) and :func:`read_masks_tif` ``(path) -> (LabelMasks, RasterGrid)``.
@@ -57,7 +57,7 @@ class MaskWriter:
         all_tags.update(tags or {})
         self._writer = GeoTiffWriter(path, grid, count=len(self.class_names) + 1, dtype="uint8",
                                      nodata=MASK_NODATA, band_names=list(self.class_names) + [LABELLED_BAND],
-                                     tags=all_tags, overviews=True,
+                                     tags=all_tags, cog=True,
                                      overview_resampling=Resampling.nearest)  # 0/1 classes: no blending
 
     def __enter__(self) -> "MaskWriter":

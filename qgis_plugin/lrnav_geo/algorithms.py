@@ -1,0 +1,515 @@
+"""Processing algorithms, one per lrnav-geo command: QGIS parameters in, ``lrnav-geo`` arguments out.
+
+Each algorithm only translates parameters into the command's options and runs it through
+:func:`.runner.run_lrnav`; every check of the inputs is the command's own, so the Toolbox and the
+terminal refuse the same inputs with the same one-line message.
+"""
+import json
+import os
+
+from qgis.core import (
+    QgsCoordinateReferenceSystem,
+    QgsLineSymbol,
+    QgsProcessing,
+    QgsProcessingAlgorithm,
+    QgsProcessingContext,
+    QgsProcessingException,
+    QgsProcessingLayerPostProcessorInterface,
+    QgsProcessingOutputBoolean,
+    QgsProcessingOutputNumber,
+    QgsProcessingParameterBoolean,
+    QgsProcessingParameterCrs,
+    QgsProcessingParameterEnum,
+    QgsProcessingParameterField,
+    QgsProcessingParameterFile,
+    QgsProcessingParameterFileDestination,
+    QgsProcessingParameterFolderDestination,
+    QgsProcessingParameterMultipleLayers,
+    QgsProcessingParameterNumber,
+    QgsProcessingParameterPoint,
+    QgsProcessingParameterRasterDestination,
+    QgsProcessingParameterRasterLayer,
+    QgsProcessingParameterString,
+    QgsProcessingParameterVectorLayer,
+    QgsProviderRegistry,
+    QgsSingleSymbolRenderer,
+)
+
+from .runner import run_lrnav
+
+DEVICES = ["auto", "cpu", "cuda"]
+
+
+class StyleLoader(QgsProcessingLayerPostProcessorInterface):
+    """Applies a layer's style once Processing has loaded it into the project.
+
+    ``qml``: a ``.qml`` file beside a raster (the cost style ``lrnav-geo`` writes); ``route=True``: a
+    red line for a route. Instances are kept in :attr:`_alive` because Processing holds only a raw
+    pointer to them.
+    """
+
+    _alive = []
+
+    def __init__(self, qml=None, route=False):
+        super().__init__()
+        self.qml = qml
+        self.route = route
+        StyleLoader._alive.append(self)
+
+    def postProcessLayer(self, layer, context, feedback):  # noqa: N802 - QGIS's name
+        if self.qml and os.path.exists(self.qml):
+            message, ok = layer.loadNamedStyle(self.qml)
+            if not ok and feedback is not None:
+                feedback.reportError(f"could not apply the style {self.qml}: {message}")
+        elif self.route and hasattr(layer, "setRenderer"):
+            symbol = QgsLineSymbol.createSimple({"color": "230,30,30,255", "width": "0.8", "capstyle": "round"})
+            layer.setRenderer(QgsSingleSymbolRenderer(symbol))
+        layer.triggerRepaint()
+
+
+class LrnavAlgorithm(QgsProcessingAlgorithm):
+    """Shared plumbing: names, help, turning layers into file paths, loading outputs with styles."""
+
+    NAME = ""
+    DISPLAY = ""
+    GROUP = ""
+    HELP = ""
+
+    def name(self):
+        return self.NAME
+
+    def displayName(self):  # noqa: N802
+        return self.DISPLAY
+
+    def group(self):
+        return {"labels": "1 Labels and training", "maps": "2 Classification and cost",
+                "routes": "3 Routes", "demo": "0 Demo"}[self.GROUP]
+
+    def groupId(self):  # noqa: N802
+        return self.GROUP
+
+    def shortHelpString(self):  # noqa: N802
+        return self.HELP
+
+    def createInstance(self):  # noqa: N802
+        return type(self)()
+
+    def helpUrl(self):  # noqa: N802
+        return "https://github.com/lrnav-geo/lrnav-geo/blob/main/docs/guide-qgis.md"
+
+    # -- inputs -------------------------------------------------------------------------------------------------
+    def raster_file(self, parameters, name, context):
+        """Path of a raster layer parameter (``None`` when an optional one is empty)."""
+        if _empty(parameters.get(name)):
+            return None
+        layer = self.parameterAsRasterLayer(parameters, name, context)
+        if layer is None:
+            raise QgsProcessingException(f"{self.parameterDefinition(name).description()}: "
+                                         f"{parameters.get(name)!r} is not a raster layer or file")
+        if layer.providerType() != "gdal":
+            raise QgsProcessingException(f"{layer.name()} is a {layer.providerType()} layer; lrnav-geo reads "
+                                         f"raster files: save it as a GeoTIFF first")
+        return layer.source()
+
+    def vector_file(self, layer):
+        """Path of a file-based vector layer (its only or first layer; refused otherwise, with the fix)."""
+        if layer.providerType() != "ogr":
+            raise QgsProcessingException(f"{layer.name()} is a {layer.providerType()} layer; lrnav-geo reads "
+                                         f"vector files: save it as a GeoPackage first (Export > Save Features As)")
+        parts = QgsProviderRegistry.instance().decodeUri("ogr", layer.source())
+        path = parts.get("path") or layer.source()
+        wanted = parts.get("layerName") or ""
+        if wanted:
+            from osgeo import ogr
+            ds = ogr.Open(path)
+            first = ds.GetLayer(0).GetName() if ds is not None and ds.GetLayerCount() else ""
+            if first != wanted:
+                raise QgsProcessingException(f"{path} holds several layers and lrnav-geo reads the first ({first}); "
+                                             f"save the layer {wanted} to its own file first")
+        if layer.subsetString():
+            raise QgsProcessingException(f"{layer.name()} has a filter ({layer.subsetString()}); lrnav-geo reads the "
+                                         f"whole file: save the filtered features to a file first")
+        return path
+
+    def vector_param(self, parameters, name, context):
+        if _empty(parameters.get(name)):
+            return None
+        layer = self.parameterAsVectorLayer(parameters, name, context)
+        if layer is None:
+            raise QgsProcessingException(f"{self.parameterDefinition(name).description()}: "
+                                         f"{parameters.get(name)!r} is not a vector layer or file")
+        return self.vector_file(layer)
+
+    def file_param(self, parameters, name, context):
+        value = self.parameterAsFile(parameters, name, context)
+        return value or None
+
+    def out_path(self, parameters, name, context):
+        if name in parameters and _empty(parameters.get(name)):
+            return None
+        dest = self.parameterDefinition(name)
+        if isinstance(dest, QgsProcessingParameterRasterDestination):
+            value = self.parameterAsOutputLayer(parameters, name, context)
+        else:
+            value = self.parameterAsFileOutput(parameters, name, context)
+        return value or None
+
+    @staticmethod
+    def crs_text(crs):
+        if crs is None or not crs.isValid():
+            return None
+        return crs.authid() or crs.toWkt()
+
+    # -- outputs ------------------------------------------------------------------------------------------------
+    def load_on_completion(self, context, path, name, output_name, *, qml=None, route=False, force=False):
+        """Style ``path`` when Processing loads it (the user ticked "Open output file"), or load it (``force``)."""
+        if not path or not os.path.exists(path) or context.project() is None:
+            return
+        if not context.willLoadLayerOnCompletion(path):
+            if not force:
+                return
+            context.addLayerToLoadOnCompletion(path, QgsProcessingContext.LayerDetails(name, context.project(), output_name))
+        details = context.layerToLoadOnCompletionDetails(path)
+        details.name = name
+        details.setPostProcessor(StyleLoader(qml=qml, route=route))
+
+
+def _empty(value):
+    return value is None or (isinstance(value, str) and value.strip() == "")
+
+
+def _qml_beside(path):
+    return os.path.splitext(path)[0] + ".qml" if path else None
+
+
+class Rasterize(LrnavAlgorithm):
+    NAME, DISPLAY, GROUP = "rasterize", "Rasterize labels to class masks", "labels"
+    HELP = ("Burns vector labels into one 0/1 band per class plus a 'labelled' band on the exact grid of the "
+            "image (lrnav-geo rasterize). Either a class field with a value-to-name map (e.g. 1=forest,2=water) "
+            "or, for a layer of one class, only the map (1=building) with the field holding 1.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterRasterLayer("INPUT", "Image"))
+        self.addParameter(QgsProcessingParameterVectorLayer("LABELS", "Label polygons (lines/points with a buffer)",
+                                                            [QgsProcessing.TypeVectorAnyGeometry]))
+        self.addParameter(QgsProcessingParameterField("CLASS_FIELD", "Class field", parentLayerParameterName="LABELS",
+                                                      optional=True))
+        self.addParameter(QgsProcessingParameterString("CLASSES", "Classes (value=name,..., in output order)",
+                                                       optional=True))
+        self.addParameter(QgsProcessingParameterNumber("BUFFER_M", "Buffer width for lines and points (m)",
+                                                       QgsProcessingParameterNumber.Double, optional=True, minValue=0))
+        self.addParameter(QgsProcessingParameterBoolean("ALL_TOUCHED", "Burn every pixel a polygon touches",
+                                                        defaultValue=False))
+        self.addParameter(QgsProcessingParameterCrs("LABELS_CRS", "CRS to assume for labels without one",
+                                                    optional=True))
+        self.addParameter(QgsProcessingParameterCrs("RASTER_CRS", "CRS to assume for an image without one",
+                                                    optional=True))
+        self.addParameter(QgsProcessingParameterRasterDestination("OUTPUT", "Class masks"))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        out = self.out_path(parameters, "OUTPUT", context)
+        args = [self.raster_file(parameters, "INPUT", context), self.vector_param(parameters, "LABELS", context)]
+        fields = self.parameterAsFields(parameters, "CLASS_FIELD", context)
+        if fields:
+            args += ["--class-field", fields[0]]
+        classes = self.parameterAsString(parameters, "CLASSES", context)
+        if classes:
+            args += ["--classes", classes]
+        if not _empty(parameters.get("BUFFER_M")):
+            args += ["--buffer-m", repr(self.parameterAsDouble(parameters, "BUFFER_M", context))]
+        if self.parameterAsBoolean(parameters, "ALL_TOUCHED", context):
+            args.append("--all-touched")
+        for pname, flag in (("LABELS_CRS", "--labels-crs"), ("RASTER_CRS", "--crs")):
+            crs = self.crs_text(self.parameterAsCrs(parameters, pname, context))
+            if crs:
+                args += [flag, crs]
+        run_lrnav("rasterize", args + ["-o", out], feedback)
+        self.load_on_completion(context, out, "class masks", "OUTPUT")
+        return {"OUTPUT": out}
+
+
+class Dataset(LrnavAlgorithm):
+    NAME, DISPLAY, GROUP = "dataset", "Build a training set", "labels"
+    HELP = ("Samples Method A (presence of each class in the patch) or Method B (class of the centre pixel) "
+            "training patches with disjoint train/calibration/test regions (lrnav-geo dataset). Give the class "
+            "masks from 'Rasterize labels', or label polygons with their class field and classes.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterRasterLayer("INPUT", "Image"))
+        self.addParameter(QgsProcessingParameterRasterLayer("MASKS", "Class masks (from Rasterize labels)",
+                                                            optional=True))
+        self.addParameter(QgsProcessingParameterVectorLayer("LABELS", "Or: label polygons", optional=True))
+        self.addParameter(QgsProcessingParameterField("CLASS_FIELD", "Class field", parentLayerParameterName="LABELS",
+                                                      optional=True))
+        self.addParameter(QgsProcessingParameterString("CLASSES", "Classes (value=name,...)", optional=True))
+        self.addParameter(QgsProcessingParameterEnum("METHOD", "Method", ["A", "B"], defaultValue=0))
+        self.addParameter(QgsProcessingParameterString("BACKGROUND", "Method B: class for unlabelled centres "
+                                                       "(e.g. other)", optional=True))
+        self.addParameter(QgsProcessingParameterNumber("COUNT", "Patches", defaultValue=30000, minValue=1))
+        self.addParameter(QgsProcessingParameterString("SPLIT", "Split (halves, halves:lr, blocks:B, images)",
+                                                       defaultValue="halves"))
+        self.addParameter(QgsProcessingParameterNumber("SEED", "Seed", defaultValue=0))
+        self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Training set", "Training set (*.npz)"))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        out = self.out_path(parameters, "OUTPUT", context)
+        args = [self.raster_file(parameters, "INPUT", context)]
+        labels = self.vector_param(parameters, "LABELS", context)
+        if labels:
+            args.append(labels)
+        masks = self.raster_file(parameters, "MASKS", context)
+        if masks:
+            args += ["--masks", masks]
+        fields = self.parameterAsFields(parameters, "CLASS_FIELD", context)
+        if fields:
+            args += ["--class-field", fields[0]]
+        classes = self.parameterAsString(parameters, "CLASSES", context)
+        if classes:
+            args += ["--classes", classes]
+        args += ["--method", ["A", "B"][self.parameterAsEnum(parameters, "METHOD", context)]]
+        background = self.parameterAsString(parameters, "BACKGROUND", context)
+        if background:
+            args += ["--background", background]
+        args += ["--count", self.parameterAsInt(parameters, "COUNT", context),
+                 "--split", self.parameterAsString(parameters, "SPLIT", context),
+                 "--seed", self.parameterAsInt(parameters, "SEED", context), "-o", out]
+        run_lrnav("dataset", args, feedback)
+        return {"OUTPUT": out}
+
+
+class Train(LrnavAlgorithm):
+    NAME, DISPLAY, GROUP = "train", "Train the classifier", "labels"
+    HELP = ("Trains the reference CNN on a training set and calibrates its outputs into probabilities "
+            "(lrnav-geo train). Early stopping on the test region.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterFile("DATASET", "Training set (.npz)", extension="npz"))
+        self.addParameter(QgsProcessingParameterNumber("EPOCHS", "Most epochs", defaultValue=20, minValue=1))
+        self.addParameter(QgsProcessingParameterNumber("SEED", "Seed", defaultValue=0))
+        self.addParameter(QgsProcessingParameterEnum("DEVICE", "Device", DEVICES, defaultValue=0))
+        self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Model", "lrnav-geo model (*.lrnav)"))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        out = self.out_path(parameters, "OUTPUT", context)
+        run_lrnav("train", [self.file_param(parameters, "DATASET", context), "-o", out,
+                            "--epochs", self.parameterAsInt(parameters, "EPOCHS", context),
+                            "--seed", self.parameterAsInt(parameters, "SEED", context),
+                            "--device", DEVICES[self.parameterAsEnum(parameters, "DEVICE", context)]], feedback)
+        return {"OUTPUT": out}
+
+
+class Classify(LrnavAlgorithm):
+    NAME, DISPLAY, GROUP = "classify", "Classify an image (probabilities and cost)", "maps"
+    HELP = ("Writes a probability GeoTIFF (one band per class) and, optionally, a cost GeoTIFF (cost per metre) "
+            "with its QGIS style, block by block (lrnav-geo classify). Pixels within 14 px of the image edge or "
+            "near nodata are nodata. The mission profile (TOML) holds the class weights.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterFile("MODEL", "Model (.lrnav)", extension="lrnav"))
+        self.addParameter(QgsProcessingParameterRasterLayer("INPUT", "Image"))
+        self.addParameter(QgsProcessingParameterFile("PROFILE", "Mission profile (.toml)", extension="toml",
+                                                     optional=True))
+        self.addParameter(QgsProcessingParameterEnum("MODE", "Mode (fast: stride 4, 16x less work)",
+                                                     ["dense", "fast"], defaultValue=0))
+        self.addParameter(QgsProcessingParameterEnum("DTYPE", "Probability type", ["float32", "uint8"],
+                                                     defaultValue=0))
+        self.addParameter(QgsProcessingParameterCrs("RASTER_CRS", "CRS to assume for an image without one",
+                                                    optional=True))
+        self.addParameter(QgsProcessingParameterEnum("DEVICE", "Device", DEVICES, defaultValue=0))
+        self.addParameter(QgsProcessingParameterRasterDestination("OUTPUT", "Probabilities"))
+        self.addParameter(QgsProcessingParameterRasterDestination("COST", "Cost per metre", optional=True,
+                                                                  createByDefault=True))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        out = self.out_path(parameters, "OUTPUT", context)
+        cost = self.out_path(parameters, "COST", context)
+        args = [self.file_param(parameters, "MODEL", context), self.raster_file(parameters, "INPUT", context),
+                "-o", out, "--mode", ["dense", "fast"][self.parameterAsEnum(parameters, "MODE", context)],
+                "--dtype", ["float32", "uint8"][self.parameterAsEnum(parameters, "DTYPE", context)],
+                "--device", DEVICES[self.parameterAsEnum(parameters, "DEVICE", context)]]
+        if cost:
+            args += ["--cost", cost]
+        profile = self.file_param(parameters, "PROFILE", context)
+        if profile:
+            args += ["--profile", profile]
+        crs = self.crs_text(self.parameterAsCrs(parameters, "RASTER_CRS", context))
+        if crs:
+            args += ["--crs", crs]
+        run_lrnav("classify", args, feedback)
+        self.load_on_completion(context, out, "probabilities", "OUTPUT")
+        self.load_on_completion(context, cost, "cost per metre", "COST", qml=_qml_beside(cost))
+        return {"OUTPUT": out, "COST": cost}
+
+
+class Costmap(LrnavAlgorithm):
+    NAME, DISPLAY, GROUP = "costmap", "Recompute a cost map", "maps"
+    HELP = ("Recomputes the cost GeoTIFF of a probability GeoTIFF with a mission profile's class weights, "
+            "without running the classifier again (lrnav-geo costmap). Writes the QGIS style beside it.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterRasterLayer("INPUT", "Probabilities (from Classify)"))
+        self.addParameter(QgsProcessingParameterFile("PROFILE", "Mission profile (.toml)", extension="toml",
+                                                     optional=True))
+        self.addParameter(QgsProcessingParameterRasterDestination("OUTPUT", "Cost per metre"))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        out = self.out_path(parameters, "OUTPUT", context)
+        args = [self.raster_file(parameters, "INPUT", context), "-o", out]
+        profile = self.file_param(parameters, "PROFILE", context)
+        if profile:
+            args += ["--profile", profile]
+        run_lrnav("costmap", args, feedback)
+        self.load_on_completion(context, out, "cost per metre", "OUTPUT", qml=_qml_beside(out))
+        return {"OUTPUT": out}
+
+
+ROUTE_NUMBERS = (("LENGTH_M", "length_m", "Length (m)"), ("COST", "cost", "Cost"),
+                 ("TIME_S", "time_s", "Time (s)"), ("ENERGY_KJ", "energy_kj", "Energy (kJ)"))
+
+
+def _add_route_outputs(alg):
+    for key, _, label in ROUTE_NUMBERS:
+        alg.addOutput(QgsProcessingOutputNumber(key, label))
+    alg.addOutput(QgsProcessingOutputBoolean("BATTERY_OK", "The battery suffices"))
+
+
+def _route_results(path):
+    """Totals of the whole route (the last feature of a route GeoJSON)."""
+    with open(path, encoding="utf-8") as f:
+        props = json.load(f)["features"][-1]["properties"]
+    out = {key: props.get(field) for key, field, _ in ROUTE_NUMBERS}
+    out["BATTERY_OK"] = bool(props.get("battery_ok"))
+    return out
+
+
+class Route(LrnavAlgorithm):
+    NAME, DISPLAY, GROUP = "route", "Plan a least-cost route", "routes"
+    HELP = ("Plans the least-cost route on a cost raster through start, via and goal points picked on the map "
+            "(or a point layer with an order field), never entering nodata or exclusion zones (lrnav-geo route). "
+            "Writes a GeoJSON (EPSG:4326) with one line per leg plus the whole route: length_m, cost, time_s, "
+            "energy_kj, shares over low-confidence and high-cost ground, and the battery verdict.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterRasterLayer("INPUT", "Cost raster (cost per metre)"))
+        self.addParameter(QgsProcessingParameterPoint("START", "Start", optional=True))
+        self.addParameter(QgsProcessingParameterPoint("VIA", "Via point", optional=True))
+        self.addParameter(QgsProcessingParameterPoint("VIA2", "Second via point", optional=True))
+        self.addParameter(QgsProcessingParameterPoint("GOAL", "Goal", optional=True))
+        self.addParameter(QgsProcessingParameterVectorLayer("POINTS", "Or: waypoint layer",
+                                                            [QgsProcessing.TypeVectorPoint], optional=True))
+        self.addParameter(QgsProcessingParameterField("ORDER_FIELD", "Waypoint order field",
+                                                      parentLayerParameterName="POINTS", optional=True))
+        self.addParameter(QgsProcessingParameterMultipleLayers("EXCLUDE", "Exclusion zones",
+                                                               QgsProcessing.TypeVectorPolygon, optional=True))
+        self.addParameter(QgsProcessingParameterMultipleLayers("SAFETY", "Safety zones (travel only inside)",
+                                                               QgsProcessing.TypeVectorPolygon, optional=True))
+        self.addParameter(QgsProcessingParameterNumber("MARGIN_M", "Soft margin around exclusion zones (m)",
+                                                       QgsProcessingParameterNumber.Double, defaultValue=0.0,
+                                                       minValue=0.0))
+        self.addParameter(QgsProcessingParameterFile("PROFILE", "Mission profile (.toml)", extension="toml",
+                                                     optional=True))
+        self.addParameter(QgsProcessingParameterEnum("CONNECTIVITY", "Neighbours", ["8", "16"], defaultValue=0))
+        self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Route", "GeoJSON (*.geojson)"))
+        self.addParameter(QgsProcessingParameterFileDestination("GPKG", "Route in the raster CRS",
+                                                                "GeoPackage (*.gpkg)", optional=True,
+                                                                createByDefault=False))
+        _add_route_outputs(self)
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        out = self.out_path(parameters, "OUTPUT", context)
+        gpkg = self.out_path(parameters, "GPKG", context) if not _empty(parameters.get("GPKG")) else None
+        cost = self.raster_file(parameters, "INPUT", context)
+        args = [cost, "-o", out]
+        names = [n for n in ("START", "VIA", "VIA2", "GOAL") if not _empty(parameters.get(n))]
+        if names:
+            # the points go to the command in the CRS they were given in (the first point's), so the
+            # Toolbox and the terminal route from the same numbers
+            crs = self.parameterAsPointCrs(parameters, names[0], context)
+            if not crs.isValid():
+                layer = self.parameterAsRasterLayer(parameters, "INPUT", context)
+                crs = layer.crs() if layer is not None else QgsCoordinateReferenceSystem()
+            for n in names:
+                p = self.parameterAsPoint(parameters, n, context, crs)
+                flag = {"START": "--start", "GOAL": "--goal"}.get(n, "--via")
+                args += [flag, f"{p.x()!r},{p.y()!r}"]
+            if crs.isValid():
+                args += ["--crs", self.crs_text(crs)]
+        points = self.vector_param(parameters, "POINTS", context)
+        if points:
+            args += ["--points", points]
+            fields = self.parameterAsFields(parameters, "ORDER_FIELD", context)
+            if fields:
+                args += ["--order-field", fields[0]]
+        for pname, flag in (("EXCLUDE", "--exclude"), ("SAFETY", "--safety")):
+            for layer in self.parameterAsLayerList(parameters, pname, context):
+                args += [flag, self.vector_file(layer)]
+        margin = self.parameterAsDouble(parameters, "MARGIN_M", context)
+        if margin:
+            args += ["--margin-m", repr(margin)]
+        profile = self.file_param(parameters, "PROFILE", context)
+        if profile:
+            args += ["--profile", profile]
+        args += ["--connectivity", ["8", "16"][self.parameterAsEnum(parameters, "CONNECTIVITY", context)]]
+        if gpkg:
+            args += ["--gpkg", gpkg]
+        run_lrnav("route", args, feedback)
+        self.load_on_completion(context, out, "route", "OUTPUT", route=True, force=True)
+        return {"OUTPUT": out, "GPKG": gpkg, **_route_results(out)}
+
+
+class Estimate(LrnavAlgorithm):
+    NAME, DISPLAY, GROUP = "estimate", "Estimate time and energy of a route", "routes"
+    HELP = ("Time and energy of a route per leg and in total over a cost raster, and whether the battery "
+            "(minus the reserve) suffices (lrnav-geo estimate). The route is written again with these numbers.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterVectorLayer("ROUTE", "Route (GeoJSON from Plan a route)",
+                                                            [QgsProcessing.TypeVectorLine]))
+        self.addParameter(QgsProcessingParameterRasterLayer("INPUT", "Cost raster"))
+        self.addParameter(QgsProcessingParameterFile("PROFILE", "Mission profile (.toml)", extension="toml",
+                                                     optional=True))
+        self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Route with the estimate",
+                                                                "GeoJSON (*.geojson)"))
+        _add_route_outputs(self)
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        out = self.out_path(parameters, "OUTPUT", context)
+        args = [self.vector_param(parameters, "ROUTE", context), self.raster_file(parameters, "INPUT", context),
+                "-o", out]
+        profile = self.file_param(parameters, "PROFILE", context)
+        if profile:
+            args += ["--profile", profile]
+        run_lrnav("estimate", args, feedback)
+        return {"OUTPUT": out, **_route_results(out)}
+
+
+class Demo(LrnavAlgorithm):
+    NAME, DISPLAY, GROUP = "demo", "Run the demo on the sample tiles", "demo"
+    HELP = ("Runs the whole pipeline (rasterize, dataset, train, classify, cost, route, estimate) on the bundled "
+            "Massachusetts sample tile into a folder and loads the probabilities, the styled cost map and the "
+            "route (lrnav-geo demo). A rerun keeps finished steps.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterFile("SAMPLES", "sample_tiles folder (empty: the installed checkout's)",
+                                                     behavior=QgsProcessingParameterFile.Folder, optional=True))
+        self.addParameter(QgsProcessingParameterNumber("EPOCHS", "Most training epochs", defaultValue=20, minValue=1))
+        self.addParameter(QgsProcessingParameterEnum("DEVICE", "Device", DEVICES, defaultValue=0))
+        self.addParameter(QgsProcessingParameterFolderDestination("OUTPUT", "Output folder"))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        out = self.parameterAsFileOutput(parameters, "OUTPUT", context)
+        args = ["--out", out, "--epochs", self.parameterAsInt(parameters, "EPOCHS", context),
+                "--device", DEVICES[self.parameterAsEnum(parameters, "DEVICE", context)]]
+        samples = self.file_param(parameters, "SAMPLES", context)
+        if samples:
+            args += ["--samples", samples]
+        run_lrnav("demo", args, feedback)
+        cost = os.path.join(out, "cost.tif")
+        self.load_on_completion(context, os.path.join(out, "probs.tif"), "probabilities", "OUTPUT", force=True)
+        self.load_on_completion(context, cost, "cost per metre", "OUTPUT", qml=_qml_beside(cost), force=True)
+        self.load_on_completion(context, os.path.join(out, "route.geojson"), "route", "OUTPUT", route=True,
+                                force=True)
+        return {"OUTPUT": out}
+
+
+ALGORITHMS = [Demo, Rasterize, Dataset, Train, Classify, Costmap, Route, Estimate]
