@@ -1,12 +1,14 @@
 # Two commands do all set-up on a fresh machine with Python 3.11 and pip:
 #   make demo   -- runs the main job on sample_tiles/ (outputs in demo_out/)
 #   make test   -- runs the test suite
+# QGIS (optional): make qgis-test installs QGIS 3.x from the system's packages (apt, as root) and runs
+# the QGIS checks; make qgis-plugin packages the Processing plugin as dist/lrnav_geo_qgis.zip.
 PYTHON ?= python3.11
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test venv bench clean
+.PHONY: demo test venv bench clean qgis-install qgis-test qgis-plugin
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found; install Python 3.11 or run 'make PYTHON=python3 ...'"; exit 1; }
@@ -25,8 +27,21 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
+# QGIS's Python bindings belong to the system Python (/usr/bin/python3), not to the venv
+qgis-install:
+	@if /usr/bin/python3 -c "import qgis.core" >/dev/null 2>&1; then echo "QGIS is installed"; \
+	else command -v apt-get >/dev/null 2>&1 || { echo "error: no apt-get here; install QGIS and its Python bindings (python3-qgis) yourself"; exit 1; }; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq qgis python3-qgis >/dev/null; fi
+
+qgis-test: $(STAMP) qgis-install
+	LRNAV_REQUIRE_QGIS=1 $(BIN)/python -m pytest -q tests/test_qgis.py
+
+qgis-plugin:
+	python3 qgis_plugin/package.py dist/lrnav_geo_qgis.zip
+
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py
 
 clean:
-	rm -rf demo_out .pytest_cache
+	rm -rf demo_out .pytest_cache dist

@@ -134,7 +134,7 @@ def outputs(tmp_path_factory) -> dict:
 def seen(outputs) -> dict:
     """What QGIS reports about every output, and a render of cost + route."""
     o = outputs
-    args = {"rasters": {"probs": o["probs"], "cost": o["cost"], "masks": o["masks"]},
+    args = {"profile": str(o["work"] / "profile"), "rasters": {"probs": o["probs"], "cost": o["cost"], "masks": o["masks"]},
             "vectors": {"route": o["route"], "gpkg": o["gpkg"]},
             "render": {"cost": o["cost"], "route": o["route"], "png": o["work"] / "render.png", "width_px": 600}}
     return run_qgis_script("inspect_outputs.py", args, o["work"])
@@ -258,3 +258,102 @@ def test_qgis_render_shows_the_route_where_the_geojson_says_over_the_styled_cost
     # nodata (the 14-px edge band) is transparent: the white background shows through
     edge = ~np.isfinite(sample) & (dist_to_route > 6)
     assert edge.any() and (grey[edge] > 250).mean() > 0.99
+
+
+@pytest.fixture(scope="module")
+def plugin_run(outputs, tmp_path_factory) -> dict:
+    """The plugin ZIP (as ``make qgis-plugin`` builds it) installed into a fresh profile and run."""
+    work = tmp_path_factory.mktemp("qgis_plugin")
+    sys.path.insert(0, str(ROOT / "qgis_plugin"))
+    try:
+        from package import package
+    finally:
+        sys.path.pop(0)
+    zip_path = package(str(work / "dist" / "lrnav_geo_qgis.zip"))
+    nocrs = work / "nocrs.tif"
+    with rasterio.open(outputs["crop"]) as src:
+        prof = src.profile
+        prof.pop("crs")
+        data = src.read()
+    with rasterio.open(nocrs, "w", **prof) as dst:
+        dst.write(data)
+    out = work / "out"
+    for sub in ("", "bad", "cancel"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    args = {"zip": zip_path, "profile": str(work / "profile"), "out": str(out), "crop": outputs["crop"],
+            "nocrs": str(nocrs), "model": outputs["model"], "profile_toml": PROFILE,
+            "start": START, "via": VIA, "goal": GOAL}
+    report = run_qgis_script("run_plugin.py", args, work, LRNAV_GEO=lrnav_executable())
+    report["out"], report["work"], report["nocrs"] = out, work, nocrs
+    return report
+
+
+def test_plugin_zip_installs_into_a_fresh_profile_and_lists_its_algorithms(plugin_run):
+    r = plugin_run
+    assert r["settings_dir"].rstrip("/").startswith(str(r["work"] / "profile"))
+    assert r["available"] and r["loaded"] and r["started"]
+    assert r["module_file"].startswith(str(r["work"] / "profile" / "python" / "plugins" / "lrnav_geo"))
+    assert r["metadata_version"] == "0.1.0"
+    assert r["provider"] == "lrnav-geo"
+    want = {f"lrnavgeo:{n}" for n in ("rasterize", "dataset", "train", "classify", "costmap", "route", "estimate")}
+    assert want <= set(r["algorithms"])
+    assert {"START", "VIA", "GOAL"} <= set(r["point_params"])  # points picked on the map
+
+
+def test_plugin_classify_and_route_write_the_same_files_as_the_cli(plugin_run, outputs):
+    out = plugin_run["out"]
+    for name in ("probs.tif", "cost.tif", "cost.qml", "cost.png", "route.geojson"):
+        assert sha256(out / name) == sha256(outputs["work"] / name), name
+    # a GeoPackage records its write time, so compare what it holds
+    import geopandas as gpd
+    a, b = gpd.read_file(out / "route.gpkg"), gpd.read_file(outputs["gpkg"])
+    assert a.crs == b.crs and list(a.columns) == list(b.columns)
+    assert a.drop(columns="geometry").equals(b.drop(columns="geometry"))
+    assert all(ga.equals_exact(gb, 0) for ga, gb in zip(a.geometry, b.geometry))
+    # the route's totals come back as algorithm outputs
+    whole = json.loads((out / "route.geojson").read_text())["features"][-1]["properties"]
+    res = plugin_run["route"]["results"]
+    assert res["LENGTH_M"] == pytest.approx(whole["length_m"]) and res["ENERGY_KJ"] == pytest.approx(whole["energy_kj"])
+    assert res["BATTERY_OK"] is True
+
+
+def test_plugin_reports_progress_and_loads_outputs_with_their_styles(plugin_run):
+    c = plugin_run["classify"]
+    assert c["progress"] and max(c["progress"]) == pytest.approx(100.0)
+    assert any("classify" in t for t in c["texts"])
+    assert any(kind == "command" and "--progress json classify" in text for kind, text in c["log"])
+    layers = {lay["name"]: lay for lay in plugin_run["layers"]}
+    cost = layers["cost per metre"]
+    assert cost["valid"] and cost["renderer"] == "singlebandpseudocolor" and cost["ramp"] == ["#000000", "#ffffff"]
+    assert layers["probabilities"]["valid"]
+    route = layers["route"]
+    assert route["valid"] and route["renderer"] == "singleSymbol" and route["color"] == "#e61e1e"
+
+
+def test_bad_input_from_the_toolbox_reaches_the_log_as_the_cli_one_line_message(plugin_run, outputs, run_cli):
+    def cli_error(*args) -> str:
+        code, _, err = run_cli(*args)
+        lines = err.strip().splitlines()
+        assert code == 1 and len(lines) == 1 and lines[0].startswith("error: "), (code, lines)
+        return lines[0][len("error: "):]
+
+    out = plugin_run["out"]
+    nocrs_msg = cli_error("classify", outputs["model"], plugin_run["nocrs"], "-o", out / "bad" / "cli.tif")
+    outside_msg = cli_error("route", out / "cost.tif", "--start", "0.0,0.0", "--goal", "%r,%r" % GOAL,
+                            "--crs", "EPSG:26986", "-o", out / "bad" / "cli.geojson")
+    assert "CRS" in nocrs_msg and "outside" in outside_msg
+    for key, msg in (("bad_nocrs", nocrs_msg), ("bad_outside", outside_msg)):
+        r = plugin_run[key]
+        assert r["params_ok"], r["params_msg"]
+        assert r["ok"] is False
+        assert msg in r["errors"], (r["errors"], msg)  # the CLI's line, as it is
+        text = "\n".join(t for _, t in r["log"]) + "\n".join(r["errors"])
+        assert "Traceback" not in text and "File \"" not in text
+    assert plugin_run["raised"] == nocrs_msg
+    assert sorted(os.listdir(out / "bad")) == []  # nothing written by the failed runs
+
+
+def test_cancelling_in_the_toolbox_stops_the_command_and_leaves_no_output(plugin_run):
+    r = plugin_run["cancelled"]
+    assert r["ok"] is False and any("cancelled" in e for e in r["errors"])
+    assert plugin_run["cancel_dir"] == []

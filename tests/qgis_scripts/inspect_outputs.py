@@ -1,6 +1,6 @@
 """Open lrnav-geo's outputs in QGIS and report what QGIS sees; render cost + route to a PNG.
 
-Args (JSON): {"rasters": {key: path}, "vectors": {key: path}, "render": {"cost": path, "route": path,
+Args (JSON): {"profile": a fresh profile folder, "rasters": {key: path}, "vectors": {key: path}, "render": {"cost": path, "route": path,
 "png": path, "width_px": int}}. Report: per raster: valid, crs, size, bands (QGIS's band names),
 nodata, pyramids, renderer type and ramp after loading the layer with its default style (the ``.qml``
 beside it); per vector: valid, crs, feature count, fields, geometry type, attributes; the render's
@@ -90,7 +90,7 @@ def render(spec):
 
 
 def main(args):
-    start()
+    start(args.get("profile"))
     report = {"rasters": {k: raster_facts(p) for k, p in args.get("rasters", {}).items()},
               "vectors": {k: vector_facts(p) for k, p in args.get("vectors", {}).items()}}
     if args.get("render"):
