@@ -8,7 +8,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test venv bench clean qgis-install qgis-test qgis-plugin
+.PHONY: demo test venv bench clean qgis-install qgis-test qgis-plugin qgis-figure
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found; install Python 3.11 or run 'make PYTHON=python3 ...'"; exit 1; }
@@ -39,6 +39,11 @@ qgis-test: $(STAMP) qgis-install
 
 qgis-plugin:
 	python3 qgis_plugin/package.py dist/lrnav_geo_qgis.zip
+
+# the docs' map picture, drawn by QGIS from demo_out/ (run make demo first)
+qgis-figure: qgis-install
+	@test -f demo_out/cost.tif || { echo "error: demo_out/cost.tif not found; run make demo first"; exit 1; }
+	QT_QPA_PLATFORM=offscreen /usr/bin/python3 docs/qgis_figure.py demo_out docs/img/qgis-demo.png
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py

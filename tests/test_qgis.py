@@ -350,6 +350,9 @@ def test_bad_input_from_the_toolbox_reaches_the_log_as_the_cli_one_line_message(
         text = "\n".join(t for _, t in r["log"]) + "\n".join(r["errors"])
         assert "Traceback" not in text and "File \"" not in text
     assert plugin_run["raised"] == nocrs_msg
+    # the option the message names is translated into the Toolbox parameter, on a line of its own
+    assert ["info", "in the Toolbox, --crs is the parameter 'CRS to assume for an image without one'"] \
+        in plugin_run["bad_nocrs"]["log"]
     assert sorted(os.listdir(out / "bad")) == []  # nothing written by the failed runs
 
 
@@ -357,3 +360,27 @@ def test_cancelling_in_the_toolbox_stops_the_command_and_leaves_no_output(plugin
     r = plugin_run["cancelled"]
     assert r["ok"] is False and any("cancelled" in e for e in r["errors"])
     assert plugin_run["cancel_dir"] == []
+
+
+def test_qgis_process_runs_the_route_algorithm_headless_with_the_same_result(plugin_run, outputs):
+    """``qgis_process run lrnavgeo:route`` (Debian: ``qgis_process.bin``) with the plugin enabled in a profile."""
+    import zipfile
+    exe = shutil.which("qgis_process.bin") or shutil.which("qgis_process")
+    if exe is None:
+        pytest.skip("qgis_process is not installed (Debian: package qgis)")
+    root = plugin_run["work"] / "qgis_process_root"
+    profile = root / "profiles" / "default"
+    with zipfile.ZipFile(plugin_run["work"] / "dist" / "lrnav_geo_qgis.zip") as zf:
+        zf.extractall(profile / "python" / "plugins")
+    (profile / "QGIS").mkdir(parents=True)
+    (profile / "QGIS" / "QGIS3.ini").write_text("[PythonPlugins]\nlrnav_geo=true\n")
+    out = plugin_run["work"] / "qgis_process_route.geojson"
+    pt = lambda xy: "%r,%r [EPSG:26986]" % xy  # noqa: E731
+    r = subprocess.run([exe, "run", "lrnavgeo:route", "--json", "--", f"INPUT={outputs['cost']}",
+                        f"START={pt(START)}", f"VIA={pt(VIA)}", f"GOAL={pt(GOAL)}", f"PROFILE={PROFILE}",
+                        f"OUTPUT={out}"], capture_output=True, text=True, timeout=600,
+                       env=_qgis_env(QGIS_CUSTOM_CONFIG_PATH=str(root), LRNAV_GEO=lrnav_executable()))
+    assert r.returncode == 0, r.stderr[-3000:]
+    results = json.loads(r.stdout)["results"]
+    assert results["OUTPUT"] == str(out) and results["BATTERY_OK"] is True
+    assert sha256(out) == sha256(outputs["route"])

@@ -6,6 +6,7 @@ terminal refuse the same inputs with the same one-line message.
 """
 import json
 import os
+import re
 
 from qgis.core import (
     QgsCoordinateReferenceSystem,
@@ -74,6 +75,8 @@ class LrnavAlgorithm(QgsProcessingAlgorithm):
     DISPLAY = ""
     GROUP = ""
     HELP = ""
+    #: command-line option -> parameter name, to translate options named in the command's messages
+    FLAGS = {}
 
     def name(self):
         return self.NAME
@@ -160,6 +163,19 @@ class LrnavAlgorithm(QgsProcessingAlgorithm):
             return None
         return crs.authid() or crs.toWkt()
 
+    def run_command(self, command, args, feedback):
+        """Run the command; on failure, say which parameter an option named in the message is."""
+        try:
+            return run_lrnav(command, args, feedback)
+        except QgsProcessingException as exc:
+            message = str(exc)
+            if feedback is not None:
+                for flag, pname in self.FLAGS.items():
+                    if re.search(r"(?<![\w-])" + re.escape(flag) + r"(?![\w-])", message) and self.parameterDefinition(pname) is not None:
+                        feedback.pushInfo(f"in the Toolbox, {flag} is the parameter "
+                                          f"'{self.parameterDefinition(pname).description()}'")
+            raise
+
     # -- outputs ------------------------------------------------------------------------------------------------
     def load_on_completion(self, context, path, name, output_name, *, qml=None, route=False, force=False):
         """Style ``path`` when Processing loads it (the user ticked "Open output file"), or load it (``force``)."""
@@ -184,6 +200,7 @@ def _qml_beside(path):
 
 class Rasterize(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "rasterize", "Rasterize labels to class masks", "labels"
+    FLAGS = {"--class-field": "CLASS_FIELD", "--classes": "CLASSES", "--buffer-m": "BUFFER_M", "--labels-crs": "LABELS_CRS", "--crs": "RASTER_CRS"}
     HELP = ("Burns vector labels into one 0/1 band per class plus a 'labelled' band on the exact grid of the "
             "image (lrnav-geo rasterize). Either a class field with a value-to-name map (e.g. 1=forest,2=water) "
             "or, for a layer of one class, only the map (1=building) with the field holding 1.")
@@ -223,13 +240,14 @@ class Rasterize(LrnavAlgorithm):
             crs = self.crs_text(self.parameterAsCrs(parameters, pname, context))
             if crs:
                 args += [flag, crs]
-        run_lrnav("rasterize", args + ["-o", out], feedback)
+        self.run_command("rasterize", args + ["-o", out], feedback)
         self.load_on_completion(context, out, "class masks", "OUTPUT")
         return {"OUTPUT": out}
 
 
 class Dataset(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "dataset", "Build a training set", "labels"
+    FLAGS = {"--masks": "MASKS", "--class-field": "CLASS_FIELD", "--classes": "CLASSES", "--method": "METHOD", "--background": "BACKGROUND", "--count": "COUNT", "--split": "SPLIT"}
     HELP = ("Samples Method A (presence of each class in the patch) or Method B (class of the centre pixel) "
             "training patches with disjoint train/calibration/test regions (lrnav-geo dataset). Give the class "
             "masks from 'Rasterize labels', or label polygons with their class field and classes.")
@@ -273,12 +291,13 @@ class Dataset(LrnavAlgorithm):
         args += ["--count", self.parameterAsInt(parameters, "COUNT", context),
                  "--split", self.parameterAsString(parameters, "SPLIT", context),
                  "--seed", self.parameterAsInt(parameters, "SEED", context), "-o", out]
-        run_lrnav("dataset", args, feedback)
+        self.run_command("dataset", args, feedback)
         return {"OUTPUT": out}
 
 
 class Train(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "train", "Train the classifier", "labels"
+    FLAGS = {"--epochs": "EPOCHS", "--device": "DEVICE"}
     HELP = ("Trains the reference CNN on a training set and calibrates its outputs into probabilities "
             "(lrnav-geo train). Early stopping on the test region.")
 
@@ -291,7 +310,7 @@ class Train(LrnavAlgorithm):
 
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
         out = self.out_path(parameters, "OUTPUT", context)
-        run_lrnav("train", [self.file_param(parameters, "DATASET", context), "-o", out,
+        self.run_command("train", [self.file_param(parameters, "DATASET", context), "-o", out,
                             "--epochs", self.parameterAsInt(parameters, "EPOCHS", context),
                             "--seed", self.parameterAsInt(parameters, "SEED", context),
                             "--device", DEVICES[self.parameterAsEnum(parameters, "DEVICE", context)]], feedback)
@@ -300,6 +319,7 @@ class Train(LrnavAlgorithm):
 
 class Classify(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "classify", "Classify an image (probabilities and cost)", "maps"
+    FLAGS = {"--crs": "RASTER_CRS", "--profile": "PROFILE", "--mode": "MODE", "--dtype": "DTYPE", "--cost": "COST", "--device": "DEVICE", "-o": "OUTPUT"}
     HELP = ("Writes a probability GeoTIFF (one band per class) and, optionally, a cost GeoTIFF (cost per metre) "
             "with its QGIS style, block by block (lrnav-geo classify). Pixels within 14 px of the image edge or "
             "near nodata are nodata. The mission profile (TOML) holds the class weights.")
@@ -335,7 +355,7 @@ class Classify(LrnavAlgorithm):
         crs = self.crs_text(self.parameterAsCrs(parameters, "RASTER_CRS", context))
         if crs:
             args += ["--crs", crs]
-        run_lrnav("classify", args, feedback)
+        self.run_command("classify", args, feedback)
         self.load_on_completion(context, out, "probabilities", "OUTPUT")
         self.load_on_completion(context, cost, "cost per metre", "COST", qml=_qml_beside(cost))
         return {"OUTPUT": out, "COST": cost}
@@ -343,6 +363,7 @@ class Classify(LrnavAlgorithm):
 
 class Costmap(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "costmap", "Recompute a cost map", "maps"
+    FLAGS = {"--profile": "PROFILE", "-o": "OUTPUT"}
     HELP = ("Recomputes the cost GeoTIFF of a probability GeoTIFF with a mission profile's class weights, "
             "without running the classifier again (lrnav-geo costmap). Writes the QGIS style beside it.")
 
@@ -358,7 +379,7 @@ class Costmap(LrnavAlgorithm):
         profile = self.file_param(parameters, "PROFILE", context)
         if profile:
             args += ["--profile", profile]
-        run_lrnav("costmap", args, feedback)
+        self.run_command("costmap", args, feedback)
         self.load_on_completion(context, out, "cost per metre", "OUTPUT", qml=_qml_beside(out))
         return {"OUTPUT": out}
 
@@ -384,6 +405,7 @@ def _route_results(path):
 
 class Route(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "route", "Plan a least-cost route", "routes"
+    FLAGS = {"--start": "START", "--goal": "GOAL", "--via": "VIA", "--points": "POINTS", "--order-field": "ORDER_FIELD", "--exclude": "EXCLUDE", "--safety": "SAFETY", "--margin-m": "MARGIN_M", "--profile": "PROFILE", "--gpkg": "GPKG", "-o": "OUTPUT"}
     HELP = ("Plans the least-cost route on a cost raster through start, via and goal points picked on the map "
             "(or a point layer with an order field), never entering nodata or exclusion zones (lrnav-geo route). "
             "Writes a GeoJSON (EPSG:4326) with one line per leg plus the whole route: length_m, cost, time_s, "
@@ -452,13 +474,14 @@ class Route(LrnavAlgorithm):
         args += ["--connectivity", ["8", "16"][self.parameterAsEnum(parameters, "CONNECTIVITY", context)]]
         if gpkg:
             args += ["--gpkg", gpkg]
-        run_lrnav("route", args, feedback)
+        self.run_command("route", args, feedback)
         self.load_on_completion(context, out, "route", "OUTPUT", route=True, force=True)
         return {"OUTPUT": out, "GPKG": gpkg, **_route_results(out)}
 
 
 class Estimate(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "estimate", "Estimate time and energy of a route", "routes"
+    FLAGS = {"--profile": "PROFILE", "-o": "OUTPUT"}
     HELP = ("Time and energy of a route per leg and in total over a cost raster, and whether the battery "
             "(minus the reserve) suffices (lrnav-geo estimate). The route is written again with these numbers.")
 
@@ -479,7 +502,7 @@ class Estimate(LrnavAlgorithm):
         profile = self.file_param(parameters, "PROFILE", context)
         if profile:
             args += ["--profile", profile]
-        run_lrnav("estimate", args, feedback)
+        self.run_command("estimate", args, feedback)
         return {"OUTPUT": out, **_route_results(out)}
 
 
@@ -503,7 +526,7 @@ class Demo(LrnavAlgorithm):
         samples = self.file_param(parameters, "SAMPLES", context)
         if samples:
             args += ["--samples", samples]
-        run_lrnav("demo", args, feedback)
+        self.run_command("demo", args, feedback)
         cost = os.path.join(out, "cost.tif")
         self.load_on_completion(context, os.path.join(out, "probs.tif"), "probabilities", "OUTPUT", force=True)
         self.load_on_completion(context, cost, "cost per metre", "OUTPUT", qml=_qml_beside(cost), force=True)
