@@ -535,4 +535,58 @@ class Demo(LrnavAlgorithm):
         return {"OUTPUT": out}
 
 
-ALGORITHMS = [Demo, Rasterize, Dataset, Train, Classify, Costmap, Route, Estimate]
+class Batch(LrnavAlgorithm):
+    NAME, DISPLAY, GROUP = "batch", "Classify many tiles (batch, Dask)", "maps"
+    FLAGS = {"--profile": "PROFILE", "--mode": "MODE", "--dtype": "DTYPE", "--workers": "WORKERS",
+             "--retry-failed": "RETRY_FAILED", "--costmap-only": "COSTMAP_ONLY", "-o": "OUTPUT"}
+    HELP = ("Classifies many GeoTIFF tiles on a local Dask cluster into per-tile COGs and seamless VRT mosaics "
+            "(probs.vrt, cost.vrt with cost.qml) with a manifest; a rerun skips finished tiles (lrnav-geo batch). "
+            "Give the tiles as raster layers, or as files, folders, quoted globs or @list.txt in the text field. "
+            "Needs a lrnav-geo version that has the batch command.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterFile("MODEL", "Model (.lrnav)", extension="lrnav"))
+        self.addParameter(QgsProcessingParameterMultipleLayers("INPUT", "Tiles (raster layers)",
+                                                               QgsProcessing.TypeRaster, optional=True))
+        self.addParameter(QgsProcessingParameterString("INPUT_TEXT", "Or: files, folders, globs, @list.txt "
+                                                       "(separated by ;)", optional=True))
+        self.addParameter(QgsProcessingParameterFile("PROFILE", "Mission profile (.toml)", extension="toml",
+                                                     optional=True))
+        self.addParameter(QgsProcessingParameterEnum("MODE", "Mode", ["dense", "fast"], defaultValue=0))
+        self.addParameter(QgsProcessingParameterEnum("DTYPE", "Probability type", ["float32", "uint8"],
+                                                     defaultValue=0))
+        self.addParameter(QgsProcessingParameterNumber("WORKERS", "Worker processes (empty: one per core)",
+                                                       optional=True, minValue=1))
+        self.addParameter(QgsProcessingParameterBoolean("COSTMAP_ONLY", "Only recompute the cost tiles",
+                                                        defaultValue=False))
+        self.addParameter(QgsProcessingParameterBoolean("RETRY_FAILED", "Redo tiles recorded as failed",
+                                                        defaultValue=False))
+        self.addParameter(QgsProcessingParameterFolderDestination("OUTPUT", "Output folder"))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        out = self.parameterAsFileOutput(parameters, "OUTPUT", context)
+        inputs = [layer.source() for layer in self.parameterAsLayerList(parameters, "INPUT", context)]
+        text = self.parameterAsString(parameters, "INPUT_TEXT", context)
+        inputs += [t.strip() for t in (text or "").split(";") if t.strip()]
+        if not inputs:
+            raise QgsProcessingException("no tiles given: choose raster layers or type files, folders or globs")
+        args = [self.file_param(parameters, "MODEL", context), *inputs, "-o", out,
+                "--mode", ["dense", "fast"][self.parameterAsEnum(parameters, "MODE", context)],
+                "--dtype", ["float32", "uint8"][self.parameterAsEnum(parameters, "DTYPE", context)]]
+        profile = self.file_param(parameters, "PROFILE", context)
+        if profile:
+            args += ["--profile", profile]
+        if not _empty(parameters.get("WORKERS")):
+            args += ["--workers", self.parameterAsInt(parameters, "WORKERS", context)]
+        if self.parameterAsBoolean(parameters, "COSTMAP_ONLY", context):
+            args.append("--costmap-only")
+        if self.parameterAsBoolean(parameters, "RETRY_FAILED", context):
+            args.append("--retry-failed")
+        self.run_command("batch", args, feedback)
+        cost = os.path.join(out, "cost.vrt")
+        self.load_on_completion(context, os.path.join(out, "probs.vrt"), "probabilities (mosaic)", "OUTPUT", force=True)
+        self.load_on_completion(context, cost, "cost per metre (mosaic)", "OUTPUT", qml=_qml_beside(cost), force=True)
+        return {"OUTPUT": out}
+
+
+ALGORITHMS = [Demo, Rasterize, Dataset, Train, Classify, Costmap, Batch, Route, Estimate]

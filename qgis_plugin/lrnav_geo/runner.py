@@ -121,6 +121,8 @@ def run_lrnav(command, args, feedback, *, executable=None):
         else:
             tail = [ln for ln in other_err if ln.strip()]
             message = tail[-1] if tail else f"lrnav-geo {command} failed with exit code {code}"
+            if message.startswith("error: "):
+                message = message[len("error: "):]
         raise QgsProcessingException(message)
     return stdout_lines
 
