@@ -40,3 +40,24 @@ def test_probabilities_and_cost_are_valid_cogs(tmp_path, run_cli):
     code, _, err = run_cli("costmap", probs, "-o", cost2)
     assert code == 0, err
     assert_cog(cost2, overviews=True)
+
+
+def test_batch_tiles_are_valid_cogs(tmp_path, run_cli):
+    from geonav_cli.main import COMMANDS
+    if "batch" not in COMMANDS:
+        import pytest
+        pytest.skip("this build has no 'lrnav-geo batch' command (issue 10)")
+    model = write_calibrated_model(tmp_path / "m.lrnav")
+    data = smooth_image(300, 560)
+    tiles = [write_image(tmp_path / f"t{i}.tif", np.ascontiguousarray(data[:, :, i * 280:(i + 1) * 280]))
+             for i in range(2)]
+    # the second tile's origin: 280 px to the east (0.8 m pixels)
+    with rasterio.open(tiles[1], "r+") as ds:
+        t = ds.transform
+        ds.transform = t * t.translation(280, 0)
+    code, _, err = run_cli("batch", model, *tiles, "-o", tmp_path / "out", "--workers", "1", "--no-quicklook")
+    assert code == 0, err
+    written = sorted((tmp_path / "out" / "tiles").glob("*.tif"))
+    assert len(written) == 4, written  # probs and cost per tile
+    for path in written:
+        assert_cog(path, overviews=True)

@@ -127,14 +127,35 @@ def outputs(tmp_path_factory) -> dict:
     cli("classify", model, crop, "-o", f["probs"], "--cost", f["cost"])
     cli("route", f["cost"], "--start", "%r,%r" % START, "--via", "%r,%r" % VIA, "--goal", "%r,%r" % GOAL,
         "--crs", "EPSG:26986", "--profile", PROFILE, "-o", f["route"], "--gpkg", f["gpkg"])
+    if has_batch():  # the crop cut into two tiles, classified by the batch runner into VRT mosaics
+        tiles = []
+        for i, col in enumerate((0, CROP[2] // 2)):
+            win = Window(col, 0, CROP[2] // 2, CROP[3])
+            with rasterio.open(crop) as src:
+                prof = src.profile
+                prof.update(width=win.width, height=win.height, transform=src.window_transform(win))
+                part = src.read(window=win)
+            tiles.append(work / f"tile{i}.tif")
+            with rasterio.open(tiles[-1], "w", **prof) as dst:
+                dst.write(part)
+        cli("batch", model, *tiles, "-o", work / "batch", "--workers", "1", "--no-quicklook")
+        f.update(batch_probs=work / "batch" / "probs.vrt", batch_cost=work / "batch" / "cost.vrt")
     return {"work": work, "crop": crop, "model": model, **f}
+
+
+def has_batch() -> bool:
+    from geonav_cli.main import COMMANDS
+    return "batch" in COMMANDS
 
 
 @pytest.fixture(scope="module")
 def seen(outputs) -> dict:
     """What QGIS reports about every output, and a render of cost + route."""
     o = outputs
-    args = {"profile": str(o["work"] / "profile"), "rasters": {"probs": o["probs"], "cost": o["cost"], "masks": o["masks"]},
+    rasters = {"probs": o["probs"], "cost": o["cost"], "masks": o["masks"]}
+    if "batch_cost" in o:
+        rasters.update(batch_probs=o["batch_probs"], batch_cost=o["batch_cost"])
+    args = {"profile": str(o["work"] / "profile"), "rasters": rasters,
             "vectors": {"route": o["route"], "gpkg": o["gpkg"]},
             "render": {"cost": o["cost"], "route": o["route"], "png": o["work"] / "render.png", "width_px": 600}}
     return run_qgis_script("inspect_outputs.py", args, o["work"])
@@ -181,6 +202,20 @@ def test_masks_open_with_class_band_names_and_nodata(seen):
     assert r["nodata"] == [255.0, 255.0]
     assert r["has_pyramids"]
     assert r["stats_band1"]["min"] == 0 and r["stats_band1"]["max"] == 1
+
+
+def test_batch_vrt_mosaics_open_seamless_and_styled(seen, outputs):
+    if "batch_cost" not in outputs:
+        pytest.skip("this build has no 'lrnav-geo batch' command (issue 10)")
+    probs, cost = seen["rasters"]["batch_probs"], seen["rasters"]["batch_cost"]
+    for r in (probs, cost):
+        assert r["valid"] and r["crs"] == "EPSG:26986" and (r["width"], r["height"]) == (320, 320)
+    assert cost["renderer"] == "singlebandpseudocolor"  # cost.qml beside cost.vrt
+    assert cost["source_ramp"]["color1"] == "#000000" and cost["source_ramp"]["color2"] == "#ffffff"
+    assert probs["band_descriptions"] == seen["rasters"]["probs"]["band_descriptions"]
+    # the mosaic of two tiles holds what one classify of the whole crop holds
+    with rasterio.open(outputs["batch_cost"]) as a, rasterio.open(outputs["cost"]) as b:
+        np.testing.assert_array_equal(a.read(1), b.read(1))
 
 
 def test_route_geojson_and_geopackage_open_with_features_attributes_and_crs(seen, outputs):
