@@ -43,7 +43,7 @@ qgis-plugin:
 # the docs' map picture, drawn by QGIS from demo_out/ (run make demo first)
 qgis-figure: qgis-install
 	@test -f demo_out/cost.tif || { echo "error: demo_out/cost.tif not found; run make demo first"; exit 1; }
-	QT_QPA_PLATFORM=offscreen /usr/bin/python3 docs/qgis_figure.py demo_out docs/img/qgis-demo.png
+	QT_QPA_PLATFORM=offscreen /usr/bin/python3 docs/qgis_figure.py demo_out docs/img/qgis-demo.jpg
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py

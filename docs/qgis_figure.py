@@ -1,6 +1,6 @@
 """Render the demo's figure with QGIS itself, from the real outputs and their styles.
 
-    QT_QPA_PLATFORM=offscreen /usr/bin/python3 docs/qgis_figure.py demo_out docs/img/qgis-demo.png
+    QT_QPA_PLATFORM=offscreen /usr/bin/python3 docs/qgis_figure.py demo_out docs/img/qgis-demo.jpg
 
 (``make qgis-figure`` does this after ``make demo``.) Left: the orthophoto with the route and the
 exclusion zone; right: ``cost.tif`` drawn by QGIS with ``cost.qml`` (black = cheap, white =
@@ -104,7 +104,7 @@ def main(demo_dir: str, png: str, width_px: int = 700) -> int:
                f"rendered by QGIS {Qgis.version().split('-')[0]} from the demo's outputs; red: route, "
                f"shaded: exclusion zone")
     p.end()
-    ok = out.save(png, "PNG")
+    ok = out.save(png, "JPG" if png.lower().endswith((".jpg", ".jpeg")) else "PNG", 88)
     print(f"wrote {png}" if ok else f"error: could not write {png}")
     return 0 if ok else 1
 
