@@ -2,7 +2,8 @@
 
 Commands live one per module and are imported only when invoked, so ``lrnav-geo --help`` stays
 instant (no torch, no rasterio import). A :class:`~geonav.errors.GeonavError` becomes a one-line
-message and exit 1; bad usage exits 2 (click); a traceback is shown only with ``-v``.
+message and exit 1, its parameter names (```labels_crs```) shown as options (``--labels-crs``,
+:func:`geonav_cli.options.flag_for`); bad usage exits 2 (click); a traceback is shown only with ``-v``.
 """
 from __future__ import annotations
 
@@ -26,6 +27,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "route": ("route", "Plan a least-cost route through waypoints."),
     "estimate": ("estimate", "Time and energy of a route; does the battery suffice?"),
     "demo": ("demo", "Run the whole pipeline on the bundled sample tiles."),
+    "update": ("update", "Fine-tune a model from new labels, with a pattern memory."),
+    "simulate": ("simulate", "Simulate a robot that perceives, learns, re-costs and replans."),
 }
 
 
@@ -78,7 +81,16 @@ def group(ctx: click.Context, verbose: int, progress_mode: str) -> None:
     set_progress_mode(progress_mode)
     level = logging.WARNING if verbose == 0 else (logging.INFO if verbose == 1 else logging.DEBUG)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    for handler in logging.getLogger().handlers:  # library log text names parameters; show them as options
+        if type(handler) is logging.StreamHandler and not isinstance(handler.formatter, _OptionFormatter):
+            handler.setFormatter(_OptionFormatter("%(levelname)s %(name)s: %(message)s"))
     logging.getLogger("geonav").setLevel(level)
+
+
+class _OptionFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        from geonav_cli.options import as_options
+        return as_options(super().format(record))
 
 
 def cli(argv=None) -> None:
@@ -107,13 +119,16 @@ def cli(argv=None) -> None:
         if verbose:
             raise
         if isinstance(exc, GeonavError):
-            emit_event("error", message=str(exc), exit_code=1)
-            click.echo(f"error: {exc}", err=True)
+            from geonav_cli.options import flag_for
+            message = exc.render(flag_for)
+            emit_event("error", message=message, exit_code=1)
+            click.echo(f"error: {message}", err=True)
             sys.exit(1)
         message = f"internal error: {type(exc).__name__}: {exc} (rerun with -v for the traceback, and report it)"
         emit_event("error", message=message, exit_code=3)
         click.echo(message, err=True)
         sys.exit(3)
+
 
 if __name__ == "__main__":
     cli()

@@ -39,6 +39,28 @@ def emit_event(event: str, **fields) -> None:
     sys.stderr.flush()
 
 
+#: Library parameter -> command-line option, where the option is not ``--`` + the parameter with dashes.
+#: The library names parameters in its messages (```labels_crs```); :func:`flag_for` turns them into
+#: the options a terminal user types.
+PARAM_FLAGS: dict[str, str] = {
+    "output": "-o", "probs_path": "-o", "out_path": "-o", "masks_path": "-o",
+    "cost_path": "--cost", "cost_profile": "--profile", "raster_crs": "--crs", "json_file": "--json",
+    "block_px": "--block", "label_files": "--label", "samples_dir": "--samples", "out_dir": "--out",
+    "init_model": "--init", "cache_dir": "--cache", "split_text": "--split",
+}
+
+
+def flag_for(param: str) -> str:
+    """The option of a library parameter: ``labels_crs`` -> ``--labels-crs`` (see :data:`PARAM_FLAGS`)."""
+    return PARAM_FLAGS.get(param, "--" + param.replace("_", "-"))
+
+
+def as_options(text: str) -> str:
+    """Library text (a warning, a note) with its ```param``` references shown as options."""
+    from geonav.errors import PARAM_REF
+    return PARAM_REF.sub(lambda m: flag_for(m.group(1)), str(text))
+
+
 def class_options(f):
     """--class-field/--classes/--label/--buffer-m/--all-touched, shared by rasterize and dataset."""
     f = click.option("--all-touched", is_flag=True, help="Burn every pixel a polygon touches (default: pixel centres).")(f)
@@ -57,6 +79,43 @@ def raster_options(f):
     f = click.option("--crs", "raster_crs", default=None, help="CRS to assume for a raster with none (e.g. EPSG:32633).")(f)
     f = click.option("--bands", default=None, help="1-based bands to read, e.g. 1,2,3 or 1,2,3,4 for RGB+NIR.")(f)
     return f
+
+
+_UNIT_SYMBOL = {"metre": "m", "meter": "m", "degree": "°", "foot": "ft", "US survey foot": "US ft",
+                "foot (international)": "ft"}
+
+
+def format_resolution(grid) -> str:
+    """A grid's pixel size in the unit of its CRS, with the ground size in metres beside it when that
+    unit is not the metre: ``0.5 m``, ``2.7e-06° (0.3 m x 0.3 m)``, ``1 US ft (0.305 m)``."""
+    xres, yres = grid.res
+    axes = grid.crs.axis_info
+    unit = axes[0].unit_name if axes else "metre"
+    symbol = _UNIT_SYMBOL.get(unit, unit)
+    size = f"{xres:g}" if xres == yres else f"{xres:g} x {yres:g}"
+    if symbol == "m":
+        return f"{size} m"
+    dx, dy = grid.step_lengths_m()
+    mid = len(dx) // 2
+    mx, my = float(dx[mid]), float(dy[mid])
+    ground = f"{mx:.3g} m" if abs(mx - my) <= 1e-3 * max(mx, my) else f"{mx:.3g} m x {my:.3g} m"
+    return f"{size}{symbol} ({ground})" if symbol == "°" else f"{size} {symbol} ({ground})"
+
+
+def precision_option(default: str = "auto"):
+    """--precision fp32|bf16|auto for the commands that run the CNN (classify, batch, route --model)."""
+    return click.option("--precision", type=click.Choice(["auto", "fp32", "bf16"]), default=default,
+                        show_default=True,
+                        help="CNN arithmetic: bf16 on CPUs with AMX/AVX512-BF16 or on CUDA (2-3x faster, "
+                             "probabilities within 0.02 of fp32); fp32 is the exact reference; auto picks "
+                             "bf16 where the hardware has it, else fp32.")
+
+
+def echo_precision(precision: str, reason: str, requested: str) -> None:
+    """One line saying which precision ran and why. A bf16 request that fell back to fp32 was already
+    reported by the library's warning (once per process), so it is not repeated."""
+    if not (requested == "bf16" and precision == "fp32"):
+        click.echo(f"precision: {precision} ({reason})")
 
 
 class Progress:

@@ -30,12 +30,12 @@ def test_real_tiles_open_with_their_grid():
 
 def test_no_crs_is_refused_with_a_crs_hint_and_accepted_with_one(make_geotiff):
     p = make_geotiff(_rgb(), crs=None)
-    with pytest.raises(MissingCRS, match=r"img.tif has no CRS; pass --crs EPSG:xxxx"):
+    with pytest.raises(MissingCRS, match=r"img.tif has no CRS; pass `crs` EPSG:xxxx"):
         with open_raster(p):
             pass
     with open_raster(p, crs="EPSG:32633") as src:
         assert src.grid.crs.to_epsg() == 32633 and src.grid.transform.c == 500000.0
-    with pytest.raises(InputError, match="--crs 'EPSG:nope'"):
+    with pytest.raises(InputError, match="`crs` 'EPSG:nope'"):
         with open_raster(p, crs="EPSG:nope"):
             pass
 
@@ -45,7 +45,7 @@ def test_png_with_a_world_file_needs_crs(tmp_path):
     p = tmp_path / "photo.png"
     Image.fromarray(np.moveaxis(_rgb(8, 10), 0, -1)).save(p)
     (tmp_path / "photo.pgw").write_text("0.5\n0\n0\n-0.5\n300000.25\n5000000.25\n")  # centre of the first pixel
-    with pytest.raises(MissingCRS, match="--crs"):
+    with pytest.raises(MissingCRS, match="`crs`"):
         with open_raster(p):
             pass
     with open_raster(p, crs="EPSG:32620") as src:
@@ -144,7 +144,7 @@ def test_band_selection(make_geotiff):
     with pytest.raises(InputError, match=r"has 4 band\(s\); band\(s\) \[5\] do not exist"):
         with open_raster(p, bands="1,5"):
             pass
-    with pytest.raises(InputError, match="--bands 'r,g,b'"):
+    with pytest.raises(InputError, match="`bands` 'r,g,b'"):
         parse_bands("r,g,b")
     assert parse_bands(None) is None and parse_bands("1, 2,3") == (1, 2, 3)
 
@@ -177,3 +177,35 @@ def test_read_window_on_an_open_dataset(make_geotiff):
     with rasterio.open(p) as ds:
         d, v = read_window(ds, Window(0, 0, 6, 5), bands=[2])
     assert d.shape == (1, 6, 5) and v.all()
+
+
+@pytest.mark.parametrize("dtype,nodata", [("uint8", 255), ("int16", -9999), ("float32", float("nan")),
+                                          ("uint8", 300.0)])
+def test_validity_from_a_nodata_value_matches_gdals_mask(make_geotiff, dtype, nodata):
+    """read_window computes nodata-value masks from the pixels (no second decode): GDAL's masks are the oracle."""
+    import rasterio
+    rng = np.random.default_rng(3)
+    data = rng.integers(0, 4, (3, 40, 50)).astype(dtype)
+    if dtype == "float32":
+        data[rng.random(data.shape) < 0.3] = np.nan
+    elif float(nodata).is_integer() and np.iinfo(dtype).min <= nodata <= np.iinfo(dtype).max:
+        data[rng.random(data.shape) < 0.3] = nodata
+    data[:, 5:9, 7:20] = data[0, 0, 0] if dtype != "float32" else np.nan
+    if dtype != "float32" and nodata == 255:
+        data[:, 5:9, 7:20] = 255
+    path = make_geotiff(data, nodata=nodata if dtype != "uint8" or nodata == 255 else None,
+                        tiled=True, blockxsize=16, blockysize=16)
+    if nodata == 300.0:  # a nodata value a uint8 band cannot hold: no pixel matches it
+        with rasterio.open(path, "r+") as ds:
+            ds.nodata = 0
+        nodata = 0
+    with rasterio.open(path) as ds:
+        want = ds.read_masks().astype(bool).any(axis=0)
+        for bands in ([1], [1, 2, 3], [3, 1]):
+            win = Window(3, 4, 30, 40)
+            _, valid = read_window(ds, win, bands=bands)
+            oracle = ds.read_masks(bands, window=win.to_rasterio()).astype(bool).any(axis=0)
+            assert np.array_equal(valid, oracle), (dtype, nodata, bands)
+        _, valid = read_window(ds, Window(0, 0, 40, 50), bands=[1, 2, 3])
+        assert np.array_equal(valid, want)
+        assert not valid.all()
