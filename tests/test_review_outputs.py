@@ -125,7 +125,8 @@ def test_masks_have_grid_names_nodata_and_tiles(outputs):
         assert ds.descriptions == ("building", "labelled") and ds.nodata == 255 and ds.profile["tiled"]
         assert ds.compression is not None
         # overviews for QGIS, built by nearest neighbour so a coarse view still holds only 0/1/255
-        assert ds.overviews(1) and ds.tags(ns="rio_overview")["resampling"] == "nearest"
+        # (a COG: the resampling is recorded in the default metadata domain, which the COG driver keeps)
+        assert ds.overviews(1) and ds.tags()["OVERVIEW_RESAMPLING"] == "nearest"
         f = ds.overviews(1)[-1]
         assert set(np.unique(ds.read(out_shape=(ds.count, ds.height // f, ds.width // f)))) <= {0, 1, 255}
 

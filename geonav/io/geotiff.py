@@ -133,6 +133,8 @@ class GeoTiffWriter:
                 if factors:
                     self._ds.build_overviews(factors, self.overview_resampling)
                     self._ds.update_tags(ns="rio_overview", resampling=self.overview_resampling.name)
+                    # the COG driver copies only the default metadata domain: record it there too
+                    self._ds.update_tags(OVERVIEW_RESAMPLING=self.overview_resampling.name)
         finally:
             self._ds.close()
         if self.cog:
