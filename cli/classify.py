@@ -31,8 +31,16 @@ from geonav_cli.options import progress
 @click.option("--compress", type=click.Choice(["zstd", "deflate"]), default="zstd", show_default=True,
               help="GeoTIFF compression (with predictor); deflate for readers with GDAL older than 2.3.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the cost quicklook PNG.")
+@click.option("--rescale", default=None, metavar="auto|FACTOR|LO,HI",
+              help="Map the image's values linearly into the model's training range: auto (match the "
+                   "image's 0.5-99.5 percentiles to the model's), a factor (e.g. 0.0625 for 12-bit data "
+                   "given to an 8-bit model) or LO,HI (image values mapped to 0..255 for an 8-bit model, else to "
+                   "the model's training range).")
+@click.option("--no-resample", is_flag=True,
+              help="Refuse an image whose GSD differs from the model's instead of resampling it to the "
+                   "model's GSD.")
 def command(model, image, output, cost_path, profile, mode, block_px, dtype, cache_dir, cache_limit_gb,
-            device, threads, raster_crs, compress, no_quicklook):
+            device, threads, raster_crs, compress, no_quicklook, rescale, no_resample):
     """Classify IMAGE with MODEL into a probability GeoTIFF (and a cost GeoTIFF).
 
     \b
@@ -41,6 +49,10 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
 
     Pixels within 14 px of the image edge, or whose 29x29 window touches nodata, are nodata. Outputs
     are tiled, compressed Cloud-Optimized GeoTIFFs with overviews, written atomically.
+
+    Any of uint8, uint16, int16 and float32 images is read; its values must fit the model's training
+    range (else --rescale). An image at another GSD than the model's is resampled to the model's GSD
+    (through GDAL) and the outputs are on that grid (same top-left corner), unless --no-resample.
     """
     from geonav.config import load_profile
     from geonav.errors import ConfigError, InputError
@@ -67,7 +79,8 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
                                  cost_path=cost_path, cost_profile=cost_profile, cache_dir=cache_dir,
                                  cache_limit_bytes=int(cache_limit_gb * 1024 ** 3), device=device,
                                  crs=raster_crs, quicklook=not no_quicklook, progress=cb,
-                                 compress=compress, level=1 if compress == "zstd" else 6)
+                                 compress=compress, level=1 if compress == "zstd" else 6,
+                                 rescale=rescale, resample=not no_resample)
     except ConfigError as exc:  # name the profile file in weight errors
         if profile and not str(exc).startswith(str(profile)):
             raise ConfigError(f"{profile}: {exc}") from None

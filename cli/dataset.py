@@ -40,13 +40,16 @@ from geonav_cli.options import class_options, echo_table, progress, raster_optio
               help="Method A: each class present on at least SHARE of the patches (e.g. 0.2), where possible.")
 @click.option("--max-nodata", type=float, default=0.0, show_default=True,
               help="Largest share of nodata pixels tolerated in a patch.")
+@click.option("--gsd", "gsd_m", type=float, default=None, metavar="M",
+              help="Resample every image to M ground metres per pixel first (GDAL: average when coarsening, "
+                   "bilinear when refining); a model trained on the set then resamples images to M m too.")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Training set to write (.npz).")
 @click.option("--quicklook", default=None, type=click.Path(dir_okay=False),
               help="PNG of splits and sampled centres (default: OUTPUT with .png).")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the quicklook PNG.")
 def command(image, labels, labels_crs, class_field, classes, label_files, buffer_m, buffer_field, all_touched,
             bands, raster_crs, masks_file, more_images, pairs, method, count, split_text, test_share,
-            calibration_share, seed, patch_px, min_pixels, unlabelled, background, balance, max_nodata, output,
+            calibration_share, seed, patch_px, min_pixels, unlabelled, background, balance, max_nodata, gsd_m, output,
             quicklook, no_quicklook):
     """Cut a training set of P x P patches from IMAGE and its LABELS.
 
@@ -86,7 +89,7 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
                         split=SplitSpec.parse(split_text, test_share=test_share, calibration_share=calibration_share),
                         seed=seed, patch_px=patch_px, min_pixels=min_pixels, unlabelled=unlabelled,
                         background=background, balance=balance, max_nodata=max_nodata, bands=bands,
-                        raster_crs=raster_crs)
+                        raster_crs=raster_crs, gsd_m=gsd_m)
     if no_quicklook:
         quicklook = None
     elif quicklook is None:

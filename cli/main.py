@@ -17,6 +17,7 @@ from geonav import __version__
 #: command name -> (module under geonav_cli, one-line help shown by --help without importing it)
 COMMANDS: dict[str, tuple[str, str]] = {
     "rasterize": ("rasterize", "Burn vector labels into per-class masks on an image's grid."),
+    "stack": ("stack", "Stack single-band files (R, G, B, NIR) into one VRT image."),
     "dataset": ("dataset", "Build a Method A / Method B training set with disjoint splits."),
     "train": ("train", "Train the reference CNN and calibrate it."),
     "evaluate": ("evaluate", "Evaluate a model on a dataset split (thesis metrics)."),

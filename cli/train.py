@@ -30,6 +30,13 @@ from geonav_cli.options import progress
               help="dihedral: every batch in one of the 8 flips/quarter turns (exact for nadir imagery).")
 @click.option("--jitter", type=float, default=0.0, show_default=True,
               help="Brightness/contrast jitter J: normalised patch * U(1-J, 1+J) + U(-J, J), per pattern.")
+@click.option("--photometric", type=float, default=0.0, show_default=True,
+              help="Photometric augmentation strength P (0 = off, e.g. 0.2): random gamma, per-band gain, "
+                   "saturation, contrast, brightness and noise per pattern, for models used on other areas.")
+@click.option("--normalise", "normalisation", type=click.Choice(["dataset", "per-image"]), default="dataset",
+              show_default=True,
+              help="dataset: one band mean/std for all images; per-image: standardise every image by its own "
+                   "band statistics (training and classification alike).")
 @click.option("--weight-decay", type=float, default=0.0, show_default=True, help="L2 weight decay.")
 @click.option("--ema", type=float, default=0.0, show_default=True,
               help="Weight averaging: keep an exponential moving average of the weights with this decay per "
@@ -46,7 +53,8 @@ from geonav_cli.options import progress
 @click.option("--json", "json_file", type=click.Path(dir_okay=False), default=None,
               help="Also write the training report (history, test metrics) as JSON.")
 def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patience, seed, device, threads,
-            init_model, width, augment, jitter, weight_decay, ema, class_weights, calibration, prior, json_file):
+            init_model, width, augment, jitter, photometric, normalisation, weight_decay, ema, class_weights,
+            calibration, prior, json_file):
     """Train on DATASET (from 'lrnav-geo dataset') and write a calibrated model file.
 
     \b
@@ -70,7 +78,7 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
         raise InputError(f"--threads {threads} must be >= 1")
     cfg = TrainConfig(epochs=epochs, optimizer=optimizer, batch=batch, lr=lr, mu=mu, lr_decay=lr_decay,
                       patience=patience, seed=seed, device=device, threads=threads, augment=augment, jitter=jitter,
-                      weight_decay=weight_decay, ema=ema, class_weights=class_weights)
+                      weight_decay=weight_decay, ema=ema, class_weights=class_weights, photometric=photometric)
 
     def on_epoch(rec: dict) -> None:
         click.echo(f"epoch {rec['epoch']:>2}/{epochs}  loss {rec['loss']:.4f}  test loss {rec['test_loss']:.4f}  "
@@ -79,7 +87,7 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
 
     with progress("train", unit="patterns") as cb:
         res = train_model(dataset, output, config=cfg, init=init_model, width=width, calibration=calibration,
-                          prior=prior, progress=cb, on_epoch=on_epoch)
+                          prior=prior, normalisation=normalisation, progress=cb, on_epoch=on_epoch)
     stop = f", stopped early after {len(res.history)}" if res.stopped_early else ""
     click.echo(f"wrote {output}: best epoch {res.best_epoch} of {epochs}{stop}, "
                f"{res.patterns_per_s:,.0f} patterns/s, {res.seconds:.0f} s")

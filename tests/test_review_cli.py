@@ -124,13 +124,16 @@ def test_empty_label_layer_says_so(run_cli, tmp_path):
              must=("empty.gpkg", "holds no features"))
 
 
-@pytest.mark.parametrize("dtype, scale", [("uint16", 256), ("float32", 1 / 255)])
-def test_classify_refuses_images_that_are_not_uint8(run_cli, model, tmp_path, dtype, scale):
+@pytest.mark.parametrize("dtype, scale, what", [("uint16", 256, "far wider than"), ("float32", 1 / 255, "far below")])
+def test_classify_refuses_images_outside_the_models_value_range(run_cli, model, tmp_path, dtype, scale, what):
     data = (smooth_image(60, 70).astype(np.float64) * scale).astype(dtype)
     img = write_image(tmp_path / f"{dtype}.tif", data)
     _refused(run_cli, "classify", model, img, "-o", tmp_path / "p.tif",
-             must=(f"{dtype}.tif is {dtype}", "uint8", "gdal_translate -ot Byte"))
+             must=(f"{dtype}.tif: band 1", what, "(uint8) the model was trained on", "rescale"))
     assert not (tmp_path / "p.tif").exists()
+    code, out, err = run_cli("classify", model, img, "-o", tmp_path / "p.tif", "--rescale", f"{1 / scale!r}",
+                             "--device", "cpu")
+    assert code == 0, err
 
 
 def test_route_and_estimate_refuse_a_probability_or_multiband_raster(run_cli, model, image, tmp_path):

@@ -29,7 +29,7 @@ def save_dataset_quicklook(path: str | os.PathLike, images: Sequence[np.ndarray]
     ----------
     path : path-like
         Output ``.png``.
-    images : sequence of ndarray of uint8, shape (C, H, W)
+    images : sequence of ndarray, shape (C, H, W), any dtype (non-uint8 is stretched for display)
         The images, in ``image_id`` order (the first three bands are shown; one band is shown grey).
     valid : sequence of ndarray of bool, shape (H, W)
     regions : sequence of ndarray of int8, shape (H, W)
@@ -40,7 +40,7 @@ def save_dataset_quicklook(path: str | os.PathLike, images: Sequence[np.ndarray]
         Each image is decimated so its longer side is at most this.
     """
     step = max(preview_step(im.shape[1], im.shape[2], max_side_px) for im in images)
-    tiles = [np.ascontiguousarray(_rgb(im)[:, ::step, ::step]) for im in images]
+    tiles = [np.ascontiguousarray(_rgb(im[:, ::step, ::step], v[::step, ::step])) for im, v in zip(images, valid)]
     height = max(t.shape[1] for t in tiles)
     width = sum(t.shape[2] for t in tiles) + _GAP_PX * (len(tiles) - 1)
     rgb = np.full((3, height, width), 255, dtype=np.uint8)
@@ -71,10 +71,12 @@ def save_dataset_quicklook(path: str | os.PathLike, images: Sequence[np.ndarray]
     save_quicklook(path, rgb, overlays, legend=legend, title=title, invalid=invalid)
 
 
-def _rgb(image: np.ndarray) -> np.ndarray:
-    if image.shape[0] >= 3:
-        return image[:3]
-    return np.repeat(image[:1], 3, axis=0)
+def _rgb(image: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    image = image[:3] if image.shape[0] >= 3 else np.repeat(image[:1], 3, axis=0)
+    if image.dtype != np.uint8:  # 12-bit, int16, reflectance: a percentile stretch for display
+        from geonav.io.quicklook import stretch_to_uint8
+        image = stretch_to_uint8(image, valid)
+    return image
 
 
 def _dilate(mask: np.ndarray) -> np.ndarray:

@@ -1,7 +1,7 @@
 """The training-set file written by ``lrnav-geo dataset`` and read by ``train`` / ``evaluate``.
 
-File format (version 1)
------------------------
+File format (version 2; version 1 files, always uint8, are read as before)
+---------------------------------------------------------------------------
 One ``.npz`` file (a ZIP archive of ``.npy`` arrays, readable with ``numpy.load(path)`` and no pickle),
 holding these members, written in this order, uncompressed (``ZIP_STORED``) with a fixed timestamp so
 that the same inputs and seed give a byte-identical file:
@@ -9,7 +9,7 @@ that the same inputs and seed give a byte-identical file:
 =============  ============  ==================  =====================================================
 member         dtype         shape               meaning
 =============  ============  ==================  =====================================================
-``patches``    uint8         (N, C, P, P)        pixels, band-first; patch ``n`` is centred on
+``patches``    see below     (N, C, P, P)        pixels, band-first; patch ``n`` is centred on
                                                  (``rows[n]``, ``cols[n]``) of image ``image_id[n]``
 ``targets``    float32       (N, K)              +1 / -1 per class, in ``meta["class_names"]`` order
 ``rows``       int32         (N,)                centre pixel row in its image (0-based)
@@ -32,10 +32,20 @@ Rows are ordered by split, then image, then row, then column. ``meta`` keys:
 - ``bands`` (1-based band numbers read, C of them), ``band_names``, ``mean`` / ``std`` (C floats:
   per-band mean and standard deviation of the raw pixel values of the *train* split; normalise as
   ``(patch - mean) / std``).
+- ``dtype`` (version 2): the patches' type, that of the images: ``uint8``, ``uint16``, ``int16`` or
+  ``float32`` (images of different types are promoted, else stored as float32). Pixels are stored
+  as read, in input units; in float32 sets a nodata pixel inside a patch (``max_nodata`` > 0) holds 0,
+  never NaN. Missing in version 1: ``uint8``.
+- ``value_range`` (version 2): per band ``[lo, hi]``, the 0.5th/99.5th percentiles of the valid
+  pixels of all images (what a model checks images against; missing in version 1: 0..255).
+- ``gsd_m`` (version 2): ground sample distance of the patches in metres (the ``gsd`` the images
+  were resampled to, or their common GSD; null when they differ and none was given).
 - ``images``: one entry per ``image_id``: ``image`` (absolute path), ``labels`` (absolute path of
   the labels file or masks GeoTIFF, or the ``--label NAME=FILE`` items as given), ``crs_wkt``,
   ``transform`` (6 GDAL-order affine coefficients a, b, c, d, e, f), ``pixel_size`` [x, y],
-  ``height``, ``width``, ``split`` (images split: the image's split code; else null).
+  ``height``, ``width``, ``split`` (images split: the image's split code; else null); version 2
+  adds ``dtype``, ``gsd_m``, ``value_range`` and the valid pixels' ``mean``/``std`` per band (for
+  per-image normalisation). The grid fields describe the image as sampled (after ``gsd``).
 - ``split``: ``kind`` (halves, blocks, images), ``axis``, ``block_px``, ``test_share``,
   ``calibration_share``.
 - ``seed``, ``count_requested``, ``counts``: ``candidates``, ``discarded`` {reason: n}, ``eligible``,
@@ -56,10 +66,12 @@ import numpy as np
 
 from geonav.errors import DatasetError
 
-__all__ = ["FORMAT", "VERSION", "ARRAYS", "TrainingSet", "read_dataset", "write_dataset"]
+__all__ = ["FORMAT", "VERSION", "ARRAYS", "PATCH_DTYPES", "TrainingSet", "read_dataset", "write_dataset"]
 
 FORMAT = "lrnav-geo-dataset"
-VERSION = 1
+VERSION = 2
+#: patch dtypes a training set may hold (the images' type; see :mod:`geonav.core.radiometry`)
+PATCH_DTYPES = ("uint8", "uint16", "int16", "float32")
 #: member name -> (dtype, ndim), in file order
 ARRAYS: dict[str, tuple[str, int]] = {
     "patches": ("uint8", 4), "targets": ("float32", 2), "rows": ("int32", 1), "cols": ("int32", 1),
@@ -109,6 +121,26 @@ class TrainingSet:
         """Per-band standard deviation of the train split, shape (C,)."""
         return np.asarray(self.meta["std"], dtype=np.float64)
 
+    @property
+    def dtype(self) -> str:
+        """The patches' dtype (``uint8`` for version 1 files)."""
+        return str(self.meta.get("dtype", "uint8"))
+
+    @property
+    def value_range(self) -> np.ndarray:
+        """Per-band ``[lo, hi]`` of the images' valid pixels, shape (C, 2) (0..255 for version 1 files)."""
+        vr = self.meta.get("value_range")
+        c = len(self.meta["bands"])
+        if vr is None:
+            return np.tile([0.0, 255.0], (c, 1))
+        return np.array([[np.nan if v is None else float(v) for v in row] for row in vr], dtype=np.float64)
+
+    @property
+    def gsd_m(self) -> float | None:
+        """Ground sample distance of the patches (None: unknown or mixed)."""
+        g = self.meta.get("gsd_m")
+        return None if g is None else float(g)
+
     def select(self, split: str | int) -> "TrainingSet":
         """The rows of one split (``"train"``, ``"test"``, ``"calibration"`` or 0/1/2), same metadata."""
         code = SPLIT_CODES.get(split, split) if isinstance(split, str) else int(split)
@@ -128,7 +160,9 @@ def write_dataset(path: str | os.PathLike, ts: TrainingSet) -> None:
     """
     from geonav.io.writers import atomic_path
     path = os.fspath(path)
-    arrays = {k: np.ascontiguousarray(np.asarray(getattr(ts, k)).astype(ARRAYS[k][0], copy=False)) for k in ARRAYS}
+    arrays = {k: np.ascontiguousarray(np.asarray(getattr(ts, k)).astype(ARRAYS[k][0], copy=False)) for k in ARRAYS
+              if k != "patches"}
+    arrays = {"patches": np.ascontiguousarray(ts.patches), **arrays}
     _validate(path, arrays, ts.meta)
     meta_text = json.dumps(ts.meta, sort_keys=True, ensure_ascii=False, allow_nan=False)
     with atomic_path(path) as tmp:
@@ -185,6 +219,10 @@ def read_dataset(path: str | os.PathLike) -> TrainingSet:
 def _validate(path: str, arrays: dict[str, np.ndarray], meta: dict) -> None:
     for name, (dtype, ndim) in ARRAYS.items():
         a = arrays[name]
+        if name == "patches":
+            dtype = str(meta.get("dtype", "uint8")) if isinstance(meta, dict) else "uint8"
+            if dtype not in PATCH_DTYPES:
+                raise DatasetError(f"{path}: metadata dtype {dtype!r} is not one of {', '.join(PATCH_DTYPES)}; rebuild the file")
         if a.dtype != np.dtype(dtype) or a.ndim != ndim:
             raise DatasetError(f"{path}: member '{name}' is {a.dtype} with {a.ndim} dimension(s), expected {dtype} "
                                f"with {ndim}; the file is not a lrnav-geo training set (version {VERSION})")

@@ -5,8 +5,11 @@ it). The tensors are the network's ``state_dict`` (float32, names ``conv1.weight
 The safetensors header metadata (string -> string) holds
 
 * ``format`` = ``"lrnav-model"`` and ``format_version`` (currently ``"1"``);
-* ``lrnav`` = one JSON document: class names, method, patch size, bands, per-band mean/std,
-  architecture, calibration tables, training report, dataset provenance, library version.
+* ``lrnav`` = one JSON document: class names, method, patch size, bands, per-band mean/std (in the
+  input units of the training images), architecture, calibration tables, ``input`` (the training
+  images' ``dtype``, per-band ``value_range`` [lo, hi], ``gsd_m``, ``band_names``, ``normalisation``),
+  training report, dataset provenance, library version. Files without ``input`` (written before it
+  existed; format version 1 still) are read as uint8 0..255 models of unknown GSD.
 
 Files are written atomically (temporary name + rename). Loading checks, in order: the file exists, it
 is a safetensors file with our format tag (else "not a model"), its size matches the header (else
@@ -54,6 +57,11 @@ def save_model(path: str | os.PathLike, bundle: ModelBundle) -> None:
         "std": [float(v) for v in np.asarray(bundle.std).ravel()],
         "architecture": bundle.net.arch.to_dict(),
         "calibration": bundle.calibration.to_dict() if bundle.calibration is not None else None,
+        "input": {"dtype": bundle.dtype, "normalisation": bundle.normalisation,
+                  "value_range": None if bundle.value_range is None else
+                  [[float(v) for v in row] for row in np.asarray(bundle.value_range)],
+                  "gsd_m": None if bundle.gsd_m is None else float(bundle.gsd_m),
+                  "band_names": None if bundle.band_names is None else [str(b) for b in bundle.band_names]},
         "meta": {**bundle.meta, "library_version": __version__},
     }
     doc = json_safe(doc)
@@ -135,6 +143,16 @@ def load_model(path: str | os.PathLike) -> ModelBundle:
         mean = np.asarray(doc["mean"], dtype=np.float64)
         std = np.asarray(doc["std"], dtype=np.float64)
         method = str(doc["method"])
+        inp = doc.get("input") or {}  # absent in files written before image types were recorded: uint8
+        dtype = str(inp.get("dtype", "uint8"))
+        vr = inp.get("value_range")
+        value_range = None if vr is None else np.asarray(vr, dtype=np.float64).reshape(len(bands), 2)
+        gsd_m = None if inp.get("gsd_m") is None else float(inp["gsd_m"])
+        names = inp.get("band_names") or ((doc.get("meta") or {}).get("dataset") or {}).get("band_names")
+        band_names = None if not names else tuple(str(n) for n in names)
+        normalisation = str(inp.get("normalisation", "dataset"))
+        if normalisation not in ("dataset", "per-image"):
+            raise ValueError(f"normalisation {normalisation!r}")
     except Exception as exc:  # noqa: BLE001 - any failure to parse the content means a corrupt file
         detail = str(exc).splitlines()[0] if str(exc) else ""
         raise ModelFileError(f"{path} is corrupt ({type(exc).__name__}: {detail}); retrain the model") from None
@@ -145,7 +163,8 @@ def load_model(path: str | os.PathLike) -> ModelBundle:
                              f"{arch.in_channels} channels; retrain the model")
     net = net_from_numpy(arch, arrays, path=path)
     return ModelBundle(net=net, class_names=class_names, method=method, bands=bands, mean=mean, std=std,
-                       calibration=calib, meta=doc.get("meta") or {})
+                       calibration=calib, meta=doc.get("meta") or {}, dtype=dtype, value_range=value_range,
+                       gsd_m=gsd_m, band_names=band_names, normalisation=normalisation)
 
 
 def check_bands(bundle: ModelBundle, n_bands: int, path: str | os.PathLike) -> None:

@@ -164,6 +164,8 @@ def read_preview(source, *, max_side_px: int = 1500, bands: Sequence[int] | None
             data[:, i] = ds.read(bands, window=win)[:, 0, ::step]
             masks[:, i] = ds.read_masks(bands, window=win)[:, 0, ::step]
     valid = np.all(masks > 0, axis=0)
+    if data.dtype.kind == "f":  # NaN is never data (as in read_window)
+        valid &= np.isfinite(data).all(axis=0)
     if data.dtype != np.uint8:
         data = stretch_to_uint8(data, valid)
     if data.shape[0] == 1:

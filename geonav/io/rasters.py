@@ -24,7 +24,8 @@ from geonav.grid import RasterGrid, Window
 log = logging.getLogger(__name__)
 _SHADOW_WARNED: set[str] = set()  # files whose nodata-over-alpha warning was given
 
-__all__ = ["RasterSource", "open_raster", "read_window", "parse_bands", "grid_of"]
+__all__ = ["RasterSource", "open_raster", "read_window", "parse_bands", "grid_of", "sample_pixels", "sample_band_stats",
+           "sample_value_range"]
 
 
 def parse_bands(text: str | Sequence[int] | None, count: int | None = None, *, path: str = "") -> tuple[int, ...] | None:
@@ -59,6 +60,7 @@ class RasterSource:
     dataset: "rasterio.io.DatasetReader"
     grid: RasterGrid
     bands: tuple[int, ...]
+    native_grid: RasterGrid | None = None
 
     @property
     def count(self) -> int:
@@ -124,8 +126,14 @@ def grid_of(dataset, *, path: str = "", crs_override: str | CRS | None = None) -
 
 @contextlib.contextmanager
 def open_raster(path: str | os.PathLike, *, bands: str | Sequence[int] | None = None,
-                crs: str | CRS | None = None) -> Iterator[RasterSource]:
+                crs: str | CRS | None = None, gsd_m: float | None = None) -> Iterator[RasterSource]:
     """Open any GDAL raster (GeoTIFF, COG, VRT, ...) and check its georeference.
+
+    With ``gsd_m`` the image is seen resampled to that ground sample distance (ground metres per
+    pixel), on a grid aligned with the image (:func:`geonav.core.gsd.grid_at_gsd`), through a GDAL
+    warped VRT: ``average`` resampling when the pixels grow, ``bilinear`` when they shrink; nodata,
+    masks and alpha carry over as GDAL's warper handles them. An image already within 2 % of
+    ``gsd_m`` is read as it is. ``RasterSource.native_grid`` keeps the file's own grid.
 
     Parameters
     ----------
@@ -135,6 +143,8 @@ def open_raster(path: str | os.PathLike, *, bands: str | Sequence[int] | None = 
         1-based bands to read; default all bands except an alpha band.
     crs : CRS-like, optional
         CRS to assume when the file has none (e.g. a JPEG with a world file).
+    gsd_m : float, optional
+        Resample to this GSD in ground metres (see above).
 
     Raises
     ------
@@ -164,14 +174,45 @@ def open_raster(path: str | os.PathLike, *, bands: str | Sequence[int] | None = 
             log.warning("%s has a nodata value and an alpha band; as in GDAL, the nodata value decides "
                         "which pixels are valid and the alpha band is ignored (gdal_edit.py -unsetnodata "
                         "%s to use the alpha band)", path, path)
-        src = RasterSource(path=path, dataset=ds, grid=grid, bands=chosen)
+        vrt = None
+        native = grid
+        if gsd_m is not None:
+            vrt, grid = _warped_to_gsd(ds, grid, float(gsd_m), crs_override=crs)
+        src = RasterSource(path=path, dataset=vrt if vrt is not None else ds, grid=grid, bands=chosen,
+                           native_grid=native)
     except BaseException:
         ds.close()
         raise
     try:
         yield src
     finally:
+        if vrt is not None:
+            vrt.close()
         ds.close()
+
+
+def _warped_to_gsd(ds, grid: RasterGrid, gsd_m: float, *, crs_override=None):
+    """``(WarpedVRT or None, grid)`` of ``ds`` seen at ``gsd_m`` (None when already within tolerance)."""
+    from rasterio.enums import Resampling
+    from rasterio.vrt import WarpedVRT
+
+    from geonav.core.gsd import ground_gsd_m, grid_at_gsd, same_gsd
+
+    native = ground_gsd_m(grid)
+    if same_gsd(native, gsd_m):
+        return None, grid
+    target = grid_at_gsd(grid, gsd_m)
+    method = Resampling.average if gsd_m > native else Resampling.bilinear
+    kw = {}
+    if crs_override is not None or ds.crs is None:
+        kw["src_crs"] = rasterio.crs.CRS.from_wkt(grid.crs.to_wkt())
+    has_mask = any(MaskFlags.all_valid not in f for f in ds.mask_flag_enums)
+    vrt = WarpedVRT(ds, crs=rasterio.crs.CRS.from_wkt(grid.crs.to_wkt()), transform=target.transform,
+                    width=target.width, height=target.height, resampling=method,
+                    add_alpha=not has_mask and ds.nodata is None, **kw)
+    log.info("%s: %.3g m GSD resampled to %.3g m (%s), %dx%d -> %dx%d px", ds.name, native, gsd_m, method.name,
+             grid.height, grid.width, target.height, target.width)
+    return vrt, target
 
 
 def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -180,7 +221,9 @@ def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: boo
     The validity mask combines band nodata values, internal/external masks and an alpha band (GDAL's
     mask flags, via ``read_masks``): a pixel is invalid where an internal/external mask or alpha says so,
     or where *every* requested band holds its nodata value (as rasterio's ``dataset_mask``).
-    Parts of the window outside the raster are invalid (filled with 0) when ``boundless``.
+    Parts of the window outside the raster are invalid (filled with 0) when ``boundless``. In a
+    floating-point image a NaN or infinite value in any band makes the pixel invalid, whether or not
+    the file declares a nodata value (GDAL would otherwise call an untagged NaN image all valid).
 
     Returns
     -------
@@ -201,6 +244,7 @@ def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: boo
     sl = (slice(r0, r0 + inner.height), slice(c0, c0 + inner.width))
     flags = dataset.mask_flag_enums
     all_valid = all(flags[b - 1] == [MaskFlags.all_valid] for b in bands)
+    floating = out.dtype.kind == "f"
     try:
         if inner == window:
             dataset.read(bands, window=inner.to_rasterio(), out=out)  # straight into the output
@@ -215,6 +259,8 @@ def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: boo
             valid[sl] = _combine_masks(dataset, bands, masks)
     except RasterioIOError as exc:
         raise RasterReadError(f"{dataset.name}: read failed at {inner} ({_first_line(exc)}); the file may be truncated") from None
+    if floating:  # NaN/inf is never data, nodata tag or not: a NaN in any band makes the pixel invalid
+        valid &= np.isfinite(out).all(axis=0)
     return out, valid
 
 
@@ -238,3 +284,52 @@ def _combine_masks(dataset, bands: Sequence[int], masks: np.ndarray) -> np.ndarr
 
 def _first_line(exc: BaseException) -> str:
     return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+
+
+def sample_pixels(source: RasterSource, *, max_side_px: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+    """``(pixels (C, h, w), valid (h, w))`` of the whole raster decimated to at most ``max_side_px``.
+
+    Nearest-neighbour decimation (GDAL uses overviews where there are any); NaN is invalid.
+    """
+    ds = source.dataset
+    step = max(1, int(np.ceil(max(ds.height, ds.width) / max_side_px)))
+    shape = (len(source.bands), max(1, ds.height // step), max(1, ds.width // step))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NodataShadowWarning)
+            data = ds.read(list(source.bands), out_shape=shape, resampling=rasterio.enums.Resampling.nearest)
+            masks = ds.read_masks(list(source.bands), out_shape=shape, resampling=rasterio.enums.Resampling.nearest)
+    except RasterioIOError as exc:
+        raise RasterReadError(f"{source.path}: read failed ({_first_line(exc)}); the file may be truncated") from None
+    valid = _combine_masks(ds, source.bands, masks)
+    if data.dtype.kind == "f":
+        valid &= np.isfinite(data).all(axis=0)
+    return data, valid
+
+
+def sample_band_stats(source: RasterSource, *, max_side_px: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+    """Per-band mean and std (floored at 1e-6) of a raster's valid pixels, from :func:`sample_pixels`."""
+    data, valid = sample_pixels(source, max_side_px=max_side_px)
+    c = data.shape[0]
+    mean, std = np.zeros(c), np.ones(c)
+    if valid.any():
+        for b in range(c):
+            v = data[b][valid].astype(np.float64)
+            mean[b], std[b] = v.mean(), max(float(v.std()), 1e-6)
+    return mean, std
+
+
+def sample_value_range(source: RasterSource, *, max_side_px: int = 1024) -> np.ndarray:
+    """Per-band ``[lo, hi]`` percentiles of a raster's valid pixels (see :mod:`geonav.core.radiometry`).
+
+    Reads the whole raster decimated to at most ``max_side_px`` on its longer side (GDAL uses the
+    overviews where there are any), so it costs little on a large image.
+
+    Returns
+    -------
+    ndarray of float64, shape (C, 2), for ``source.bands``
+    """
+    from geonav.core.radiometry import value_range
+
+    data, valid = sample_pixels(source, max_side_px=max_side_px)
+    return value_range(data, valid)

@@ -1,9 +1,17 @@
-"""On-the-fly training augmentation: the 8 symmetries of the square and brightness/contrast jitter.
+"""On-the-fly training augmentation: the 8 symmetries of the square, jitter and photometric changes.
 
 For nadir imagery a quarter turn or a mirror image of a patch is as real as the patch itself, and the
 centre pixel of an odd patch stays the centre, so neither Method A's presence targets nor Method B's
 centre-pixel class change: the dihedral group is an exact augmentation. It is applied per batch as a
 pixel permutation (see :class:`Augmenter`), seeded, with torch ops only.
+
+**Photometric** augmentation (strength ``p``, 0 = off) imitates another sensor, date or processing
+chain. Per pattern, on values mapped to about 0..1 (``u = x * a + b`` per band, from the model's value
+range: ``a = std / (hi - lo)``, ``b = (mean - lo) / (hi - lo)``), in this order:
+gamma ``u <- max(u, 0) ** exp(U(-p, p))``; per-band gain ``u_c <- u_c * U(1 - p/2, 1 + p/2)``;
+saturation ``u <- g + U(1 - p, 1 + p) (u - g)`` with ``g`` the mean of the bands; contrast about the
+pattern's mean ``m``: ``u <- m + U(1 - p, 1 + p) (u - m)``; brightness ``u <- u + U(-p/2, p/2)``; noise
+``u <- u + N(0, (p/20)^2)`` per pixel; then back to normalised units.
 """
 from __future__ import annotations
 
@@ -56,14 +64,21 @@ class Augmenter:
     with ``c ~ U(1 - j, 1 + j)`` and ``b ~ U(-j, j)`` per pattern (all bands alike).
     """
 
-    def __init__(self, augment: str, *, jitter: float, seed: int, device: torch.device, patch_px: int) -> None:
+    def __init__(self, augment: str, *, jitter: float, seed: int, device: torch.device, patch_px: int,
+                 photometric: float = 0.0, unit_affine: tuple | None = None) -> None:
         if augment not in AUGMENTS:
             raise InputError(f"augmentation {augment!r} is unknown; use one of {', '.join(AUGMENTS)}")
         self.dihedral = augment == "dihedral"
         self.jitter = float(jitter)
         self.gen = torch.Generator().manual_seed(seed + _AUG_SEED_OFFSET)
         self.device = device
-        self.active = self.dihedral or self.jitter > 0
+        self.photometric = float(photometric)
+        self.active = self.dihedral or self.jitter > 0 or self.photometric > 0
+        if unit_affine is None:  # standardised inputs: about -2..2 -> 0..1
+            unit_affine = (0.25, 0.5)
+        a, b = unit_affine
+        self.unit_a = torch.as_tensor(a, dtype=torch.float32, device=device).reshape(1, -1, 1, 1)
+        self.unit_b = torch.as_tensor(b, dtype=torch.float32, device=device).reshape(1, -1, 1, 1)
         pix = torch.arange(patch_px * patch_px).view(1, 1, patch_px, patch_px)
         self.tables = [dihedral(pix, k).flatten().to(device) for k in range(8)]
 
@@ -92,4 +107,25 @@ class Augmenter:
             x = out.view_as(x)
         if jit is not None:
             x = torch.addcmul(jit[1, sl].view(-1, 1, 1, 1), x, jit[0, sl].view(-1, 1, 1, 1))
+        if self.photometric > 0:
+            x = self._photometric(x)
         return x
+
+    def _photometric(self, x: torch.Tensor) -> torch.Tensor:
+        """Gamma, per-band gain, saturation, contrast, brightness and noise (module docstring)."""
+        p = self.photometric
+        b, c = x.shape[0], x.shape[1]
+        r = torch.rand((b, 4 + c), generator=self.gen).to(self.device) * 2 - 1  # U(-1, 1)
+        col = lambda v: v.view(b, 1, 1, 1)  # noqa: E731
+        u = x * self.unit_a + self.unit_b
+        u = u.clamp_min(0).pow(col(torch.exp(r[:, 0] * p)))
+        u = u * (1 + r[:, 4:] * (p / 2)).view(b, c, 1, 1)
+        if c >= 3:
+            g = u[:, :3].mean(1, keepdim=True)
+            sat = torch.cat([g + col(1 + r[:, 1] * p) * (u[:, :3] - g), u[:, 3:]], 1)
+            u = sat
+        m = u.mean((1, 2, 3), keepdim=True)
+        u = m + col(1 + r[:, 2] * p) * (u - m) + col(r[:, 3] * (p / 2))
+        noise = torch.randn(u.shape, generator=self.gen).to(self.device)
+        u = u + noise * (p / 20)
+        return (u - self.unit_b) / self.unit_a

@@ -58,7 +58,8 @@ class TrainConfig:
     gradient; ``ema`` (e.g. 0.998) evaluates, early-stops on and returns an exponential moving
     average of the weights (decay per step) instead of the last weights; ``class_weights="balanced"``
     weighs present and absent patterns of every output equally in the loss (SDLM's curvature estimate
-    stays unweighted).
+    stays unweighted); ``photometric`` P > 0 changes gamma, per-band gain, saturation, contrast,
+    brightness and adds noise per pattern (see :mod:`geonav.ml.augment`).
     """
 
     epochs: int = 20
@@ -79,6 +80,7 @@ class TrainConfig:
     weight_decay: float = 0.0
     ema: float = 0.0
     class_weights: str = "none"
+    photometric: float = 0.0
 
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
@@ -94,6 +96,9 @@ class TrainConfig:
             raise InputError(f"augmentation {self.augment!r} is unknown; use one of {', '.join(AUGMENTS)}")
         if self.class_weights not in ("none", "balanced"):
             raise InputError(f"class weights {self.class_weights!r} are unknown; use none or balanced")
+        if not 0 <= self.photometric < 1:
+            raise InputError(f"photometric augmentation strength {self.photometric} must lie in [0, 1), e.g. 0.2 "
+                             "(0 switches it off)")
         if not 0 <= self.ema < 1:
             raise InputError(f"ema {self.ema} must lie in [0, 1), e.g. 0.999 (0 switches weight averaging off)")
         if not 0 <= self.jitter < 1 or not self.weight_decay >= 0:
@@ -223,7 +228,8 @@ def _evaluate(net: ReferenceCNN, x: torch.Tensor, t: torch.Tensor, norm: Normali
 def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, test_x: np.ndarray,
                   test_t: np.ndarray, *, mean: np.ndarray, std: np.ndarray, config: TrainConfig,
                   init: bool = True, progress: Callable[[float, float], None] | None = None,
-                  on_epoch: Callable[[dict], None] | None = None) -> TrainResult:
+                  on_epoch: Callable[[dict], None] | None = None,
+                  value_range: np.ndarray | None = None) -> TrainResult:
     """Train ``net`` in place and return the best epoch's weights.
 
     Parameters
@@ -243,6 +249,9 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
         Called after every batch with training patterns done / planned over all epochs.
     on_epoch : callable(dict), optional
         Called after every epoch with ``epoch, loss, test_loss, test_rate, lr, patterns_per_s, seconds``.
+    value_range : ndarray, shape (C, 2), optional
+        Per-band ``[lo, hi]`` of the raw pixels: maps inputs to about 0..1 for photometric
+        augmentation (None: inputs are taken as standardised).
 
     Returns
     -------
@@ -285,7 +294,15 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
     tv = torch.as_tensor(np.asarray(test_t, dtype=np.float32), device=dev)
     opt = _optimizer(net, cfg)
     params = list(net.parameters())
-    aug = Augmenter(cfg.augment, jitter=cfg.jitter, seed=cfg.seed, device=dev, patch_px=a.patch_px)
+    unit = None
+    if value_range is not None:
+        vr = np.asarray(value_range, dtype=np.float64)
+        span = np.maximum(vr[:, 1] - vr[:, 0], 1e-6)
+        unit = (np.asarray(std, dtype=np.float64) / span, (np.asarray(mean, dtype=np.float64) - vr[:, 0]) / span)
+        if not np.all(np.isfinite(unit)):
+            unit = None
+    aug = Augmenter(cfg.augment, jitter=cfg.jitter, seed=cfg.seed, device=dev, patch_px=a.patch_px,
+                    photometric=cfg.photometric, unit_affine=unit)
     wd = float(cfg.weight_decay) if cfg.optimizer == "sdlm" else 0.0
     sdlm = isinstance(opt, SDLM)
     consts = (torch.tensor(TANH_A, device=dev), torch.tensor(TANH_S, device=dev))

@@ -31,7 +31,8 @@ from geonav.pipeline.cache import DEFAULT_CACHE_LIMIT_BYTES, BlockCache, block_k
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BlockTask", "BlockEngine", "ClassifyResult", "plan_tasks", "classify_image", "open_image_for"]
+__all__ = ["BlockTask", "BlockEngine", "ClassifyResult", "InputPlan", "plan_tasks", "prepare_input", "classify_image",
+           "open_image_for"]
 
 Progress = Callable[[float, float], None]
 
@@ -99,10 +100,25 @@ class BlockEngine:
         tile_px = tile_px or DEFAULT_TILE_PX.get(mode, 128)
         self.geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
         self.net = TileNet(bundle.net, mode=mode, tile_px=tile_px, device=resolve_device(device))
-        self.fingerprint = bundle_fingerprint(bundle)
+        self._model_fp = self.fingerprint = bundle_fingerprint(bundle)
         self.mean = np.asarray(bundle.mean, dtype=np.float32)
         self.inv_std = (1.0 / np.asarray(bundle.std, dtype=np.float32)).astype(np.float32)
         self.blocks_computed = 0
+
+    def normalise_as(self, mean: np.ndarray, std: np.ndarray) -> None:
+        """Use this per-channel normalisation (in the input image's units) from now on.
+
+        :func:`prepare_input` gives it: the model's own, folded with a ``rescale``, or an image's own
+        statistics for a per-image model. It enters the fingerprint (and so the cache key).
+        """
+        import hashlib
+        mean = np.asarray(mean, dtype=np.float32)
+        std = np.asarray(std, dtype=np.float32)
+        self.mean, self.inv_std = mean, (1.0 / std).astype(np.float32)
+        same = (np.array_equal(mean, np.asarray(self.bundle.mean, dtype=np.float32))
+                and np.array_equal(std, np.asarray(self.bundle.std, dtype=np.float32)))
+        self.fingerprint = self._model_fp if same else hashlib.sha256(
+            self._model_fp.encode() + mean.tobytes() + std.tobytes()).hexdigest()
 
     def compute(self, task: BlockTask, pixels: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """Calibrated probabilities of one block.
@@ -161,12 +177,101 @@ class ClassifyResult:
     seconds: float = 0.0
     cost_range: tuple[float, float] | None = None
     timings: dict = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
 
 
-def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: str | None = None):
+@dataclass(frozen=True)
+class InputPlan:
+    """How an image is fed to a model (from :func:`prepare_input`).
+
+    Attributes
+    ----------
+    gsd_m : float or None
+        GSD the image is resampled to (the model's), or None when read as it is.
+    mean, std : ndarray, shape (C,)
+        Normalisation in the image's own units: the model's, folded with ``rescale``, or the image's
+        own band statistics (per-image models).
+    value_range : ndarray, shape (C, 2)
+        The image's [lo, hi] percentiles (before any rescale).
+    notes : tuple of str
+        Warnings for the user (band names that differ from the model's, ...), also logged.
+    """
+
+    gsd_m: float | None
+    mean: np.ndarray
+    std: np.ndarray
+    value_range: np.ndarray
+    notes: tuple[str, ...] = ()
+
+
+def prepare_input(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: str | None = None,
+                  rescale: str | float | None = None, resample: bool = True) -> InputPlan:
+    """Check an image against a model and decide how to feed it: GSD, value range, normalisation.
+
+    * GSD: a model that records its GSD gets images at that GSD: an image whose ground GSD differs by
+      more than 2 % is resampled through GDAL (:func:`geonav.io.rasters.open_raster` ``gsd_m``; output
+      on a grid aligned with the image) or, with ``resample=False``, refused.
+    * Value range: the image's band percentiles must fit the model's training range
+      (:func:`geonav.core.radiometry.check_value_range`) unless ``rescale`` maps them linearly
+      (``"auto"``, a factor or ``"LO,HI"``; see :func:`geonav.core.radiometry.parse_rescale`).
+      Per-image models use the image's own band statistics instead.
+    * Band names: a warning (in ``notes``) when the image's band descriptions / colour
+      interpretations differ from those the model was trained on (BGR vs RGB, NIR first, ...).
+
+    Raises
+    ------
+    InputError, ValueRangeError, ModelFileError, MissingCRS, RasterReadError
+    """
+    from geonav.core.gsd import ground_gsd_m, same_gsd
+    from geonav.core.radiometry import check_value_range, fold_rescale, parse_rescale
+    from geonav.io.rasters import sample_value_range, sample_band_stats
+
+    path = os.fspath(image_path)
+    with open_raster(path, crs=crs) as src:
+        native = ground_gsd_m(src.grid)
+    gsd = None
+    if bundle.gsd_m is not None and not same_gsd(native, bundle.gsd_m):
+        if not resample:
+            raise InputError(f"{path} has a GSD of {native:.3g} m but the model was trained at {bundle.gsd_m:.3g} m; "
+                             f"allow resampling to the model's GSD (resample=True) or resample the image first, e.g. "
+                             f"gdalwarp -r average -tr {bundle.gsd_m:g} {bundle.gsd_m:g} {os.path.basename(path)} "
+                             f"resampled.tif (-tr is in CRS units)")
+        gsd = float(bundle.gsd_m)
+    notes: list[str] = []
+    with open_image_for(bundle, path, crs=crs, gsd_m=gsd) as src:
+        names = src.band_names
+        img_range = sample_value_range(src)
+        stats = sample_band_stats(src) if bundle.normalisation == "per-image" else None
+    if bundle.band_names is not None and tuple(names) != tuple(bundle.band_names):
+        notes.append(f"{path}: bands {list(bundle.bands)} are {', '.join(names)} but the model was trained on "
+                     f"{', '.join(bundle.band_names)}; check the band order (bands=...) if these are not the same")
+    if gsd is not None:
+        notes.append(f"{path}: resampled from {native:.3g} m to the model's {gsd:.3g} m GSD")
+    for n in notes:
+        log.warning(n)
+    if stats is not None:
+        if rescale not in (None, "none", ""):
+            log.info("rescale is ignored: the model standardises every image by its own statistics")
+        return InputPlan(gsd, stats[0], stats[1], img_range, tuple(notes))
+    model_range = bundle.training_range
+    lin = parse_rescale(rescale, img_range, model_range, bundle.dtype)
+    mean, std = np.asarray(bundle.mean, dtype=np.float64), np.asarray(bundle.std, dtype=np.float64)
+    if lin is None:
+        check_value_range(img_range, model_range, path=path, model_dtype=bundle.dtype)
+    else:
+        scale, offset = lin
+        check_value_range(img_range * scale[:, None] + offset[:, None], model_range, path=f"{path} (rescaled)",
+                          model_dtype=bundle.dtype)
+        mean, std = fold_rescale(mean, std, scale, offset)
+    return InputPlan(gsd, mean, std, img_range, tuple(notes))
+
+
+def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: str | None = None,
+                   gsd_m: float | None = None):
     """Open an image and check it fits the model (bands present, CRS, size >= P).
 
-    Returns the :func:`geonav.io.rasters.open_raster` context manager reading the model's bands.
+    Returns the :func:`geonav.io.rasters.open_raster` context manager reading the model's bands
+    (resampled to ``gsd_m`` when given; see :func:`prepare_input`).
 
     Raises
     ------
@@ -174,16 +279,16 @@ def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: s
     """
     import rasterio
     path = os.fspath(image_path)
-    with open_raster(path, crs=crs) as src:
+    with open_raster(path, crs=crs, gsd_m=gsd_m) as src:
         count, grid = src.dataset.count, src.grid
         ci = src.dataset.colorinterp
         dtypes = {src.dataset.dtypes[b - 1] for b in bundle.bands if b <= count}
-    if dtypes - {"uint8"}:
-        # training sets hold uint8 patches, so the model's band mean/std are in 0..255 units
-        raise InputError(f"{path} is {', '.join(sorted(dtypes))}, but the model was trained on uint8 (0..255) "
-                         f"images; convert it first, e.g. gdal_translate -ot Byte -scale {path} image8.tif")
     from geonav.io.modelfile import check_bands
     check_bands(bundle, count, path)
+    odd = dtypes - {"uint8", "uint16", "int16", "float32", "int32", "uint32", "float64"}
+    if odd:
+        raise InputError(f"{path} is {', '.join(sorted(odd))}; convert it to one of uint8, uint16, int16 or "
+                         f"float32, e.g. gdal_translate -ot Float32 {path} image32.tif")
     alpha = [b for b in bundle.bands if ci and ci[b - 1] == rasterio.enums.ColorInterp.alpha]
     if alpha:
         raise InputError(f"{path}: model band(s) {alpha} are the image's alpha band; use an image whose bands "
@@ -191,7 +296,7 @@ def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: s
     if grid.height < bundle.patch_px or grid.width < bundle.patch_px:
         raise InputError(f"{path} is {grid.height}x{grid.width} px, smaller than the model's "
                          f"{bundle.patch_px}x{bundle.patch_px} window; use a larger image")
-    return open_raster(path, bands=bundle.bands, crs=crs)
+    return open_raster(path, bands=bundle.bands, crs=crs, gsd_m=gsd_m)
 
 
 def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_path: str | os.PathLike, *,
@@ -201,7 +306,8 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
                    cache_limit_bytes: int = DEFAULT_CACHE_LIMIT_BYTES, device: str = "auto",
                    crs: str | None = None, tile_px: int | None = None, quicklook: bool = True,
                    compress: str = "zstd", level: int | None = 1,
-                   progress: Progress | None = None, engine: BlockEngine | None = None) -> ClassifyResult:
+                   progress: Progress | None = None, engine: BlockEngine | None = None,
+                   rescale: str | float | None = None, resample: bool = True) -> ClassifyResult:
     """Write the probability GeoTIFF (and optionally the cost GeoTIFF) of an image.
 
     Parameters
@@ -233,6 +339,13 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
         Called after each block with the output area done and total in km².
     engine : BlockEngine, optional
         Reuse an engine already built for ``bundle`` and ``mode``.
+    rescale : None, "auto", float or "LO,HI"
+        Map the image's values linearly into the model's training range (see :func:`prepare_input`);
+        needed when they are inconsistent (a 0..255 model given 0..4095).
+    resample : bool
+        Resample an image whose GSD differs from the model's to the model's GSD (default), or refuse it.
+        The output is then on the resampled grid: same CRS and top-left corner as the image, pixels of
+        the model's GSD.
 
     Returns
     -------
@@ -249,11 +362,13 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
         return _classify(bundle, image_path, probs_path, mode=mode, block_px=block_px, dtype=dtype,
                          cost_path=cost_path, cost_profile=cost_profile, cache_dir=cache_dir,
                          cache_limit_bytes=cache_limit_bytes, device=device, crs=crs, tile_px=tile_px,
-                         quicklook=quicklook, compress=compress, level=level, progress=progress, engine=engine)
+                         quicklook=quicklook, compress=compress, level=level, progress=progress, engine=engine,
+                         rescale=rescale, resample=resample)
 
 
 def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_path, cost_profile, cache_dir,
-              cache_limit_bytes, device, crs, tile_px, quicklook, compress, level, progress, engine) -> ClassifyResult:
+              cache_limit_bytes, device, crs, tile_px, quicklook, compress, level, progress, engine,
+              rescale, resample) -> ClassifyResult:
     from geonav.io.writers import GeoTiffWriter
 
     t_start = time.perf_counter()
@@ -264,11 +379,13 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
     weights = (cost_profile.weights_for(bundle.class_names, source=f"the model ({', '.join(bundle.class_names)})")
                if cost_profile is not None and cost_path is not None else None)
     probs_path = os.fspath(probs_path)
+    plan = prepare_input(bundle, image_path, crs=crs, rescale=rescale, resample=resample)
     if engine is None or engine.bundle is not bundle or engine.geometry.mode != mode:
         engine = BlockEngine(bundle, mode=mode, device=device, tile_px=tile_px)
+    engine.normalise_as(plan.mean, plan.std)
     cache = BlockCache(cache_dir, limit_bytes=cache_limit_bytes) if cache_dir is not None else None
     computed0 = engine.blocks_computed
-    with open_image_for(bundle, image_path, crs=crs) as src:
+    with open_image_for(bundle, image_path, crs=crs, gsd_m=plan.gsd_m) as src:
         out_grid, tasks = plan_tasks(src.grid, engine.geometry, block_px=block_px,
                                      image_path=src.path, bands=src.bands)
         area_km2 = out_grid.pixel_area_m2() * out_grid.height * out_grid.width / 1e6
@@ -291,7 +408,7 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
                             n_blocks=len(tasks), computed_blocks=engine.blocks_computed - computed0,
                             cached_blocks=len(tasks) - (engine.blocks_computed - computed0),
                             corrupt_blocks=cache.stats.corrupt if cache else 0, area_km2=area_km2,
-                            timings=stats)
+                            timings=stats, notes=plan.notes)
     if cw is not None:
         from geonav.pipeline.costmap import write_cost_extras
         result.cost_path = os.fspath(cost_path)

@@ -78,7 +78,9 @@ class DatasetConfig:
     ``"discard:X"`` (Method A: discard patches with more than X % unlabelled pixels).
     ``background`` (Method B) names a class for centres no label covers. ``balance`` (Method A) is
     the least share of patches on which each class is present. ``max_nodata`` is the largest share of
-    nodata pixels tolerated in a patch.
+    nodata pixels tolerated in a patch. ``gsd_m`` resamples every image to that ground sample distance
+    (metres per pixel, through GDAL; see :func:`geonav.io.rasters.open_raster`) before labels are
+    burned and patches cut.
     """
 
     method: str = "A"
@@ -93,6 +95,7 @@ class DatasetConfig:
     max_nodata: float = 0.0
     bands: str | None = None
     raster_crs: str | None = None
+    gsd_m: float | None = None
 
     def __post_init__(self) -> None:
         method = str(self.method).upper()
@@ -100,6 +103,8 @@ class DatasetConfig:
             raise InputError(f"--method {self.method!r} is unknown; use A (presence) or B (centre pixel)")
         object.__setattr__(self, "method", method)
         check_patch_px(self.patch_px)
+        if self.gsd_m is not None and not (float(self.gsd_m) > 0 and np.isfinite(float(self.gsd_m))):
+            raise InputError(f"gsd {self.gsd_m!r} must be a positive number of ground metres per pixel, e.g. 1.0")
         if int(self.count) < 1:
             raise InputError(f"--count {self.count} must be a positive number of patches, e.g. --count 30000")
         self.unlabelled_share  # validates
@@ -128,7 +133,7 @@ class DatasetBuild:
     """What :func:`build_dataset` produced: the set, and per image what the quicklook needs."""
 
     training_set: TrainingSet
-    images: list[np.ndarray]      # (C, H, W) uint8 per image
+    images: list[np.ndarray]      # (C, H, W) per image, the image's dtype
     valid: list[np.ndarray]       # (H, W) bool per image
     regions: list[np.ndarray]     # (H, W) int8 split region per image
     notes: list[str]
@@ -149,6 +154,21 @@ class _Loaded:
     class_names: tuple[str, ...]
     band_names: tuple[str, ...]
     bands: tuple[int, ...]
+    gsd_m: float
+    value_range: np.ndarray       # (C, 2) percentiles of the valid pixels
+    mean: np.ndarray              # (C,) of the valid pixels (per-image normalisation)
+    std: np.ndarray
+
+
+def _image_stats(pixels: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-band mean and standard deviation of the valid pixels (float64, std floored at 1e-6)."""
+    c = pixels.shape[0]
+    mean, std = np.zeros(c), np.ones(c)
+    if valid.any():
+        for b in range(c):
+            v = pixels[b][valid].astype(np.float64)
+            mean[b], std[b] = v.mean(), max(float(v.std()), 1e-6)
+    return mean, std
 
 
 def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
@@ -156,14 +176,14 @@ def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
     from geonav.io.rasters import open_raster
     from geonav.io.vectors import read_labels
 
-    with open_raster(pair.image, bands=cfg.bands, crs=cfg.raster_crs) as src:
+    from geonav.core.gsd import ground_gsd_m
+    from geonav.core.radiometry import value_range
+
+    with open_raster(pair.image, bands=cfg.bands, crs=cfg.raster_crs, gsd_m=cfg.gsd_m) as src:
         grid = src.grid
         if grid.height < cfg.patch_px or grid.width < cfg.patch_px:
             raise InputError(f"{pair.image} is {grid.height}x{grid.width} px, smaller than one {cfg.patch_px}x{cfg.patch_px} "
                              "patch; use a smaller --patch-px or a larger image")
-        if src.dataset.dtypes[src.bands[0] - 1] != "uint8":
-            raise InputError(f"{pair.image} is {src.dataset.dtypes[src.bands[0] - 1]}, but patches are stored as uint8; "
-                             f"convert it first, e.g. gdal_translate -ot Byte -scale {pair.image} image8.tif")
         pixels, valid = src.read()
         band_names, bands = src.band_names, src.bands
     if pair.labels is not None and is_mask_file(pair.labels):
@@ -184,8 +204,9 @@ def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
         lm = burn_labels(labels, grid, all_touched=opts.all_touched, valid=valid)
         masks, names = lm.masks, lm.class_names
     labels_desc = os.path.abspath(pair.labels) if pair.labels is not None else "; ".join(opts.label_files)
+    mean, std = _image_stats(pixels, valid)
     return _Loaded(os.fspath(pair.image), labels_desc, grid, pixels, valid, masks, tuple(names),
-                   tuple(band_names), tuple(bands))
+                   tuple(band_names), tuple(bands), ground_gsd_m(grid), value_range(pixels, valid), mean, std)
 
 
 def _check_regions(regions: list[np.ndarray], cfg: DatasetConfig) -> str | None:
@@ -298,14 +319,21 @@ def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetCo
 
 def _assemble(sel: Selection, loaded: list[_Loaded], cands: list[Candidates], class_names: tuple[str, ...],
               cfg: DatasetConfig, image_splits: np.ndarray | None) -> TrainingSet:
+    from geonav.core.gsd import same_gsd
+    from geonav.core.radiometry import merge_ranges, patch_dtype
+
     n, p = sel.rows.size, cfg.patch_px
     c = loaded[0].pixels.shape[0]
-    patches = np.empty((n, c, p, p), dtype=np.uint8)
+    dtype = patch_dtype([item.pixels.dtype for item in loaded])
+    patches = np.empty((n, c, p, p), dtype=dtype)
     x = np.empty(n)
     y = np.empty(n)
     for i, item in enumerate(loaded):
         idx = np.flatnonzero(sel.image_id == i)
-        patches[idx] = cut_patches(item.pixels, sel.rows[idx], sel.cols[idx], p)
+        pix = item.pixels
+        if pix.dtype.kind == "f" or dtype.kind == "f":  # NaN never enters a patch: invalid pixels hold 0
+            pix = np.where(item.valid, pix, 0).astype(dtype, copy=False)
+        patches[idx] = cut_patches(pix, sel.rows[idx], sel.cols[idx], p)
         x[idx], y[idx] = item.grid.xy(sel.rows[idx], sel.cols[idx])
     mean, std = band_stats(patches[sel.split == 0])
     reasons = REASONS_A if cfg.method == "A" else REASONS_B
@@ -327,8 +355,21 @@ def _assemble(sel: Selection, loaded: list[_Loaded], cands: list[Candidates], cl
     images = [{"image": os.path.abspath(item.path), "labels": item.labels,
                "crs_wkt": item.grid.crs.to_wkt(), "transform": list(item.grid.transform)[:6],
                "pixel_size": list(item.grid.res), "height": item.grid.height, "width": item.grid.width,
-               "split": None if image_splits is None else int(image_splits[i])}
+               "split": None if image_splits is None else int(image_splits[i]),
+               "dtype": str(item.pixels.dtype), "gsd_m": float(item.gsd_m),
+               "value_range": _finite(item.value_range), "mean": [float(v) for v in item.mean],
+               "std": [float(v) for v in item.std]}
               for i, item in enumerate(loaded)]
+    gsds = [item.gsd_m for item in loaded]
+    if cfg.gsd_m is not None:
+        gsd = float(cfg.gsd_m)
+    elif all(same_gsd(g, gsds[0]) for g in gsds):
+        gsd = float(np.mean(gsds))
+    else:
+        gsd = None
+        log.warning("the images have different GSDs (%s m) and no gsd was given: the set records no GSD, so "
+                    "models trained on it will not resample images; pass gsd to resample them all",
+                    ", ".join(f"{g:.3g}" for g in gsds))
     meta = {
         "format": FORMAT, "version": VERSION, "geonav_version": geonav.__version__,
         "method": cfg.method, "class_names": list(class_names), "background": cfg.background,
@@ -336,12 +377,18 @@ def _assemble(sel: Selection, loaded: list[_Loaded], cands: list[Candidates], cl
         "unlabelled": cfg.unlabelled, "max_nodata": cfg.max_nodata, "balance": cfg.balance,
         "bands": list(loaded[0].bands), "band_names": list(loaded[0].band_names),
         "mean": [float(v) for v in mean], "std": [float(v) for v in std],
-        "images": images, "split": cfg.split.describe(), "seed": int(cfg.seed),
+        "dtype": dtype.name, "value_range": _finite(merge_ranges([item.value_range for item in loaded])),
+        "gsd_m": gsd, "images": images, "split": cfg.split.describe(), "seed": int(cfg.seed),
         "count_requested": int(cfg.count), "counts": counts,
     }
     return TrainingSet(patches=patches, targets=sel.targets, rows=sel.rows.astype(np.int32),
                        cols=sel.cols.astype(np.int32), x=x, y=y, image_id=sel.image_id.astype(np.int32),
                        split=sel.split.astype(np.int8), meta=meta)
+
+
+def _finite(rng: np.ndarray) -> list:
+    """A (C, 2) range as JSON-safe nested lists (NaN -> None)."""
+    return [[float(v) if np.isfinite(v) else None for v in row] for row in np.asarray(rng)]
 
 
 def make_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetConfig, output: str | os.PathLike, *,

@@ -97,6 +97,36 @@ class Evaluation:
                 "mean_abs_p_minus_prior": lst(self.mean_abs_from_prior)}
 
 
+def model_inputs(bundle: ModelBundle, part: TrainingSet) -> np.ndarray:
+    """The patches of ``part`` as ``bundle`` reads them: raw, or standardised per image.
+
+    A ``per-image`` model sees every patch standardised by its own image's valid-pixel band mean and
+    std (stored per image in the training set's metadata); its own ``mean``/``std`` are then 0 and 1.
+
+    Raises
+    ------
+    DatasetError
+        A per-image model given a version 1 training set (which has no per-image statistics).
+    """
+    if bundle.normalisation != "per-image":
+        return part.patches
+    from geonav.core.radiometry import standardise_patches
+    imgs = part.meta["images"]
+    if any("mean" not in im for im in imgs):
+        raise DatasetError("the model normalises each image by its own statistics, but this training set has "
+                           "no per-image statistics (an older file); rebuild it with 'lrnav-geo dataset'")
+    return standardise_patches(part.patches, part.image_id, [im["mean"] for im in imgs], [im["std"] for im in imgs])
+
+
+def check_dataset_range(bundle: ModelBundle, ts: TrainingSet, *, path: str) -> None:
+    """Refuse a training set whose pixel values do not fit the model's (see :mod:`geonav.core.radiometry`)."""
+    if bundle.normalisation == "per-image":
+        return
+    from geonav.core.radiometry import check_value_range
+    check_value_range(ts.value_range, bundle.training_range, path=path, model_dtype=bundle.dtype,
+                      image_dtype=ts.dtype)
+
+
 def load_split(path: str | os.PathLike, split: str, *, bundle: ModelBundle | None = None,
                ts: TrainingSet | None = None) -> TrainingSet:
     """Read a training set and return one split, checked against ``bundle`` if given.
@@ -114,6 +144,7 @@ def load_split(path: str | os.PathLike, split: str, *, bundle: ModelBundle | Non
     if bundle is not None:
         check_dataset_fit(bundle, class_names=ts.class_names, bands=ts.meta["bands"], patch_px=ts.patch_px,
                           method=ts.method, path=path)
+        check_dataset_range(bundle, ts, path=os.fspath(path))
     part = ts.select(split)
     if len(part) == 0:
         raise DatasetError(f"{os.fspath(path)} has no patterns in the {split} split; choose another --split "
@@ -134,7 +165,7 @@ def evaluate_bundle(bundle: ModelBundle, part: TrainingSet, *, split: str = "tes
         Precomputed raw outputs (skips the forward pass).
     """
     if raw is None:
-        raw = raw_outputs(bundle.net, part.patches, mean=bundle.mean, std=bundle.std, device=device)
+        raw = raw_outputs(bundle.net, model_inputs(bundle, part), mean=bundle.mean, std=bundle.std, device=device)
     t = part.targets
     report = classification_report(raw, t, class_names=bundle.class_names, method=bundle.method)
     p_raw = raw_to_unit(raw)
@@ -183,7 +214,7 @@ def calibrate_bundle(bundle: ModelBundle, part: TrainingSet, *, method: str = "b
             raise DatasetError(f"{source}: class {name!r} is {state} in the calibration split ({len(part)} "
                                f"patterns), so its posterior cannot be estimated; rebuild the dataset with a "
                                f"larger --calibration-share")
-    raw = raw_outputs(bundle.net, part.patches, mean=bundle.mean, std=bundle.std, device=device)
+    raw = raw_outputs(bundle.net, model_inputs(bundle, part), mean=bundle.mean, std=bundle.std, device=device)
     return fit_calibration(raw, part.targets, method=method, bins=bins, prior=prior,
                            exclusive=bundle.method == "B")
 
@@ -210,7 +241,7 @@ def calibrate_model(model: str | os.PathLike, dataset: str | os.PathLike, *, out
     before = after = None
     raw_test = None
     if len(test):
-        raw_test = raw_outputs(bundle.net, test.patches, mean=bundle.mean, std=bundle.std, device=device)
+        raw_test = raw_outputs(bundle.net, model_inputs(bundle, test), mean=bundle.mean, std=bundle.std, device=device)
         before = evaluate_bundle(bundle, test, device=device, raw=raw_test)
     pri = resolve_prior(prior, ts, source=os.fspath(dataset))
     calib = calibrate_bundle(bundle, part, method=method, bins=bins, device=device, source=os.fspath(dataset),

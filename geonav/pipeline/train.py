@@ -62,6 +62,7 @@ def architecture_for(channels: int, n_classes: int, patch_px: int, *, width: flo
 def train_model(dataset: str | os.PathLike, output: str | os.PathLike, *, config: TrainConfig = TrainConfig(),
                 init: str | os.PathLike | None = None, width: float = 1.0, calibration: str = "bayes",
                 calibration_bins: int = 64, prior: str | Sequence[float] = "outside-test",
+                normalisation: str = "dataset",
                 progress: Callable[[float, float], None] | None = None,
                 on_epoch: Callable[[dict], None] | None = None) -> TrainSummary:
     """Train, calibrate, evaluate and save a model.
@@ -85,6 +86,10 @@ def train_model(dataset: str | os.PathLike, output: str | os.PathLike, *, config
         Bayes prior of the calibration (see :func:`geonav.pipeline.evaluate.resolve_prior`):
         ``"dataset"`` (class shares of all patterns: the labelled area), ``"outside-test"``,
         ``"split"`` (the calibration split's frequencies) or K probabilities.
+    normalisation : {"dataset", "per-image"}
+        ``dataset``: ``(pixel - mean) / std`` with the train split's band statistics, in the images'
+        units; ``per-image``: every image standardised by its own valid pixels' band mean and std (at
+        classification too), which removes brightness/contrast differences between images and areas.
     progress : callable(done, total), optional
         Training patterns done / planned.
     on_epoch : callable(dict), optional
@@ -115,22 +120,35 @@ def train_model(dataset: str | os.PathLike, output: str | os.PathLike, *, config
             raise DatasetError(f"{dataset} has no patterns in the {name} split; rebuild it with 'lrnav-geo "
                                f"dataset' and a non-zero share for that split")
     notes: list[str] = []
+    if normalisation not in ("dataset", "per-image"):
+        raise InputError(f"normalisation {normalisation!r} is unknown; use dataset or per-image")
     if init is not None:
         start = load_model(init)
         check_dataset_fit(start, class_names=ts.class_names, bands=ts.meta["bands"], patch_px=ts.patch_px,
                           method=ts.method, path=dataset)
         net, mean, std = start.net, start.mean, start.std
+        normalisation = start.normalisation
+        from geonav.pipeline.evaluate import check_dataset_range
+        check_dataset_range(start, ts, path=dataset)
         notes.append(f"fine-tuned from {os.path.abspath(os.fspath(init))} (its normalisation kept)")
     else:
         c = ts.patches.shape[1]
         net = ReferenceCNN(architecture_for(c, len(ts.class_names), ts.patch_px, width=width))
         mean, std = ts.mean, ts.std
-    log.info("training on %d patterns, early stop on %d, %s", len(train), len(test), config.optimizer)
-    res = train_network(net, train.patches, train.targets, test.patches, test.targets, mean=mean, std=std,
-                        config=config, init=init is None, progress=progress, on_epoch=on_epoch)
-    bundle = ModelBundle(net=res.net.cpu().eval(), class_names=ts.class_names, method=ts.method,
+        if normalisation == "per-image":
+            mean, std = np.zeros(c), np.ones(c)
+    band_names = ts.meta.get("band_names")
+    bundle = ModelBundle(net=net, class_names=ts.class_names, method=ts.method,
                          bands=tuple(int(b) for b in ts.meta["bands"]), mean=np.asarray(mean, dtype=np.float64),
-                         std=np.asarray(std, dtype=np.float64))
+                         std=np.asarray(std, dtype=np.float64), dtype=ts.dtype, value_range=ts.value_range,
+                         gsd_m=ts.gsd_m, band_names=None if band_names is None else tuple(band_names),
+                         normalisation=normalisation)
+    from geonav.pipeline.evaluate import model_inputs
+    log.info("training on %d patterns, early stop on %d, %s", len(train), len(test), config.optimizer)
+    res = train_network(net, model_inputs(bundle, train), train.targets, model_inputs(bundle, test), test.targets,
+                        mean=mean, std=std, config=config, init=init is None, progress=progress, on_epoch=on_epoch,
+                        value_range=ts.value_range if normalisation == "dataset" else None)
+    bundle.net = res.net.cpu().eval()
     pri = resolve_prior(prior, ts, source=dataset)
     try:
         bundle.calibration = calibrate_bundle(bundle, cal, method=calibration, bins=calibration_bins,
@@ -144,7 +162,7 @@ def train_model(dataset: str | os.PathLike, output: str | os.PathLike, *, config
     seconds = time.perf_counter() - t0
     bundle.meta = {
         "training": {
-            "config": config.to_dict(), "width": width, "epochs_run": len(res.history),
+            "config": config.to_dict(), "width": width, "normalisation": normalisation, "epochs_run": len(res.history),
             "best_epoch": res.best_epoch, "stopped_early": res.stopped_early,
             "patterns_per_s": res.patterns_per_s, "seconds": seconds, "history": res.history,
             "n_weights": bundle.net.n_weights(),
