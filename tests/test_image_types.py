@@ -265,3 +265,21 @@ def test_band_files_on_different_grids_or_with_several_bands_are_refused(tmp_pat
     with pytest.raises(InputError, match="has 3 bands; band files must hold one band each"):
         stack_bands([VEGAS / "WV03_Las_Vegas_R.tif", MA_IMAGE], tmp_path / "x.vrt")
     assert not (tmp_path / "x.vrt").exists()
+
+
+def test_gsd_is_in_ground_metres_web_mercator_against_pyproj_factors():
+    from affine import Affine
+    from pyproj import CRS, Proj
+    from geonav.core.gsd import grid_at_gsd, ground_pixel_size_m
+    from geonav.grid import RasterGrid
+    g = RasterGrid(200, 200, Affine(4.77, 0, 0.0, 0, -4.77, 4579425.0), CRS.from_epsg(3857))  # about 38 deg N
+    x, y = g.xy(100, 100)
+    from pyproj import Transformer
+    lon, lat = Transformer.from_crs(3857, 4326, always_xy=True).transform(x, y)
+    k = Proj("EPSG:3857").get_factors(lon, lat).parallel_scale  # pyproj's (spherical) point scale factor
+    from geonav.core.gsd import ground_gsd_m
+    gx, gy = ground_pixel_size_m(g)  # geodesics on the ellipsoid: within 0.3 % of each other
+    assert abs(gx / gy - 1) < 5e-3 and ground_gsd_m(g) == pytest.approx(4.77 / k, rel=2e-3)  # the 3.76 m
+    one = grid_at_gsd(g, 1.0)  # 1 ground metre: about 1.27 projected metres here
+    assert one.res[0] == pytest.approx(k, rel=5e-3) and one.transform.c == g.transform.c
+    assert one.width * one.res[0] >= g.width * g.res[0] > (one.width - 1) * one.res[0]

@@ -2,9 +2,9 @@
 
 GSD means *ground* metres. In a projected CRS a pixel of ``res`` map units covers
 ``res * unit_m / k`` metres on the ground, with ``k`` the projection's point scale factor at the
-grid's centre (pyproj ``Proj.get_factors``; e.g. Web Mercator at 38 deg N: k = 1.269, so a 4.77 m
-pixel is 3.76 m on the ground). In a geographic CRS the step lengths come from the ellipsoid
-(:meth:`geonav.grid.RasterGrid.step_lengths_m`). A grid is described by one GSD: the mean of its
+grid's centre (e.g. Web Mercator at 38 deg N: k = 1.269, so a 4.77 m pixel is 3.76 m on the ground);
+in a geographic CRS it is measured on the ellipsoid. Both come from
+:meth:`geonav.grid.RasterGrid.step_lengths_m` (geodesic step lengths). A grid is described by one GSD: the mean of its
 east-west and north-south ground pixel sizes at its centre.
 
 :func:`grid_at_gsd` gives the grid of an image resampled to a GSD *aligned with the image*: the same
@@ -15,12 +15,10 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from affine import Affine
-from pyproj import CRS, Proj, Transformer
 
 from geonav.errors import InputError
-from geonav.grid import RasterGrid
+from geonav.grid import RasterGrid, Window
 
 __all__ = ["ground_pixel_size_m", "ground_gsd_m", "grid_at_gsd", "same_gsd", "GSD_TOLERANCE"]
 
@@ -28,30 +26,15 @@ __all__ = ["ground_pixel_size_m", "ground_gsd_m", "grid_at_gsd", "same_gsd", "GS
 GSD_TOLERANCE = 0.02
 
 
-def _point_scale(grid: RasterGrid) -> tuple[float, float]:
-    """(parallel, meridional) scale factor of the grid's projection at its centre."""
-    x, y = grid.xy(grid.height / 2 - 0.5, grid.width / 2 - 0.5)
-    geo = grid.crs.geodetic_crs or CRS.from_epsg(4326)
-    lon, lat = Transformer.from_crs(grid.crs, geo, always_xy=True).transform(float(x), float(y))
-    try:
-        f = Proj(grid.crs).get_factors(lon, lat)
-        h, k = float(f.parallel_scale), float(f.meridional_scale)
-        if math.isfinite(h) and math.isfinite(k) and h > 0 and k > 0:
-            return h, k
-    except Exception:  # noqa: BLE001 - a projection pyproj cannot differentiate: assume true scale
-        pass
-    return 1.0, 1.0
-
-
 def ground_pixel_size_m(grid: RasterGrid) -> tuple[float, float]:
-    """East-west and north-south ground size of a pixel at the grid's centre, in metres."""
-    if grid.crs.is_geographic:
-        dx, dy = grid.step_lengths_m()
-        mid = grid.height // 2
-        return float(dx[mid]), float(dy[mid])
-    dx, dy = grid.step_lengths_m()  # projected: res x unit
-    h, k = _point_scale(grid)
-    return float(dx[0]) / h, float(dy[0]) / k
+    """East-west and north-south ground size of a pixel at the grid's centre, in metres.
+
+    From :meth:`geonav.grid.RasterGrid.step_lengths_m` (ground metres in any CRS, #15) over the
+    central pixel.
+    """
+    win = Window(grid.height // 2, grid.width // 2, 1, 1)
+    dx, dy = grid.step_lengths_m(win)
+    return float(dx[0]), float(dy[0])
 
 
 def ground_gsd_m(grid: RasterGrid) -> float:
