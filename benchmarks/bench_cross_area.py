@@ -51,13 +51,13 @@ PAIRS = {
         target=(DATA / "spacenet-atlanta" / "SN4_AOI_6_Atlanta_732701_3729639_rgba.tif",
                 DATA / "spacenet-atlanta" / "SN4_AOI_6_Atlanta_732701_3729639_buildings.geojson", "building",
                 "yes=building"),
-        background="other", gsd=1.0, split="halves", target_split="blocks:64"),
+        background="other", gsd=1.0, split="halves", target_split="blocks:64", cal_share=(0.15, 0.3)),
     "nb1->nb2": dict(
         source=(DATA / "nb-aerial" / "23322E759967N_clipped_1m_1of2.tif", DATA / "nb-aerial" / "BakerLake_2017_clipped.gpkg",
                 "Cinqclasses", "1=forest,2=water,4=building"),
         target=(DATA / "nb-aerial" / "23322E759967N_clipped_1m_2of2.tif", DATA / "nb-aerial" / "BakerLake_2017_clipped.gpkg",
                 "Cinqclasses", "1=forest,2=water,4=building"),
-        background=None, gsd=None, split="blocks:64", target_split="blocks:32"),
+        background=None, gsd=None, split="blocks:64", target_split="blocks:32", cal_share=(0.3, 0.5)),
 }
 
 #: name -> (TrainConfig overrides, train_model keyword arguments)
@@ -91,22 +91,6 @@ def build(image, labels, field, classes, *, background, gsd, count, seed, calibr
     raise RuntimeError(f"no dataset possible from {image}")
 
 
-def subsample(part, n, seed):
-    """At most ``n`` patterns of a split, the same number per class where possible (Method B)."""
-    if len(part) <= n:
-        return part
-    rng = np.random.default_rng(seed)
-    cls = part.targets.argmax(1)
-    k = part.targets.shape[1]
-    keep = []
-    for j in range(k):
-        idx = np.flatnonzero(cls == j)
-        keep.append(rng.choice(idx, size=min(len(idx), n // k), replace=False))
-    keep = np.sort(np.concatenate(keep))
-    from geonav.io.datasetfile import ARRAYS, TrainingSet
-    return TrainingSet(**{a: getattr(part, a)[keep] for a in ARRAYS}, meta=part.meta)
-
-
 def run_pair(name, spec, configs, args, work: Path) -> list[dict]:
     from geonav.ml.train import TrainConfig
     from geonav.pipeline.evaluate import calibrate_bundle, evaluate_bundle, check_dataset_range
@@ -114,11 +98,12 @@ def run_pair(name, spec, configs, args, work: Path) -> list[dict]:
 
     t0 = time.perf_counter()
     src = build(*spec["source"], background=spec["background"], gsd=spec["gsd"], count=args.count, seed=0,
-                calibration_share=0.15, out=work / f"{name}-src.npz", split=spec["split"])
+                calibration_share=spec["cal_share"][0], out=work / f"{name}-src.npz", split=spec["split"])
     gsd = src.gsd_m
     tgt = build(*spec["target"], background=spec["background"], gsd=gsd, count=4000, seed=1,
-                calibration_share=0.3, out=work / f"{name}-tgt.npz", split=spec["target_split"])
-    tgt_test, tgt_cal = tgt.select("test"), subsample(tgt.select("calibration"), 500, 2)
+                calibration_share=spec["cal_share"][1], out=work / f"{name}-tgt.npz", split=spec["target_split"])
+    from geonav.pipeline.evaluate import subsample_split
+    tgt_test, tgt_cal = tgt.select("test"), subsample_split(tgt.select("calibration"), 500, seed=2)
     print(f"{name}: source {len(src)} patterns ({src.meta['counts']['sampled']}), target test {len(tgt_test)}, "
           f"target calibration {len(tgt_cal)}, GSD {gsd}, {time.perf_counter() - t0:.0f} s", flush=True)
     rows = []

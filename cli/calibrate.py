@@ -17,13 +17,22 @@ import click
 @click.option("--prior", default="outside-test", show_default=True,
               help="Bayes prior: outside-test (class shares of DATASET's train + calibration patterns), dataset "
                    "(all its patterns), split (the fitted split's own frequencies) or probabilities like 0.25.")
+@click.option("--max-patterns", type=int, default=None, metavar="N",
+              help="Fit on at most N patterns of the split (evenly over the classes, seeded): a few hundred "
+                   "labelled patterns of a new area recalibrate the model for it.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the --max-patterns sample.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
-def command(model, dataset, output, method, bins, split, prior, device):
+def command(model, dataset, output, method, bins, split, prior, max_patterns, seed, device):
     """Refit the calibration tables of MODEL on DATASET and report ECE / Brier on its test split.
 
     \b
       lrnav-geo calibrate model.lrnav ma.npz
       lrnav-geo calibrate model.lrnav satellite.npz -o model-sat.lrnav
+      lrnav-geo calibrate ma.lrnav atlanta.npz --max-patterns 500 -o ma-atlanta.lrnav
+
+    The table compares ECE and Brier on DATASET's test split before (raw outputs and the model's old
+    calibration) and after: with DATASET from another area, that is the ECE of the model on that area
+    before and after calibrating it there.
     """
     from geonav.pipeline.evaluate import calibrate_model
     from geonav.io.writers import refuse_overwrite
@@ -31,7 +40,8 @@ def command(model, dataset, output, method, bins, split, prior, device):
     refuse_overwrite({"-o": output}, {"the training set": dataset})
 
     bundle, before, after = calibrate_model(model, dataset, output=output, method=method, bins=bins,
-                                            split=split, device=device, prior=prior)
+                                            split=split, device=device, prior=prior,
+                                            max_patterns=max_patterns, seed=seed)
     target = output or model
     click.echo(f"calibrated {target} on the {split} split of {dataset} ({bundle.calibration.n_samples} patterns, "
                f"{method}); prior " + ", ".join(f"{n} {p:.3f}" for n, p in zip(bundle.class_names, bundle.calibration.prior)))

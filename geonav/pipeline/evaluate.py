@@ -18,7 +18,8 @@ from geonav.ml.bundle import ModelBundle
 from geonav.ml.evaluate import raw_outputs
 
 __all__ = ["Evaluation", "evaluate_bundle", "evaluate_model", "calibrate_bundle", "calibrate_model",
-           "load_split", "resolve_prior", "PRIOR_SOURCES"]
+           "load_split", "resolve_prior", "PRIOR_SOURCES",
+           "subsample_split", "model_inputs", "check_dataset_range"]
 
 log = logging.getLogger(__name__)
 
@@ -127,6 +128,35 @@ def check_dataset_range(bundle: ModelBundle, ts: TrainingSet, *, path: str) -> N
                       image_dtype=ts.dtype)
 
 
+def subsample_split(part: TrainingSet, n: int, *, seed: int = 0) -> TrainingSet:
+    """At most ``n`` patterns of a split, drawn at random (seeded) as evenly over the classes as possible.
+
+    Method B: up to ``n // K`` per centre class (a rarer class gives all it has, the rest is not
+    refilled). Method A: a plain random sample. Order of the kept rows is preserved.
+
+    Raises
+    ------
+    InputError
+        If ``n`` < 1.
+    """
+    from geonav.errors import InputError
+    from geonav.io.datasetfile import ARRAYS
+    if n < 1:
+        raise InputError(f"max_patterns {n} must be >= 1, e.g. 500")
+    if len(part) <= n:
+        return part
+    rng = np.random.default_rng(seed)
+    if part.method == "B":
+        cls = part.targets.argmax(1)
+        k = part.targets.shape[1]
+        keep = np.concatenate([rng.choice(np.flatnonzero(cls == j), size=min(int(np.count_nonzero(cls == j)), n // k),
+                                          replace=False) for j in range(k)])
+    else:
+        keep = rng.choice(len(part), size=n, replace=False)
+    keep = np.sort(keep)
+    return TrainingSet(**{a: getattr(part, a)[keep] for a in ARRAYS}, meta=part.meta)
+
+
 def load_split(path: str | os.PathLike, split: str, *, bundle: ModelBundle | None = None,
                ts: TrainingSet | None = None) -> TrainingSet:
     """Read a training set and return one split, checked against ``bundle`` if given.
@@ -222,11 +252,14 @@ def calibrate_bundle(bundle: ModelBundle, part: TrainingSet, *, method: str = "b
 def calibrate_model(model: str | os.PathLike, dataset: str | os.PathLike, *, output: str | os.PathLike | None = None,
                     method: str = "bayes", bins: int = 64, split: str = "calibration",
                     device: str = "auto", prior: str | Sequence[float] = "outside-test",
+                    max_patterns: int | None = None, seed: int = 0,
                     ) -> tuple[ModelBundle, Evaluation | None, Evaluation | None]:
     """Redo the calibration of a model file and write it (in place unless ``output`` is given).
 
     ``prior`` selects the Bayes prior (see :func:`resolve_prior`): by default the class shares of the
-    whole dataset, i.e. of the labelled area it was sampled from.
+    whole dataset, i.e. of the labelled area it was sampled from. ``max_patterns`` fits on at most that
+    many patterns of the split (:func:`subsample_split`, seeded by ``seed``): a few hundred labelled
+    patterns of a new area (e.g. cut from an existing GIS layer) recalibrate a model for that area.
 
     Returns
     -------
@@ -237,6 +270,8 @@ def calibrate_model(model: str | os.PathLike, dataset: str | os.PathLike, *, out
     bundle = load_model(model)
     ts = read_dataset(dataset)
     part = load_split(dataset, split, bundle=bundle, ts=ts)
+    if max_patterns is not None:
+        part = subsample_split(part, int(max_patterns), seed=seed)
     test = ts.select("test")
     before = after = None
     raw_test = None
