@@ -57,7 +57,7 @@ PAIRS = {
                 "Cinqclasses", "1=forest,2=water,4=building"),
         target=(DATA / "nb-aerial" / "23322E759967N_clipped_1m_2of2.tif", DATA / "nb-aerial" / "BakerLake_2017_clipped.gpkg",
                 "Cinqclasses", "1=forest,2=water,4=building"),
-        background=None, gsd=None, split="blocks:64", target_split="blocks:32", cal_share=(0.3, 0.5)),
+        background=None, gsd=None, split="blocks:64", target_split="blocks:32", cal_share=(0.15, 0.5)),
 }
 
 #: name -> (TrainConfig overrides, train_model keyword arguments)
@@ -73,6 +73,9 @@ CONFIGS = {
                                dict(normalisation="per-image", width=2.0)),
     "sdlm-d4-photo-perimage": (dict(optimizer="sdlm", augment="dihedral", photometric=0.2),
                                dict(normalisation="per-image")),
+    "sdlm-d4-photo": (dict(optimizer="sdlm", augment="dihedral", photometric=0.2), {}),
+    "sdlm-photo35": (dict(optimizer="sdlm", augment="none", photometric=0.35), {}),
+    "sdlm-photo-w2": (dict(optimizer="sdlm", augment="none", photometric=0.2), dict(width=2.0)),
 }
 
 

@@ -24,8 +24,11 @@ from geonav_cli.options import progress
 @click.option("--threads", type=int, default=2, show_default=True, help="torch CPU threads.")
 @click.option("--init", "init_model", type=click.Path(dir_okay=False), default=None,
               help="Start from this model file (fine-tune / resume); classes, bands and patch size must match.")
-@click.option("--width", type=float, default=1.0, show_default=True,
-              help="Scale the layer widths of a new network (0.5 halves, 2 doubles).")
+@click.option("--arch", type=click.Choice(["reference", "wide"]), default="reference", show_default=True,
+              help="reference: the thesis's network (6-50-100 units); wide: every layer twice as wide (same "
+                   "29 px window, same dense evaluation). --width overrides the factor.")
+@click.option("--width", type=float, default=None,
+              help="Scale the layer widths of a new network (0.5 halves, 2 doubles; default from --arch).")
 @click.option("--augment", type=click.Choice(["dihedral", "none"]), default="dihedral", show_default=True,
               help="dihedral: every batch in one of the 8 flips/quarter turns (exact for nadir imagery).")
 @click.option("--jitter", type=float, default=0.0, show_default=True,
@@ -53,7 +56,7 @@ from geonav_cli.options import progress
 @click.option("--json", "json_file", type=click.Path(dir_okay=False), default=None,
               help="Also write the training report (history, test metrics) as JSON.")
 def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patience, seed, device, threads,
-            init_model, width, augment, jitter, photometric, normalisation, weight_decay, ema, class_weights,
+            init_model, arch, width, augment, jitter, photometric, normalisation, weight_decay, ema, class_weights,
             calibration, prior, json_file):
     """Train on DATASET (from 'lrnav-geo dataset') and write a calibrated model file.
 
@@ -74,6 +77,8 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
                      {"the training set": dataset, "the --init model": init_model})
     from geonav_cli.evaluate import render_evaluation
 
+    if width is None:
+        width = 2.0 if arch == "wide" else 1.0
     if threads < 1:
         raise InputError(f"--threads {threads} must be >= 1")
     cfg = TrainConfig(epochs=epochs, optimizer=optimizer, batch=batch, lr=lr, mu=mu, lr_decay=lr_decay,

@@ -75,3 +75,15 @@ def test_train_per_image_records_it_and_classify_uses_the_images_statistics(tmp_
     plan = prepare_input(b, make_geotiff(img))
     np.testing.assert_allclose(plan.mean, img.reshape(3, -1).mean(1), rtol=1e-6)
     np.testing.assert_allclose(plan.std, img.reshape(3, -1).std(1), rtol=1e-6)
+
+
+def test_train_arch_reference_is_the_thesis_network_and_wide_doubles_it(run_cli, tmp_path):
+    from geonav.io.modelfile import load_model
+    data = write_synthetic(tmp_path / "b.npz", 300, "B", seed=2)
+    for arch in ("reference", "wide"):
+        code, out, err = run_cli("train", data, "-o", tmp_path / f"{arch}.lrnav", "--arch", arch, "--epochs", "1",
+                                 "--device", "cpu")
+        assert code == 0, err
+    ref, wide = load_model(tmp_path / "reference.lrnav").net.arch, load_model(tmp_path / "wide.lrnav").net.arch
+    assert (ref.conv1_maps, ref.conv2_maps, ref.hidden) == (6, 50, 100)
+    assert (wide.conv1_maps, wide.conv2_maps, wide.hidden) == (12, 100, 200)
