@@ -20,8 +20,9 @@ split: ``same-image``; nb 1of2 is split in 64 px blocks instead, as its top half
 accuracy and ECE with the source calibration) and after calibrating on at most 500 patterns of the
 target's calibration region (``ECE cal``). The source dataset splits its image in halves (train top,
 test bottom for early stopping, a calibration share of the top); the target dataset splits its
-image into 64 px (nb: 32 px) blocks (half test, 30 % of the rest calibration: the targets are small), so
-target calibration and target test patterns never share a pixel.
+image into 64 px (nb: 32 px) blocks, half of them test; at most 500 patterns of the other half calibrate
+the model for the target (the targets are small), so target calibration and target test patterns never
+share a pixel.
 """
 from __future__ import annotations
 
@@ -51,13 +52,13 @@ PAIRS = {
         target=(DATA / "spacenet-atlanta" / "SN4_AOI_6_Atlanta_732701_3729639_rgba.tif",
                 DATA / "spacenet-atlanta" / "SN4_AOI_6_Atlanta_732701_3729639_buildings.geojson", "building",
                 "yes=building"),
-        background="other", gsd=1.0, split="halves", target_split="blocks:64", cal_share=(0.15, 0.3)),
+        background="other", gsd=1.0, split="halves", target_split="blocks:64", cal_share=(0.15, 0.0)),
     "nb1->nb2": dict(
         source=(DATA / "nb-aerial" / "23322E759967N_clipped_1m_1of2.tif", DATA / "nb-aerial" / "BakerLake_2017_clipped.gpkg",
                 "Cinqclasses", "1=forest,2=water,4=building"),
         target=(DATA / "nb-aerial" / "23322E759967N_clipped_1m_2of2.tif", DATA / "nb-aerial" / "BakerLake_2017_clipped.gpkg",
                 "Cinqclasses", "1=forest,2=water,4=building"),
-        background=None, gsd=None, split="blocks:64", target_split="blocks:32", cal_share=(0.15, 0.5)),
+        background=None, gsd=None, split="blocks:64", target_split="blocks:32", cal_share=(0.15, 0.0)),
 }
 
 #: name -> (TrainConfig overrides, train_model keyword arguments)
@@ -76,6 +77,9 @@ CONFIGS = {
     "sdlm-d4-photo": (dict(optimizer="sdlm", augment="dihedral", photometric=0.2), {}),
     "sdlm-photo35": (dict(optimizer="sdlm", augment="none", photometric=0.35), {}),
     "sdlm-photo-w2": (dict(optimizer="sdlm", augment="none", photometric=0.2), dict(width=2.0)),
+    "sdlm-photo35-w2": (dict(optimizer="sdlm", augment="none", photometric=0.35), dict(width=2.0)),
+    "sdlm-photo5": (dict(optimizer="sdlm", augment="none", photometric=0.5), {}),
+    "sdlm-d4-perimage": (dict(optimizer="sdlm", augment="dihedral"), dict(normalisation="per-image")),
 }
 
 
@@ -106,7 +110,8 @@ def run_pair(name, spec, configs, args, work: Path) -> list[dict]:
     tgt = build(*spec["target"], background=spec["background"], gsd=gsd, count=4000, seed=1,
                 calibration_share=spec["cal_share"][1], out=work / f"{name}-tgt.npz", split=spec["target_split"])
     from geonav.pipeline.evaluate import subsample_split
-    tgt_test, tgt_cal = tgt.select("test"), subsample_split(tgt.select("calibration"), 500, seed=2)
+    # the target's non-test blocks (its "train" split) give the calibration sample: never the test pixels
+    tgt_test, tgt_cal = tgt.select("test"), subsample_split(tgt.select("train"), 500, seed=2)
     print(f"{name}: source {len(src)} patterns ({src.meta['counts']['sampled']}), target test {len(tgt_test)}, "
           f"target calibration {len(tgt_cal)}, GSD {gsd}, {time.perf_counter() - t0:.0f} s", flush=True)
     rows = []
