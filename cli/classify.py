@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from geonav_cli.options import progress
+from geonav_cli.options import echo_precision, precision_option, progress
 
 
 @click.command(name="classify")
@@ -39,8 +39,9 @@ from geonav_cli.options import progress
 @click.option("--no-resample", is_flag=True,
               help="Refuse an image whose GSD differs from the model's instead of resampling it to the "
                    "model's GSD.")
+@precision_option()
 def command(model, image, output, cost_path, profile, mode, block_px, dtype, cache_dir, cache_limit_gb,
-            device, threads, raster_crs, compress, no_quicklook, rescale, no_resample):
+            device, threads, raster_crs, compress, no_quicklook, rescale, no_resample, precision):
     """Classify IMAGE with MODEL into a probability GeoTIFF (and a cost GeoTIFF).
 
     \b
@@ -79,12 +80,13 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
                                  cost_path=cost_path, cost_profile=cost_profile, cache_dir=cache_dir,
                                  cache_limit_bytes=int(cache_limit_gb * 1024 ** 3), device=device,
                                  crs=raster_crs, quicklook=not no_quicklook, progress=cb,
-                                 compress=compress, level=1 if compress == "zstd" else 6,
+                                 compress=compress, level=1 if compress == "zstd" else 6, precision=precision,
                                  rescale=rescale, resample=not no_resample)
     except ConfigError as exc:  # name the profile file in weight errors
         if profile and not str(exc).startswith(str(profile)):
             raise ConfigError(f"{profile}: {exc}") from None
         raise
+    echo_precision(res.precision, res.precision_reason, precision)
     g = res.grid
     epsg = g.crs.to_epsg()
     rate = res.area_km2 / res.seconds if res.seconds > 0 else float("nan")
