@@ -200,11 +200,15 @@ def test_validity_from_a_nodata_value_matches_gdals_mask(make_geotiff, dtype, no
             ds.nodata = 0
         nodata = 0
     with rasterio.open(path) as ds:
-        want = ds.read_masks().astype(bool).any(axis=0)
+        # GDAL's masks, except that a NaN in any band is never data (issue 11: NaN would reach the CNN)
+        finite = np.isfinite(ds.read()).all(axis=0) if dtype == "float32" else True
+        want = ds.read_masks().astype(bool).any(axis=0) & finite
         for bands in ([1], [1, 2, 3], [3, 1]):
             win = Window(3, 4, 30, 40)
             _, valid = read_window(ds, win, bands=bands)
             oracle = ds.read_masks(bands, window=win.to_rasterio()).astype(bool).any(axis=0)
+            if dtype == "float32":
+                oracle &= np.isfinite(ds.read(bands, window=win.to_rasterio())).all(axis=0)
             assert np.array_equal(valid, oracle), (dtype, nodata, bands)
         _, valid = read_window(ds, Window(0, 0, 40, 50), bands=[1, 2, 3])
         assert np.array_equal(valid, want)
