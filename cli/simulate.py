@@ -49,7 +49,7 @@ def command(model, image, truth, labels_crs, class_field, classes, label_files, 
     Prints the regret of each drive (update, perceive-only, static, oracle) and the per-cycle table.
     """
     from geonav.errors import InputError
-    from geonav.ml.train import TrainConfig
+    from geonav.pipeline.train import TrainConfig
     from geonav.pipeline.dataset import ClassOptions
     from geonav.pipeline.route import parse_xy
     from geonav.pipeline.simulate import SimulateConfig, simulate_mission
@@ -62,8 +62,8 @@ def command(model, image, truth, labels_crs, class_field, classes, label_files, 
                          max_cycles=max_cycles, patterns_per_class=patterns_per_class, per_class=per_class, seed=seed,
                          train=TrainConfig(epochs=epochs, optimizer="adam", patience=1, seed=seed, device=device))
     with progress("driving", unit="m") as cb:
-        res = simulate_mission(model, image, truth, opts, profile=profile, start=parse_xy(start, "--start"),
-                               goal=parse_xy(goal, "--goal"), via=[parse_xy(v, "--via") for v in via], crs=crs,
+        res = simulate_mission(model, image, truth, opts, profile=profile, start=parse_xy(start, "start"),
+                               goal=parse_xy(goal, "goal"), via=[parse_xy(v, "via") for v in via], crs=crs,
                                out_dir=out_dir, background=background, config=cfg, progress=cb)
     s = res.summary
     rows = [[m, s["true_cost"][m], f"{s['regret'][m]:.1%}", s["hazard_pixels"][m], s["length_m"][m],

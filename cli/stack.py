@@ -21,13 +21,11 @@ def command(band_files, output, names):
     file i, with its description and colour interpretation (red, green, blue, nir) set, so that a
     model records its bands and warns when an image's differ. The same as 'gdalbuildvrt -separate'.
     """
-    from geonav.io.bandstack import stack_bands
-    from geonav.io.writers import refuse_overwrite
+    from geonav.pipeline.outputs import refuse_overwrite
+    from geonav.pipeline.stack import stack_band_files
 
-    refuse_overwrite({"-o": output}, {"a band file": list(band_files)})
+    refuse_overwrite({"output": output}, {"a band file": list(band_files)})
     name_list = None if names is None else [n.strip() for n in names.split(",")]
-    stack_bands(band_files, output, names=name_list)
-    from geonav.io.rasters import open_raster
-    with open_raster(output) as src:
-        click.echo(f"wrote {output}: {src.grid.height}x{src.grid.width} px, {src.dataset.count} bands "
-                   f"({', '.join(src.band_names)}), {src.dataset.dtypes[0]}")
+    res = stack_band_files(band_files, output, names=name_list)
+    click.echo(f"wrote {res.path}: {res.height}x{res.width} px, {len(res.band_names)} bands "
+               f"({', '.join(res.band_names)}), {res.dtype}")

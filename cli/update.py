@@ -49,14 +49,14 @@ def command(model, labels, image, labels_crs, class_field, classes, label_files,
     held-out part and on the patterns the memory held before this update.
     """
     from geonav.errors import InputError
-    from geonav.io.writers import refuse_overwrite
-    from geonav.ml.train import TrainConfig
+    from geonav.pipeline.outputs import refuse_overwrite
+    from geonav.pipeline.train import TrainConfig
     from geonav.pipeline.dataset import ClassOptions
     from geonav.pipeline.update import UpdateConfig, update_model
 
     if labels is None and not label_files:
         raise InputError(f"no labels for {image}: pass LABELS (vector file or masks GeoTIFF) or --label NAME=FILE")
-    refuse_overwrite({"-o": output}, {"the model": [model], "the image": [image], "the labels": [labels]})
+    refuse_overwrite({"output": output}, {"the model": [model], "the image": [image], "the labels": [labels]})
     opts = ClassOptions(class_field=class_field, classes=classes, label_files=tuple(label_files), buffer_m=buffer_m,
                         buffer_field=buffer_field, labels_crs=labels_crs, all_touched=all_touched)
     cfg = UpdateConfig(per_class=per_class, short_per_class=short_per_class, long_per_class=long_per_class,
@@ -86,6 +86,6 @@ def command(model, labels, image, labels_crs, class_field, classes, label_files,
     for note in s.notes:
         click.echo(f"note: {note}", err=True)
     if json_file:
-        from geonav.io.reports import write_json
+        from geonav.pipeline.outputs import write_json
         write_json(json_file, {"model": output, "rates": s.rates, "patterns": s.patterns,
                                "added_classes": list(s.added_classes), "notes": s.notes, "seconds": s.seconds})

@@ -27,7 +27,7 @@ def test_calibrate_on_at_most_n_target_patterns(run_cli, tmp_path):
                              "-o", tmp_path / "mt.lrnav", "--device", "cpu")
     assert code == 0, err
     assert "(150 patterns" in out and "ECE new cal" in out
-    from geonav.io.modelfile import load_model
+    from geonav import load_model
     assert load_model(tmp_path / "mt.lrnav").meta["calibration"]["patterns"] == 150
 
 
@@ -78,7 +78,7 @@ def test_train_per_image_records_it_and_classify_uses_the_images_statistics(tmp_
 
 
 def test_train_arch_reference_is_the_thesis_network_and_wide_doubles_it(run_cli, tmp_path):
-    from geonav.io.modelfile import load_model
+    from geonav import load_model
     data = write_synthetic(tmp_path / "b.npz", 300, "B", seed=2)
     for arch in ("reference", "wide"):
         code, out, err = run_cli("train", data, "-o", tmp_path / f"{arch}.lrnav", "--arch", arch, "--epochs", "1",

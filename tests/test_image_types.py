@@ -132,7 +132,7 @@ def models(sets, tmp_path_factory):
 
 
 def test_model_stores_normalisation_and_range_in_input_units(models, tmp_path):
-    from geonav.io.modelfile import load_model, save_model
+    from geonav import load_model, save_model
     m8, m16 = models["uint8"], models["uint16"]
     np.testing.assert_allclose(m16.mean, 16 * m8.mean, rtol=1e-6)
     np.testing.assert_allclose(m16.std, 16 * m8.std, rtol=1e-6)
@@ -164,7 +164,7 @@ def test_a_uint16_model_refuses_an_8bit_image(models, tiles, tmp_path):
 
 
 def test_model_files_without_input_metadata_still_load_as_uint8(models, tmp_path):
-    from geonav.io.modelfile import load_model, save_model
+    from geonav import load_model, save_model
     save_model(tmp_path / "new.lrnav", models["uint8"])
     data = (tmp_path / "new.lrnav").read_bytes()
     (n,) = struct.unpack("<Q", data[:8])
@@ -206,7 +206,7 @@ def test_half_metre_image_by_a_one_metre_model_equals_gdal_resampling_first(tmp_
     both = np.isfinite(got) & np.isfinite(ref)
     assert both.mean() > 0.75  # all but the 14-px edge
     np.testing.assert_allclose(got[both], ref[both], atol=1e-5)
-    with pytest.raises(InputError, match="GSD of 0.5 m .*trained at 1 m.*gdalwarp"):
+    with pytest.raises(InputError, match="GSD of 0.5 m .*trained at 1 m and resampling is switched off.*gdalwarp"):
         _probs(b1, ATLANTA, tmp_path / "no.tif", resample=False)
 
 
@@ -247,7 +247,7 @@ def test_band_files_stack_into_a_four_band_model_that_warns_on_another_order(tmp
     code, out, err = run_cli("train", tmp_path / "v.npz", "-o", tmp_path / "v.lrnav", "--epochs", "1",
                              "--device", "cpu")
     assert code == 0, err
-    from geonav.io.modelfile import load_model
+    from geonav import load_model
     m = load_model(tmp_path / "v.lrnav")
     assert m.net.arch.in_channels == 4 and m.band_names == ("red", "green", "blue", "nir")
     assert run_cli("stack", *[files[i] for i in (2, 1, 0, 3)], "-o", tmp_path / "bgrn.vrt")[0] == 0

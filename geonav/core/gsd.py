@@ -57,14 +57,14 @@ def grid_at_gsd(grid: RasterGrid, gsd_m: float) -> RasterGrid:
         If ``gsd_m`` is not positive or gives a grid of less than one pixel.
     """
     if not (gsd_m > 0 and math.isfinite(gsd_m)):
-        raise InputError(f"gsd {gsd_m!r} must be a positive number of metres per pixel, e.g. 1.0")
+        raise InputError(f"`gsd_m` {gsd_m!r} must be a positive number of metres per pixel, e.g. 1.0")
     gx, gy = ground_pixel_size_m(grid)
     rx, ry = grid.res
     nx, ny = rx * gsd_m / gx, ry * gsd_m / gy  # new pixel size in map units
     width = int(math.ceil(grid.width * rx / nx - 1e-9))
     height = int(math.ceil(grid.height * ry / ny - 1e-9))
     if width < 1 or height < 1:
-        raise InputError(f"gsd {gsd_m} m leaves less than one pixel of the {grid.height}x{grid.width} image")
+        raise InputError(f"`gsd_m` {gsd_m} m leaves less than one pixel of the {grid.height}x{grid.width} image")
     t = grid.transform
     sx = math.copysign(nx, t.a)
     sy = math.copysign(ny, t.e)

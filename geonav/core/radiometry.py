@@ -101,8 +101,8 @@ def check_value_range(image_range: np.ndarray, model_range: np.ndarray, *, path:
             raise ValueRangeError(
                 f"{path}: band {b + 1} holds values {li:g}..{hi_i:g}{f' ({image_dtype})' if image_dtype else ''}, "
                 f"{what} the {lo:g}..{hi:g} ({model_dtype}) the model was trained on; rescale the image linearly "
-                f"with rescale='auto' (match its range to the model's), rescale=FACTOR (e.g. {_factor(li, hi_i, lo, hi)}) "
-                f"or rescale='LO,HI' (the image values that map to {'0 and 255' if model_dtype == 'uint8' else f'{lo:g} and {hi:g}'}), or use a model trained "
+                f"with `rescale` auto (match its range to the model's), `rescale` FACTOR (e.g. {_factor(li, hi_i, lo, hi)}) "
+                f"or `rescale` LO,HI (the image values that map to {'0 and 255' if model_dtype == 'uint8' else f'{lo:g} and {hi:g}'}), or use a model trained "
                 f"on images like this one")
 
 
@@ -142,8 +142,8 @@ def parse_rescale(spec: str | float | None, image_range: np.ndarray, model_range
     if isinstance(spec, str) and spec.strip().lower() == "auto":
         span_i = img[:, 1] - img[:, 0]
         if not np.all(np.isfinite(span_i)) or np.any(span_i <= 0):
-            raise InputError(f"rescale='auto' needs an image with a spread of valid values in every band, got "
-                             f"ranges {img.tolist()}; give rescale=FACTOR or rescale='LO,HI' instead")
+            raise InputError(f"`rescale` auto needs an image with a spread of valid values in every band, got "
+                             f"ranges {img.tolist()}; give `rescale` FACTOR or `rescale` LO,HI instead")
         scale = (mod[:, 1] - mod[:, 0]) / span_i
         return scale, mod[:, 0] - img[:, 0] * scale
     text = str(spec).strip()
@@ -160,7 +160,7 @@ def parse_rescale(spec: str | float | None, image_range: np.ndarray, model_range
             raise ValueError
         return np.full(c, f), np.zeros(c)
     except ValueError:
-        raise InputError(f"rescale {spec!r} is not understood; use auto, a positive factor such as 0.0625, "
+        raise InputError(f"`rescale` {spec!r} is not understood; use auto, a positive factor such as 0.0625, "
                          f"or LO,HI with LO < HI (the image values that map to the model's range)") from None
 
 
@@ -175,7 +175,7 @@ def fold_rescale(mean: np.ndarray, std: np.ndarray, scale: np.ndarray, offset: n
     """
     scale = np.asarray(scale, dtype=np.float64)
     if np.any(~(scale > 0)):
-        raise InputError(f"rescale factors must be positive, got {scale.tolist()}")
+        raise InputError(f"`rescale` factors must be positive, got {scale.tolist()}")
     mean = np.asarray(mean, dtype=np.float64)
     std = np.asarray(std, dtype=np.float64)
     return (mean - np.asarray(offset, dtype=np.float64)) / scale, std / scale

@@ -60,11 +60,11 @@ def stack_bands(paths: Sequence[str | os.PathLike], output: str | os.PathLike, *
     InputError
         Fewer than one file, names of the wrong count, files on different grids or of different types.
     """
-    from geonav.io.writers import atomic_path
+    from geonav.io.atomic import atomic_path
 
     paths = [os.fspath(p) for p in paths]
     if not paths:
-        raise InputError("band_files is empty; give one single-band raster per band, e.g. R.tif G.tif B.tif N.tif")
+        raise InputError("no band files given; give one single-band raster per band, e.g. R.tif G.tif B.tif N.tif")
     names = list(names) if names is not None else [band_name_from_path(p) for p in paths]
     if len(names) != len(paths):
         raise InputError(f"{len(names)} band names for {len(paths)} band files; give one name per file")

@@ -13,7 +13,7 @@ from geonav.core.calibration import (Calibration, brier_score, expected_calibrat
 from geonav.core.metrics import classification_report
 from geonav.errors import DatasetError
 from geonav.io.datasetfile import TrainingSet, read_dataset
-from geonav.io.modelfile import check_dataset_fit, load_model, save_model
+from geonav.ml.bundle import check_dataset_fit, load_model, save_model
 from geonav.ml.bundle import ModelBundle
 from geonav.ml.evaluate import raw_outputs
 
@@ -62,15 +62,15 @@ def resolve_prior(spec: str | Sequence[float], ts: TrainingSet, *, source: str =
         try:
             vals = [float(v) for v in spec.split(",")] if isinstance(spec, str) else [float(v) for v in spec]
         except ValueError:
-            raise DatasetError(f"--prior {spec!r} is not understood; use {', '.join(PRIOR_SOURCES)} or {k} "
+            raise DatasetError(f"`prior` {spec!r} is not understood; use {', '.join(PRIOR_SOURCES)} or {k} "
                                f"probabilities like 0.25") from None
         if len(vals) != k:
-            raise DatasetError(f"--prior {spec!r} has {len(vals)} value(s) but the model has {k} class(es) "
+            raise DatasetError(f"`prior` {spec!r} has {len(vals)} value(s) but the model has {k} class(es) "
                                f"({', '.join(ts.class_names)}); give one probability per class")
         prior = np.asarray(vals, dtype=np.float64)
     if not np.all((prior > 0) & (prior < 1)):
-        raise DatasetError(f"{source}: prior {np.round(prior, 4).tolist()} from --prior {spec!r} must lie strictly "
-                           f"between 0 and 1 for every class ({', '.join(ts.class_names)}); use --prior split "
+        raise DatasetError(f"{source}: prior {np.round(prior, 4).tolist()} from `prior` {spec!r} must lie strictly "
+                           f"between 0 and 1 for every class ({', '.join(ts.class_names)}); use `prior` split "
                            f"or give the probabilities")
     return prior
 
@@ -142,7 +142,7 @@ def subsample_split(part: TrainingSet, n: int, *, seed: int = 0) -> TrainingSet:
     from geonav.errors import InputError
     from geonav.io.datasetfile import ARRAYS
     if n < 1:
-        raise InputError(f"max_patterns {n} must be >= 1, e.g. 500")
+        raise InputError(f"`max_patterns` {n} must be >= 1, e.g. 500")
     if len(part) <= n:
         return part
     rng = np.random.default_rng(seed)
@@ -177,7 +177,7 @@ def load_split(path: str | os.PathLike, split: str, *, bundle: ModelBundle | Non
         check_dataset_range(bundle, ts, path=os.fspath(path))
     part = ts.select(split)
     if len(part) == 0:
-        raise DatasetError(f"{os.fspath(path)} has no patterns in the {split} split; choose another --split "
+        raise DatasetError(f"{os.fspath(path)} has no patterns in the {split} split; choose another `split` "
                            f"or rebuild it with a non-zero share for that split")
     return part
 
@@ -243,7 +243,7 @@ def calibrate_bundle(bundle: ModelBundle, part: TrainingSet, *, method: str = "b
             state = "never present" if cnt == 0 else "never absent"
             raise DatasetError(f"{source}: class {name!r} is {state} in the calibration split ({len(part)} "
                                f"patterns), so its posterior cannot be estimated; rebuild the dataset with a "
-                               f"larger --calibration-share")
+                               f"larger `calibration_share`")
     raw = raw_outputs(bundle.net, model_inputs(bundle, part), mean=bundle.mean, std=bundle.std, device=device)
     return fit_calibration(raw, part.targets, method=method, bins=bins, prior=prior,
                            exclusive=bundle.method == "B")
