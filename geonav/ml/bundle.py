@@ -54,6 +54,14 @@ class ModelBundle:
     normalisation : {"dataset", "per-image"}
         ``dataset``: ``mean``/``std`` above; ``per-image``: every image is standardised by its own
         valid pixels' band mean and std (then ``mean`` = 0, ``std`` = 1).
+
+    Examples
+    --------
+    >>> from geonav.ml.model import Architecture, ReferenceCNN
+    >>> bundle = ModelBundle(net=ReferenceCNN(Architecture(n_classes=2)), class_names=("building", "other"), method="B",
+    ...                      bands=(1, 2, 3), mean=np.zeros(3), std=np.ones(3))
+    >>> bundle.patch_px, bundle.n_classes
+    (29, 2)
     """
 
     net: ReferenceCNN
@@ -104,8 +112,8 @@ def save_model(path: str | os.PathLike, bundle: ModelBundle) -> None:
     --------
     >>> import os, tempfile
     >>> from geonav import ModelBundle, load_model, save_model
-    >>> from geonav.ml.model import ReferenceCNN
-    >>> bundle = ModelBundle(net=ReferenceCNN(), class_names=("building", "other"), method="B",
+    >>> from geonav.ml.model import Architecture, ReferenceCNN
+    >>> bundle = ModelBundle(net=ReferenceCNN(Architecture(n_classes=2)), class_names=("building", "other"), method="B",
     ...                      bands=(1, 2, 3), mean=np.zeros(3), std=np.ones(3))
     >>> path = os.path.join(tempfile.mkdtemp(), "m.lrnav")
     >>> save_model(path, bundle)
