@@ -11,6 +11,7 @@ import traceback
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 os.environ.setdefault("XDG_RUNTIME_DIR", "/tmp")
+os.environ.setdefault("GDAL_PAM_ENABLED", "NO")  # QGIS's statistics must not leave .aux.xml beside inputs
 
 from qgis.core import QgsApplication  # noqa: E402
 
