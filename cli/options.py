@@ -47,11 +47,8 @@ PARAM_FLAGS: dict[str, str] = {
     "cost_path": "--cost", "cost_profile": "--profile", "raster_crs": "--crs", "json_file": "--json",
     "block_px": "--block", "label_files": "--label", "samples_dir": "--samples", "out_dir": "--out",
     "init_model": "--init", "cache_dir": "--cache", "split_text": "--split",
-<<<<<<< HEAD
     "outdir": "-o", "tls": "--tls-ca-file/--tls-cert/--tls-key",
-=======
     "gsd_m": "--gsd", "resample": "--no-resample", "normalisation": "--normalise", "band_files": "BAND_FILES",
->>>>>>> main
 }
 
 
