@@ -1,4 +1,5 @@
-"""``lrnav-geo route``: least-cost route through waypoints on a cost GeoTIFF, as GeoJSON."""
+"""``lrnav-geo route``: least-cost route through waypoints on a cost GeoTIFF (or straight from imagery
+with ``--model``/``--image``, classifying only the blocks the route needs), as GeoJSON."""
 from __future__ import annotations
 
 import click
@@ -7,7 +8,21 @@ from geonav_cli.options import echo_table, progress
 
 
 @click.command(name="route")
-@click.argument("cost", type=click.Path(dir_okay=False))
+@click.argument("cost", type=click.Path(dir_okay=False), required=False)
+@click.option("--model", default=None, type=click.Path(dir_okay=False),
+              help="Plan from imagery: the trained model (with --image; instead of COST).")
+@click.option("--image", default=None, type=click.Path(dir_okay=False),
+              help="Image (GeoTIFF or VRT) to classify on demand, with --model.")
+@click.option("--mode", type=click.Choice(["dense", "fast"]), default="dense", show_default=True,
+              help="With --model: cost grid of classify in this mode (fast: stride 4, 4x coarser).")
+@click.option("--block", "block_px", type=int, default=128, show_default=True,
+              help="With --model: processing block side in pixels (whole compute tiles).")
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None,
+              help="With --model: block cache shared with classify (use classify --block of the same size).")
+@click.option("--coverage", default=None, type=click.Path(dir_okay=False),
+              help="With --model: write a GeoTIFF (and .png) of the blocks that were classified.")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True,
+              help="With --model: where the CNN runs.")
 @click.option("--start", default=None, metavar="X,Y", help="Start point in --crs (lon,lat by default).")
 @click.option("--via", multiple=True, metavar="X,Y", help="Via point, in visiting order (repeatable).")
 @click.option("--goal", default=None, metavar="X,Y", help="Goal point in --crs.")
@@ -30,13 +45,18 @@ from geonav_cli.options import echo_table, progress
               help="Route GeoJSON to write (EPSG:4326).")
 @click.option("--gpkg", type=click.Path(dir_okay=False), default=None,
               help="Also write the route as a GeoPackage in the raster CRS.")
-def command(cost, start, via, goal, crs, points, order_field, exclude, safety, zones_crs, margin_m, profile,
-            connectivity, output, gpkg):
+def command(cost, model, image, mode, block_px, cache_dir, coverage, device, start, via, goal, crs, points,
+            order_field, exclude, safety, zones_crs, margin_m, profile, connectivity, output, gpkg):
     """Plan the least-cost route on COST (cost per metre) through the waypoints.
 
     \b
       lrnav-geo route cost.tif --start -66.651,45.951 --goal -66.648,45.949 \\
           --exclude lake.gpkg --margin-m 20 --profile mission.toml -o route.geojson
+      lrnav-geo route --model model.lrnav --image ortho.tif --profile mission.toml \\
+          --start -71.146,42.296 --goal -71.134,42.300 --cache blocks/ --coverage cov.tif -o route.geojson
+
+    With --model/--image the image is classified only where the search needs it; the route and its
+    cost are exactly those of classify --cost on the whole image followed by route.
 
     Nodata, inf/NaN pixels and exclusion zones are never entered. The route is exact (the least cost
     under the step-length x mean-cost metric). One LineString per leg plus the whole route, with
@@ -45,13 +65,40 @@ def command(cost, start, via, goal, crs, points, order_field, exclude, safety, z
     from geonav.io.writers import refuse_overwrite
     from geonav.pipeline.route import parse_xy, route_on_raster
 
-    refuse_overwrite({"-o": output, "--gpkg": gpkg},
-                     {"the cost raster": cost, "the points file": points, "an exclusion zone file": list(exclude),
-                      "a safety zone file": list(safety), "the profile": profile})
+    lazy = model is not None or image is not None
+    if lazy and cost is not None:
+        raise click.UsageError("give either COST or --model MODEL --image IMAGE, not both")
+    if lazy and (model is None or image is None):
+        raise click.UsageError("planning from imagery needs both --model MODEL and --image IMAGE")
+    if not lazy and cost is None:
+        raise click.UsageError("give a cost raster COST, or --model MODEL --image IMAGE")
+    if not lazy and (cache_dir or coverage):
+        raise click.UsageError("--cache and --coverage work with --model/--image only")
+    refuse_overwrite({"-o": output, "--gpkg": gpkg, "--coverage": coverage},
+                     {"the cost raster": cost, "the model": model, "the image": image, "the points file": points,
+                      "an exclusion zone file": list(exclude), "a safety zone file": list(safety),
+                      "the profile": profile})
 
     s = parse_xy(start, "--start") if start is not None else None
     g = parse_xy(goal, "--goal") if goal is not None else None
     v = [parse_xy(x, "--via") for x in via]
+    if lazy:
+        from geonav.pipeline.lazy_route import route_from_image
+        with progress("routing from imagery", unit="leg") as cb:
+            summary = route_from_image(model, image, start=s, goal=g, via=v, crs=crs, points=points,
+                                       order_field=order_field, exclude=exclude, safety=safety,
+                                       zones_crs=zones_crs, margin_m=margin_m, profile=profile,
+                                       connectivity=int(connectivity), mode=mode, block_px=block_px,
+                                       cache_dir=cache_dir, device=device, out=output, gpkg=gpkg,
+                                       coverage=coverage, progress=cb)
+        extra = [p for p in (summary.gpkg_path, summary.coverage_path) if p]
+        render_route(summary, title=f"wrote {summary.out_path}" + "".join(f" and {p}" for p in extra))
+        rep = summary.report()
+        click.echo(f"classified {rep['classified_share']:.1%} of the image: {rep['blocks_classified']} of "
+                   f"{rep['blocks_total']} blocks of {rep['block_px']} px now, {rep['blocks_from_cache']} from the "
+                   f"cache, in {rep['seconds']:.1f} s ({rep['classify_s']:.1f} s classifying, {rep['search_s']:.1f} s "
+                   f"searching, {rep['rounds']} rounds)")
+        return
     with progress("routing", unit="leg") as cb:
         summary = route_on_raster(cost, start=s, goal=g, via=v, crs=crs, points=points, order_field=order_field,
                                   exclude=exclude, safety=safety, zones_crs=zones_crs, margin_m=margin_m,

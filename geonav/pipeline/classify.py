@@ -31,7 +31,8 @@ from geonav.pipeline.cache import DEFAULT_CACHE_LIMIT_BYTES, BlockCache, block_k
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BlockTask", "BlockEngine", "ClassifyResult", "plan_tasks", "classify_image", "open_image_for"]
+__all__ = ["BlockTask", "BlockEngine", "ClassifyResult", "plan_tasks", "classify_image", "open_image_for",
+           "task_cache_key"]
 
 Progress = Callable[[float, float], None]
 
@@ -303,6 +304,21 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
     return result
 
 
+def task_cache_key(engine: BlockEngine, task: BlockTask, pixels: np.ndarray, valid: np.ndarray) -> str:
+    """The block-cache key of one block (shared by ``classify``, ``batch`` and ``route --model``).
+
+    Hashes the block's input pixels and validity mask as read, with the model fingerprint, the
+    output window, the mode, the device type and the compute tile size (:func:`block_key`).
+    """
+    import hashlib
+    h = hashlib.sha256(pixels.tobytes())
+    h.update(np.packbits(valid).tobytes())
+    h.update(str((pixels.dtype.str, pixels.shape)).encode())
+    return block_key(model_fp=engine.fingerprint, input_fp=h.hexdigest(), window=task.window,
+                     mode=f"{engine.geometry.mode}@{engine.net.device.type}",  # GPU bytes differ from CPU
+                     tile_px=engine.geometry.tile_px)
+
+
 def _run_blocks(engine: BlockEngine, tasks: list[BlockTask], src: RasterSource, pw, cw, weights,
                 cost_profile, cache: BlockCache | None, dtype: str, progress: Progress | None,
                 area_km2: float) -> dict:
@@ -315,13 +331,7 @@ def _run_blocks(engine: BlockEngine, tasks: list[BlockTask], src: RasterSource, 
         pixels, valid = task.read(src.dataset)
         key = cached = None
         if cache is not None:
-            import hashlib
-            h = hashlib.sha256(pixels.tobytes())
-            h.update(np.packbits(valid).tobytes())
-            h.update(str((pixels.dtype.str, pixels.shape)).encode())
-            key = block_key(model_fp=engine.fingerprint, input_fp=h.hexdigest(), window=task.window,
-                            mode=f"{engine.geometry.mode}@{engine.net.device.type}",  # GPU bytes differ from CPU
-                            tile_px=engine.geometry.tile_px)
+            key = task_cache_key(engine, task, pixels, valid)
             cached = cache.get(key, shape=shape_of(task))
         return pixels, valid, key, cached
 

@@ -30,7 +30,8 @@ from geonav.io.zonefile import read_zones
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RouteSummary", "route_on_raster", "estimate_route", "parse_xy", "read_points"]
+__all__ = ["RouteSummary", "route_on_raster", "estimate_route", "parse_xy", "read_points", "waypoints_from",
+           "zoned_patch", "to_cells"]
 
 ProgressFn = Callable[[float, float], None]
 
@@ -86,6 +87,34 @@ def read_points(path: str | os.PathLike, order_field: str, *, points_crs=None) -
     return xy, crs, names
 
 
+def waypoints_from(*, start=None, goal=None, via=(), crs="EPSG:4326", points=None, order_field=None,
+                   zones_crs=None) -> tuple[list[tuple[float, float]], CRS, list[str]]:
+    """Waypoints ``(xy list, crs, names)`` from ``start``/``via``/``goal`` in ``crs`` or a point file.
+
+    Raises
+    ------
+    InputError
+        Both or neither forms given, a missing ``order_field``, an unknown CRS.
+    """
+    if points is not None:
+        if start is not None or goal is not None or via:
+            raise InputError("give either --points FILE --order-field F or --start/--via/--goal, not both")
+        if not order_field:
+            raise InputError(f"--points {points} needs --order-field FIELD (the visiting order)")
+        xy, pts_crs, names = read_points(points, order_field, points_crs=zones_crs)
+    else:
+        if start is None or goal is None:
+            raise InputError("a route needs --start X,Y and --goal X,Y (or --points FILE --order-field F)")
+        xy = [tuple(start)] + [tuple(v) for v in via] + [tuple(goal)]
+        names = ([f"start {_fmt_xy(start)}"] + [f"via {i + 1} {_fmt_xy(v)}" for i, v in enumerate(via)]
+                 + [f"goal {_fmt_xy(goal)}"])
+        try:
+            pts_crs = CRS.from_user_input(crs)
+        except Exception:
+            raise InputError(f"--crs {crs!r} is not a CRS pyproj understands; use e.g. --crs EPSG:4326") from None
+    return xy, pts_crs, names
+
+
 def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] | None = None,
                     goal: tuple[float, float] | None = None, via: Sequence[tuple[float, float]] = (),
                     crs: str | CRS = "EPSG:4326", points: str | os.PathLike | None = None,
@@ -139,22 +168,8 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
     if not (margin_m >= 0 and math.isfinite(margin_m)):
         raise InputError(f"--margin-m {margin_m:g} must be a distance >= 0 in metres, e.g. --margin-m 20")
     cost_path = os.fspath(cost_path)
-    if points is not None:
-        if start is not None or goal is not None or via:
-            raise InputError("give either --points FILE --order-field F or --start/--via/--goal, not both")
-        if not order_field:
-            raise InputError(f"--points {points} needs --order-field FIELD (the visiting order)")
-        xy, pts_crs, names = read_points(points, order_field, points_crs=zones_crs)
-    else:
-        if start is None or goal is None:
-            raise InputError("a route needs --start X,Y and --goal X,Y (or --points FILE --order-field F)")
-        xy = [tuple(start)] + [tuple(v) for v in via] + [tuple(goal)]
-        names = ([f"start {_fmt_xy(start)}"] + [f"via {i + 1} {_fmt_xy(v)}" for i, v in enumerate(via)]
-                 + [f"goal {_fmt_xy(goal)}"])
-        try:
-            pts_crs = CRS.from_user_input(crs)
-        except Exception:
-            raise InputError(f"--crs {crs!r} is not a CRS pyproj understands; use e.g. --crs EPSG:4326") from None
+    xy, pts_crs, names = waypoints_from(start=start, goal=goal, via=via, crs=crs, points=points,
+                                        order_field=order_field, zones_crs=zones_crs)
     with open_raster(cost_path, bands=[1]) as src:
         _check_cost_raster(src.dataset, cost_path)
         grid = src.grid
@@ -166,7 +181,7 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
             read_px[0] += win.height * win.width
             return _patch(src, cost_path, win, excl, safe, margin_m)
 
-        cells = _to_cells(xy, pts_crs, grid, names, cost_path, load)
+        cells = to_cells(xy, pts_crs, grid, names, cost_path, load)
         c_floor = _cost_floor(src.dataset, prof.cost.c_min)
         route = plan_route(grid, cells, load, names=names, connectivity=connectivity, c_floor=c_floor,
                            mobility=prof.mobility, c_unknown=prof.cost.c_unknown, max_full_px=max_full_px,
@@ -257,23 +272,36 @@ def _zones(paths, grid: RasterGrid, kind: str, zones_crs) -> np.ndarray | None:
 def _patch(src, cost_path: str, win: Window, excl, safe, margin_m: float) -> CostPatch:
     data, valid = read_window(src.dataset, win, bands=[1])
     raw = data[0].astype(np.float32)
-    ground = ~valid | ~np.isfinite(raw)
+    return zoned_patch(raw, ~valid | ~np.isfinite(raw), src.grid, win, excl, safe, margin_m, source=cost_path)
+
+
+def zoned_patch(raw: np.ndarray, ground: np.ndarray, grid: RasterGrid, win: Window, excl, safe, margin_m: float, *,
+                source: str = "the cost raster") -> CostPatch:
+    """The searchable :class:`CostPatch` of window ``win`` of ``grid``: raw costs ``(h, w)`` with
+    ``ground`` (h, w) impassable, exclusion/safety polygons (in the grid CRS) and the soft margin applied.
+
+    Raises
+    ------
+    InputError
+        A passable cost <= 0.
+    """
+    raw = np.array(raw, dtype=np.float32, copy=True)
     bad = ~ground & (raw <= 0)
     if bad.any():
         r, c = (int(v[0]) for v in np.nonzero(bad))
-        raise InputError(f"{cost_path}: cost <= 0 at {int(bad.sum())} pixel(s) of the part read for the route "
+        raise InputError(f"{source}: cost <= 0 at {int(bad.sum())} pixel(s) of the part read for the route "
                          f"(smallest {float(raw[bad].min()):g}, e.g. row {win.row_off + r}, col {win.col_off + c}); "
                          "costs must be > 0 per metre: rebuild it with lrnav-geo costmap (which applies c_min) or set them to nodata")
     raw[ground] = np.inf
-    wgrid = src.grid.window_grid(win)
+    wgrid = grid.window_grid(win)
     if margin_m > 0 and excl is not None:
         # rasterise the zones on the window grown by the margin, so zones just outside still count
-        dx, dy = src.grid.step_lengths_m()
+        dx, dy = grid.step_lengths_m()
         pad = int(math.ceil(margin_m / float(min(dx.min(), dy.min())))) + 1
         big = win.grow(pad)
-        zb = rasterize_zones(src.grid.window_grid(big), exclude=excl, safety=safe)
+        zb = rasterize_zones(grid.window_grid(big), exclude=excl, safety=safe)
         sl = (slice(pad, pad + win.height), slice(pad, pad + win.width))
-        factor = margin_factor(zb.excluded, src.grid.window_grid(big), margin_m)[sl]
+        factor = margin_factor(zb.excluded, grid.window_grid(big), margin_m)[sl]
         zones = ZoneMasks(zb.excluded[sl], zb.outside_safety[sl], zb.has_exclusion, zb.has_safety)
         cost = apply_zones(raw * factor, zones, grid=wgrid)
     else:
@@ -282,7 +310,9 @@ def _patch(src, cost_path: str, win: Window, excl, safe, margin_m: float) -> Cos
     return CostPatch(cost, ground, zones.excluded, zones.outside_safety, raw)
 
 
-def _to_cells(xy, pts_crs: CRS, grid: RasterGrid, names, cost_path: str, load) -> list[tuple[int, int]]:
+def to_cells(xy, pts_crs: CRS, grid: RasterGrid, names, cost_path: str, load, *,
+             what: str = "the cost raster") -> list[tuple[int, int]]:
+    """Raster cells of the waypoints; refuse points outside ``grid``, on impassable ground or in zones."""
     tr = Transformer.from_crs(pts_crs, grid.crs, always_xy=True)
     cells = []
     for (x, y), name in zip(xy, names):
@@ -291,7 +321,7 @@ def _to_cells(xy, pts_crs: CRS, grid: RasterGrid, names, cost_path: str, load) -
         r, c = int(r), int(c)
         if not (math.isfinite(gx) and math.isfinite(gy)) or not grid.contains_rowcol(r, c):
             b = grid.bounds
-            raise ExtentError(f"{name} is outside the cost raster {cost_path} (raster bounds {tuple(round(v, 1) for v in b)} "
+            raise ExtentError(f"{name} is outside {what} {cost_path} (raster bounds {tuple(round(v, 1) for v in b)} "
                               f"in {_crs_name(grid.crs)}; the point is ({gx:.1f}, {gy:.1f}) there); check --crs and the x,y order")
         p = load(Window(r, c, 1, 1))
         if p.ground_blocked[0, 0]:
@@ -305,9 +335,21 @@ def _to_cells(xy, pts_crs: CRS, grid: RasterGrid, names, cost_path: str, load) -
 
 
 def _cost_floor(dataset, c_min: float) -> float:
-    """Lower bound of the raster's costs outside a read window: the profile's cost floor ``c_min``, or the
-    raster's recorded minimum (``STATISTICS_MINIMUM``) if that is lower."""
+    """Lower bound of the raster's costs outside a read window.
+
+    The profile's cost floor ``c_min``, or, for a cost raster written by ``classify --cost`` /
+    ``costmap`` (which record their weights, ``c_unknown`` and ``c_min``), the tightest bound those allow
+    (:func:`geonav.core.lazy.cost_floor` for probabilities in [0, 1]: ``c_unknown + Σ min(0, w_k)``);
+    lowered to the raster's recorded minimum (``STATISTICS_MINIMUM``) if that is lower."""
     floor = float(c_min)
+    tags = dataset.tags()
+    try:
+        if "lrnav_weights" in tags:
+            from geonav.core.lazy import cost_floor
+            w = [float(kv.split("=", 1)[1]) for kv in tags["lrnav_weights"].split(",") if "=" in kv]
+            floor = cost_floor(w, float(tags["lrnav_c_unknown"]), float(tags["lrnav_c_min"]), exclusive=False)
+    except (ValueError, TypeError, KeyError, InputError):
+        floor = float(c_min)
     try:
         tag = dataset.tags(1).get("STATISTICS_MINIMUM")
         if tag is not None and 0 < float(tag) < floor:

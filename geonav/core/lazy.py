@@ -1,0 +1,362 @@
+"""Lazy costs: route on a cost grid whose processing blocks are classified only when a route needs them.
+
+The cost of a pixel is ``max(Σ_k p_k w_k + c_unknown, c_min)`` (:mod:`geonav.core.cost`). Before a
+block is classified its pixels are priced at a **floor** ``f`` that no classified pixel can undercut
+(:func:`cost_floor`): with probabilities confined to ``lo_k <= p_k <= hi_k`` (the calibration tables'
+extreme values, or ``[0, 1]``),
+
+* exclusive classes (Method B, probabilities normalised to sum to 1): ``f`` is the minimum of the
+  linear cost over ``{Σ p_k = 1, lo <= p <= hi}``, found greedily (start at ``lo``, give the remaining
+  mass to the cheapest classes first). With ``lo = 0, hi = 1`` that is ``c_unknown + min_k w_k``;
+* independent classes (Method A, or an uncalibrated model): ``c_unknown + Σ_k min(w_k lo_k, w_k hi_k)``,
+  i.e. ``c_unknown + Σ_k min(0, w_k)`` for ``[0, 1]``;
+
+then ``max(c_min, ·)``, lowered by a float32 rounding margin. Zones only multiply costs by factors
+``>= 1`` or make them impassable, so the floor stays below every zoned cost too.
+
+**Why the result is exact.** :func:`route_lazily` searches the *optimistic* grid (classified blocks at
+their real cost, the rest at ``f``) with the ordinary exact router (:func:`geonav.core.route.plan_route`).
+If the optimal optimistic route uses classified pixels only, its real cost equals its optimistic cost,
+which is at most the optimistic cost of any route, which is at most that route's real cost: it is a
+least-cost route of the fully classified grid. Otherwise the unclassified blocks it crosses are
+classified (all of them in one call, so the CNN works on a batch) and the search is repeated. Each
+round classifies at least one block, so the loop ends; in practice after a few rounds, having
+classified only the blocks near the route. Where the least-cost route is unique (real, continuous
+costs) it is *the same route* as classifying everything first; where several routes tie exactly, any
+of them may be returned.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from geonav.core.route import CostPatch, Route, plan_route
+from geonav.errors import InputError
+from geonav.grid import RasterGrid, Window
+
+log = logging.getLogger(__name__)
+
+__all__ = ["cost_floor", "probability_range", "LazyCost", "LazyStats", "route_lazily", "path_cells"]
+
+#: A block classifier: processing-block windows -> cost per metre of each, float32 ``(h, w)``, NaN/inf impassable.
+BlockClassifier = Callable[[Sequence[Window]], Sequence[np.ndarray]]
+
+
+def probability_range(table: np.ndarray | None, n_classes: int, *, exclusive: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest and largest probability each class can be given, from calibration lookup tables.
+
+    Parameters
+    ----------
+    table : ndarray, shape (K, B), optional
+        The calibration tables (probability per raw-output grid point; ``np.interp`` clamps to their
+        ends, so a probability never leaves ``[min, max]`` of its table). None: ``[0, 1]``.
+    n_classes : int
+    exclusive : bool
+        The K table values of a pixel are divided by their sum (Method B); a pixel where all are 0
+        gets ``1/K`` each.
+
+    Returns
+    -------
+    lo, hi : ndarray, shape (K,)
+    """
+    K = int(n_classes)
+    if table is None:
+        return np.zeros(K), np.ones(K)
+    t = np.asarray(table, dtype=np.float64)
+    if t.ndim != 2 or t.shape[0] != K:
+        raise InputError(f"calibration table of shape {t.shape} does not have {K} classes")
+    a = np.clip(t.min(axis=1), 0.0, 1.0)
+    b = np.clip(t.max(axis=1), 0.0, 1.0)
+    if not exclusive or K == 1:
+        return a, b
+    lo, hi = np.empty(K), np.empty(K)
+    for k in range(K):
+        others_hi = b.sum() - b[k]
+        others_lo = a.sum() - a[k]
+        lo[k] = a[k] / (a[k] + others_hi) if a[k] + others_hi > 0 else 0.0
+        hi[k] = b[k] / (b[k] + others_lo) if b[k] + others_lo > 0 else 1.0
+    if a.sum() == 0:  # every table can be 0 at once: that pixel gets 1/K of each
+        lo = np.minimum(lo, 1.0 / K)
+        hi = np.maximum(hi, 1.0 / K)
+    return lo, hi
+
+
+def cost_floor(weights: Sequence[float], c_unknown: float, c_min: float, *, exclusive: bool,
+               p_lo: Sequence[float] | None = None, p_hi: Sequence[float] | None = None) -> float:
+    """The tightest cost per metre no classified pixel can undercut (see the module docstring).
+
+    Parameters
+    ----------
+    weights : sequence of float, shape (K,)
+        Class weights in the model's class order.
+    c_unknown, c_min : float
+        The profile's cost of unknown ground and cost floor.
+    exclusive : bool
+        Probabilities sum to 1 (Method B with an exclusive calibration).
+    p_lo, p_hi : sequence of float, shape (K,), optional
+        Bounds on each probability (:func:`probability_range`); default ``[0, 1]``.
+
+    Returns
+    -------
+    float
+        A float32-representable lower bound, ``>= c_min`` rounded down.
+
+    Examples
+    --------
+    >>> cost_floor([30.0, -25.0], 30.0, 1.0, exclusive=True)     # the demo profile, Method B
+    4.99...
+    >>> cost_floor([30.0, -30.0, -20.0, 20.0], 30.0, 1.0, exclusive=False)  # Method A: 30 - 30 - 20
+    1.0
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    K = w.size
+    lo = np.zeros(K) if p_lo is None else np.asarray(p_lo, dtype=np.float64)
+    hi = np.ones(K) if p_hi is None else np.asarray(p_hi, dtype=np.float64)
+    if lo.shape != (K,) or hi.shape != (K,) or np.any(lo > hi + 1e-12):
+        raise InputError(f"probability bounds {lo.tolist()} .. {hi.tolist()} do not fit {K} classes")
+    if not (math.isfinite(c_min) and c_min > 0 and math.isfinite(c_unknown) and np.all(np.isfinite(w))):
+        raise InputError(f"cost floor needs finite weights, c_unknown and c_min > 0 (got c_min = {c_min!r})")
+    if exclusive:
+        p = lo.copy()
+        rest = max(0.0, 1.0 - p.sum())
+        for k in np.argsort(w, kind="stable"):
+            give = min(rest, hi[k] - p[k])
+            p[k] += give
+            rest -= give
+        if rest > 1e-12:  # the bounds cannot sum to 1: fall back to the box (still a lower bound)
+            p = np.where(w < 0, hi, lo)
+        linear = float(c_unknown + np.dot(w, p))
+    else:
+        linear = float(c_unknown + np.sum(np.minimum(w * lo, w * hi)))
+    # float32 accumulation in cost_from_probability: stay clear of its rounding
+    linear -= 1e-5 * (abs(c_unknown) + float(np.abs(w).sum())) + 1e-6
+    f32 = np.float32(max(float(np.float32(c_min)), linear))
+    if float(f32) > max(float(np.float32(c_min)), linear):
+        f32 = np.nextafter(f32, np.float32(-np.inf))
+    return float(f32)
+
+
+@dataclass
+class LazyStats:
+    """How a lazy route went: blocks filled (classified on demand), search rounds, seconds."""
+
+    blocks_total: int = 0
+    blocks_filled: int = 0
+    rounds: int = 0
+    searches: int = 0
+    classify_s: float = 0.0
+    search_s: float = 0.0
+    seconds: float = 0.0
+    per_round: list = field(default_factory=list)
+
+
+class LazyCost:
+    """A cost grid filled block by block on demand.
+
+    Parameters
+    ----------
+    shape : (H, W)
+        The cost grid.
+    block_px : int
+        Side of a processing block (the grid is cut row-major from ``(0, 0)``; edge blocks are smaller).
+    floor : float
+        Cost per metre of unclassified pixels; must be a lower bound of every real cost
+        (:func:`cost_floor`).
+    classify : callable(list of Window) -> list of ndarray
+        Returns the real cost per metre of each block window, float32 ``(h, w)``; non-finite =
+        impassable. Called with all the blocks one search round needs.
+
+    Attributes
+    ----------
+    cost : ndarray, float32, shape (H, W)
+        Real cost where ``known``, ``floor`` elsewhere, ``inf`` where impassable.
+    known : ndarray of bool, shape (ceil(H / block_px), ceil(W / block_px))
+    """
+
+    def __init__(self, shape: tuple[int, int], *, block_px: int, floor: float, classify: BlockClassifier) -> None:
+        H, W = (int(v) for v in shape)
+        if H < 1 or W < 1 or block_px < 1:
+            raise InputError(f"lazy cost grid {shape} with blocks of {block_px} px: both must be positive")
+        if not (math.isfinite(floor) and floor > 0):
+            raise InputError(f"lazy cost floor {floor!r} must be a finite cost > 0")
+        self.shape = (H, W)
+        self.block_px = int(block_px)
+        self.floor = float(floor)
+        self.classify = classify
+        self.cost = np.full((H, W), np.float32(floor), dtype=np.float32)
+        self.known = np.zeros((-(-H // block_px), -(-W // block_px)), dtype=bool)
+        self.violations = 0
+
+    def block_window(self, bi: int, bj: int) -> Window:
+        B = self.block_px
+        r, c = bi * B, bj * B
+        return Window(r, c, min(B, self.shape[0] - r), min(B, self.shape[1] - c))
+
+    def blocks_of(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Distinct ``(bi, bj)`` blocks holding the cells, shape (n, 2), row-major order."""
+        b = np.stack([np.asarray(rows) // self.block_px, np.asarray(cols) // self.block_px], axis=1)
+        return np.unique(b.astype(np.int64), axis=0) if b.size else b.astype(np.int64)
+
+    def unknown_blocks_of(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        b = self.blocks_of(rows, cols)
+        return b[~self.known[b[:, 0], b[:, 1]]] if b.size else b
+
+    def ensure(self, blocks: np.ndarray) -> int:
+        """Classify the given ``(bi, bj)`` blocks that are not known yet; returns how many were."""
+        blocks = [tuple(map(int, b)) for b in np.asarray(blocks).reshape(-1, 2) if not self.known[b[0], b[1]]]
+        if not blocks:
+            return 0
+        wins = [self.block_window(*b) for b in blocks]
+        costs = self.classify(wins)
+        if len(costs) != len(wins):
+            raise InputError(f"block classifier returned {len(costs)} cost blocks for {len(wins)} windows")
+        for (bi, bj), win, c in zip(blocks, wins, costs):
+            c = np.asarray(c, dtype=np.float32)
+            if c.shape != (win.height, win.width):
+                raise InputError(f"block classifier returned shape {c.shape} for block window {win}")
+            c = np.where(np.isfinite(c), c, np.float32(np.inf))
+            low = c < np.float32(self.floor)
+            if low.any():  # never silently inexact: count it (the caller's floor was wrong)
+                self.violations += int(low.sum())
+                log.warning("block %s has %d costs below the lazy floor %g (lowest %g)", win, int(low.sum()),
+                            self.floor, float(c[low].min()))
+            self.cost[win.slices] = c
+            self.known[bi, bj] = True
+        return len(blocks)
+
+    def coverage(self) -> float:
+        """Share of the grid's pixels that are classified."""
+        B = self.block_px
+        H, W = self.shape
+        hs = np.minimum(B, H - np.arange(self.known.shape[0]) * B)
+        ws = np.minimum(B, W - np.arange(self.known.shape[1]) * B)
+        return float((hs[:, None] * ws[None, :] * self.known).sum() / (H * W))
+
+
+def path_cells(rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every cell whose cost a path's edges use: the path's own cells, plus the two middle cells of
+    each knight move (16-connectivity; see :mod:`geonav.core.astar`)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    cols = np.asarray(cols, dtype=np.int64)
+    dr, dc = np.diff(rows), np.diff(cols)
+    knight = (np.abs(dr) + np.abs(dc)) == 3
+    if not knight.any():
+        return rows, cols
+    r0, c0, kr, kc = rows[:-1][knight], cols[:-1][knight], dr[knight], dc[knight]
+    one_row = np.abs(kr) == 1
+    ar = np.where(one_row, r0, r0 + kr // 2)
+    ac = np.where(one_row, c0 + kc // 2, c0)
+    br = np.where(one_row, r0 + kr, r0 + kr // 2)
+    bc = np.where(one_row, c0 + kc // 2, c0 + kc)
+    return np.concatenate([rows, ar, br]), np.concatenate([cols, ac, bc])
+
+
+def route_lazily(grid: RasterGrid, waypoints: Sequence[tuple[int, int]], lazy: LazyCost, *,
+                 make_patch: Callable[[np.ndarray, Window], CostPatch] | None = None,
+                 names: Sequence[str] | None = None, connectivity: int = 8, mobility=None, c_unknown: float = 30.0,
+                 max_full_px: int = 16_000_000, progress: Callable[[float, float], None] | None = None,
+                 stats: LazyStats | None = None) -> Route:
+    """Least-cost route through ``waypoints`` on a :class:`LazyCost`, classifying only what it needs.
+
+    Exact: the same least cost as :func:`geonav.core.route.plan_route` on the fully classified grid
+    (see the module docstring). The waypoints' own blocks are classified first.
+
+    Parameters
+    ----------
+    grid : RasterGrid
+        The cost grid (``lazy.shape``).
+    waypoints : sequence of (row, col)
+    lazy : LazyCost
+        Filled in place; what it holds afterwards is reusable (e.g. for the next mission).
+    make_patch : callable(cost window (h, w), Window) -> CostPatch, optional
+        Turns a window of ``lazy.cost`` into a searchable patch (zones, soft margin). Default: the
+        costs as they are, non-finite impassable.
+    names, connectivity, mobility, c_unknown, max_full_px
+        As :func:`geonav.core.route.plan_route`.
+    progress : callable(done, total), optional
+        Legs done and total.
+    stats : LazyStats, optional
+        Filled with blocks filled, rounds, searches and seconds.
+
+    Returns
+    -------
+    Route
+
+    Raises
+    ------
+    InputError, NoRouteError
+        As :func:`geonav.core.route.plan_route`.
+    """
+    if tuple(lazy.shape) != grid.shape:
+        raise InputError(f"lazy cost grid {lazy.shape} does not match the raster grid {grid.shape}")
+    stats = stats if stats is not None else LazyStats()
+    stats.blocks_total = int(lazy.known.size)
+    t_all = time.perf_counter()
+    patch_of = make_patch or _plain_patch
+    wp = [tuple(map(int, w)) for w in waypoints]
+    if len(wp) < 2:
+        raise InputError("a route needs at least a start and a goal")
+    names = list(names) if names is not None else [f"waypoint {i}" for i in range(len(wp))]
+    t0 = time.perf_counter()
+    stats.blocks_filled += lazy.ensure(lazy.blocks_of(np.array([w[0] for w in wp]), np.array([w[1] for w in wp])))
+    stats.classify_s += time.perf_counter() - t0
+
+    def load(win: Window) -> CostPatch:
+        return patch_of(lazy.cost[win.slices], win)
+
+    legs = []
+    n_legs = len(wp) - 1
+    for i in range(n_legs):
+        margin = None
+        while True:
+            stats.rounds += 1
+            t0 = time.perf_counter()
+            leg_route = plan_route(grid, [wp[i], wp[i + 1]], load, names=[names[i], names[i + 1]],
+                                   connectivity=connectivity, c_floor=lazy.floor, mobility=mobility,
+                                   c_unknown=c_unknown, max_full_px=max_full_px, margin_px=margin)
+            stats.search_s += time.perf_counter() - t0
+            stats.searches += 1
+            leg = leg_route.legs[0]
+            margin = _margin_of(leg.window, wp[i], wp[i + 1], grid) if leg.window is not None else None
+            rr, cc = path_cells(leg.rows, leg.cols)
+            missing = lazy.unknown_blocks_of(rr, cc)
+            stats.per_round.append({"leg": i + 1, "new_blocks": int(len(missing)), "cost": leg.cost,
+                                    "expanded": leg.expanded})
+            if len(missing) == 0:
+                break
+            t0 = time.perf_counter()
+            stats.blocks_filled += lazy.ensure(missing)
+            stats.classify_s += time.perf_counter() - t0
+            log.info("leg %d round %d: route crosses %d unclassified block(s); classified them (%.1f %% of the grid known)",
+                     i + 1, stats.rounds, len(missing), 100 * lazy.coverage())
+        legs.append(dataclasses.replace(leg, index=i + 1))
+        if progress is not None:
+            progress(i + 1, n_legs)
+    stats.seconds += time.perf_counter() - t_all
+    return Route(tuple(legs), leg_route.battery_kj, leg_route.usable_kj)
+
+
+def _plain_patch(cost: np.ndarray, win: Window) -> CostPatch:
+    blocked = ~np.isfinite(cost)
+    none = np.zeros_like(blocked)
+    return CostPatch(np.where(blocked, np.float32(np.inf), cost).astype(np.float32), blocked, none, none, None)
+
+
+def _margin_of(win: Window, a, b, grid: RasterGrid) -> int | None:
+    """The margin a leg's window was read with (to start the next round there, not from scratch)."""
+    sides = []
+    if win.row_off > 0:
+        sides.append(min(a[0], b[0]) - win.row_off)
+    if win.col_off > 0:
+        sides.append(min(a[1], b[1]) - win.col_off)
+    if win.row_off + win.height < grid.height:
+        sides.append(win.row_off + win.height - 1 - max(a[0], b[0]))
+    if win.col_off + win.width < grid.width:
+        sides.append(win.col_off + win.width - 1 - max(a[1], b[1]))
+    return max(sides) if sides else None

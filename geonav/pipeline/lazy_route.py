@@ -1,0 +1,274 @@
+"""``route --model``: plan straight from imagery, classifying only the processing blocks the route needs.
+
+Chains :func:`geonav.pipeline.classify.open_image_for` (the image fits the model),
+:class:`geonav.pipeline.classify.BlockEngine` (the CNN on one processing block, halo included) with the
+block cache of ``classify`` (the same keys, :func:`geonav.pipeline.classify.task_cache_key`, so blocks
+are shared both ways), :func:`geonav.core.cost.cost_from_probability`, the zones of ``route``
+(:func:`geonav.pipeline.route.zoned_patch`) and :func:`geonav.core.lazy.route_lazily` (exact: the same
+route and cost as ``classify --cost`` of the whole image followed by ``route``; see
+:mod:`geonav.core.lazy`). Optionally writes a coverage GeoTIFF (one pixel per processing block: 0 not
+classified, 1 classified by this run, 2 taken from the cache) and a quicklook PNG of it with the route.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+from affine import Affine
+from pyproj import CRS
+
+from geonav.config import MissionProfile, load_profile
+from geonav.core.cost import cost_from_probability
+from geonav.core.lazy import LazyCost, LazyStats, cost_floor, probability_range, route_lazily
+from geonav.errors import InputError
+from geonav.grid import RasterGrid, Window
+from geonav.pipeline.cache import DEFAULT_CACHE_LIMIT_BYTES, BlockCache
+
+log = logging.getLogger(__name__)
+
+__all__ = ["LazyRouteSummary", "route_from_image", "model_cost_floor", "DEFAULT_ROUTE_BLOCK_PX"]
+
+#: processing block side of ``route --model`` in output pixels (rounded up to whole compute tiles)
+DEFAULT_ROUTE_BLOCK_PX = 128
+
+#: coverage raster values
+NOT_CLASSIFIED, CLASSIFIED, FROM_CACHE = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class LazyRouteSummary:
+    """What :func:`route_from_image` computed and wrote.
+
+    ``route``, ``grid`` (the cost grid: the image grid in dense mode), ``waypoint_names``, output
+    paths, and ``stats`` (:class:`geonav.core.lazy.LazyStats`); ``classified_share`` is the share of the
+    grid's pixels that were classified (now or from the cache); ``floor`` the cost per metre assumed
+    for unclassified pixels.
+    """
+
+    route: object
+    grid: RasterGrid
+    waypoint_names: tuple[str, ...]
+    stats: LazyStats
+    blocks_classified: int
+    blocks_from_cache: int
+    classified_share: float
+    floor: float
+    block_px: int
+    out_path: str | None = None
+    gpkg_path: str | None = None
+    coverage_path: str | None = None
+    quicklook_path: str | None = None
+
+    def report(self) -> dict:
+        """The figures recorded in the GeoJSON (``lrnav.lazy``) and printed by the CLI."""
+        s = self.stats
+        return {"classified_share": round(self.classified_share, 5), "blocks_total": s.blocks_total,
+                "blocks_classified": self.blocks_classified, "blocks_from_cache": self.blocks_from_cache,
+                "block_px": self.block_px, "floor_cost_per_m": round(self.floor, 6), "rounds": s.rounds,
+                "seconds": round(s.seconds, 2), "classify_s": round(s.classify_s, 2),
+                "search_s": round(s.search_s, 2)}
+
+
+def model_cost_floor(bundle, weights: np.ndarray, c_unknown: float, c_min: float) -> float:
+    """The tightest cost per metre the model and profile allow for a pixel not classified yet.
+
+    Exclusive calibrations (Method B) give probabilities that sum to 1; the calibration tables' extreme
+    values bound each probability (:func:`geonav.core.lazy.probability_range`). An uncalibrated model
+    (or one without tables) is bounded by ``[0, 1]`` per class, independently.
+    """
+    cal = bundle.calibration
+    table = getattr(cal, "table", None) if cal is not None else None
+    exclusive = bool(getattr(cal, "exclusive", False)) if table is not None else False
+    lo, hi = probability_range(table, bundle.n_classes, exclusive=exclusive)
+    return cost_floor(weights, c_unknown, c_min, exclusive=exclusive, p_lo=lo, p_hi=hi)
+
+
+def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float, float] | None = None,
+                     goal: tuple[float, float] | None = None, via: Sequence[tuple[float, float]] = (),
+                     crs: str | CRS = "EPSG:4326", points: str | os.PathLike | None = None,
+                     order_field: str | None = None, exclude: Sequence[str | os.PathLike] = (),
+                     safety: Sequence[str | os.PathLike] = (), zones_crs=None, margin_m: float = 0.0,
+                     profile: str | os.PathLike | MissionProfile | None = None, connectivity: int = 8,
+                     mode: str = "dense", block_px: int = DEFAULT_ROUTE_BLOCK_PX,
+                     cache_dir: str | os.PathLike | None = None,
+                     cache_limit_bytes: int = DEFAULT_CACHE_LIMIT_BYTES, device: str = "auto",
+                     image_crs: str | None = None, tile_px: int | None = None,
+                     out: str | os.PathLike | None = None, gpkg: str | os.PathLike | None = None,
+                     coverage: str | os.PathLike | None = None, max_full_px: int = 16_000_000,
+                     progress: Callable[[float, float], None] | None = None, engine=None) -> LazyRouteSummary:
+    """Least-cost route through waypoints, classifying only the blocks of ``image_path`` it needs.
+
+    Exact: the same route and cost as :func:`geonav.pipeline.classify.classify_image` with a cost raster
+    (float32 probabilities, same ``mode``) followed by :func:`geonav.pipeline.route.route_on_raster`.
+
+    Parameters
+    ----------
+    model : path-like or ModelBundle
+        The trained model (:func:`geonav.io.modelfile.load_model`).
+    image_path : path-like
+        The image (GeoTIFF or VRT) with the model's bands and a CRS.
+    start, goal, via, crs, points, order_field, exclude, safety, zones_crs, margin_m, connectivity
+        As :func:`geonav.pipeline.route.route_on_raster`.
+    profile : path-like or MissionProfile, optional
+        Must weigh exactly the model's classes.
+    mode : {"dense", "fast"}
+        Cost grid of ``classify`` in that mode (fast: stride 4, a 4x coarser grid).
+    block_px : int
+        Processing block side in output pixels (rounded up to whole compute tiles).
+    cache_dir : path-like, optional
+        Block cache shared with ``classify`` / ``batch`` (same keys): a killed run resumes from it.
+    device, image_crs, tile_px
+        As :func:`geonav.pipeline.classify.classify_image` (``crs`` there).
+    out, gpkg : path-like, optional
+        Route GeoJSON (EPSG:4326; ``lrnav.lazy`` records share, blocks and seconds) and GeoPackage.
+    coverage : path-like, optional
+        Coverage GeoTIFF of the processing blocks (and a ``.png`` quicklook beside it).
+    progress : callable(done, total), optional
+        Legs done and total.
+    engine : BlockEngine, optional
+        Reuse an engine built for the model and ``mode``.
+
+    Returns
+    -------
+    LazyRouteSummary
+
+    Raises
+    ------
+    ModelFileError
+        The image lacks bands the model reads.
+    ConfigError
+        The profile has no weight for a class of the model (or weighs a class it lacks).
+    ExtentError, InputError
+        A waypoint outside the image, on nodata, in a zone; bad options.
+    NoRouteError
+    """
+    from geonav.io.gdalenv import bounded_gdal_cache
+
+    with bounded_gdal_cache():
+        return _route(model, image_path, start=start, goal=goal, via=via, crs=crs, points=points,
+                      order_field=order_field, exclude=exclude, safety=safety, zones_crs=zones_crs,
+                      margin_m=margin_m, profile=profile, connectivity=connectivity, mode=mode, block_px=block_px,
+                      cache_dir=cache_dir, cache_limit_bytes=cache_limit_bytes, device=device,
+                      image_crs=image_crs, tile_px=tile_px, out=out, gpkg=gpkg, coverage=coverage,
+                      max_full_px=max_full_px, progress=progress, engine=engine)
+
+
+def _route(model, image_path, *, start, goal, via, crs, points, order_field, exclude, safety, zones_crs, margin_m,
+           profile, connectivity, mode, block_px, cache_dir, cache_limit_bytes, device, image_crs, tile_px, out,
+           gpkg, coverage, max_full_px, progress, engine) -> LazyRouteSummary:
+    import math
+
+    from geonav.io.geojson import write_route
+    from geonav.pipeline.classify import BlockEngine, open_image_for, plan_tasks, task_cache_key
+    from geonav.pipeline.route import _crs_name, _zones, to_cells, waypoints_from, zoned_patch
+
+    t_start = time.perf_counter()
+    prof = profile if isinstance(profile, MissionProfile) else load_profile(profile)
+    if connectivity not in (8, 16):
+        raise InputError(f"connectivity {connectivity!r}; use 8 or 16")
+    if not (margin_m >= 0 and math.isfinite(margin_m)):
+        raise InputError(f"margin_m {margin_m:g} must be a distance >= 0 in metres, e.g. 20")
+    if block_px < 1:
+        raise InputError(f"block_px {block_px!r} must be a positive number of pixels, e.g. 128")
+    if isinstance(model, (str, os.PathLike)):
+        from geonav.io.modelfile import load_model
+        model_name = os.path.basename(os.fspath(model))
+        bundle = load_model(model)
+    else:
+        model_name, bundle = "the model", model
+    image_path = os.fspath(image_path)
+    names_k = tuple(bundle.class_names)
+    weights = prof.cost.weights_for(names_k, source=f"{model_name} (classes {', '.join(names_k)})")
+    xy, pts_crs, names = waypoints_from(start=start, goal=goal, via=via, crs=crs, points=points,
+                                        order_field=order_field, zones_crs=zones_crs)
+    if engine is None or engine.bundle is not bundle or engine.geometry.mode != mode:
+        engine = BlockEngine(bundle, mode=mode, device=device, tile_px=tile_px)
+    cache = BlockCache(cache_dir, limit_bytes=cache_limit_bytes) if cache_dir is not None else None
+    c_u, c_min = prof.cost.c_unknown, prof.cost.c_min
+    floor = model_cost_floor(bundle, weights, c_u, c_min)
+    T = engine.geometry.tile_px
+    bs = -(-int(block_px) // T) * T
+    stats = LazyStats()
+    counts = {CLASSIFIED: 0, FROM_CACHE: 0}
+    with open_image_for(bundle, image_path, crs=image_crs) as src:
+        grid, tasks = plan_tasks(src.grid, engine.geometry, block_px=bs, image_path=src.path, bands=src.bands)
+        nbw = -(-grid.width // bs)
+        status = np.zeros((-(-grid.height // bs), nbw), dtype=np.uint8)
+        shape_of = lambda t: (bundle.n_classes, t.window.height, t.window.width)  # noqa: E731
+
+        def read(task):
+            pixels, valid = task.read(src.dataset)
+            key = task_cache_key(engine, task, pixels, valid) if cache is not None else None
+            cached = cache.get(key, shape=shape_of(task)) if cache is not None else None
+            return pixels, valid, key, cached
+
+        def classify(windows: Sequence[Window]) -> list[np.ndarray]:
+            todo = [tasks[(w.row_off // bs) * nbw + w.col_off // bs] for w in windows]
+            for t, w in zip(todo, windows):
+                if t.window != w:
+                    raise InputError(f"processing block {w} does not match the classification block {t.window}")
+            out_costs = []
+            with ThreadPoolExecutor(1, "lrnav-read") as pool:  # reads run ahead of the CNN
+                futures = [pool.submit(read, t) for t in todo]
+                for t, fut in zip(todo, futures):
+                    pixels, valid, key, probs = fut.result()
+                    bi, bj = t.window.row_off // bs, t.window.col_off // bs
+                    if probs is None:
+                        probs = engine.compute(t, pixels, valid)
+                        if cache is not None:
+                            cache.put(key, probs)
+                        status[bi, bj] = CLASSIFIED
+                    else:
+                        status[bi, bj] = FROM_CACHE
+                    counts[int(status[bi, bj])] += 1
+                    cost = cost_from_probability(probs, weights, c_u, c_min)
+                    out_costs.append(np.where(np.isnan(cost), np.float32(np.inf), cost))
+            return out_costs
+
+        lazy = LazyCost(grid.shape, block_px=bs, floor=floor, classify=classify)
+        excl = _zones(exclude, grid, "exclusion", zones_crs)
+        safe = _zones(safety, grid, "safety", zones_crs)
+
+        def make_patch(cost_win: np.ndarray, win: Window):
+            return zoned_patch(cost_win, ~np.isfinite(cost_win), grid, win, excl, safe, margin_m, source=image_path)
+
+        def load_point(win: Window):
+            lazy.ensure(lazy.blocks_of(np.array([win.row_off]), np.array([win.col_off])))
+            return make_patch(lazy.cost[win.slices], win)
+
+        t0 = time.perf_counter()
+        cells = to_cells(xy, pts_crs, grid, names, image_path, load_point, what="the image")
+        stats.classify_s += time.perf_counter() - t0
+        route = route_lazily(grid, cells, lazy, make_patch=make_patch, names=names, connectivity=connectivity,
+                             mobility=prof.mobility, c_unknown=c_u, max_full_px=max_full_px, progress=progress,
+                             stats=stats)
+        if lazy.violations:
+            raise InputError(f"{model_name}: {lazy.violations} classified pixel(s) cost less than the assumed floor "
+                             f"{floor:g} per metre, so the route may not be the least-cost one; this is a bug, please report it")
+        stats.seconds = time.perf_counter() - t_start
+        share = lazy.coverage()
+        summary_kw = dict(route=route, grid=grid, waypoint_names=tuple(names), stats=stats, classified_share=share,
+                          floor=floor, block_px=bs, blocks_classified=counts[CLASSIFIED],
+                          blocks_from_cache=counts[FROM_CACHE])
+        cov_path = png_path = None
+        if coverage is not None:
+            from geonav.io.coverage import write_coverage
+            cov_path, png_path = write_coverage(coverage, status, grid, bs, src, engine.geometry, route)
+    meta = {"image": os.path.basename(image_path), "model": model_name, "mode": mode, "raster_crs": _crs_name(grid.crs),
+            "connectivity": connectivity, "profile": prof.source, "waypoints": names,
+            "exclude": [os.path.basename(os.fspath(p)) for p in exclude],
+            "safety": [os.path.basename(os.fspath(p)) for p in safety], "margin_m": margin_m}
+    summary = LazyRouteSummary(**summary_kw, out_path=os.fspath(out) if out else None,
+                               gpkg_path=os.fspath(gpkg) if gpkg else None, coverage_path=cov_path,
+                               quicklook_path=png_path)
+    meta["lazy"] = summary.report()
+    if out is not None:
+        write_route(out, route, grid, meta=meta, gpkg=gpkg)
+    log.info("route from %s: %.1f %% of the image classified (%d blocks now, %d from the cache) in %.1f s",
+             image_path, 100 * share, counts[CLASSIFIED], counts[FROM_CACHE], stats.seconds)
+    return summary

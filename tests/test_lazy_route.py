@@ -1,0 +1,230 @@
+"""``route --model``: exact against classify-everything-then-route on real imagery; cache shared; resume; refusals."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import geopandas as gpd
+import numpy as np
+import pytest
+import rasterio
+import shapely
+from pyproj import Transformer
+from rasterio.windows import Window as RioWindow
+
+from classify_helpers import make_bundle
+from conftest import MA_IMAGE, SAMPLES
+from geonav.core.calibration import Calibration
+from geonav.errors import ConfigError, ExtentError, ModelFileError
+
+PROFILE = SAMPLES / "demo" / "mission.toml"
+H, W = 384, 512  # a crop of the Massachusetts tile: 3 x 4 processing blocks of 128 px
+
+
+def _bundle(**kw):
+    b = make_bundle(3, **{"classes": ("building", "other"), **kw})
+    g = np.linspace(-1.7159, 1.7159, 9)
+    b.calibration = Calibration(grid=g, table=np.stack([np.linspace(0.02, 0.97, 9), np.linspace(0.04, 0.95, 9)]),
+                                prior=np.full(2, 0.5), exclusive=True)
+    return b
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    """The crop, a model, the fully classified cost raster (classify --cost, cache on) and helpers."""
+    from geonav.pipeline.classify import BlockEngine, classify_image
+    from geonav.config import load_profile
+
+    d = tmp_path_factory.mktemp("lazy")
+    img = d / "crop.tif"
+    with rasterio.open(MA_IMAGE) as ds:
+        prof = ds.profile
+        data = ds.read(window=RioWindow(300, 200, W, H))
+        prof.update(width=W, height=H, transform=ds.window_transform(RioWindow(300, 200, W, H)))
+    with rasterio.open(img, "w", **prof) as dst:
+        dst.write(data)
+    bundle = _bundle()
+    engine = BlockEngine(bundle, mode="dense")
+    cache = d / "cache_classify"
+    res = classify_image(bundle, img, d / "probs.tif", cost_path=d / "cost.tif", cost_profile=load_profile(PROFILE).cost,
+                         engine=engine, cache_dir=cache, block_px=128, quicklook=False)
+    with rasterio.open(img) as ds:
+        to_ll = Transformer.from_crs(ds.crs, "EPSG:4326", always_xy=True)
+        xy = lambda r, c: ds.xy(r, c)  # noqa: E731
+        crs = ds.crs
+    return dict(dir=d, img=img, bundle=bundle, engine=engine, cost=d / "cost.tif", cache=cache, classify=res,
+                ll=lambda r, c: to_ll.transform(*xy(r, c)), xy=xy, crs=crs)
+
+
+def _pair(scene, ref, lazy):
+    R, L = ref.route, lazy.route
+    assert L.total("cost") == pytest.approx(R.total("cost"), rel=1e-9)
+    assert np.array_equal(L.rows, R.rows) and np.array_equal(L.cols, R.cols)
+    for a, b in zip(R.legs, L.legs):
+        assert (b.length_m, b.time_s, b.energy_kj) == pytest.approx((a.length_m, a.time_s, a.energy_kj), rel=1e-9)
+
+
+def _zones(scene):
+    x0, y0 = scene["xy"](200, 250)
+    pond = shapely.Point(x0, y0).buffer(40)
+    sx, sy = scene["xy"](H // 2, W // 2)
+    safe = shapely.box(sx - 240, sy - 180, sx + 240, sy + 180)
+    d = scene["dir"]
+    gpd.GeoDataFrame({"id": [1]}, geometry=[pond], crs=scene["crs"]).to_file(d / "pond.gpkg")
+    gpd.GeoDataFrame({"id": [1]}, geometry=[safe], crs=scene["crs"]).to_file(d / "safe.gpkg")
+    return d / "pond.gpkg", d / "safe.gpkg"
+
+
+@pytest.mark.parametrize("case", ["plain", "via", "zones"])
+def test_lazy_route_equals_classify_then_route(scene, case):
+    from geonav.pipeline.lazy_route import route_from_image
+    from geonav.pipeline.route import route_on_raster
+
+    ll = scene["ll"]
+    kw = dict(profile=PROFILE)
+    if case == "plain":
+        kw.update(start=ll(30, 30), goal=ll(350, 480))
+    elif case == "via":
+        kw.update(start=ll(360, 20), via=[ll(40, 250)], goal=ll(300, 490), connectivity=16)
+    else:
+        pond, safe = _zones(scene)
+        kw.update(start=ll(120, 120), goal=ll(260, 400), exclude=[pond], safety=[safe], margin_m=10.0)
+    ref = route_on_raster(scene["cost"], **kw)
+    # the first case computes its blocks; the others reuse the blocks classify cached (same keys)
+    cache = None if case == "plain" else scene["cache"]
+    lazy = route_from_image(scene["bundle"], scene["img"], engine=scene["engine"], cache_dir=cache, **kw)
+    _pair(scene, ref, lazy)
+    n_known = lazy.blocks_classified + lazy.blocks_from_cache
+    assert n_known == round(lazy.classified_share * lazy.stats.blocks_total) < lazy.stats.blocks_total
+    if cache is None:
+        assert lazy.blocks_classified > 0 and lazy.blocks_from_cache == 0
+    else:
+        assert lazy.blocks_classified == 0 and lazy.blocks_from_cache > 0
+
+
+def test_killed_route_resumes_from_the_cache_and_classify_reuses_its_blocks(scene, tmp_path):
+    from geonav.pipeline.classify import BlockEngine, classify_image
+    from geonav.pipeline.lazy_route import route_from_image
+    from geonav.config import load_profile
+
+    ll = scene["ll"]
+    kw = dict(profile=PROFILE, start=ll(20, 480), goal=ll(360, 40))
+    cache = tmp_path / "cache"
+
+    class Killed(Exception):
+        pass
+
+    class Dying(BlockEngine):
+        def compute(self, task, pixels, valid):
+            if self.blocks_computed == 3:
+                raise Killed()
+            return super().compute(task, pixels, valid)
+
+    dying = Dying(scene["bundle"], mode="dense")
+    with pytest.raises(Killed):
+        route_from_image(scene["bundle"], scene["img"], engine=dying, cache_dir=cache, out=tmp_path / "r.geojson", **kw)
+    assert not (tmp_path / "r.geojson").exists()
+    again = route_from_image(scene["bundle"], scene["img"], engine=scene["engine"], cache_dir=cache,
+                             out=tmp_path / "r.geojson", **kw)
+    assert again.blocks_from_cache == 3
+    whole = route_from_image(scene["bundle"], scene["img"], engine=scene["engine"], **kw)
+    assert np.array_equal(again.route.rows, whole.route.rows)
+    assert again.route.total("cost") == whole.route.total("cost")
+    # the other way round: classify (same block size) reuses what route --model computed
+    n = again.blocks_classified + again.blocks_from_cache
+    res = classify_image(scene["bundle"], scene["img"], tmp_path / "p.tif", engine=scene["engine"], cache_dir=cache,
+                         block_px=128, quicklook=False)
+    assert res.cached_blocks == n and res.computed_blocks == res.n_blocks - n
+    with rasterio.open(tmp_path / "p.tif") as a, rasterio.open(scene["dir"] / "probs.tif") as b:
+        assert np.array_equal(a.read(), b.read(), equal_nan=True)
+    meta = json.loads((tmp_path / "r.geojson").read_text())["lrnav"]["lazy"]
+    assert meta["blocks_from_cache"] == 3 and 0 < meta["classified_share"] <= 1
+
+
+def test_fast_mode_equals_classify_fast_then_route(scene, tmp_path):
+    from geonav.pipeline.classify import classify_image
+    from geonav.pipeline.lazy_route import route_from_image
+    from geonav.pipeline.route import route_on_raster
+    from geonav.config import load_profile
+
+    classify_image(scene["bundle"], scene["img"], tmp_path / "p.tif", mode="fast", cost_path=tmp_path / "c.tif",
+                   cost_profile=load_profile(PROFILE).cost, quicklook=False)
+    kw = dict(profile=PROFILE, start=scene["ll"](40, 40), goal=scene["ll"](340, 470))
+    ref = route_on_raster(tmp_path / "c.tif", **kw)
+    lazy = route_from_image(scene["bundle"], scene["img"], mode="fast", block_px=16, **kw)
+    _pair(scene, ref, lazy)
+
+
+def test_a_vrt_of_image_tiles_gives_the_same_route(scene, tmp_path):
+    from geonav.pipeline.lazy_route import route_from_image
+
+    if shutil.which("gdalbuildvrt") is None:
+        pytest.skip("gdalbuildvrt (GDAL command-line tools) is not installed")
+    with rasterio.open(scene["img"]) as ds:
+        prof = ds.profile
+        tiles = []
+        for i, (r, c) in enumerate([(0, 0), (0, 256), (192, 0), (192, 256)]):
+            win = RioWindow(c, r, 256, 192)
+            prof.update(width=256, height=192, transform=ds.window_transform(win))
+            p = tmp_path / f"t{i}.tif"
+            with rasterio.open(p, "w", **prof) as dst:
+                dst.write(ds.read(window=win))
+            tiles.append(str(p))
+    vrt = tmp_path / "mosaic.vrt"
+    subprocess.run(["gdalbuildvrt", "-q", str(vrt), *tiles], check=True)
+    kw = dict(profile=PROFILE, start=scene["ll"](30, 30), goal=scene["ll"](350, 480))
+    a = route_from_image(scene["bundle"], vrt, engine=scene["engine"], **kw)
+    b = route_from_image(scene["bundle"], scene["img"], engine=scene["engine"], cache_dir=scene["cache"], **kw)
+    assert np.array_equal(a.route.rows, b.route.rows) and a.route.total("cost") == b.route.total("cost")
+
+
+def test_cli_route_from_imagery_writes_coverage_and_reports(scene, tmp_path, run_cli):
+    from geonav.io.modelfile import save_model
+
+    model = tmp_path / "m.lrnav"
+    save_model(model, scene["bundle"])
+    s, g = scene["ll"](30, 30), scene["ll"](350, 480)
+    out, cov = tmp_path / "r.geojson", tmp_path / "cov.tif"
+    code, stdout, err = run_cli("route", "--model", model, "--image", scene["img"], "--profile", PROFILE,
+                                "--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}", "--cache", scene["cache"],
+                                "--coverage", cov, "-o", out)
+    assert code == 0, err
+    assert "classified" in stdout and "blocks of 128 px" in stdout
+    with rasterio.open(cov) as ds:
+        st = ds.read(1)
+        assert st.shape == (3, 4) and set(np.unique(st)) <= {0, 2} and (st == 2).any()
+    assert (tmp_path / "cov.png").exists()
+    lazy = json.loads(out.read_text())["lrnav"]["lazy"]
+    assert lazy["blocks_from_cache"] == int((st == 2).sum())
+    assert lazy["classified_share"] == pytest.approx((st > 0).mean(), abs=1e-5)  # 128 px blocks divide the crop
+
+
+@pytest.mark.parametrize("what", ["bands", "class", "outside", "both"])
+def test_cli_refuses_bad_input_in_one_line(scene, tmp_path, run_cli, what):
+    from geonav.io.modelfile import save_model
+
+    b = scene["bundle"]
+    args = ["--profile", PROFILE]
+    img = scene["img"]
+    s, g = scene["ll"](30, 30), scene["ll"](350, 480)
+    if what == "bands":
+        b = _bundle(channels=4)
+    elif what == "class":
+        b = _bundle(classes=("building", "water"))
+    elif what == "outside":
+        g = scene["ll"](-500, 480)
+    model = tmp_path / "m.lrnav"
+    save_model(model, b)
+    pts = ["--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}", "-o", tmp_path / "r.geojson"]
+    extra = [scene["cost"]] if what == "both" else []
+    code, stdout, err = run_cli("route", *extra, "--model", model, "--image", img, *args, *pts)
+    if what == "both":
+        assert code == 2 and "not both" in err
+        return
+    assert code == 1, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err
+    expect = {"bands": ("4 channels", "3 band"), "class": ("water",), "outside": ("outside the image",)}[what]
+    assert all(e in err for e in expect), err
+    assert not (tmp_path / "r.geojson").exists()
