@@ -1,0 +1,183 @@
+"""Lazy routing (``route --model``) against classify-everything-then-route, in one run.
+
+Usage: ``.venv/bin/python benchmarks/bench_lazy.py [--side 5000] [--mode fast] [--epochs 6] [--json out.json]
+[--figure docs/img/lazy_coverage.png]``
+
+Set-up (in a temporary folder): the Massachusetts tile's buildings are rasterised, a Method B dataset
+(buildings vs. ``other``, top/bottom halves) is built and two models are trained: a normal one
+(``--epochs``) and a weak one (1 epoch). The scene is the real tile mirror-tiled
+into a ``--side`` x ``--side`` px tiled GeoTIFF (0.8 m pixels). The demo mission profile prices the cost.
+
+Measured, each in the same process, with a fresh engine per case and no block cache:
+
+1. baseline: ``classify_image`` of the whole scene with a cost raster (``--mode``) + ``route_on_raster``;
+2. lazy: ``route_from_image`` (same mode), exact: its cost and path are compared with the baseline's;
+
+for (a) a route of about 2.5 km inside the scene, (b) the scene's full diagonal, (c) the weak model on
+route (a), (d) a featureless scene (uniform grey with sensor noise) on route (a). Reported: classified
+share, blocks, rounds, wall time of each and the ratio lazy / baseline.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.insert(0, str(ROOT / "tests"))
+
+MA = ROOT / "sample_tiles" / "massachusetts-buildings"
+PROFILE = ROOT / "sample_tiles" / "demo" / "mission.toml"
+
+
+def train_models(tmp: str, epochs: int) -> tuple[str, str]:
+    """Train the normal and the weak model into ``tmp`` (kept there: a rerun with the same folder reuses them)."""
+    from geonav.core.splits import SplitSpec
+    from geonav.ml.train import TrainConfig
+    from geonav.pipeline.dataset import ClassOptions, DatasetConfig, ImagePair, make_dataset
+    from geonav.pipeline.rasterize import rasterize_labels
+    from geonav.pipeline.train import train_model
+
+    os.makedirs(tmp, exist_ok=True)
+    img = MA / "22978945_15.tif"
+    masks, ds = os.path.join(tmp, "masks.tif"), os.path.join(tmp, "train.npz")
+    rasterize_labels(img, masks, labels_path=MA / "buildings_22978945_15.gpkg", class_field="class",
+                     classes="1=building")
+    make_dataset([ImagePair(str(img), masks)], ClassOptions(),
+                 DatasetConfig(method="B", background="other", count=10000, split=SplitSpec("halves"), seed=0), ds)
+    good, weak = os.path.join(tmp, f"good{epochs}.lrnav"), os.path.join(tmp, "weak.lrnav")
+    if os.path.exists(good) and os.path.exists(weak):
+        return good, weak
+    t0 = time.perf_counter()
+    train_model(ds, good, config=TrainConfig(epochs=epochs, seed=0, device="cpu"))
+    t1 = time.perf_counter()
+    train_model(ds, weak, config=TrainConfig(epochs=1, seed=0, device="cpu"))
+    print(f"trained: {epochs} epochs in {t1 - t0:.0f} s; weak model (1 epoch) in "
+          f"{time.perf_counter() - t1:.0f} s", flush=True)
+    return good, weak
+
+
+def featureless(path: str, side: int) -> None:
+    import rasterio
+    from affine import Affine
+    rng = np.random.default_rng(0)
+    prof = dict(driver="GTiff", height=side, width=side, count=3, dtype="uint8", crs="EPSG:32633",
+                transform=Affine(0.8, 0, 500000.0, 0, -0.8, 6000000.0), tiled=True, blockxsize=256,
+                blockysize=256, compress="deflate")
+    with rasterio.open(path, "w", **prof) as dst:
+        for r in range(0, side, 1024):
+            h = min(1024, side - r)
+            base = np.array([118, 124, 96], np.float32)[:, None, None]  # a uniform field
+            t = np.clip(base + rng.normal(0, 3, (3, h, side)), 0, 254).astype(np.uint8)
+            dst.write(t, window=rasterio.windows.Window(0, r, side, h))
+
+
+def lonlat(img: str, r: int, c: int):
+    import rasterio
+    from pyproj import Transformer
+    with rasterio.open(img) as ds:
+        x, y = ds.xy(r, c)
+        return Transformer.from_crs(ds.crs, "EPSG:4326", always_xy=True).transform(x, y)
+
+
+def run_case(name, model, img, tmp, start_rc, goal_rc, mode, block_px, figure=None) -> dict:
+    from geonav.config import load_profile
+    from geonav.io.modelfile import load_model
+    from geonav.pipeline.classify import BlockEngine, classify_image
+    from geonav.pipeline.lazy_route import route_from_image
+    from geonav.pipeline.route import route_on_raster
+
+    prof = load_profile(PROFILE)
+    bundle = load_model(model)
+    s, g = lonlat(img, *start_rc), lonlat(img, *goal_rc)
+    probs, cost = os.path.join(tmp, f"{name}_p.tif"), os.path.join(tmp, f"{name}_c.tif")
+    t0 = time.perf_counter()
+    eng = BlockEngine(bundle, mode=mode, device="cpu")
+    classify_image(bundle, img, probs, mode=mode, cost_path=cost, cost_profile=prof.cost, engine=eng, quicklook=False)
+    t_cls = time.perf_counter() - t0
+    ref = route_on_raster(cost, start=s, goal=g, profile=prof)
+    t_base = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    eng2 = BlockEngine(bundle, mode=mode, device="cpu")
+    cov = figure and os.path.join(tmp, f"{name}_cov.tif")
+    lazy = route_from_image(bundle, img, start=s, goal=g, profile=prof, mode=mode, block_px=block_px, engine=eng2,
+                            coverage=cov)
+    t_lazy = time.perf_counter() - t0
+    for p in (probs, cost):
+        os.remove(p)
+    R, L = ref.route, lazy.route
+    rel = abs(L.total("cost") - R.total("cost")) / R.total("cost")
+    same = bool(np.array_equal(R.rows, L.rows) and np.array_equal(R.cols, L.cols))
+    if figure:
+        import shutil
+        shutil.copyfile(lazy.quicklook_path, figure)
+    out = {"case": name, "mode": mode, "block_px": lazy.block_px, "route_m": round(R.total("length_m"), 1),
+           "baseline_s": round(t_base, 2), "baseline_classify_s": round(t_cls, 2), "lazy_s": round(t_lazy, 2),
+           "time_ratio": round(t_lazy / t_base, 3), "classified_share": round(lazy.classified_share, 4),
+           "blocks": f"{lazy.blocks_classified}/{lazy.stats.blocks_total}", "rounds": lazy.stats.rounds,
+           "lazy_classify_s": round(lazy.stats.classify_s, 2), "lazy_search_s": round(lazy.stats.search_s, 2),
+           "floor": round(lazy.floor, 3), "cost_rel_diff": rel, "same_path": same}
+    print(json.dumps(out), flush=True)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--side", type=int, default=5000)
+    ap.add_argument("--mode", choices=["dense", "fast"], default="fast")
+    ap.add_argument("--block", type=int, default=None, help="processing block (default 128 dense, 64 fast)")
+    ap.add_argument("--epochs", type=int, default=6)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--cases", default="short,diagonal,weak,featureless")
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--models", default=None, help="folder to keep the trained models in and reuse them from")
+    ap.add_argument("--figure", default=None, help="copy the short route's coverage quicklook here")
+    args = ap.parse_args()
+    import torch
+    torch.set_num_threads(args.threads)
+    from bench_classify import write_scene
+
+    block = args.block or (128 if args.mode == "dense" else 64)
+    side = args.side
+    # ~2.5 km route at 0.8 m (3125 px) inside the scene, scaled with --side (5000 px -> 2200 px each way)
+    d = int(round(side * 0.44))
+    r0 = int(side * 0.2)
+    short = ((r0, r0 + int(side * 0.04)), (r0 + d, r0 + d))
+    diag = ((20, 20), (side - 21, side - 21))
+    results = []
+    with tempfile.TemporaryDirectory(prefix="bench_lazy_") as tmp:
+        good, weak = train_models(args.models or tmp, args.epochs)
+        scene = os.path.join(tmp, "scene.tif")
+        write_scene(scene, side)
+        cases = args.cases.split(",")
+        if "short" in cases:
+            results.append(run_case("short", good, scene, tmp, *short, args.mode, block, figure=args.figure))
+        if "diagonal" in cases:
+            results.append(run_case("diagonal", good, scene, tmp, *diag, args.mode, block))
+        if "weak" in cases:
+            results.append(run_case("weak", weak, scene, tmp, *short, args.mode, block))
+        if "featureless" in cases:
+            flat = os.path.join(tmp, "flat.tif")
+            featureless(flat, side)
+            results.append(run_case("featureless", good, flat, tmp, *short, args.mode, block))
+    print(f"\nscene {side}x{side} px (0.8 m), mode {args.mode}, blocks {block} px, {args.threads} threads")
+    print(f"{'case':12s} {'route_m':>8s} {'share':>7s} {'blocks':>10s} {'rounds':>6s} {'base_s':>7s} {'lazy_s':>7s} "
+          f"{'ratio':>6s} {'same':>5s}")
+    for r in results:
+        print(f"{r['case']:12s} {r['route_m']:8.0f} {r['classified_share']:7.1%} {r['blocks']:>10s} {r['rounds']:6d} "
+              f"{r['baseline_s']:7.1f} {r['lazy_s']:7.1f} {r['time_ratio']:6.2f} {str(r['same_path']):>5s}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
