@@ -131,3 +131,21 @@ def test_a_floor_above_a_real_cost_is_detected():
 def test_path_cells_adds_the_knight_move_middles():
     rr, cc = path_cells(np.array([0, 1]), np.array([0, 2]))
     assert set(zip(rr.tolist(), cc.tolist())) == {(0, 0), (1, 2), (0, 1), (1, 1)}
+
+
+def test_the_ordinary_router_uses_the_floor_a_classified_cost_raster_records(make_geotiff):
+    import rasterio
+    from geonav.pipeline.route import _cost_floor
+
+    p = make_geotiff(np.full((8, 8), 7.0, np.float32), name="cost.tif")
+    with rasterio.open(p, "r+") as ds:
+        ds.update_tags(lrnav_weights="building=30,other=-25", lrnav_c_unknown="30", lrnav_c_min="1")
+    with rasterio.open(p) as ds:
+        assert _cost_floor(ds, 1.0) == pytest.approx(5.0, abs=1e-3) and _cost_floor(ds, 1.0) <= 5.0
+    with rasterio.open(p, "r+") as ds:
+        ds.update_tags(1, STATISTICS_MINIMUM="3.5")
+    with rasterio.open(p) as ds:
+        assert _cost_floor(ds, 1.0) == 3.5
+    plain = make_geotiff(np.full((8, 8), 7.0, np.float32), name="plain.tif")
+    with rasterio.open(plain) as ds:
+        assert _cost_floor(ds, 1.0) == 1.0
