@@ -89,8 +89,8 @@ def lonlat(img: str, r: int, c: int):
 
 
 def run_case(name, model, img, tmp, start_rc, goal_rc, mode, block_px, figure=None) -> dict:
-    from geonav.config import load_profile
-    from geonav.io.modelfile import load_model
+    from geonav.io.profiles import load_profile
+    from geonav.ml.bundle import load_model
     from geonav.pipeline.classify import BlockEngine, classify_image
     from geonav.pipeline.lazy_route import route_from_image
     from geonav.pipeline.route import route_on_raster

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from geonav_cli.options import echo_table, progress
+from geonav_cli.options import echo_precision, echo_table, precision_option, progress
 
 
 @click.command(name="route")
@@ -23,6 +23,7 @@ from geonav_cli.options import echo_table, progress
               help="With --model: write a GeoTIFF (and .png) of the blocks that were classified.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True,
               help="With --model: where the CNN runs.")
+@precision_option()
 @click.option("--start", default=None, metavar="X,Y", help="Start point in --crs (lon,lat by default).")
 @click.option("--via", multiple=True, metavar="X,Y", help="Via point, in visiting order (repeatable).")
 @click.option("--goal", default=None, metavar="X,Y", help="Goal point in --crs.")
@@ -45,7 +46,7 @@ from geonav_cli.options import echo_table, progress
               help="Route GeoJSON to write (EPSG:4326).")
 @click.option("--gpkg", type=click.Path(dir_okay=False), default=None,
               help="Also write the route as a GeoPackage in the raster CRS.")
-def command(cost, model, image, mode, block_px, cache_dir, coverage, device, start, via, goal, crs, points,
+def command(cost, model, image, mode, block_px, cache_dir, coverage, device, precision, start, via, goal, crs, points,
             order_field, exclude, safety, zones_crs, margin_m, profile, connectivity, output, gpkg):
     """Plan the least-cost route on COST (cost per metre) through the waypoints.
 
@@ -62,7 +63,7 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, sta
     under the step-length x mean-cost metric). One LineString per leg plus the whole route, with
     length_m, cost, time_s, energy_kj and the shares over low-confidence and high-cost ground.
     """
-    from geonav.io.writers import refuse_overwrite
+    from geonav.pipeline.outputs import refuse_overwrite
     from geonav.pipeline.route import parse_xy, route_on_raster
 
     lazy = model is not None or image is not None
@@ -74,14 +75,14 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, sta
         raise click.UsageError("give a cost raster COST, or --model MODEL --image IMAGE")
     if not lazy and (cache_dir or coverage):
         raise click.UsageError("--cache and --coverage work with --model/--image only")
-    refuse_overwrite({"-o": output, "--gpkg": gpkg, "--coverage": coverage},
+    refuse_overwrite({"output": output, "gpkg": gpkg, "coverage": coverage},
                      {"the cost raster": cost, "the model": model, "the image": image, "the points file": points,
                       "an exclusion zone file": list(exclude), "a safety zone file": list(safety),
                       "the profile": profile})
 
-    s = parse_xy(start, "--start") if start is not None else None
-    g = parse_xy(goal, "--goal") if goal is not None else None
-    v = [parse_xy(x, "--via") for x in via]
+    s = parse_xy(start, "start") if start is not None else None
+    g = parse_xy(goal, "goal") if goal is not None else None
+    v = [parse_xy(x, "via") for x in via]
     if lazy:
         from geonav.pipeline.lazy_route import route_from_image
         with progress("routing from imagery", unit="leg") as cb:
@@ -89,10 +90,12 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, sta
                                        order_field=order_field, exclude=exclude, safety=safety,
                                        zones_crs=zones_crs, margin_m=margin_m, profile=profile,
                                        connectivity=int(connectivity), mode=mode, block_px=block_px,
-                                       cache_dir=cache_dir, device=device, out=output, gpkg=gpkg,
+                                       cache_dir=cache_dir, device=device, precision=precision,
+                                       out=output, gpkg=gpkg,
                                        coverage=coverage, progress=cb)
         extra = [p for p in (summary.gpkg_path, summary.coverage_path) if p]
         render_route(summary, title=f"wrote {summary.out_path}" + "".join(f" and {p}" for p in extra))
+        echo_precision(summary.precision, summary.precision_reason, precision)
         rep = summary.report()
         click.echo(f"classified {rep['classified_share']:.1%} of the image: {rep['blocks_classified']} of "
                    f"{rep['blocks_total']} blocks of {rep['block_px']} px now, {rep['blocks_from_cache']} from the "

@@ -34,7 +34,7 @@ def _bundle(**kw):
 def scene(tmp_path_factory):
     """The crop, a model, the fully classified cost raster (classify --cost, cache on) and helpers."""
     from geonav.pipeline.classify import BlockEngine, classify_image
-    from geonav.config import load_profile
+    from geonav.io.profiles import load_profile
 
     d = tmp_path_factory.mktemp("lazy")
     img = d / "crop.tif"
@@ -106,7 +106,7 @@ def test_lazy_route_equals_classify_then_route(scene, case):
 def test_killed_route_resumes_from_the_cache_and_classify_reuses_its_blocks(scene, tmp_path):
     from geonav.pipeline.classify import BlockEngine, classify_image
     from geonav.pipeline.lazy_route import route_from_image
-    from geonav.config import load_profile
+    from geonav.io.profiles import load_profile
 
     ll = scene["ll"]
     kw = dict(profile=PROFILE, start=ll(20, 480), goal=ll(360, 40))
@@ -146,7 +146,7 @@ def test_fast_mode_equals_classify_fast_then_route(scene, tmp_path):
     from geonav.pipeline.classify import classify_image
     from geonav.pipeline.lazy_route import route_from_image
     from geonav.pipeline.route import route_on_raster
-    from geonav.config import load_profile
+    from geonav.io.profiles import load_profile
 
     classify_image(scene["bundle"], scene["img"], tmp_path / "p.tif", mode="fast", cost_path=tmp_path / "c.tif",
                    cost_profile=load_profile(PROFILE).cost, quicklook=False)
@@ -180,7 +180,7 @@ def test_a_vrt_of_image_tiles_gives_the_same_route(scene, tmp_path):
 
 
 def test_cli_route_from_imagery_writes_coverage_and_reports(scene, tmp_path, run_cli):
-    from geonav.io.modelfile import save_model
+    from geonav.ml.bundle import save_model
 
     model = tmp_path / "m.lrnav"
     save_model(model, scene["bundle"])
@@ -188,7 +188,7 @@ def test_cli_route_from_imagery_writes_coverage_and_reports(scene, tmp_path, run
     out, cov = tmp_path / "r.geojson", tmp_path / "cov.tif"
     code, stdout, err = run_cli("route", "--model", model, "--image", scene["img"], "--profile", PROFILE,
                                 "--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}", "--cache", scene["cache"],
-                                "--coverage", cov, "-o", out)
+                                "--precision", "fp32", "--coverage", cov, "-o", out)
     assert code == 0, err
     assert "classified" in stdout and "blocks of 128 px" in stdout
     with rasterio.open(cov) as ds:
@@ -202,7 +202,7 @@ def test_cli_route_from_imagery_writes_coverage_and_reports(scene, tmp_path, run
 
 @pytest.mark.parametrize("what", ["bands", "class", "outside", "both"])
 def test_cli_refuses_bad_input_in_one_line(scene, tmp_path, run_cli, what):
-    from geonav.io.modelfile import save_model
+    from geonav.ml.bundle import save_model
 
     b = scene["bundle"]
     args = ["--profile", PROFILE]

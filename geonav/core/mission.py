@@ -29,7 +29,7 @@ def truth_index(masks: np.ndarray, weights: np.ndarray, background: int | None, 
     weights : (K,)
         Profile weights; where several classes cover a pixel the dearest wins (the safe reading).
     background : int, optional
-        Class of valid pixels no mask covers (``dataset --background``).
+        Class of valid pixels no mask covers (the ``background`` of a dataset).
     valid : bool (H, W)
     """
     K = masks.shape[0]

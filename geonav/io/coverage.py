@@ -48,7 +48,7 @@ def write_coverage(path: str | os.PathLike, status: np.ndarray, grid: RasterGrid
     -------
     (tif path, png path or None)
     """
-    from geonav.io.writers import write_geotiff
+    from geonav.io.geotiff import write_geotiff
 
     path = os.fspath(path)
     cgrid = coverage_grid(grid, block_px)

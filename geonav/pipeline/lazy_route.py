@@ -22,11 +22,12 @@ import numpy as np
 from affine import Affine
 from pyproj import CRS
 
-from geonav.config import MissionProfile, load_profile
+from geonav.config import MissionProfile
 from geonav.core.cost import cost_from_probability
 from geonav.core.lazy import LazyCost, LazyStats, cost_floor, probability_range, route_lazily
 from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
+from geonav.io.profiles import load_profile
 from geonav.pipeline.cache import DEFAULT_CACHE_LIMIT_BYTES, BlockCache
 
 log = logging.getLogger(__name__)
@@ -59,6 +60,8 @@ class LazyRouteSummary:
     classified_share: float
     floor: float
     block_px: int
+    precision: str = "fp32"
+    precision_reason: str = ""
     out_path: str | None = None
     gpkg_path: str | None = None
     coverage_path: str | None = None
@@ -97,7 +100,7 @@ def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float
                      mode: str = "dense", block_px: int = DEFAULT_ROUTE_BLOCK_PX,
                      cache_dir: str | os.PathLike | None = None,
                      cache_limit_bytes: int = DEFAULT_CACHE_LIMIT_BYTES, device: str = "auto",
-                     image_crs: str | None = None, tile_px: int | None = None,
+                     image_crs: str | None = None, tile_px: int | None = None, precision: str = "fp32",
                      out: str | os.PathLike | None = None, gpkg: str | os.PathLike | None = None,
                      coverage: str | os.PathLike | None = None, max_full_px: int = 16_000_000,
                      progress: Callable[[float, float], None] | None = None, engine=None) -> LazyRouteSummary:
@@ -122,8 +125,9 @@ def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float
         Processing block side in output pixels (rounded up to whole compute tiles).
     cache_dir : path-like, optional
         Block cache shared with ``classify`` / ``batch`` (same keys): a killed run resumes from it.
-    device, image_crs, tile_px
-        As :func:`geonav.pipeline.classify.classify_image` (``crs`` there).
+    device, image_crs, tile_px, precision
+        As :func:`geonav.pipeline.classify.classify_image` (``crs`` there); the route equals that of
+        ``classify`` run with the same precision (it is part of the block-cache key).
     out, gpkg : path-like, optional
         Route GeoJSON (EPSG:4326; ``lrnav.lazy`` records share, blocks and seconds) and GeoPackage.
     coverage : path-like, optional
@@ -154,12 +158,12 @@ def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float
                       order_field=order_field, exclude=exclude, safety=safety, zones_crs=zones_crs,
                       margin_m=margin_m, profile=profile, connectivity=connectivity, mode=mode, block_px=block_px,
                       cache_dir=cache_dir, cache_limit_bytes=cache_limit_bytes, device=device,
-                      image_crs=image_crs, tile_px=tile_px, out=out, gpkg=gpkg, coverage=coverage,
+                      image_crs=image_crs, tile_px=tile_px, precision=precision, out=out, gpkg=gpkg, coverage=coverage,
                       max_full_px=max_full_px, progress=progress, engine=engine)
 
 
 def _route(model, image_path, *, start, goal, via, crs, points, order_field, exclude, safety, zones_crs, margin_m,
-           profile, connectivity, mode, block_px, cache_dir, cache_limit_bytes, device, image_crs, tile_px, out,
+           profile, connectivity, mode, block_px, cache_dir, cache_limit_bytes, device, image_crs, tile_px, precision, out,
            gpkg, coverage, max_full_px, progress, engine) -> LazyRouteSummary:
     import math
 
@@ -170,13 +174,15 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
     t_start = time.perf_counter()
     prof = profile if isinstance(profile, MissionProfile) else load_profile(profile)
     if connectivity not in (8, 16):
-        raise InputError(f"connectivity {connectivity!r}; use 8 or 16")
+        raise InputError(f"`connectivity` {connectivity!r}; use 8 or 16", param="connectivity")
     if not (margin_m >= 0 and math.isfinite(margin_m)):
-        raise InputError(f"margin_m {margin_m:g} must be a distance >= 0 in metres, e.g. 20")
+        raise InputError(f"`margin_m` {margin_m:g} must be a distance >= 0 in metres, e.g. `margin_m` 20",
+                         param="margin_m")
     if block_px < 1:
-        raise InputError(f"block_px {block_px!r} must be a positive number of pixels, e.g. 128")
+        raise InputError(f"`block_px` {block_px!r} must be a positive number of pixels, e.g. `block_px` 128",
+                         param="block_px")
     if isinstance(model, (str, os.PathLike)):
-        from geonav.io.modelfile import load_model
+        from geonav.ml.bundle import load_model
         model_name = os.path.basename(os.fspath(model))
         bundle = load_model(model)
     else:
@@ -187,7 +193,7 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
     xy, pts_crs, names = waypoints_from(start=start, goal=goal, via=via, crs=crs, points=points,
                                         order_field=order_field, zones_crs=zones_crs)
     if engine is None or engine.bundle is not bundle or engine.geometry.mode != mode:
-        engine = BlockEngine(bundle, mode=mode, device=device, tile_px=tile_px)
+        engine = BlockEngine(bundle, mode=mode, device=device, tile_px=tile_px, precision=precision)
     cache = BlockCache(cache_dir, limit_bytes=cache_limit_bytes) if cache_dir is not None else None
     c_u, c_min = prof.cost.c_unknown, prof.cost.c_min
     floor = model_cost_floor(bundle, weights, c_u, c_min)
@@ -259,11 +265,13 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
         if coverage is not None:
             from geonav.io.coverage import write_coverage
             cov_path, png_path = write_coverage(coverage, status, grid, bs, src, engine.geometry, route)
-    meta = {"image": os.path.basename(image_path), "model": model_name, "mode": mode, "raster_crs": _crs_name(grid.crs),
+    meta = {"image": os.path.basename(image_path), "model": model_name, "mode": mode,
+            "precision": engine.precision.name, "raster_crs": _crs_name(grid.crs),
             "connectivity": connectivity, "profile": prof.source, "waypoints": names,
             "exclude": [os.path.basename(os.fspath(p)) for p in exclude],
             "safety": [os.path.basename(os.fspath(p)) for p in safety], "margin_m": margin_m}
-    summary = LazyRouteSummary(**summary_kw, out_path=os.fspath(out) if out else None,
+    summary = LazyRouteSummary(**summary_kw, precision=engine.precision.name,
+                               precision_reason=getattr(engine.precision, "reason", ""), out_path=os.fspath(out) if out else None,
                                gpkg_path=os.fspath(gpkg) if gpkg else None, coverage_path=cov_path,
                                quicklook_path=png_path)
     meta["lazy"] = summary.report()

@@ -35,6 +35,7 @@ from geonav.core.memory import PatternMemory
 from geonav.core.mission import advance, dedupe_track, sensor_cells, true_cost_map, truth_index
 from geonav.errors import ClassNameError, ExtentError, InputError, NoRouteError
 from geonav.grid import RasterGrid, Window
+from geonav.io.atomic import ensure_folder
 from geonav.ml.train import TrainConfig
 from geonav.pipeline.update import bundle_fingerprint_for_memory
 
@@ -428,7 +429,7 @@ def simulate_mission(model: str | os.PathLike, image: str | os.PathLike, truth: 
         Created if missing; gets ``track.geojson``, ``cycles.csv``, ``cycles.json``, ``mission.png``,
         ``summary.json``, ``memory.npz`` and ``model_final.lrnav``.
     background : str, optional
-        Truth class of pixels no label covers (as ``dataset --background``).
+        Truth class of pixels no label covers (as the ``background`` of a dataset).
 
     Raises
     ------
@@ -441,9 +442,10 @@ def simulate_mission(model: str | os.PathLike, image: str | os.PathLike, truth: 
     """
     from pyproj import CRS, Transformer
 
-    from geonav.config import MissionProfile, load_profile
+    from geonav.config import MissionProfile
+    from geonav.io.profiles import load_profile
     from geonav.core.masks import burn_labels
-    from geonav.io.modelfile import load_model
+    from geonav.ml.bundle import load_model
     from geonav.io.rasters import read_window
     from geonav.io.vectors import read_labels
     from geonav.pipeline.classify import open_image_for
@@ -495,7 +497,7 @@ def simulate_mission(model: str | os.PathLike, image: str | os.PathLike, truth: 
             raise InputError(f"{name} ({x}, {y}) is on hazard ground of the truth (row {r}, col {c}, true cost "
                              f"{tcost[r, c]:g} >= high_cost_per_m {prof.mobility.high_cost_per_m:g}); move it")
         cells.append((r, c))
-    os.makedirs(out_dir, exist_ok=True)
+    ensure_folder(out_dir)
     drives: dict[str, Drive] = {}
     # oracle: the optimum on the true cost, on the whole image
     orr, occ = _search_legs(tcost, world, cells, window_cells=cells)
@@ -549,7 +551,7 @@ def _summary(world: _World, drives: dict[str, Drive], cells, names, model, image
 def _write_outputs(out_dir: str, world: _World, drives, cells, summary, bundle, mem) -> dict[str, str]:
     from geonav.io.cycles import write_cycle_table, write_mission_figure, write_tracks
     from geonav.io.memoryfile import save_memory
-    from geonav.io.modelfile import save_model
+    from geonav.ml.bundle import save_model
     from geonav.io.reports import write_json
 
     out = {k: os.path.join(out_dir, v) for k, v in (("track", "track.geojson"), ("cycles_csv", "cycles.csv"),
