@@ -1,4 +1,4 @@
-"""The coverage raster of ``route --model``: which processing blocks were classified, and a quicklook.
+"""The coverage raster of Routing from imagery (``route_from_image``): which processing blocks were classified, and a quicklook.
 
 One pixel per processing block of the cost grid (``block_px`` cost-grid pixels square; the last row and
 column of blocks may reach past the image): 0 not classified, 1 classified by this run, 2 taken from

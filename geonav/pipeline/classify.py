@@ -446,7 +446,7 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
 
 
 def task_cache_key(engine: BlockEngine, task: BlockTask, pixels: np.ndarray, valid: np.ndarray) -> str:
-    """The block-cache key of one block (shared by ``classify``, ``batch`` and ``route --model``).
+    """The block-cache key of one block (shared by ``classify``, ``batch`` and routing from imagery).
 
     Hashes the block's input pixels and validity mask as read, with the model fingerprint, the
     output window, the mode, the device type, the compute tile size and the precision

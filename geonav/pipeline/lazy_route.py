@@ -1,11 +1,11 @@
-"""``route --model``: plan straight from imagery, classifying only the processing blocks the route needs.
+"""Routing from imagery: plan straight from imagery, classifying only the processing blocks the route needs.
 
 Chains :func:`geonav.pipeline.classify.open_image_for` (the image fits the model),
 :class:`geonav.pipeline.classify.BlockEngine` (the CNN on one processing block, halo included) with the
 block cache of ``classify`` (the same keys, :func:`geonav.pipeline.classify.task_cache_key`, so blocks
 are shared both ways), :func:`geonav.core.cost.cost_from_probability`, the zones of ``route``
 (:func:`geonav.pipeline.route.zoned_patch`) and :func:`geonav.core.lazy.route_lazily` (exact: the same
-route and cost as ``classify --cost`` of the whole image followed by ``route``; see
+route and cost as classifying the whole image with a cost output followed by ``route``; see
 :mod:`geonav.core.lazy`). Optionally writes a coverage GeoTIFF (one pixel per processing block: 0 not
 classified, 1 classified by this run, 2 taken from the cache) and a quicklook PNG of it with the route.
 """
@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["LazyRouteSummary", "route_from_image", "model_cost_floor", "DEFAULT_ROUTE_BLOCK_PX"]
 
-#: processing block side of ``route --model`` in output pixels (rounded up to whole compute tiles)
+#: processing block side of a route from imagery in output pixels (rounded up to whole compute tiles)
 DEFAULT_ROUTE_BLOCK_PX = 128
 
 #: coverage raster values

@@ -441,7 +441,7 @@ def to_cells(xy, pts_crs: CRS, grid: RasterGrid, names, cost_path: str, load, *,
 def _cost_floor(dataset, c_min: float) -> float:
     """Lower bound of the raster's costs outside a read window.
 
-    The profile's cost floor ``c_min``, or, for a cost raster written by ``classify --cost`` /
+    The profile's cost floor ``c_min``, or, for a cost raster written while classifying (``cost_path``) or by
     ``costmap`` (which record their weights, ``c_unknown`` and ``c_min``), the tightest bound those allow
     (:func:`geonav.core.lazy.cost_floor` for probabilities in [0, 1]: ``c_unknown + Σ min(0, w_k)``);
     lowered to the raster's recorded minimum (``STATISTICS_MINIMUM``) if that is lower."""
