@@ -281,7 +281,7 @@ def route_on_array(cost: np.ndarray, grid: RasterGrid, waypoints: Sequence[tuple
         return _patch(lambda w: read_array_window(data, valid, w), grid, "the cost array", win, excl, safe,
                       margin_m)
 
-    cells = _to_cells(xy, pts_crs, grid, names, "the cost array", load)
+    cells = to_cells(xy, pts_crs, grid, names, "the cost array", load)
     finite = data[0][np.isfinite(data[0]) & (data[0] > 0)]
     c_floor = float(min(prof.cost.c_min, finite.min())) if finite.size else float(prof.cost.c_min)
     return plan_route(grid, cells, load, names=names, connectivity=connectivity, c_floor=c_floor,
@@ -425,7 +425,8 @@ def to_cells(xy, pts_crs: CRS, grid: RasterGrid, names, cost_path: str, load, *,
         r, c = int(r), int(c)
         if not (math.isfinite(gx) and math.isfinite(gy)) or not grid.contains_rowcol(r, c):
             b = grid.bounds
-            raise ExtentError(f"{name} is outside {what} {cost_path} (raster bounds {tuple(round(v, 1) for v in b)} "
+            where = f"{what} {cost_path}" if what else cost_path
+            raise ExtentError(f"{name} is outside {where} (raster bounds {tuple(round(v, 1) for v in b)} "
                               f"in {_crs_name(grid.crs)}; the point is ({gx:.1f}, {gy:.1f}) there); check `crs` and the x,y order")
         p = load(Window(r, c, 1, 1))
         if p.ground_blocked[0, 0]:
