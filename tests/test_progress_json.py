@@ -34,7 +34,7 @@ def test_errors_become_one_json_event_with_the_one_line_message(tmp_path, run_cl
     text = [line for line in err.splitlines() if not line.startswith("{")]
     assert text == [f"error: {ev[0]['message']}"] and "missing.tif" in ev[0]["message"]
     # bad usage: exit 2, also reported as an event
-    code, _, err = run_cli("--progress", "json", "route")
+    code, _, err = run_cli("--progress", "json", "route", "-o", tmp_path / "r.geojson")  # neither COST nor --model
     ev = events(err)
     assert code == 2 and ev[-1]["event"] == "error" and ev[-1]["exit_code"] == 2 and "COST" in ev[-1]["message"]
 
