@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from geonav_cli.options import progress
+from geonav_cli.options import as_options, progress
 
 
 @click.command(name="train")
@@ -57,13 +57,13 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
     test-split evaluation table (see 'lrnav-geo evaluate').
     """
     from geonav.errors import InputError
-    from geonav.io.reports import write_json
-    from geonav.ml.train import TrainConfig
+    from geonav.pipeline.outputs import write_json
+    from geonav.pipeline.train import TrainConfig
     from geonav.pipeline.train import train_model
-    from geonav.io.writers import refuse_overwrite
+    from geonav.pipeline.outputs import refuse_overwrite
 
-    refuse_overwrite({"-o": output, "--json": json_file},
-                     {"the training set": dataset, "the --init model": init_model})
+    refuse_overwrite({"output": output, "json_file": json_file},
+                     {"the training set": dataset, "the initial model (--init)": init_model})
     from geonav_cli.evaluate import render_evaluation
 
     if threads < 1:
@@ -84,7 +84,7 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
     click.echo(f"wrote {output}: best epoch {res.best_epoch} of {epochs}{stop}, "
                f"{res.patterns_per_s:,.0f} patterns/s, {res.seconds:.0f} s")
     for note in res.notes:
-        click.echo(f"note: {note}")
+        click.echo(f"note: {as_options(note)}")
     render_evaluation(res.evaluation)
     if json_file:
         write_json(json_file, res.bundle.meta)

@@ -94,7 +94,7 @@ def test_simulate_reaches_goal_and_summary_recomputes(sim):
     assert all(float(r["replan_s"]) >= 0 for r in rows) and int(rows[0]["blocks_reclassified"]) >= 1
     assert (out / "mission.png").stat().st_size > 10_000
     from geonav.io.memoryfile import load_memory
-    from geonav.io.modelfile import load_model
+    from geonav.ml.bundle import load_model
     from geonav.pipeline.update import bundle_fingerprint_for_memory
     m = load_memory(out / "memory.npz", fingerprint=bundle_fingerprint_for_memory(load_model(out / "model_final.lrnav")))
     assert m.counts()["building"]["short"] > 0 and m.counts()["other"]["short"] > 0

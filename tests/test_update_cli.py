@@ -20,7 +20,7 @@ def model(tmp_path_factory):
 
 def test_update_writes_model_memory_and_rates(run_cli, model, tmp_path):
     from geonav.io.memoryfile import load_memory
-    from geonav.io.modelfile import load_model
+    from geonav.ml.bundle import load_model
     from geonav.pipeline.update import bundle_fingerprint_for_memory
 
     mem = tmp_path / "mem.npz"
@@ -93,6 +93,6 @@ def test_refuses_unknown_class_unless_added(run_cli, model, tmp_path):
     code, _, err = run_cli("update", model, MA_LABELS, "--image", MA_IMAGE, *opts, *FAST, "--add-classes",
                            "-o", tmp_path / "y.lrnav")
     assert code == 0, err
-    from geonav.io.modelfile import load_model
+    from geonav.ml.bundle import load_model
     b = load_model(tmp_path / "y.lrnav")
     assert b.class_names == ("building", "other", "roof") and b.net.arch.n_classes == 3

@@ -10,7 +10,7 @@ from pyproj import CRS, Transformer
 
 from geonav.grid import RasterGrid
 from geonav.io.reports import json_safe, write_json
-from geonav.io.writers import atomic_path
+from geonav.io.atomic import atomic_path
 
 __all__ = ["write_tracks", "write_cycle_table", "write_mission_figure", "TRACK_COLORS"]
 

@@ -4,7 +4,7 @@ Chain: :func:`geonav.io.modelfile.load_model`; :func:`geonav.pipeline.dataset.bu
 and its labels (the options of ``dataset``; the model's method, patch size and bands) with spatially
 disjoint train / test / calibration parts; the pattern memory (:mod:`geonav.core.memory`, file
 :mod:`geonav.io.memoryfile`), refused when it belongs to another model; :func:`finetune_bundle`
-(the ``train --init`` machinery, :func:`geonav.ml.train.train_network` with the weights kept) on the
+(the fine-tuning of ``train`` from an initial model, :func:`geonav.ml.train.train_network` with the weights kept) on the
 new train patterns plus a balanced draw from the memory (old knowledge, so nothing is forgotten);
 recalibration on the new calibration part; rates before and after on the new labels' test part and on
 the memory; :func:`geonav.io.modelfile.save_model` and :func:`geonav.io.memoryfile.save_memory`.
@@ -204,9 +204,9 @@ def update_model(model: str | os.PathLike, image: str | os.PathLike, labels: str
     count : int
         Patterns to cut from the new labels (all parts together).
     split : str
-        How the new labels are split into train / test / calibration (see ``dataset --split``).
+        How the new labels are split into train / test / calibration (see the ``split`` of a dataset).
     background : str, optional
-        Method B: the class of centres no label covers (as ``dataset --background``).
+        Method B: the class of centres no label covers (as the ``background`` of a dataset).
 
     Raises
     ------
@@ -222,7 +222,7 @@ def update_model(model: str | os.PathLike, image: str | os.PathLike, labels: str
     """
     from geonav.core.splits import SplitSpec
     from geonav.io.memoryfile import load_memory, save_memory
-    from geonav.io.modelfile import load_model, save_model
+    from geonav.ml.bundle import load_model, save_model
     from geonav.pipeline.dataset import DatasetConfig, ImagePair, build_dataset
 
     t0 = time.perf_counter()
