@@ -42,6 +42,18 @@ class ModelBundle:
         probabilities (``calibration.apply(raw, axis=0)``), or None if uncalibrated.
     meta : dict
         Everything else stored in the model file (training report, provenance, version).
+    dtype : str
+        Pixel type of the training images (``uint8``, ``uint16``, ``int16``, ``float32``).
+    value_range : ndarray, shape (C, 2), or None
+        Per band the 0.5th/99.5th percentiles of the training pixels, in input units (None: 0..255,
+        models from before image types were recorded).
+    gsd_m : float or None
+        Ground sample distance the model was trained at (metres per pixel; None: unknown, no resampling).
+    band_names : tuple of str or None
+        Description / colour interpretation of each input band of the training images.
+    normalisation : {"dataset", "per-image"}
+        ``dataset``: ``mean``/``std`` above; ``per-image``: every image is standardised by its own
+        valid pixels' band mean and std (then ``mean`` = 0, ``std`` = 1).
 
     Examples
     --------
@@ -60,6 +72,18 @@ class ModelBundle:
     std: np.ndarray
     calibration: Any = None
     meta: dict = field(default_factory=dict)
+    dtype: str = "uint8"
+    value_range: np.ndarray | None = None
+    gsd_m: float | None = None
+    band_names: tuple[str, ...] | None = None
+    normalisation: str = "dataset"
+
+    @property
+    def training_range(self) -> np.ndarray:
+        """``value_range``, or 0..255 per band for models that did not record one."""
+        if self.value_range is not None:
+            return np.asarray(self.value_range, dtype=np.float64)
+        return np.tile([0.0, 255.0], (len(self.bands), 1))
 
     @property
     def patch_px(self) -> int:
@@ -103,6 +127,11 @@ def save_model(path: str | os.PathLike, bundle: ModelBundle) -> None:
         "std": [float(v) for v in np.asarray(bundle.std).ravel()],
         "architecture": bundle.net.arch.to_dict(),
         "calibration": bundle.calibration.to_dict() if bundle.calibration is not None else None,
+        "input": {"dtype": bundle.dtype, "normalisation": bundle.normalisation,
+                  "value_range": None if bundle.value_range is None else
+                  [[float(v) for v in row] for row in np.asarray(bundle.value_range)],
+                  "gsd_m": None if bundle.gsd_m is None else float(bundle.gsd_m),
+                  "band_names": None if bundle.band_names is None else [str(b) for b in bundle.band_names]},
         "meta": dict(bundle.meta),
     }
     write_model_file(path, ModelRecord(arrays=weights_to_numpy(bundle.net), doc=doc))
@@ -145,6 +174,16 @@ def load_model(path: str | os.PathLike) -> ModelBundle:
         mean = np.asarray(doc["mean"], dtype=np.float64)
         std = np.asarray(doc["std"], dtype=np.float64)
         method = str(doc["method"])
+        inp = doc.get("input") or {}  # absent in files written before image types were recorded: uint8
+        dtype = str(inp.get("dtype", "uint8"))
+        vr = inp.get("value_range")
+        value_range = None if vr is None else np.asarray(vr, dtype=np.float64).reshape(len(bands), 2)
+        gsd_m = None if inp.get("gsd_m") is None else float(inp["gsd_m"])
+        names = inp.get("band_names") or ((doc.get("meta") or {}).get("dataset") or {}).get("band_names")
+        band_names = None if not names else tuple(str(n) for n in names)
+        normalisation = str(inp.get("normalisation", "dataset"))
+        if normalisation not in ("dataset", "per-image"):
+            raise ValueError(f"normalisation {normalisation!r}")
     except Exception as exc:  # noqa: BLE001 - any failure to parse the content means a corrupt file
         detail = str(exc).splitlines()[0] if str(exc) else ""
         raise ModelFileError(f"{path} is corrupt ({type(exc).__name__}: {detail}); retrain the model") from None
@@ -155,7 +194,8 @@ def load_model(path: str | os.PathLike) -> ModelBundle:
                              f"{arch.in_channels} channels; retrain the model")
     net = net_from_numpy(arch, record.arrays, path=path)
     return ModelBundle(net=net, class_names=class_names, method=method, bands=bands, mean=mean, std=std,
-                       calibration=calib, meta=doc.get("meta") or {})
+                       calibration=calib, meta=doc.get("meta") or {}, dtype=dtype, value_range=value_range,
+                       gsd_m=gsd_m, band_names=band_names, normalisation=normalisation)
 
 
 def check_bands(bundle: ModelBundle, n_bands: int, path: str | os.PathLike) -> None:

@@ -18,7 +18,8 @@ from geonav.ml.bundle import ModelBundle
 from geonav.ml.evaluate import raw_outputs
 
 __all__ = ["Evaluation", "evaluate_bundle", "evaluate_model", "calibrate_bundle", "calibrate_model",
-           "load_split", "resolve_prior", "PRIOR_SOURCES"]
+           "load_split", "resolve_prior", "PRIOR_SOURCES",
+           "subsample_split", "model_inputs", "check_dataset_range"]
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +98,65 @@ class Evaluation:
                 "mean_abs_p_minus_prior": lst(self.mean_abs_from_prior)}
 
 
+def model_inputs(bundle: ModelBundle, part: TrainingSet) -> np.ndarray:
+    """The patches of ``part`` as ``bundle`` reads them: raw, or standardised per image.
+
+    A ``per-image`` model sees every patch standardised by its own image's valid-pixel band mean and
+    std (stored per image in the training set's metadata); its own ``mean``/``std`` are then 0 and 1.
+
+    Raises
+    ------
+    DatasetError
+        A per-image model given a version 1 training set (which has no per-image statistics).
+    """
+    if bundle.normalisation != "per-image":
+        return part.patches
+    from geonav.core.radiometry import standardise_patches
+    imgs = part.meta["images"]
+    if any("mean" not in im for im in imgs):
+        raise DatasetError("the model normalises each image by its own statistics, but this training set has "
+                           "no per-image statistics (an older file); rebuild it with 'lrnav-geo dataset'")
+    return standardise_patches(part.patches, part.image_id, [im["mean"] for im in imgs], [im["std"] for im in imgs])
+
+
+def check_dataset_range(bundle: ModelBundle, ts: TrainingSet, *, path: str) -> None:
+    """Refuse a training set whose pixel values do not fit the model's (see :mod:`geonav.core.radiometry`)."""
+    if bundle.normalisation == "per-image":
+        return
+    from geonav.core.radiometry import check_value_range
+    check_value_range(ts.value_range, bundle.training_range, path=path, model_dtype=bundle.dtype,
+                      image_dtype=ts.dtype)
+
+
+def subsample_split(part: TrainingSet, n: int, *, seed: int = 0) -> TrainingSet:
+    """At most ``n`` patterns of a split, drawn at random (seeded) as evenly over the classes as possible.
+
+    Method B: up to ``n // K`` per centre class (a rarer class gives all it has, the rest is not
+    refilled). Method A: a plain random sample. Order of the kept rows is preserved.
+
+    Raises
+    ------
+    InputError
+        If ``n`` < 1.
+    """
+    from geonav.errors import InputError
+    from geonav.io.datasetfile import ARRAYS
+    if n < 1:
+        raise InputError(f"`max_patterns` {n} must be >= 1, e.g. 500")
+    if len(part) <= n:
+        return part
+    rng = np.random.default_rng(seed)
+    if part.method == "B":
+        cls = part.targets.argmax(1)
+        k = part.targets.shape[1]
+        keep = np.concatenate([rng.choice(np.flatnonzero(cls == j), size=min(int(np.count_nonzero(cls == j)), n // k),
+                                          replace=False) for j in range(k)])
+    else:
+        keep = rng.choice(len(part), size=n, replace=False)
+    keep = np.sort(keep)
+    return TrainingSet(**{a: getattr(part, a)[keep] for a in ARRAYS}, meta=part.meta)
+
+
 def load_split(path: str | os.PathLike, split: str, *, bundle: ModelBundle | None = None,
                ts: TrainingSet | None = None) -> TrainingSet:
     """Read a training set and return one split, checked against ``bundle`` if given.
@@ -114,6 +174,7 @@ def load_split(path: str | os.PathLike, split: str, *, bundle: ModelBundle | Non
     if bundle is not None:
         check_dataset_fit(bundle, class_names=ts.class_names, bands=ts.meta["bands"], patch_px=ts.patch_px,
                           method=ts.method, path=path)
+        check_dataset_range(bundle, ts, path=os.fspath(path))
     part = ts.select(split)
     if len(part) == 0:
         raise DatasetError(f"{os.fspath(path)} has no patterns in the {split} split; choose another `split` "
@@ -134,7 +195,7 @@ def evaluate_bundle(bundle: ModelBundle, part: TrainingSet, *, split: str = "tes
         Precomputed raw outputs (skips the forward pass).
     """
     if raw is None:
-        raw = raw_outputs(bundle.net, part.patches, mean=bundle.mean, std=bundle.std, device=device)
+        raw = raw_outputs(bundle.net, model_inputs(bundle, part), mean=bundle.mean, std=bundle.std, device=device)
     t = part.targets
     report = classification_report(raw, t, class_names=bundle.class_names, method=bundle.method)
     p_raw = raw_to_unit(raw)
@@ -183,7 +244,7 @@ def calibrate_bundle(bundle: ModelBundle, part: TrainingSet, *, method: str = "b
             raise DatasetError(f"{source}: class {name!r} is {state} in the calibration split ({len(part)} "
                                f"patterns), so its posterior cannot be estimated; rebuild the dataset with a "
                                f"larger `calibration_share`")
-    raw = raw_outputs(bundle.net, part.patches, mean=bundle.mean, std=bundle.std, device=device)
+    raw = raw_outputs(bundle.net, model_inputs(bundle, part), mean=bundle.mean, std=bundle.std, device=device)
     return fit_calibration(raw, part.targets, method=method, bins=bins, prior=prior,
                            exclusive=bundle.method == "B")
 
@@ -191,11 +252,14 @@ def calibrate_bundle(bundle: ModelBundle, part: TrainingSet, *, method: str = "b
 def calibrate_model(model: str | os.PathLike, dataset: str | os.PathLike, *, output: str | os.PathLike | None = None,
                     method: str = "bayes", bins: int = 64, split: str = "calibration",
                     device: str = "auto", prior: str | Sequence[float] = "outside-test",
+                    max_patterns: int | None = None, seed: int = 0,
                     ) -> tuple[ModelBundle, Evaluation | None, Evaluation | None]:
     """Redo the calibration of a model file and write it (in place unless ``output`` is given).
 
     ``prior`` selects the Bayes prior (see :func:`resolve_prior`): by default the class shares of the
-    whole dataset, i.e. of the labelled area it was sampled from.
+    whole dataset, i.e. of the labelled area it was sampled from. ``max_patterns`` fits on at most that
+    many patterns of the split (:func:`subsample_split`, seeded by ``seed``): a few hundred labelled
+    patterns of a new area (e.g. cut from an existing GIS layer) recalibrate a model for that area.
 
     Returns
     -------
@@ -206,11 +270,13 @@ def calibrate_model(model: str | os.PathLike, dataset: str | os.PathLike, *, out
     bundle = load_model(model)
     ts = read_dataset(dataset)
     part = load_split(dataset, split, bundle=bundle, ts=ts)
+    if max_patterns is not None:
+        part = subsample_split(part, int(max_patterns), seed=seed)
     test = ts.select("test")
     before = after = None
     raw_test = None
     if len(test):
-        raw_test = raw_outputs(bundle.net, test.patches, mean=bundle.mean, std=bundle.std, device=device)
+        raw_test = raw_outputs(bundle.net, model_inputs(bundle, test), mean=bundle.mean, std=bundle.std, device=device)
         before = evaluate_bundle(bundle, test, device=device, raw=raw_test)
     pri = resolve_prior(prior, ts, source=os.fspath(dataset))
     calib = calibrate_bundle(bundle, part, method=method, bins=bins, device=device, source=os.fspath(dataset),
