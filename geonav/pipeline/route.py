@@ -30,7 +30,8 @@ from geonav.io.rasters import open_raster, read_window
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RouteSummary", "route_on_raster", "route_on_array", "estimate_route", "parse_xy", "read_points"]
+__all__ = ["RouteSummary", "route_on_raster", "route_on_array", "estimate_route", "parse_xy", "read_points",
+           "waypoints_from", "zoned_patch", "to_cells"]
 
 ProgressFn = Callable[[float, float], None]
 
@@ -84,6 +85,34 @@ def read_points(path: str | os.PathLike, order_field: str, *, points_crs=None) -
     xy = [(float(shapely.get_x(geoms[i])), float(shapely.get_y(geoms[i]))) for i in idx]
     names = [f"point {order_field}={order[i]:g}" for i in idx]
     return xy, crs, names
+
+
+def waypoints_from(*, start=None, goal=None, via=(), crs="EPSG:4326", points=None, order_field=None,
+                   zones_crs=None) -> tuple[list[tuple[float, float]], CRS, list[str]]:
+    """Waypoints ``(xy list, crs, names)`` from ``start``/``via``/``goal`` in ``crs`` or a point file.
+
+    Raises
+    ------
+    InputError
+        Both or neither forms given, a missing ``order_field``, an unknown CRS.
+    """
+    if points is not None:
+        if start is not None or goal is not None or via:
+            raise InputError("give either `points` FILE `order_field` F or `start`/`via`/`goal`, not both")
+        if not order_field:
+            raise InputError(f"`points` {points} needs `order_field` FIELD (the visiting order)")
+        xy, pts_crs, names = read_points(points, order_field, points_crs=zones_crs)
+    else:
+        if start is None or goal is None:
+            raise InputError("a route needs `start` X,Y and `goal` X,Y (or `points` FILE `order_field` F)")
+        xy = [tuple(start)] + [tuple(v) for v in via] + [tuple(goal)]
+        names = ([f"start {_fmt_xy(start)}"] + [f"via {i + 1} {_fmt_xy(v)}" for i, v in enumerate(via)]
+                 + [f"goal {_fmt_xy(goal)}"])
+        try:
+            pts_crs = CRS.from_user_input(crs)
+        except Exception:
+            raise InputError(f"`crs` {crs!r} is not a CRS pyproj understands; use e.g. `crs` EPSG:4326") from None
+    return xy, pts_crs, names
 
 
 def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] | None = None,
@@ -155,22 +184,8 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
     if not (margin_m >= 0 and math.isfinite(margin_m)):
         raise InputError(f"`margin_m` {margin_m:g} must be a distance >= 0 in metres, e.g. `margin_m` 20")
     cost_path = os.fspath(cost_path)
-    if points is not None:
-        if start is not None or goal is not None or via:
-            raise InputError("give either `points` FILE `order_field` F or `start`/`via`/`goal`, not both")
-        if not order_field:
-            raise InputError(f"`points` {points} needs `order_field` FIELD (the visiting order)")
-        xy, pts_crs, names = read_points(points, order_field, points_crs=zones_crs)
-    else:
-        if start is None or goal is None:
-            raise InputError("a route needs `start` X,Y and `goal` X,Y (or `points` FILE `order_field` F)")
-        xy = [tuple(start)] + [tuple(v) for v in via] + [tuple(goal)]
-        names = ([f"start {_fmt_xy(start)}"] + [f"via {i + 1} {_fmt_xy(v)}" for i, v in enumerate(via)]
-                 + [f"goal {_fmt_xy(goal)}"])
-        try:
-            pts_crs = CRS.from_user_input(crs)
-        except Exception:
-            raise InputError(f"`crs` {crs!r} is not a CRS pyproj understands; use e.g. `crs` EPSG:4326") from None
+    xy, pts_crs, names = waypoints_from(start=start, goal=goal, via=via, crs=crs, points=points,
+                                        order_field=order_field, zones_crs=zones_crs)
     _warm_up_search()  # not joined: the first search waits on numba's compiler lock if it must
     with open_raster(cost_path, bands=[1]) as src:
         _check_cost_raster(src.dataset, cost_path)
@@ -184,7 +199,7 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
             return _patch(lambda w: read_window(src.dataset, w, bands=[1]), grid, cost_path, win, excl, safe,
                           margin_m)
 
-        cells = _to_cells(xy, pts_crs, grid, names, cost_path, load)
+        cells = to_cells(xy, pts_crs, grid, names, cost_path, load)
         c_floor = _cost_floor(src.dataset, prof.cost.c_min)
         route = plan_route(grid, cells, load, names=names, connectivity=connectivity, c_floor=c_floor,
                            mobility=prof.mobility, c_unknown=prof.cost.c_unknown, max_full_px=max_full_px,
@@ -283,7 +298,7 @@ def route_on_array(cost: np.ndarray, grid: RasterGrid, waypoints: Sequence[tuple
         return _patch(lambda w: read_array_window(data, valid, w), grid, "the cost array", win, excl, safe,
                       margin_m)
 
-    cells = _to_cells(xy, pts_crs, grid, names, "the cost array", load)
+    cells = to_cells(xy, pts_crs, grid, names, "the cost array", load)
     finite = data[0][np.isfinite(data[0]) & (data[0] > 0)]
     c_floor = float(min(prof.cost.c_min, finite.min())) if finite.size else float(prof.cost.c_min)
     return plan_route(grid, cells, load, names=names, connectivity=connectivity, c_floor=c_floor,
@@ -378,16 +393,32 @@ def _patch(read, grid: RasterGrid, cost_path: str, win: Window, excl, safe, marg
     """The searchable costs of a window: ``read(win) -> (data (1, h, w), valid (h, w))`` boundless."""
     data, valid = read(win)
     raw = data[0] if data.dtype == np.float32 else data[0].astype(np.float32)
-    ok = valid & np.isfinite(raw)
-    bad = ok & (raw <= 0)
-    ground = ~ok
+    ground = ~(valid & np.isfinite(raw))
+    bad = ~ground & (raw <= 0)
+    if not bad.any() and ground.any():
+        np.copyto(raw, np.float32(np.inf), where=ground)  # our own buffer: no copy
+    return zoned_patch(raw, ground, grid, win, excl, safe, margin_m, source=cost_path)
+
+
+def zoned_patch(raw: np.ndarray, ground: np.ndarray, grid: RasterGrid, win: Window, excl, safe, margin_m: float, *,
+                source: str = "the cost raster") -> CostPatch:
+    """The searchable :class:`CostPatch` of window ``win`` of ``grid``: raw costs ``(h, w)`` float32 with
+    ``ground`` (h, w) impassable, exclusion/safety polygons (in the grid CRS) and the soft margin applied.
+    ``raw`` is not modified (it may be a view of a larger array).
+
+    Raises
+    ------
+    InputError
+        A passable cost <= 0.
+    """
+    bad = ~ground & (raw <= 0)
     if bad.any():
         r, c = (int(v[0]) for v in np.nonzero(bad))
-        raise InputError(f"{cost_path}: cost <= 0 at {int(bad.sum())} pixel(s) of the part read for the route "
+        raise InputError(f"{source}: cost <= 0 at {int(bad.sum())} pixel(s) of the part read for the route "
                          f"(smallest {float(raw[bad].min()):g}, e.g. row {win.row_off + r}, col {win.col_off + c}); "
                          "costs must be > 0 per metre: rebuild it with a cost floor c_min (lrnav-geo costmap applies it) or set them to nodata")
-    if not ok.all():
-        np.copyto(raw, np.float32(np.inf), where=ground)
+    if ground.any() and not np.all(np.isposinf(raw[ground])):
+        raw = np.where(ground, np.float32(np.inf), raw).astype(np.float32, copy=False)
     if excl is None and safe is None:  # no zones: the raster's cost as it is, no copies
         none = np.broadcast_to(np.False_, raw.shape)
         return CostPatch(raw, ground, none, none, raw)
@@ -409,7 +440,9 @@ def _patch(read, grid: RasterGrid, cost_path: str, win: Window, excl, safe, marg
     return CostPatch(cost, ground, zones.excluded, zones.outside_safety, raw)
 
 
-def _to_cells(xy, pts_crs: CRS, grid: RasterGrid, names, cost_path: str, load) -> list[tuple[int, int]]:
+def to_cells(xy, pts_crs: CRS, grid: RasterGrid, names, cost_path: str, load, *,
+             what: str = "the cost raster") -> list[tuple[int, int]]:
+    """Raster cells of the waypoints; refuse points outside ``grid``, on impassable ground or in zones."""
     tr = Transformer.from_crs(pts_crs, grid.crs, always_xy=True)
     cells = []
     for (x, y), name in zip(xy, names):
@@ -418,7 +451,8 @@ def _to_cells(xy, pts_crs: CRS, grid: RasterGrid, names, cost_path: str, load) -
         r, c = int(r), int(c)
         if not (math.isfinite(gx) and math.isfinite(gy)) or not grid.contains_rowcol(r, c):
             b = grid.bounds
-            raise ExtentError(f"{name} is outside the cost raster {cost_path} (raster bounds {tuple(round(v, 1) for v in b)} "
+            where = f"{what} {cost_path}" if what else cost_path
+            raise ExtentError(f"{name} is outside {where} (raster bounds {tuple(round(v, 1) for v in b)} "
                               f"in {_crs_name(grid.crs)}; the point is ({gx:.1f}, {gy:.1f}) there); check `crs` and the x,y order")
         p = load(Window(r, c, 1, 1))
         if p.ground_blocked[0, 0]:
@@ -432,9 +466,21 @@ def _to_cells(xy, pts_crs: CRS, grid: RasterGrid, names, cost_path: str, load) -
 
 
 def _cost_floor(dataset, c_min: float) -> float:
-    """Lower bound of the raster's costs outside a read window: the profile's cost floor ``c_min``, or the
-    raster's recorded minimum (``STATISTICS_MINIMUM``) if that is lower."""
+    """Lower bound of the raster's costs outside a read window.
+
+    The profile's cost floor ``c_min``, or, for a cost raster written while classifying (``cost_path``) or by
+    ``costmap`` (which record their weights, ``c_unknown`` and ``c_min``), the tightest bound those allow
+    (:func:`geonav.core.lazy.cost_floor` for probabilities in [0, 1]: ``c_unknown + Σ min(0, w_k)``);
+    lowered to the raster's recorded minimum (``STATISTICS_MINIMUM``) if that is lower."""
     floor = float(c_min)
+    tags = dataset.tags()
+    try:
+        if "lrnav_weights" in tags:
+            from geonav.core.lazy import cost_floor
+            w = [float(kv.split("=", 1)[1]) for kv in tags["lrnav_weights"].split(",") if "=" in kv]
+            floor = cost_floor(w, float(tags["lrnav_c_unknown"]), float(tags["lrnav_c_min"]), exclusive=False)
+    except (ValueError, TypeError, KeyError, InputError):
+        floor = float(c_min)
     try:
         tag = dataset.tags(1).get("STATISTICS_MINIMUM")
         if tag is not None and 0 < float(tag) < floor:
