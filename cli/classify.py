@@ -49,7 +49,7 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
     from geonav.pipeline.classify import classify_image
 
     refuse_overwrite({"-o": output, "--cost": cost_path},
-                     {"the model": model, "the input image": image, "the profile": profile})
+                     {"the model": model, "the input image": image, "the profile": profile}, styled=("--cost",))
 
     if threads is not None:
         if threads < 1:

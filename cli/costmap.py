@@ -29,7 +29,7 @@ def command(probs, profile, output, block_px, compress, no_quicklook):
     from geonav.io.writers import refuse_overwrite
     from geonav.pipeline.costmap import recompute_cost
 
-    refuse_overwrite({"-o": output}, {"the probability GeoTIFF": probs, "the profile": profile})
+    refuse_overwrite({"-o": output}, {"the probability GeoTIFF": probs, "the profile": profile}, styled=("-o",))
 
     cost_profile = load_profile(profile).cost
     try:

@@ -11,7 +11,9 @@ import click
               help="Mission profile TOML (speeds, energy per metre, battery, reserve); default: built-in.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
               help="Write the route again with these numbers in its properties.")
-def command(route, cost, profile, output):
+@click.option("--allow-low-cost", is_flag=True,
+              help="Accept a cost raster whose values all lie in 0..1 below the profile's c_min.")
+def command(route, cost, profile, output, allow_low_cost):
     """Time, energy per leg and in total for ROUTE (GeoJSON) over COST, and the battery verdict.
 
     \b
@@ -19,8 +21,11 @@ def command(route, cost, profile, output):
 
     Exit status 0 either way; the last line says whether the battery (minus the reserve) suffices.
     """
+    from geonav.io.writers import refuse_overwrite
     from geonav.pipeline.route import estimate_route
     from geonav_cli.route import render_route
 
-    summary = estimate_route(route, cost, profile=profile, out=output)
+    refuse_overwrite({"-o": output}, {"the route": route, "the cost raster": cost, "the profile": profile})
+
+    summary = estimate_route(route, cost, profile=profile, out=output, allow_low_cost=allow_low_cost)
     render_route(summary, title=f"mission estimate for {route} on {cost}" + (f" (wrote {output})" if output else ""))

@@ -2,7 +2,7 @@
 
 Commands live one per module and are imported only when invoked, so ``lrnav-geo --help`` stays
 instant (no torch, no rasterio import). A :class:`~geonav.errors.GeonavError` becomes a one-line
-message and exit 1; bad usage exits 2 (click); a traceback is shown only with ``-v``.
+message and exit 1; so is bad usage (click's usage errors, one line too); a traceback is shown only with ``-v``.
 """
 from __future__ import annotations
 
@@ -85,8 +85,9 @@ def cli(argv=None) -> None:
         click.echo("interrupted: no half-written output was left; finished outputs (and, with --cache, finished blocks) are kept", err=True)
         sys.exit(130)
     except click.ClickException as exc:
-        exc.show()
-        sys.exit(exc.exit_code)
+        # every user mistake, click's usage errors included, is one line and exit 1 (README, "Exit status")
+        click.echo(f"error: {_one_line(exc)}", err=True)
+        sys.exit(1)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:
@@ -101,6 +102,15 @@ def cli(argv=None) -> None:
             sys.exit(1)
         click.echo(f"internal error: {type(exc).__name__}: {exc} (rerun with -v for the traceback, and report it)", err=True)
         sys.exit(3)
+
+
+def _one_line(exc: click.ClickException) -> str:
+    """A click error as one line, with the command to ask for help on a usage error."""
+    msg = " ".join(exc.format_message().split())
+    ctx = getattr(exc, "ctx", None)
+    if isinstance(exc, click.UsageError) and ctx is not None:
+        msg += f" (see: {ctx.command_path} --help)"
+    return msg
 
 
 if __name__ == "__main__":

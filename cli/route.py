@@ -30,8 +30,11 @@ from geonav_cli.options import echo_table, progress
               help="Route GeoJSON to write (EPSG:4326).")
 @click.option("--gpkg", type=click.Path(dir_okay=False), default=None,
               help="Also write the route as a GeoPackage in the raster CRS.")
+@click.option("--allow-low-cost", is_flag=True,
+              help="Accept a cost raster whose values all lie in 0..1 below the profile's c_min (refused by "
+                   "default: it looks like a probability raster).")
 def command(cost, start, via, goal, crs, points, order_field, exclude, safety, zones_crs, margin_m, profile,
-            connectivity, output, gpkg):
+            connectivity, output, gpkg, allow_low_cost):
     """Plan the least-cost route on COST (cost per metre) through the waypoints.
 
     \b
@@ -56,7 +59,7 @@ def command(cost, start, via, goal, crs, points, order_field, exclude, safety, z
         summary = route_on_raster(cost, start=s, goal=g, via=v, crs=crs, points=points, order_field=order_field,
                                   exclude=exclude, safety=safety, zones_crs=zones_crs, margin_m=margin_m,
                                   profile=profile, connectivity=int(connectivity), out=output, gpkg=gpkg,
-                                  progress=cb)
+                                  allow_low_cost=allow_low_cost, progress=cb)
     render_route(summary, title=f"wrote {summary.out_path}" + (f" and {summary.gpkg_path}" if summary.gpkg_path else ""))
 
 

@@ -58,8 +58,10 @@ class CostProfile:
     def __post_init__(self) -> None:
         if not self.weights:
             raise ConfigError("profile [cost.weights] is empty; give a weight per class, e.g. building = 30")
+        if not isinstance(self.weights, Mapping):
+            raise ConfigError(f"profile [cost.weights] must be a table of class = weight, got {self.weights!r}")
         for k, v in self.weights.items():
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ConfigError(f"profile weight for class {k!r} is {v!r}; use a finite number")
         if not (self.c_min > 0 and math.isfinite(self.c_min)):
             raise ConfigError(f"profile c_min = {self.c_min!r}; it must be > 0 (A* needs a positive cost floor)")
@@ -95,6 +97,13 @@ class MobilityProfile:
     high_cost_per_m: float = 45.0
 
     def __post_init__(self) -> None:
+        for f in fields(self):  # NaN/inf/booleans/text fail every comparison below in their own way: refuse first
+            v = getattr(self, f.name)
+            if isinstance(f.default, tuple) and not isinstance(v, (tuple, list)):
+                raise ConfigError(f"profile [mobility] {f.name} = {v!r}; use a list of numbers, e.g. {list(f.default)}")
+            for x in (v if isinstance(v, (tuple, list)) else [v]):
+                if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                    raise ConfigError(f"profile [mobility] {f.name} = {v!r}; use finite numbers")
         if not (0 <= self.unknown_band < 1):
             raise ConfigError(f"profile [mobility] unknown_band = {self.unknown_band}; use a share in [0, 1)")
         if not (self.high_cost_per_m > 0 and math.isfinite(self.high_cost_per_m)):
@@ -133,11 +142,17 @@ class MissionProfile:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, source: str = "<dict>") -> "MissionProfile":
         _reject_unknown(data, {"cost", "mobility"}, source, "top level")
+        for key in ("cost", "mobility"):
+            if not isinstance(data.get(key, {}), Mapping):
+                raise ConfigError(f"{source}: {key} must be a table ([{key}]), got {data[key]!r}; see docs/profiles.md")
         cost = dict(data.get("cost", {}))
         _reject_unknown(cost, {"weights", "c_unknown", "c_min"}, source, "[cost]")
         mob = dict(data.get("mobility", {}))
         _reject_unknown(mob, {f.name for f in fields(MobilityProfile)}, source, "[mobility]")
         try:
+            for k, v in cost.items():
+                if k != "weights" and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                    raise ConfigError(f"profile [cost] {k} = {v!r}; use a number")
             cp = CostProfile(weights=cost.get("weights", dict(THESIS_URBAN_WEIGHTS)),
                              **{k: float(v) for k, v in cost.items() if k != "weights"})
             mp = MobilityProfile(**mob)
@@ -168,6 +183,9 @@ def load_profile(path: str | os.PathLike | None) -> MissionProfile:
             data = tomllib.load(f)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such profile; check the path or omit --profile for the defaults") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc}); fix the file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path} is a folder, not a profile TOML file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        why = "not text (a binary file?)" if isinstance(exc, UnicodeDecodeError) else f"not valid TOML ({exc})"
+        raise ConfigError(f"{path}: {why}; give a mission profile TOML (see docs/profiles.md)") from None
     return MissionProfile.from_dict(data, source=path)

@@ -9,6 +9,10 @@ and the fix, on one line: the CLI prints ``str(exc)`` and exits 1.
 class GeonavError(Exception):
     """Root of all lrnav-geo errors."""
 
+    def __init__(self, *args: object, param: str | None = None) -> None:
+        super().__init__(*args)
+        self.param = param
+
 
 class InputError(GeonavError, ValueError):
     """A user-supplied value or file content is unusable."""
@@ -60,3 +64,7 @@ class CacheError(GeonavError, OSError):
 
 class MemoryFileError(InputError):
     """A pattern-memory file is not one, is damaged, or belongs to another model."""
+
+
+class OutputError(GeonavError, OSError):
+    """An output cannot be written: its folder is read-only, the disk is full, the file too large."""

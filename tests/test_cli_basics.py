@@ -27,7 +27,8 @@ def test_version(run_cli):
 
 def test_unknown_command_is_usage_error(run_cli):
     code, _, err = run_cli("no-such-command")
-    assert code == 2 and "no-such-command" in err
+    assert code == 1 and "no-such-command" in err  # usage errors: exit 1, one line (README "Exit status")
+    assert len(err.strip().splitlines()) == 1 and err.startswith("error: ")
 
 
 def test_geonav_error_is_one_line_exit_1(monkeypatch, run_cli):

@@ -155,9 +155,9 @@ def test_refusals_are_one_line_exit_1(run_cli, odd_inputs, tmp_path, name, build
     assert not out.exists()
 
 
-def test_bad_usage_exits_2(run_cli, tmp_path):
+def test_bad_usage_exits_1_in_one_line(run_cli, tmp_path):
     code, _, err = run_cli("rasterize", NB1, NB_LABELS, *NB_ARGS)  # no -o
-    assert code == 2 and "-o" in err
+    assert code == 1 and "-o" in err and len(err.strip().splitlines()) == 1  # README, "Exit status"
 
 
 @pytest.mark.parametrize("exc", [KeyboardInterrupt, RuntimeError])

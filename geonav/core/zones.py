@@ -10,7 +10,8 @@ Rules, chosen to be conservative for a robot:
 * **Soft margin** ``margin_m``: within ``margin_m`` metres of a blocked exclusion pixel the cost is
   multiplied by ``1 + margin_gain * (1 - d / margin_m)`` (double at the edge with the default gain 1,
   falling linearly to ×1 at ``margin_m``); ``d`` is the Euclidean distance transform in metres between
-  pixel centres (``scipy.ndimage``, per-axis pixel size; for geographic grids the mean ``dx`` of the grid).
+  pixel centres (``scipy.ndimage``, per-axis ground pixel size, the mean ``dx`` of the window), counting
+  zones up to ``margin_m`` beyond the window, in bounded memory (:func:`window_margin_factor`).
 
 Pixels are tested exactly with shapely, tile by tile: a tile wholly inside or wholly outside a polygon is
 decided at once, only tiles on a boundary are tested pixel by pixel.
@@ -25,11 +26,12 @@ import numpy as np
 import shapely
 
 from geonav.errors import InputError
-from geonav.grid import RasterGrid
+from geonav.grid import RasterGrid, Window
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ZoneMasks", "rasterize_zones", "apply_zones", "margin_factor", "touched_pixels", "covered_pixels"]
+__all__ = ["ZoneMasks", "rasterize_zones", "apply_zones", "margin_factor", "window_margin_factor", "touched_pixels",
+           "covered_pixels"]
 
 _TILE = 32
 
@@ -187,3 +189,52 @@ def _union(geoms):
     if polys.size == 0:
         return None
     return shapely.union_all(shapely.make_valid(polys))
+
+
+#: pixels of the margin's search region above which the distance transform runs on a coarser grid
+MARGIN_MAX_PX = 16_000_000
+
+
+def window_margin_factor(grid: RasterGrid, window: Window, exclude: Sequence | None, margin_m: float,
+                         margin_gain: float = 1.0, *, max_px: int = MARGIN_MAX_PX) -> np.ndarray:
+    """Soft-margin multiplier on ``window`` of ``grid``, counting exclusion zones up to ``margin_m``
+    outside the window too, in bounded memory.
+
+    The zones are rasterised on the window grown by the margin (in pixels of the smallest ground step)
+    and the Euclidean distance transform runs there. When that region exceeds ``max_px`` pixels (a
+    margin of kilometres on a metre grid), the region is rasterised on a grid ``s`` times coarser
+    (``s`` the smallest factor that fits ``max_px``) and each window pixel takes the distance of its
+    coarse pixel: distances then err by at most ``s`` pixel diagonals (always under ``margin_m / 1000``
+    for margins that need it), and memory stays at ``max_px`` pixels (~16 bytes each) whatever the margin.
+
+    Returns
+    -------
+    ndarray of float32, shape (window.height, window.width)
+    """
+    import math
+    if margin_m <= 0 or exclude is None or len(exclude) == 0:
+        return np.ones((window.height, window.width), dtype=np.float32)
+    dx, dy = grid.step_lengths_m(window)
+    step = float(min(dx.min(), dy.min()))
+    pad = int(math.ceil(margin_m / step)) + 1
+    big = window.grow(pad)
+    s = max(1, int(math.ceil(math.sqrt(big.height * big.width / max_px))))
+    if s == 1:
+        sub = grid.window_grid(big)
+        zb = rasterize_zones(sub, exclude=exclude)
+        fac = margin_factor(zb.excluded, sub, margin_m, margin_gain)
+        return fac[pad:pad + window.height, pad:pad + window.width]
+    zb = rasterize_zones(_cover_grid(grid.window_grid(big), s), exclude=exclude)
+    fac_c = margin_factor(zb.excluded, _cover_grid(grid.window_grid(big), s), margin_m, margin_gain)
+    rr = (np.arange(window.height) + pad) // s
+    cc = (np.arange(window.width) + pad) // s
+    log.info("soft margin of %g m over %dx%d px: distance transform on a %dx coarser grid", margin_m,
+             big.height, big.width, s)
+    return fac_c[np.ix_(rr, cc)]
+
+
+def _cover_grid(grid: RasterGrid, s: int) -> RasterGrid:
+    """The grid whose pixel (i, j) is the s x s block of ``grid``'s pixels starting at (i*s, j*s)."""
+    from affine import Affine
+    t = grid.transform * Affine.scale(s)
+    return RasterGrid(-(-grid.height // s), -(-grid.width // s), t, grid.crs)

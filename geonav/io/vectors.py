@@ -245,13 +245,25 @@ def _outside_lonlat(geoms: np.ndarray) -> str | None:
     return f"({x0:.1f}, {y0:.1f}, {x1:.1f}, {y1:.1f})"
 
 
+def missing_field_message(path, field: str, fields, fix: str) -> str:
+    """``PATH has no field F; its fields are ...`` — or, for a shapefile whose ``.dbf`` is missing (so it
+    has no fields at all), says so."""
+    path = os.fspath(path)
+    stem, ext = os.path.splitext(path)
+    if not list(fields) and ext.lower() == ".shp" and not any(os.path.exists(stem + e) for e in (".dbf", ".DBF")):
+        return (f"{path} has no attribute table: its {os.path.basename(stem)}.dbf is missing (a shapefile is "
+                f"several files: .shp, .shx, .dbf, .prj); copy the .dbf beside it, so field {field!r} can be read")
+    if not list(fields):
+        return f"{path} has no attribute fields at all, so no field {field!r}; give a layer with that field"
+    return f"{path} has no field {field!r}; its fields are {', '.join(map(str, fields))}; {fix}"
+
+
 def _read_by_field(path, class_field, pairs, grid, *, buffer_m, buffer_field, labels_crs):
     geoms, attrs, crs, fields = read_layer(path, labels_crs=labels_crs)
     if not len(geoms):
         raise ClassNameError(f"{path} holds no features (an empty layer); give a label file with polygons")
     if class_field not in attrs.columns:
-        raise ClassNameError(f"{path} has no field {class_field!r}; fields are: {', '.join(fields)}; "
-                             f"pass one of them to --class-field")
+        raise ClassNameError(missing_field_message(path, class_field, fields, "pass one of them to --class-field"))
     keys = np.array([_value_key(v) for v in attrs[class_field].tolist()], dtype=object)
     found = sorted({k for k in keys if k is not None}, key=_sort_key)
     widths = _widths(path, attrs, fields, len(geoms), buffer_m, buffer_field)
@@ -300,8 +312,7 @@ def _widths(path, attrs, fields, n, buffer_m, buffer_field) -> np.ndarray:
     widths = np.full(n, np.nan if buffer_m is None else float(buffer_m))
     if buffer_field is not None:
         if buffer_field not in attrs.columns:
-            raise InputError(f"{path} has no field {buffer_field!r} for --buffer-field; fields are: "
-                             f"{', '.join(fields)}")
+            raise InputError(missing_field_message(path, buffer_field, fields, "pass one of them to --buffer-field"))
         try:
             w = np.asarray(attrs[buffer_field].astype("float64").to_numpy(na_value=np.nan), dtype=np.float64)
         except (TypeError, ValueError):

@@ -9,7 +9,6 @@ import contextlib
 import os
 import signal
 import threading
-import uuid
 from typing import Iterator, Mapping, Sequence
 
 import numpy as np
@@ -17,31 +16,43 @@ import rasterio
 import rasterio.shutil
 from rasterio.enums import Resampling
 
-from geonav.errors import InputError
+from geonav.errors import InputError, OutputError
 from geonav.grid import RasterGrid, Window
 
 __all__ = ["atomic_path", "refuse_overwrite", "GeoTiffWriter", "write_geotiff"]
 
 
 @contextlib.contextmanager
-def atomic_path(target: str | os.PathLike) -> Iterator[str]:
+def atomic_path(target: str | os.PathLike, *, verify=None) -> Iterator[str]:
     """Yield a temporary path beside ``target``; rename it onto ``target`` only if the block succeeds.
 
-    The temporary name ends in ``.tmp.<ext>`` so GDAL still picks the right driver, and is removed on
-    any failure (including KeyboardInterrupt).
+    The temporary name is ``.<stem>.<pid>-<hex>.tmp<ext>`` (GDAL still picks the driver from the
+    extension); it is removed on any failure (including KeyboardInterrupt and SIGTERM), and temporaries
+    of ``target`` left by a killed run are removed first (:func:`geonav.io.outputs.remove_stale_temporaries`).
+    ``verify(tmp)``, if given, runs before the rename and raises if the file does not read back. A failed
+    write (disk full, file too large, read-only folder) raises :class:`~geonav.errors.OutputError`
+    naming the folder; an existing ``target`` is then left as it was.
     """
+    from geonav.io.outputs import check_output_folder, is_write_failure, remove_stale_temporaries, temp_name, \
+        write_failure
+
     target = os.fspath(target)
-    parent = os.path.dirname(os.path.abspath(target))
-    if not os.path.isdir(parent):
-        raise InputError(f"{target}: output folder {parent} does not exist; create it first")
-    base, ext = os.path.splitext(os.path.basename(target))
-    tmp = os.path.join(parent, f".{base}.{uuid.uuid4().hex[:8]}.tmp{ext}")
+    check_output_folder(target)
+    remove_stale_temporaries(target)
+    tmp = temp_name(target)
     previous = _raise_on_sigterm()
     try:
-        yield tmp
-        os.replace(tmp, target)
+        try:
+            yield tmp
+            if verify is not None:
+                verify(tmp)
+            os.replace(tmp, target)
+        except Exception as exc:
+            if is_write_failure(exc) and not isinstance(exc, OutputError):
+                raise write_failure(target, exc) from None
+            raise
     finally:
-        for leftover in (tmp, tmp + ".aux.xml", tmp + ".ovr"):
+        for leftover in (tmp, tmp + ".aux.xml", tmp + ".ovr", tmp + "-wal", tmp + "-shm", tmp + "-journal"):
             if os.path.exists(leftover):
                 os.remove(leftover)
         if previous is not None:
@@ -72,22 +83,32 @@ def _raise_on_sigterm():
 
 
 def refuse_overwrite(outputs: Mapping[str, str | os.PathLike | None],
-                     inputs: Mapping[str, str | os.PathLike | Sequence[str | os.PathLike] | None]) -> None:
-    """Refuse outputs that would replace an input file, two outputs naming one file, or a missing folder.
+                     inputs: Mapping[str, str | os.PathLike | Sequence[str | os.PathLike] | None], *,
+                     styled: Sequence[str] = ()) -> None:
+    """Refuse outputs that would replace an input file, two outputs naming one file, or a folder that is
+    missing or read-only.
 
-    Checked before any work, so a run never writes its first output and then fails on the second.
+    Checked before any work, so a run never writes its first output and then fails on the second. Every
+    output's side files count too (a GeoTIFF's ``.aux.xml``/``.ovr``, a GeoPackage's ``-wal``; for the
+    outputs named in ``styled``, a cost raster's ``.qml`` and ``.png`` quicklook), and so do an input's
+    own files (a shapefile's parts, an image's world file and ``.aux.xml``). Paths are compared resolved
+    (``..``, symbolic links) and with :func:`os.path.samefile` (hard links).
 
     Parameters
     ----------
     outputs : mapping option name -> output path (``None`` entries are ignored), e.g. ``{"-o": "x.tif"}``
-    inputs : mapping description -> input path or paths, e.g. ``{"the input image": "ortho.tif"}``;
-        a shapefile input protects its ``.shx``/``.dbf``/``.prj``/``.cpg`` sidecars too.
+    inputs : mapping description -> input path or paths, e.g. ``{"the input image": "ortho.tif"}``
+    styled : output names (keys of ``outputs``) that are cost rasters with a style and quicklook beside them
 
     Raises
     ------
     InputError
         Naming the option, the file and what to do.
+    OutputError
+        An output folder is read-only or full.
     """
+    from geonav.io.outputs import check_output_folder, input_side_files, side_files
+
     def paths(v):
         if v is None:
             return []
@@ -102,20 +123,20 @@ def refuse_overwrite(outputs: Mapping[str, str | os.PathLike | None],
     for what, value in inputs.items():
         for p in paths(value):
             protected.append((what, p, p))
-            stem, ext = os.path.splitext(p)
-            if ext.lower() == ".shp":
-                protected += [(what, p, stem + e) for e in (".shx", ".dbf", ".prj", ".cpg")]
+            protected += [(what, p, side) for side in input_side_files(p) if os.path.exists(side)]
     seen: list[tuple[str, str]] = []
     for option, value in outputs.items():
         for out in paths(value):
-            parent = os.path.dirname(os.path.abspath(out))
-            if not os.path.isdir(parent):
-                raise InputError(f"{out}: output folder {parent} does not exist; create it first")
+            check_output_folder(out)
+            written = [(out, None)] + [(s, s) for s in side_files(out, cost=option in styled)]
             for what, shown, p in protected:
-                if same(out, p):
-                    raise InputError(f"{option} {out} would overwrite {what} {shown}; choose another output name")
+                for w, side in written:
+                    if same(w, p):
+                        how = "" if side is None else f" ({os.path.basename(side)} is written beside it)"
+                        raise InputError(f"{option} {out} would overwrite {what} {shown if p == shown else p}{how}; "
+                                         "choose another output name")
             for other_opt, other in seen:
-                if same(out, other):
+                if any(same(w, other) for w, _ in written):
                     raise InputError(f"{other_opt} and {option} both name {out}; give each output its own name")
             seen.append((option, out))
 
@@ -178,14 +199,23 @@ class GeoTiffWriter:
         return prof
 
     def __enter__(self) -> "GeoTiffWriter":
+        from geonav.io.outputs import GdalErrors, quiet_libtiff
+
+        quiet_libtiff()
         self._atomic = atomic_path(self.path)
         tmp = self._atomic.__enter__()
         self._tmp = tmp
+        # GDAL errors go to rasterio's logger (not GDAL's default printer) for the writer's whole life, and
+        # we collect the write errors GDAL only logs (e.g. in the block-cache flush at close)
+        self._env = rasterio.Env()
+        self._env.__enter__()
+        self._errs = GdalErrors().__enter__()
         try:
             self._open(tmp)
         except BaseException as exc:  # the temporary must not outlive a failed start
-            if self._ds is not None:
-                self._ds.close()
+            self._close_quietly()
+            self._errs.__exit__()
+            self._env.__exit__(None, None, None)
             self._atomic.__exit__(type(exc), exc, exc.__traceback__)
             raise
         return self
@@ -215,15 +245,34 @@ class GeoTiffWriter:
         self._ds.write(data.astype(self.dtype, copy=False), window=window.to_rasterio())
 
     def __exit__(self, exc_type, exc, tb) -> bool:
-        if exc_type is None:
+        from geonav.io.outputs import is_write_failure, write_failure
+
+        try:
+            if exc_type is None:
+                self._finish()  # overviews, close, COG copy, then reopen the temporary to check it reads back
+            else:
+                self._close_quietly()
+        except BaseException as fin_exc:  # a failure while finishing must still remove the temporary
+            exc_type, exc, tb = type(fin_exc), fin_exc, fin_exc.__traceback__
+        finally:
+            self._errs.__exit__()
+            self._env.__exit__(None, None, None)
+        if exc is not None and isinstance(exc, Exception) and not isinstance(exc, OutputError) and (
+                self._errs.failed or is_write_failure(exc)):
+            exc = write_failure(self.path, exc, messages=self._errs.messages, tmp=self._tmp)
+            exc_type, tb = type(exc), None
+        if exc is None:
+            return bool(self._atomic.__exit__(None, None, None))
+        if not self._atomic.__exit__(exc_type, exc, tb):
+            raise exc
+        return True
+
+    def _close_quietly(self) -> None:
+        if self._ds is not None:
             try:
-                self._finish()
-            except BaseException as fin_exc:  # a failure while finishing must still remove the temporary
-                self._atomic.__exit__(type(fin_exc), fin_exc, fin_exc.__traceback__)
-                raise
-        else:
-            self._ds.close()
-        return bool(self._atomic.__exit__(exc_type, exc, tb))
+                self._ds.close()
+            except Exception:  # noqa: BLE001 - already failing; the temporary is removed next
+                pass
 
     def _finish(self) -> None:
         try:
@@ -245,6 +294,10 @@ class GeoTiffWriter:
             finally:
                 if os.path.exists(cog_tmp):
                     os.remove(cog_tmp)
+        from geonav.io.outputs import BrokenOutput, verify_raster
+        if self._errs.failed:
+            raise BrokenOutput("; ".join(self._errs.messages[:2]))
+        verify_raster(self._tmp, height=self.grid.height, width=self.grid.width, count=self.count)
 
 
 def _overview_factors(height: int, width: int, min_px: int = 256) -> list[int]:

@@ -21,7 +21,7 @@ from pyproj import CRS, Transformer
 
 from geonav.config import MissionProfile, load_profile
 from geonav.core.route import CostPatch, Leg, Route, measure_path, plan_route
-from geonav.core.zones import ZoneMasks, apply_zones, margin_factor, rasterize_zones
+from geonav.core.zones import apply_zones, rasterize_zones, window_margin_factor
 from geonav.errors import ExtentError, InputError
 from geonav.grid import RasterGrid, Window
 from geonav.io.geojson import read_route, write_route
@@ -64,12 +64,12 @@ def parse_xy(text: str, option: str) -> tuple[float, float]:
 
 def read_points(path: str | os.PathLike, order_field: str, *, points_crs=None) -> tuple[list[tuple[float, float]], CRS, list[str]]:
     """Waypoints from a point file ordered by ``order_field`` (ascending): ``(xy list, crs, names)``."""
-    from geonav.io.vectors import read_layer
+    from geonav.io.vectors import missing_field_message, read_layer
     import shapely
     path = os.fspath(path)
     geoms, attrs, crs, fields = read_layer(path, labels_crs=points_crs, crs_option="--zones-crs")
     if order_field not in fields:
-        raise InputError(f"{path} has no field {order_field!r}; its fields are {fields}; pass --order-field FIELD")
+        raise InputError(missing_field_message(path, order_field, fields, "pass --order-field FIELD"))
     types = shapely.get_type_id(geoms)
     if geoms.size < 2 or not np.all(types == 0):
         raise InputError(f"{path}: waypoints must be at least two Point features (found {geoms.size} feature(s) "
@@ -93,7 +93,8 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
                     safety: Sequence[str | os.PathLike] = (), zones_crs=None, margin_m: float = 0.0,
                     profile: str | os.PathLike | MissionProfile | None = None, connectivity: int = 8,
                     out: str | os.PathLike | None = None, gpkg: str | os.PathLike | None = None,
-                    max_full_px: int = 16_000_000, progress: ProgressFn | None = None) -> RouteSummary:
+                    max_full_px: int = 16_000_000, allow_low_cost: bool = False,
+                    progress: ProgressFn | None = None) -> RouteSummary:
     """Plan the least-cost route through waypoints on a cost GeoTIFF and write it as GeoJSON.
 
     Parameters
@@ -119,6 +120,9 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
         Route GeoJSON (EPSG:4326) and optional GeoPackage (raster CRS), written atomically.
     max_full_px : int
         Rasters up to this size are read whole; larger ones in windows grown around each leg.
+    allow_low_cost : bool
+        Accept a cost raster whose values all lie in [0, 1] with some below ``c_min`` (by default refused:
+        it looks like a probability raster).
 
     Returns
     -------
@@ -156,7 +160,7 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
         except Exception:
             raise InputError(f"--crs {crs!r} is not a CRS pyproj understands; use e.g. --crs EPSG:4326") from None
     with open_raster(cost_path, bands=[1]) as src:
-        _check_cost_raster(src.dataset, cost_path)
+        _check_cost_raster(src.dataset, cost_path, c_min=prof.cost.c_min, allow_low_cost=allow_low_cost)
         grid = src.grid
         excl = _zones(exclude, grid, "exclusion", zones_crs)
         safe = _zones(safety, grid, "safety", zones_crs)
@@ -183,7 +187,7 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
 
 def estimate_route(route_path: str | os.PathLike, cost_path: str | os.PathLike, *,
                    profile: str | os.PathLike | MissionProfile | None = None,
-                   out: str | os.PathLike | None = None) -> RouteSummary:
+                   out: str | os.PathLike | None = None, allow_low_cost: bool = False) -> RouteSummary:
     """Time, energy and battery check of a written route on a cost raster, with a mission profile.
 
     Reads only the windows the legs cover. Optionally writes the route again with the new numbers.
@@ -200,7 +204,7 @@ def estimate_route(route_path: str | os.PathLike, cost_path: str | os.PathLike, 
     cost_path = os.fspath(cost_path)
     legs: list[Leg] = []
     with open_raster(cost_path, bands=[1]) as src:
-        _check_cost_raster(src.dataset, cost_path)
+        _check_cost_raster(src.dataset, cost_path, c_min=prof.cost.c_min, allow_low_cost=allow_low_cost)
         grid = src.grid
         tr = Transformer.from_crs(CRS.from_epsg(4326), grid.crs, always_xy=True)
         for i, (lonlat, props) in enumerate(rf.legs):
@@ -237,8 +241,10 @@ def estimate_route(route_path: str | os.PathLike, cost_path: str | os.PathLike, 
 
 
 # --- helpers -------------------------------------------------------------------------------------
-def _check_cost_raster(dataset, cost_path: str) -> None:
-    """Refuse rasters that are plainly not a cost raster (several bands, or a probability GeoTIFF)."""
+def _check_cost_raster(dataset, cost_path: str, *, c_min: float | None = None, allow_low_cost: bool = False) -> None:
+    """Refuse rasters that are plainly not a cost raster: several bands, a probability GeoTIFF, or values
+    that look like probabilities (all in [0, 1], some below the profile's cost floor ``c_min``), read on a
+    decimated view (the overviews, at most 512 x 512 pixels)."""
     tags = dataset.tags()
     probs = "lrnav_mode" in tags and "lrnav_weights" not in tags
     if dataset.count != 1 or probs:
@@ -246,6 +252,23 @@ def _check_cost_raster(dataset, cost_path: str) -> None:
         kind = "a probability GeoTIFF" if probs else f"{dataset.count} bands ({names})"
         raise InputError(f"{cost_path} is {kind}, not a one-band cost raster (cost per metre); make one with "
                          f"lrnav-geo costmap PROBS --profile mission.toml -o cost.tif, or classify --cost")
+    if c_min is None:
+        return
+    step = max(1, -(-max(dataset.height, dataset.width) // 512))
+    shape = (max(1, dataset.height // step), max(1, dataset.width // step))
+    with np.errstate(invalid="ignore"):
+        v = dataset.read(1, out_shape=shape, masked=True).astype(np.float64).filled(np.nan)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return
+    lo, hi = float(v.min()), float(v.max())
+    if lo < c_min and lo >= 0 and hi <= 1 and not allow_low_cost:
+        raise InputError(f"{cost_path}: every cost lies in 0..1 ({lo:.3g}..{hi:.3g}) and some are below the profile's "
+                         f"cost floor c_min = {c_min:g}: this looks like a probability raster, not cost per metre; "
+                         "make a cost raster with lrnav-geo costmap PROBS --profile mission.toml -o cost.tif, or "
+                         "pass `allow_low_cost` if these really are costs per metre")
+    if lo < c_min:
+        log.warning("%s: costs as low as %.3g per metre, below the profile's cost floor c_min = %g", cost_path, lo, c_min)
 
 
 def _zones(paths, grid: RasterGrid, kind: str, zones_crs) -> np.ndarray | None:
@@ -266,18 +289,11 @@ def _patch(src, cost_path: str, win: Window, excl, safe, margin_m: float) -> Cos
                          "costs must be > 0 per metre: rebuild it with lrnav-geo costmap (which applies c_min) or set them to nodata")
     raw[ground] = np.inf
     wgrid = src.grid.window_grid(win)
+    zones = rasterize_zones(wgrid, exclude=excl, safety=safe)
     if margin_m > 0 and excl is not None:
-        # rasterise the zones on the window grown by the margin, so zones just outside still count
-        dx, dy = src.grid.step_lengths_m()
-        pad = int(math.ceil(margin_m / float(min(dx.min(), dy.min())))) + 1
-        big = win.grow(pad)
-        zb = rasterize_zones(src.grid.window_grid(big), exclude=excl, safety=safe)
-        sl = (slice(pad, pad + win.height), slice(pad, pad + win.width))
-        factor = margin_factor(zb.excluded, src.grid.window_grid(big), margin_m)[sl]
-        zones = ZoneMasks(zb.excluded[sl], zb.outside_safety[sl], zb.has_exclusion, zb.has_safety)
-        cost = apply_zones(raw * factor, zones, grid=wgrid)
+        # zones up to margin_m outside the window count too; bounded memory whatever the margin
+        cost = apply_zones(raw * window_margin_factor(src.grid, win, excl, margin_m), zones, grid=wgrid)
     else:
-        zones = rasterize_zones(wgrid, exclude=excl, safety=safe)
         cost = apply_zones(raw, zones, grid=wgrid)
     return CostPatch(cost, ground, zones.excluded, zones.outside_safety, raw)
 
