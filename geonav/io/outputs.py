@@ -71,7 +71,20 @@ def check_output_folder(path: str | os.PathLike, *, param: str | None = None) ->
             os.remove(probe)
         except OSError:
             pass
+    try:  # a disk with (next to) no space left: say so now, not after the work
+        st = os.statvfs(folder)
+        free = st.f_bavail * st.f_frsize
+    except (OSError, AttributeError):
+        free = None
+    if free is not None and free < _MIN_FREE_BYTES:
+        kept = " (the existing file is left as it is)" if os.path.exists(path) else ""
+        raise OutputError(f"cannot write {path}: the disk is full ({free} bytes free in {folder}); "
+                          f"free some space or write to another folder{kept}", param=param)
     return folder
+
+
+#: a folder with less free space than this is refused as full before any work
+_MIN_FREE_BYTES = 16 * 1024
 
 
 def side_files(path: str | os.PathLike, *, cost: bool = False) -> list[str]:
@@ -146,7 +159,7 @@ def is_write_failure(exc: BaseException) -> bool:
     """True for an exception that is a failed write (not a bug, not a user's bad input)."""
     if isinstance(exc, (OutputError, BrokenOutput)):
         return True
-    if isinstance(exc, OSError) and exc.errno in _WRITE_ERRNOS:
+    if isinstance(exc, OSError) and not type(exc).__module__.startswith("rasterio") and exc.errno in _WRITE_ERRNOS:
         return True
     return bool(isinstance(exc, (OSError, RuntimeError, ValueError)) and _WRITE_TEXT.search(str(exc)))
 
@@ -167,9 +180,11 @@ def write_failure(target: str | os.PathLike, exc: BaseException | None = None, *
     folder = os.path.dirname(os.path.abspath(target))
     msgs = [m for m in [str(exc) if exc is not None else "", *messages] if m]
     text = " ".join(msgs)
-    err = getattr(exc, "errno", None)
-    if err is None and exc is not None and isinstance(getattr(exc, "__cause__", None), OSError):
-        err = exc.__cause__.errno
+    # only a real OSError's errno is a POSIX error number (GDAL's exceptions carry a CPLE class number)
+    err = exc.errno if isinstance(exc, OSError) and not type(exc).__module__.startswith("rasterio") else None
+    cause_exc = getattr(exc, "__cause__", None) or getattr(exc, "__context__", None)
+    if err is None and isinstance(cause_exc, OSError) and not type(cause_exc).__module__.startswith("rasterio"):
+        err = cause_exc.errno
     if err is None and not _SPECIFIC.search(text):
         err = _found_out(folder, tmp)
     if err is None and not _SPECIFIC.search(text):

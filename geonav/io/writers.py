@@ -247,8 +247,10 @@ class GeoTiffWriter:
     def __exit__(self, exc_type, exc, tb) -> bool:
         from geonav.io.outputs import is_write_failure, write_failure
 
+        finishing = False
         try:
             if exc_type is None:
+                finishing = True
                 self._finish()  # overviews, close, COG copy, then reopen the temporary to check it reads back
             else:
                 self._close_quietly()
@@ -257,8 +259,10 @@ class GeoTiffWriter:
         finally:
             self._errs.__exit__()
             self._env.__exit__(None, None, None)
+        # GDAL failing to write or finish our own file is a failed write, whatever its message says
         if exc is not None and isinstance(exc, Exception) and not isinstance(exc, OutputError) and (
-                self._errs.failed or is_write_failure(exc)):
+                self._errs.failed or is_write_failure(exc) or type(exc).__module__.startswith("rasterio")
+                or (finishing and not isinstance(exc, (InputError, MemoryError)))):
             exc = write_failure(self.path, exc, messages=self._errs.messages, tmp=self._tmp)
             exc_type, tb = type(exc), None
         if exc is None:
