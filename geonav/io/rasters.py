@@ -220,16 +220,15 @@ def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: boo
             valid[sl] = _combine_masks(dataset, bands, masks)
     except RasterioIOError as exc:
         raise RasterReadError(f"{dataset.name}: read failed at {inner} ({_first_line(exc)}); the file may be truncated") from None
-    if out.dtype.kind == "f":  # NaN (or inf) in any band is nodata, whatever the tags say
-        finite = np.isfinite(out[:, sl[0], sl[1]]).all(axis=0)
+    untagged = [i for i, b in enumerate(bands) if dataset.nodatavals[b - 1] is None]
+    if out.dtype.kind == "f" and untagged:  # NaN (or inf) in a band with no nodata value is nodata too
+        finite = np.isfinite(out[untagged][:, sl[0], sl[1]]).all(axis=0)
         if not finite.all():
             valid[sl] &= finite
-            if dataset.name not in _NAN_WARNED and all(
-                    dataset.nodatavals[b - 1] is None or not np.isnan(dataset.nodatavals[b - 1]) for b in bands):
+            if dataset.name not in _NAN_WARNED:
                 _NAN_WARNED.add(dataset.name)
-                log.warning("%s holds NaN/inf pixels%s; they are treated as nodata", dataset.name,
-                            "" if any(dataset.nodatavals[b - 1] is not None for b in bands) else
-                            " and has no nodata value")
+                log.warning("%s holds NaN/inf pixels and has no nodata value; they are treated as nodata",
+                            dataset.name)
     return out, valid
 
 
