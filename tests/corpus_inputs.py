@@ -105,6 +105,18 @@ def build_inputs(d) -> dict[str, str]:
     gpd.GeoDataFrame({"cls": [1, 2, 1, 2]}, geometry=polys(), crs="EPSG:32633").to_file(d / "lines.shp")
     os.remove(d / "lines.dbf")
     f["nodbf"] = d / "lines.shp"
+    from classify_helpers import make_bundle
+    from geonav.io.modelfile import save_model
+    import torch
+    nan_bundle = make_bundle(3)
+    with torch.no_grad():
+        next(nan_bundle.net.parameters()).fill_(float("nan"))  # a diverged training run
+    from geonav.core.calibration import Calibration
+    grid = np.linspace(-1.7159, 1.7159, 9)
+    nan_bundle.calibration = Calibration(grid=grid, table=np.tile(np.linspace(0.02, 0.98, 9), (4, 1)),
+                                         prior=np.full(4, 0.25), method="bayes", n_samples=100)
+    save_model(d / "diverged.lrnav", nan_bundle)
+    f["nan_model"] = d / "diverged.lrnav"
     (d / "garbage.lrnav").write_bytes(os.urandom(4096))
     f["garbage_model"] = d / "garbage.lrnav"
     (d / "garbage.npz").write_bytes(b"PK\x03\x04" + os.urandom(2000))

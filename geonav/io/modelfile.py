@@ -138,6 +138,10 @@ def load_model(path: str | os.PathLike) -> ModelBundle:
     except Exception as exc:  # noqa: BLE001 - any failure to parse the content means a corrupt file
         detail = str(exc).splitlines()[0] if str(exc) else ""
         raise ModelFileError(f"{path} is corrupt ({type(exc).__name__}: {detail}); retrain the model") from None
+    broken = [k for k, a in arrays.items() if a.dtype.kind == "f" and not np.all(np.isfinite(a))]
+    if broken or not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std)) and np.all(std > 0)):
+        what = f"NaN or infinite weights ({', '.join(sorted(broken)[:3])})" if broken else "NaN or zero normalisation"
+        raise ModelFileError(f"{path} has {what}: its training diverged; retrain it (e.g. with a smaller learning rate)")
     if len(class_names) != arch.n_classes or len(bands) != arch.in_channels or mean.shape != (arch.in_channels,) \
             or std.shape != (arch.in_channels,):
         raise ModelFileError(f"{path} is corrupt: {len(class_names)} class names, {len(bands)} bands and "

@@ -166,6 +166,10 @@ def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
                              f"convert it first, e.g. gdal_translate -ot Byte -scale {pair.image} image8.tif")
         pixels, valid = src.read()
         band_names, bands = src.band_names, src.bands
+        if not valid.any():
+            nd = sorted({v for v in src.dataset.nodatavals if v is not None})
+            raise InputError(f"{pair.image}: every pixel is nodata ({'nodata ' + ', '.join(f'{v:g}' for v in nd) if nd else 'its mask'}), "
+                             f"so no patch can be cut from it; check the image's nodata value (gdalinfo {pair.image}) or its mask")
     if pair.labels is not None and is_mask_file(pair.labels):
         if opts.given:
             raise InputError(f"{pair.labels} is a masks GeoTIFF that defines its own classes; drop --class-field/--classes/--label "

@@ -307,10 +307,19 @@ def _to_cells(xy, pts_crs: CRS, grid: RasterGrid, names, cost_path: str, load) -
     tr = Transformer.from_crs(pts_crs, grid.crs, always_xy=True)
     cells = []
     for (x, y), name in zip(xy, names):
-        gx, gy = tr.transform(x, y)
+        if pts_crs.is_geographic and not (-180 <= x <= 360 and -90 <= y <= 90):
+            hint = (f"if they are the raster's own coordinates, add `crs` {_crs_name(grid.crs)}"
+                    if not grid.crs.is_geographic else "check the x,y order (lon,lat)")
+            raise ExtentError(f"{name} is not a longitude,latitude (`crs` {_crs_name(pts_crs)} is in degrees: "
+                              f"longitude within ±180, latitude within ±90); {hint}", param="crs")
+        with np.errstate(invalid="ignore", over="ignore"):
+            gx, gy = tr.transform(x, y)
+        if not (math.isfinite(gx) and math.isfinite(gy)):
+            raise ExtentError(f"{name} cannot be placed in the raster CRS {_crs_name(grid.crs)} (the point is outside "
+                              f"where {_crs_name(pts_crs)} maps to it); check `crs` and the x,y order", param="crs")
         r, c = grid.rowcol(gx, gy)
         r, c = int(r), int(c)
-        if not (math.isfinite(gx) and math.isfinite(gy)) or not grid.contains_rowcol(r, c):
+        if not grid.contains_rowcol(r, c):
             b = grid.bounds
             raise ExtentError(f"{name} is outside the cost raster {cost_path} (raster bounds {tuple(round(v, 1) for v in b)} "
                               f"in {_crs_name(grid.crs)}; the point is ({gx:.1f}, {gy:.1f}) there); check --crs and the x,y order")
