@@ -234,3 +234,38 @@ def test_margin_larger_than_the_raster_is_computed_in_bounded_memory(world, tmp_
     assert peak < 600 * 2 ** 20  # a square mask of the margin's size would be 250000² pixels (58 GiB)
     fc = json.loads(out.read_text())
     assert fc["lrnav"]["margin_m"] == 100000.0
+
+
+def test_dataset_on_a_huge_sparse_image_reads_only_the_labelled_area(tmp_path):
+    import tracemalloc
+
+    import geopandas as gpd
+    import shapely
+    from affine import Affine
+
+    from geonav_cli.main import cli
+
+    side, res, x0, y0 = 100_000, 0.5, 500000.0, 6000000.0
+    img = tmp_path / "huge.tif"
+    block = smooth_image(160, 160, seed=5)
+    with rasterio.open(img, "w", driver="GTiff", height=side, width=side, count=3, dtype="uint8", crs="EPSG:32633",
+                       transform=Affine(res, 0, x0, 0, -res, y0), tiled=True, blockxsize=512, blockysize=512,
+                       compress="deflate", sparse_ok=True, BIGTIFF="YES") as dst:
+        dst.write(block, window=rasterio.windows.Window(60_000, 45_000, 160, 160))
+    assert os.path.getsize(img) < 8 * 2 ** 20  # 30 GB of pixels, nearly all of them never written
+    ox, oy = x0 + 60_000 * res, y0 - 45_000 * res
+    polys = [shapely.box(ox + 5, oy - 75, ox + 35, oy - 5), shapely.box(ox + 45, oy - 75, ox + 75, oy - 5)]
+    gpd.GeoDataFrame({"cls": [1, 2]}, geometry=polys, crs="EPSG:32633").to_file(tmp_path / "l.gpkg")
+    out = tmp_path / "t.npz"
+    tracemalloc.start()
+    try:
+        code, _, err = _run(cli, ["dataset", img, tmp_path / "l.gpkg", *NB, "--method", "B", "--count", "60",
+                                  "--patch-px", "9", "--split", "halves", "-o", out, "--no-quicklook"])
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert code == 0, err
+    assert peak < 400 * 2 ** 20  # the whole image would be 30 GB
+    with np.load(out) as z:
+        assert z["patches"].shape[0] == 60 and z["patches"].shape[1:] == (3, 9, 9)
+        assert np.all((z["x"] > ox) & (z["x"] < ox + 80) & (z["y"] < oy) & (z["y"] > oy - 80))

@@ -30,7 +30,7 @@ from geonav.errors import InputError, OutputError
 log = logging.getLogger(__name__)
 
 __all__ = ["BrokenOutput", "quiet_libtiff", "check_output_folder", "side_files", "input_side_files", "write_failure", "GdalErrors",
-           "verify_raster", "temp_name", "remove_stale_temporaries", "is_write_failure"]
+           "verify_raster", "temp_name", "remove_stale_temporaries", "is_write_failure", "pid_alive"]
 
 class BrokenOutput(OSError):
     """A written temporary that GDAL reported errors for, or that does not read back (internal: turned
@@ -319,7 +319,8 @@ def temp_name(target: str | os.PathLike) -> str:
     return os.path.join(parent, f".{base}.{os.getpid()}-{uuid.uuid4().hex[:6]}.tmp{ext}")
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """True if process ``pid`` exists (or cannot be checked): its temporaries are not stale."""
     if pid == os.getpid():
         return True
     try:
@@ -355,7 +356,7 @@ def remove_stale_temporaries(target: str | os.PathLike, *, legacy_age_s: float =
         p = os.path.join(parent, name)
         try:
             if m.group("pid") is not None:
-                if _alive(int(m.group("pid"))):
+                if pid_alive(int(m.group("pid"))):
                     continue
             elif now - os.path.getmtime(p) < legacy_age_s:
                 continue

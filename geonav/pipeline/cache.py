@@ -85,15 +85,23 @@ class BlockCache:
         self._size = sum(os.path.getsize(p) for p in self._entries())
 
     def _remove_stale_temporaries(self, *, older_than_s: float = 3600.0) -> None:
-        """Delete ``*.tmp`` left by a killed run (older than an hour: a live run renames within seconds)."""
+        """Delete ``*.tmp`` left by a killed run: those whose process (named in them) is gone, and any
+        older than an hour (a live run renames within seconds)."""
+        import re
         import time
+
+        from geonav.io.outputs import pid_alive
         now = time.time()
+        pid_of = re.compile(r"\.(\d+)-[0-9a-f]{6}\.tmp$")
         for sub in os.scandir(self.directory):
             if not sub.is_dir():
                 continue
             for e in os.scandir(sub.path):
                 try:
-                    if e.name.endswith(".tmp") and now - e.stat().st_mtime > older_than_s:
+                    if not e.name.endswith(".tmp"):
+                        continue
+                    m = pid_of.search(e.name)
+                    if (m and not pid_alive(int(m.group(1)))) or now - e.stat().st_mtime > older_than_s:
                         os.remove(e.path)
                 except OSError:
                     pass
@@ -138,7 +146,7 @@ class BlockCache:
         payload = buf.getvalue()
         blob = MAGIC + hashlib.sha256(payload).digest() + payload
         path = self._path(key)
-        tmp = f"{path}.{uuid.uuid4().hex[:8]}.tmp"
+        tmp = f"{path}.{os.getpid()}-{uuid.uuid4().hex[:6]}.tmp"  # the pid tells a killed run's leftovers apart
         try:
             os.makedirs(os.path.dirname(path), exist_ok=True)
             old = os.path.getsize(path) if os.path.exists(path) else 0

@@ -164,7 +164,26 @@ def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
         if src.dataset.dtypes[src.bands[0] - 1] != "uint8":
             raise InputError(f"{pair.image} is {src.dataset.dtypes[src.bands[0] - 1]}, but patches are stored as uint8; "
                              f"convert it first, e.g. gdal_translate -ot Byte -scale {pair.image} image8.tif")
-        pixels, valid = src.read()
+        labels = None
+        if grid.height * grid.width > HUGE_IMAGE_PX:
+            # a huge (often sparse) image: read only the labelled area, never the whole image
+            if pair.labels is not None and is_mask_file(pair.labels):
+                raise InputError(f"{pair.image} is {grid.height}x{grid.width} px, too large to read whole; give vector "
+                                 "labels (only their area is read) or cut the area out first: gdal_translate -srcwin")
+            labels = read_labels(grid, path=pair.labels, class_field=opts.class_field, classes=opts.classes,
+                                 label_files=opts.label_files, buffer_m=opts.buffer_m,
+                                 buffer_field=opts.buffer_field, labels_crs=opts.labels_crs)
+            win = _labelled_window(grid, labels.bounds, cfg.patch_px)
+            if win.height * win.width > HUGE_IMAGE_PX:
+                raise InputError(f"{pair.image}: the labelled area is {win.height}x{win.width} px, too large to read at "
+                                 f"once (limit {HUGE_IMAGE_PX:,} px); split the labels into smaller areas, or cut the "
+                                 f"image into pieces: gdal_translate -srcwin")
+            log.info("%s is %dx%d px: reading only the labelled area, %dx%d px at row %d, col %d", pair.image,
+                     grid.height, grid.width, win.height, win.width, win.row_off, win.col_off)
+            pixels, valid = src.read(win)
+            grid = grid.window_grid(win)
+        else:
+            pixels, valid = src.read()
         band_names, bands = src.band_names, src.bands
         if not valid.any():
             nd = sorted({v for v in src.dataset.nodatavals if v is not None})
@@ -182,14 +201,31 @@ def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
         masks = lm.masks & valid[None]
         names = lm.class_names
     else:
-        labels = read_labels(grid, path=pair.labels, class_field=opts.class_field, classes=opts.classes,
-                             label_files=opts.label_files, buffer_m=opts.buffer_m, buffer_field=opts.buffer_field,
-                             labels_crs=opts.labels_crs)
+        if labels is None:
+            labels = read_labels(grid, path=pair.labels, class_field=opts.class_field, classes=opts.classes,
+                                 label_files=opts.label_files, buffer_m=opts.buffer_m,
+                                 buffer_field=opts.buffer_field, labels_crs=opts.labels_crs)
         lm = burn_labels(labels, grid, all_touched=opts.all_touched, valid=valid)
         masks, names = lm.masks, lm.class_names
     labels_desc = os.path.abspath(pair.labels) if pair.labels is not None else "; ".join(opts.label_files)
     return _Loaded(os.fspath(pair.image), labels_desc, grid, pixels, valid, masks, tuple(names),
                    tuple(band_names), tuple(bands))
+
+
+#: images with more pixels than this are read only where they are labelled (:func:`_labelled_window`)
+HUGE_IMAGE_PX = 1 << 28
+
+
+def _labelled_window(grid, bounds, patch_px: int):
+    """The pixel window covering label ``bounds`` (grid CRS) grown by one patch, clipped to the image."""
+    from geonav.grid import Window
+    x0, y0, x1, y1 = bounds
+    rows, cols = grid.rowcol(np.array([x0, x1, x0, x1]), np.array([y0, y0, y1, y1]))
+    r0, r1 = int(rows.min()) - patch_px, int(rows.max()) + patch_px + 1
+    c0, c1 = int(cols.min()) - patch_px, int(cols.max()) + patch_px + 1
+    r0, c0 = max(r0, 0), max(c0, 0)
+    r1, c1 = min(r1, grid.height), min(c1, grid.width)
+    return Window(r0, c0, max(r1 - r0, 1), max(c1 - c0, 1))
 
 
 def _check_regions(regions: list[np.ndarray], cfg: DatasetConfig) -> str | None:
