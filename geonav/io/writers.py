@@ -133,8 +133,8 @@ def refuse_overwrite(outputs: Mapping[str, str | os.PathLike | None],
                 for w, side in written:
                     if same(w, p):
                         how = "" if side is None else f" ({os.path.basename(side)} is written beside it)"
-                        raise InputError(f"{option} {out} would overwrite {what} {shown if p == shown else p}{how}; "
-                                         "choose another output name")
+                        target = f"{what} {shown}" + ("" if p == shown else f" (its {os.path.basename(p)})")
+                        raise InputError(f"{option} {out} would overwrite {target}{how}; choose another output name")
             for other_opt, other in seen:
                 if any(same(w, other) for w, _ in written):
                     raise InputError(f"{other_opt} and {option} both name {out}; give each output its own name")
