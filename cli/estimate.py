@@ -21,11 +21,11 @@ def command(route, cost, profile, output, allow_low_cost):
 
     Exit status 0 either way; the last line says whether the battery (minus the reserve) suffices.
     """
-    from geonav.io.writers import refuse_overwrite
+    from geonav.pipeline.outputs import refuse_overwrite
     from geonav.pipeline.route import estimate_route
     from geonav_cli.route import render_route
 
-    refuse_overwrite({"-o": output}, {"the route": route, "the cost raster": cost, "the profile": profile})
+    refuse_overwrite({"output": output}, {"the route": route, "the cost raster": cost, "the profile": profile})
 
     summary = estimate_route(route, cost, profile=profile, out=output, allow_low_cost=allow_low_cost)
     render_route(summary, title=f"mission estimate for {route} on {cost}" + (f" (wrote {output})" if output else ""))

@@ -10,7 +10,7 @@ def write_ma_model(path, seed: int = 0, patch_px: int = 29, classes=("building",
     import torch
 
     from geonav.core.calibration import Calibration
-    from geonav.io.modelfile import save_model
+    from geonav.ml.bundle import save_model
     from geonav.ml.bundle import ModelBundle
     from geonav.ml.model import Architecture, ReferenceCNN
 

@@ -38,7 +38,7 @@ def test_stale_temporaries_of_a_dead_run_are_removed_live_ones_and_others_kept(t
 
 
 def test_cache_temporaries_of_a_dead_run_are_removed(tmp_path):
-    from geonav.pipeline.cache import BlockCache
+    from geonav.io.blockcache import BlockCache
     d = tmp_path / "cache"
     BlockCache(d)
     sub = d / "ab"

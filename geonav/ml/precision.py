@@ -47,16 +47,9 @@ class Precision:
         return self.requested == "bf16" and self.name == "fp32"
 
 
-@functools.lru_cache(maxsize=None)
 def _cpu_flags() -> frozenset[str]:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return frozenset(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return frozenset()
+    from geonav.io.cpuinfo import cpu_flags
+    return cpu_flags()
 
 
 def bf16_support(device: torch.device | str) -> tuple[bool, str]:
