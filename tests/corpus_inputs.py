@@ -106,7 +106,7 @@ def build_inputs(d) -> dict[str, str]:
     os.remove(d / "lines.dbf")
     f["nodbf"] = d / "lines.shp"
     from classify_helpers import make_bundle
-    from geonav.io.modelfile import save_model
+    from geonav.ml.bundle import save_model
     import torch
     nan_bundle = make_bundle(3)
     with torch.no_grad():
