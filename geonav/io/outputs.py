@@ -308,7 +308,7 @@ def verify_raster(path: str, *, height: int, width: int, count: int) -> None:
 
 
 _TEMP = re.compile(r"^\.(?P<base>.+)\.(?:(?P<pid>\d+)-)?[0-9a-f]{6,8}\.tmp(?P<ext>(?:\.[^.]+)?)"
-                   r"(?P<side>(?:\.aux\.xml|\.ovr|\.cog\.tif|-wal|-shm|-journal)?)$")
+                   r"(?P<side>(?:\.aux\.xml|\.ovr|\.ovr\d+\.tif|\.vrt|\.cog\.tif|-wal|-shm|-journal)?)$")
 
 
 def temp_name(target: str | os.PathLike) -> str:
