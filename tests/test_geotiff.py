@@ -124,7 +124,7 @@ def test_a_failure_while_averaging_blocks_leaves_no_temporary(tmp_path, monkeypa
     from geonav.io.overviews import BlockOverviews
     grid = RasterGrid(600, 700, Affine(1, 0, 0, 0, -1, 600), CRS.from_epsg(32620))
     monkeypatch.setattr(BlockOverviews, "add", lambda *a, **k: (_ for _ in ()).throw(OSError("disk full")))
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(OSError, match="disk (is )?full"):
         with GeoTiffWriter(tmp_path / "out.tif", grid, count=1, dtype="uint8", cog=True) as w:
             w.write(np.zeros((1, 600, 700), np.uint8))
     assert os.listdir(tmp_path) == []
