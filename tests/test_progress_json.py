@@ -33,10 +33,10 @@ def test_errors_become_one_json_event_with_the_one_line_message(tmp_path, run_cl
     assert len(ev) == 1 and ev[0]["event"] == "error" and ev[0]["exit_code"] == 1
     text = [line for line in err.splitlines() if not line.startswith("{")]
     assert text == [f"error: {ev[0]['message']}"] and "missing.tif" in ev[0]["message"]
-    # bad usage: exit 2, also reported as an event
+    # bad usage: exit 1 like every user mistake (README, "Exit status"), also reported as an event
     code, _, err = run_cli("--progress", "json", "route")
     ev = events(err)
-    assert code == 2 and ev[-1]["event"] == "error" and ev[-1]["exit_code"] == 2 and "COST" in ev[-1]["message"]
+    assert code == 1 and ev[-1]["event"] == "error" and ev[-1]["exit_code"] == 1 and "COST" in ev[-1]["message"]
 
 
 def test_progress_none_is_quiet_and_the_env_variable_selects_json(tmp_path, run_cli, monkeypatch):
