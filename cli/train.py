@@ -24,12 +24,22 @@ from geonav_cli.options import as_options, progress
 @click.option("--threads", type=int, default=2, show_default=True, help="torch CPU threads.")
 @click.option("--init", "init_model", type=click.Path(dir_okay=False), default=None,
               help="Start from this model file (fine-tune / resume); classes, bands and patch size must match.")
-@click.option("--width", type=float, default=1.0, show_default=True,
-              help="Scale the layer widths of a new network (0.5 halves, 2 doubles).")
+@click.option("--arch", type=click.Choice(["reference", "wide"]), default="reference", show_default=True,
+              help="reference: the thesis's network (6-50-100 units); wide: every layer twice as wide (same "
+                   "29 px window, same dense evaluation). --width overrides the factor.")
+@click.option("--width", type=float, default=None,
+              help="Scale the layer widths of a new network (0.5 halves, 2 doubles; default from --arch).")
 @click.option("--augment", type=click.Choice(["dihedral", "none"]), default="dihedral", show_default=True,
               help="dihedral: every batch in one of the 8 flips/quarter turns (exact for nadir imagery).")
 @click.option("--jitter", type=float, default=0.0, show_default=True,
               help="Brightness/contrast jitter J: normalised patch * U(1-J, 1+J) + U(-J, J), per pattern.")
+@click.option("--photometric", type=float, default=0.0, show_default=True,
+              help="Photometric augmentation strength P (0 = off, e.g. 0.2): random gamma, per-band gain, "
+                   "saturation, contrast, brightness and noise per pattern, for models used on other areas.")
+@click.option("--normalise", "normalisation", type=click.Choice(["dataset", "per-image"]), default="dataset",
+              show_default=True,
+              help="dataset: one band mean/std for all images; per-image: standardise every image by its own "
+                   "band statistics (training and classification alike).")
 @click.option("--weight-decay", type=float, default=0.0, show_default=True, help="L2 weight decay.")
 @click.option("--ema", type=float, default=0.0, show_default=True,
               help="Weight averaging: keep an exponential moving average of the weights with this decay per "
@@ -46,7 +56,8 @@ from geonav_cli.options import as_options, progress
 @click.option("--json", "json_file", type=click.Path(dir_okay=False), default=None,
               help="Also write the training report (history, test metrics) as JSON.")
 def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patience, seed, device, threads,
-            init_model, width, augment, jitter, weight_decay, ema, class_weights, calibration, prior, json_file):
+            init_model, arch, width, augment, jitter, photometric, normalisation, weight_decay, ema, class_weights,
+            calibration, prior, json_file):
     """Train on DATASET (from 'lrnav-geo dataset') and write a calibrated model file.
 
     \b
@@ -66,11 +77,13 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
                      {"the training set": dataset, "the initial model (--init)": init_model})
     from geonav_cli.evaluate import render_evaluation
 
+    if width is None:
+        width = 2.0 if arch == "wide" else 1.0
     if threads < 1:
         raise InputError(f"--threads {threads} must be >= 1")
     cfg = TrainConfig(epochs=epochs, optimizer=optimizer, batch=batch, lr=lr, mu=mu, lr_decay=lr_decay,
                       patience=patience, seed=seed, device=device, threads=threads, augment=augment, jitter=jitter,
-                      weight_decay=weight_decay, ema=ema, class_weights=class_weights)
+                      weight_decay=weight_decay, ema=ema, class_weights=class_weights, photometric=photometric)
 
     def on_epoch(rec: dict) -> None:
         click.echo(f"epoch {rec['epoch']:>2}/{epochs}  loss {rec['loss']:.4f}  test loss {rec['test_loss']:.4f}  "
@@ -79,7 +92,7 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
 
     with progress("train", unit="patterns") as cb:
         res = train_model(dataset, output, config=cfg, init=init_model, width=width, calibration=calibration,
-                          prior=prior, progress=cb, on_epoch=on_epoch)
+                          prior=prior, normalisation=normalisation, progress=cb, on_epoch=on_epoch)
     stop = f", stopped early after {len(res.history)}" if res.stopped_early else ""
     click.echo(f"wrote {output}: best epoch {res.best_epoch} of {epochs}{stop}, "
                f"{res.patterns_per_s:,.0f} patterns/s, {res.seconds:.0f} s")

@@ -160,7 +160,7 @@ CASES = [
      r"every pixel is nodata"),
     ("classify-model-nan-weights", ["classify", "{nan_model}", IMG, "-o", "{out}/p.tif"], r"NaN.*diverged"),
     ("evaluate-model-nan-weights", ["evaluate", "{nan_model}", "{train}"], r"NaN.*diverged"),
-    ("dataset-float-image", ["dataset", "{nanimg}", "{labels}", *NB, "-o", "{out}/t.npz"], r"float32"),
+    ("dataset-nan-image", ["dataset", "{nanimg}", "{labels}", *NB, "-o", "{out}/t.npz"], r"every pixel is nodata"),
     ("classify-model-garbage", ["classify", "{garbage_model}", IMG, "-o", "{out}/p.tif"], r"garbage\.lrnav"),
     ("classify-image-not-raster", ["classify", M, "{text_tif}", "-o", "{out}/p.tif"], r"notes\.tif"),
     ("classify-all-nodata-image", ["classify", M, "{allnodata}", "-o", "{out}/p.tif"], r"nodata|valid"),
