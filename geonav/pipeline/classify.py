@@ -43,7 +43,7 @@ def set_cpu_threads(threads: int | None) -> None:
 log = logging.getLogger(__name__)
 
 __all__ = ["BlockTask", "BlockEngine", "ClassifyResult", "Probabilities", "InputPlan", "plan_tasks", "prepare_input",
-           "classify_image", "classify_array", "open_image_for", "set_cpu_threads"]
+           "classify_image", "classify_array", "open_image_for", "set_cpu_threads", "task_cache_key"]
 
 Progress = Callable[[float, float], None]
 
@@ -580,6 +580,20 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
     return result
 
 
+def task_cache_key(engine: BlockEngine, task: BlockTask, pixels: np.ndarray, valid: np.ndarray) -> str:
+    """The block-cache key of one block (shared by ``classify``, ``batch`` and routing from imagery).
+
+    Hashes the block's input pixels and validity mask as read, with the model fingerprint, the
+    output window, the mode, the device type, the compute tile size and the precision
+    (:meth:`BlockEngine.block_key`).
+    """
+    import hashlib
+    h = hashlib.sha256(pixels.tobytes())
+    h.update(np.packbits(valid).tobytes())
+    h.update(str((pixels.dtype.str, pixels.shape)).encode())
+    return engine.block_key(h.hexdigest(), task.window)
+
+
 def _engine_for(engine: BlockEngine | None, bundle: ModelBundle, *, mode: str, device: str,
                 tile_px: int | None, precision: str = "fp32") -> BlockEngine:
     if engine is None or engine.bundle is not bundle or engine.geometry.mode != mode:
@@ -610,11 +624,7 @@ def _run_blocks(engine: BlockEngine, tasks: list[BlockTask],
         pixels, valid = read_block(task)
         key = cached = None
         if cache is not None:
-            import hashlib
-            h = hashlib.sha256(pixels.tobytes())
-            h.update(np.packbits(valid).tobytes())
-            h.update(str((pixels.dtype.str, pixels.shape)).encode())
-            key = engine.block_key(h.hexdigest(), task.window)
+            key = task_cache_key(engine, task, pixels, valid)
             cached = cache.get(key, shape=shape_of(task))
         return pixels, valid, key, cached
 
