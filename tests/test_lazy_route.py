@@ -220,7 +220,7 @@ def test_cli_refuses_bad_input_in_one_line(scene, tmp_path, run_cli, what):
     extra = [scene["cost"]] if what == "both" else []
     code, stdout, err = run_cli("route", *extra, "--model", model, "--image", img, *args, *pts)
     if what == "both":
-        assert code == 2 and "not both" in err
+        assert code == 1 and "not both" in err and len(err.strip().splitlines()) == 1  # usage errors exit 1
         return
     assert code == 1, err
     lines = err.strip().splitlines()
