@@ -61,7 +61,7 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
     from geonav.pipeline.classify import classify_image, set_cpu_threads
 
     refuse_overwrite({"output": output, "cost_path": cost_path},
-                     {"the model": model, "the input image": image, "the profile": profile})
+                     {"the model": model, "the input image": image, "the profile": profile}, styled=("cost_path",))
 
     set_cpu_threads(threads)
     if profile and not cost_path:

@@ -28,7 +28,7 @@ def command(probs, profile, output, block_px, compress, no_quicklook):
     from geonav.pipeline.outputs import refuse_overwrite
     from geonav.pipeline.costmap import recompute_cost
 
-    refuse_overwrite({"output": output}, {"the probability GeoTIFF": probs, "the profile": profile})
+    refuse_overwrite({"output": output}, {"the probability GeoTIFF": probs, "the profile": profile}, styled=("output",))
 
     try:
         with progress("cost", unit="km²") as cb:

@@ -3,7 +3,8 @@
 Commands live one per module and are imported only when invoked, so ``lrnav-geo --help`` stays
 instant (no torch, no rasterio import). A :class:`~geonav.errors.GeonavError` becomes a one-line
 message and exit 1, its parameter names (```labels_crs```) shown as options (``--labels-crs``,
-:func:`geonav_cli.options.flag_for`); bad usage exits 2 (click); a traceback is shown only with ``-v``.
+:func:`geonav_cli.options.flag_for`); so is bad usage (click's usage errors, one line too); a traceback is
+shown only with ``-v``.
 """
 from __future__ import annotations
 
@@ -111,9 +112,11 @@ def cli(argv=None) -> None:
         click.echo(interrupted, err=True)
         sys.exit(130)
     except click.ClickException as exc:
-        emit_event("error", message=exc.format_message(), exit_code=exc.exit_code)
-        exc.show()
-        sys.exit(exc.exit_code)
+        # every user mistake, click's usage errors included, is one line and exit 1 (README, "Exit status")
+        message = _one_line(exc)
+        emit_event("error", message=message, exit_code=1)
+        click.echo(f"error: {message}", err=True)
+        sys.exit(1)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
     except Exception as exc:  # noqa: BLE001 - the one place that turns errors into messages
@@ -130,6 +133,15 @@ def cli(argv=None) -> None:
         emit_event("error", message=message, exit_code=3)
         click.echo(message, err=True)
         sys.exit(3)
+
+
+def _one_line(exc: click.ClickException) -> str:
+    """A click error as one line, with the command to ask for help on a usage error."""
+    msg = " ".join(exc.format_message().split())
+    ctx = getattr(exc, "ctx", None)
+    if isinstance(exc, click.UsageError) and ctx is not None:
+        msg += f" (see: {ctx.command_path} --help)"
+    return msg
 
 
 if __name__ == "__main__":

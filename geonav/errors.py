@@ -26,7 +26,7 @@ from typing import Callable
 
 __all__ = ["GeonavError", "InputError", "RasterReadError", "VectorReadError", "MissingCRS",
            "UnsupportedGeoreference", "ExtentError", "ClassNameError", "DatasetError", "ModelFileError",
-           "ConfigError", "NoRouteError", "CacheError", "PARAM_REF"]
+           "ConfigError", "NoRouteError", "CacheError", "OutputError", "PARAM_REF"]
 
 #: A parameter reference inside a message: a Python name between single backticks (not a ``:role:`x```).
 PARAM_REF = re.compile(r"(?<![:`\w])`([A-Za-z_][A-Za-z0-9_]*)`(?!`)")
@@ -120,3 +120,7 @@ class CacheError(GeonavError, OSError):
 
 class MemoryFileError(InputError):
     """A pattern-memory file is not one, is damaged, or belongs to another model."""
+
+
+class OutputError(GeonavError, OSError):
+    """An output cannot be written: its folder is read-only, the disk is full, the file too large."""

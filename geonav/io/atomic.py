@@ -10,33 +10,44 @@ import contextlib
 import os
 import signal
 import threading
-import uuid
 from typing import Iterator, Mapping, Sequence
 
-from geonav.errors import InputError
+from geonav.errors import InputError, OutputError
 
 __all__ = ["atomic_path", "refuse_overwrite", "write_bytes_atomic", "ensure_folder"]
 
 
 @contextlib.contextmanager
-def atomic_path(target: str | os.PathLike) -> Iterator[str]:
+def atomic_path(target: str | os.PathLike, *, verify=None) -> Iterator[str]:
     """Yield a temporary path beside ``target``; rename it onto ``target`` only if the block succeeds.
 
-    The temporary name ends in ``.tmp.<ext>`` so GDAL still picks the right driver, and is removed on
-    any failure (including KeyboardInterrupt).
+    The temporary name is ``.<stem>.<pid>-<hex>.tmp<ext>`` (GDAL still picks the driver from the
+    extension); it is removed on any failure (including KeyboardInterrupt and SIGTERM), and temporaries
+    of ``target`` left by a killed run are removed first (:func:`geonav.io.outputs.remove_stale_temporaries`).
+    ``verify(tmp)``, if given, runs before the rename and raises if the file does not read back. A failed
+    write (disk full, file too large, read-only folder) raises :class:`~geonav.errors.OutputError`
+    naming the folder; an existing ``target`` is then left as it was.
     """
+    from geonav.io.outputs import check_output_folder, is_write_failure, remove_stale_temporaries, temp_name, \
+        write_failure
+
     target = os.fspath(target)
-    parent = os.path.dirname(os.path.abspath(target))
-    if not os.path.isdir(parent):
-        raise InputError(f"{target}: output folder {parent} does not exist; create it first")
-    base, ext = os.path.splitext(os.path.basename(target))
-    tmp = os.path.join(parent, f".{base}.{uuid.uuid4().hex[:8]}.tmp{ext}")
+    check_output_folder(target)
+    remove_stale_temporaries(target)
+    tmp = temp_name(target)
     previous = _raise_on_sigterm()
     try:
-        yield tmp
-        os.replace(tmp, target)
+        try:
+            yield tmp
+            if verify is not None:
+                verify(tmp)
+            os.replace(tmp, target)
+        except Exception as exc:
+            if is_write_failure(exc) and not isinstance(exc, OutputError):
+                raise write_failure(target, exc) from None
+            raise
     finally:
-        for leftover in (tmp, tmp + ".aux.xml", tmp + ".ovr"):
+        for leftover in (tmp, tmp + ".aux.xml", tmp + ".ovr", tmp + "-wal", tmp + "-shm", tmp + "-journal"):
             if os.path.exists(leftover):
                 os.remove(leftover)
         if previous is not None:
@@ -67,23 +78,33 @@ def _raise_on_sigterm():
 
 
 def refuse_overwrite(outputs: Mapping[str, str | os.PathLike | None],
-                     inputs: Mapping[str, str | os.PathLike | Sequence[str | os.PathLike] | None]) -> None:
-    """Refuse outputs that would replace an input file, two outputs naming one file, or a missing folder.
+                     inputs: Mapping[str, str | os.PathLike | Sequence[str | os.PathLike] | None], *,
+                     styled: Sequence[str] = ()) -> None:
+    """Refuse outputs that would replace an input file, two outputs naming one file, or a folder that is
+    missing, read-only or full.
 
-    Checked before any work, so a run never writes its first output and then fails on the second.
+    Checked before any work, so a run never writes its first output and then fails on the second. Every
+    output's side files count too (a GeoTIFF's ``.aux.xml``/``.ovr``, a GeoPackage's ``-wal``; for the
+    outputs named in ``styled``, a cost raster's ``.qml`` and ``.png`` quicklook), and so do an input's
+    own files (a shapefile's parts, an image's world file and ``.aux.xml``). Paths are compared resolved
+    (``..``, symbolic links) and with :func:`os.path.samefile` (hard links).
 
     Parameters
     ----------
     outputs : mapping parameter name -> output path (``None`` entries are ignored), e.g.
         ``{"probs_path": "x.tif"}``; messages name the parameter as ```probs_path``` (the CLI shows its option).
-    inputs : mapping description -> input path or paths, e.g. ``{"the input image": "ortho.tif"}``;
-        a shapefile input protects its ``.shx``/``.dbf``/``.prj``/``.cpg`` sidecars too.
+    inputs : mapping description -> input path or paths, e.g. ``{"the input image": "ortho.tif"}``
+    styled : parameter names (keys of ``outputs``) of cost rasters, with a style and quicklook beside them
 
     Raises
     ------
     InputError
         Naming the parameter (``param``), the file and what to do.
+    OutputError
+        An output folder is read-only or full.
     """
+    from geonav.io.outputs import check_output_folder, input_side_files, side_files
+
     def paths(v):
         if v is None:
             return []
@@ -99,20 +120,23 @@ def refuse_overwrite(outputs: Mapping[str, str | os.PathLike | None],
         for p in paths(value):
             protected.append((what, p, p))
             stem, ext = os.path.splitext(p)
-            if ext.lower() == ".shp":
+            if ext.lower() == ".shp":  # a shapefile's parts, present or not
                 protected += [(what, p, stem + e) for e in (".shx", ".dbf", ".prj", ".cpg")]
+            protected += [(what, p, side) for side in input_side_files(p) if os.path.exists(side)]
     seen: list[tuple[str, str]] = []
     for option, value in outputs.items():
         for out in paths(value):
-            parent = os.path.dirname(os.path.abspath(out))
-            if not os.path.isdir(parent):
-                raise InputError(f"{out}: output folder {parent} does not exist; create it first")
+            check_output_folder(out, param=option)
+            written = [(out, None)] + [(s, s) for s in side_files(out, cost=option in styled)]
             for what, shown, p in protected:
-                if same(out, p):
-                    raise InputError(f"`{option}` {out} would overwrite {what} {shown}; choose another output name",
-                                     param=option)
+                for w, side in written:
+                    if same(w, p):
+                        how = "" if side is None else f" ({os.path.basename(side)} is written beside it)"
+                        target = f"{what} {shown}" + ("" if p == shown else f" (its {os.path.basename(p)})")
+                        raise InputError(f"`{option}` {out} would overwrite {target}{how}; choose another output name",
+                                         param=option)
             for other_opt, other in seen:
-                if same(out, other):
+                if any(same(w, other) for w, _ in written):
                     raise InputError(f"`{other_opt}` and `{option}` both name {out}; give each output its own name",
                                      param=option)
             seen.append((option, out))

@@ -14,7 +14,7 @@ import rasterio
 import rasterio.shutil
 from rasterio.enums import Resampling
 
-from geonav.errors import InputError
+from geonav.errors import InputError, OutputError
 from geonav.grid import RasterGrid, Window
 from geonav.io.atomic import atomic_path
 
@@ -90,14 +90,23 @@ class GeoTiffWriter:
         return prof
 
     def __enter__(self) -> "GeoTiffWriter":
+        from geonav.io.outputs import GdalErrors, quiet_libtiff
+
+        quiet_libtiff()
         self._atomic = atomic_path(self.path)
         tmp = self._atomic.__enter__()
         self._tmp = tmp
+        # GDAL errors go to rasterio's logger (not GDAL's default printer) for the writer's whole life, and
+        # we collect the write errors GDAL only logs (e.g. in the block-cache flush at close)
+        self._env = rasterio.Env()
+        self._env.__enter__()
+        self._errs = GdalErrors().__enter__()
         try:
             self._open(tmp)
         except BaseException as exc:  # the temporary must not outlive a failed start
-            if self._ds is not None:
-                self._ds.close()
+            self._close_quietly()
+            self._errs.__exit__()
+            self._env.__exit__(None, None, None)
             self._atomic.__exit__(type(exc), exc, exc.__traceback__)
             raise
         return self
@@ -140,19 +149,42 @@ class GeoTiffWriter:
                 self._block_ovr = None
 
     def __exit__(self, exc_type, exc, tb) -> bool:
+        from geonav.io.outputs import is_write_failure, write_failure
+
         try:
-            if exc_type is None:
-                try:
-                    self._finish()
-                except BaseException as fin_exc:  # a failure while finishing must still remove the temporary
-                    self._atomic.__exit__(type(fin_exc), fin_exc, fin_exc.__traceback__)
-                    raise
-            else:
-                self._ds.close()
-            return bool(self._atomic.__exit__(exc_type, exc, tb))
+            finishing = False
+            try:
+                if exc_type is None:
+                    finishing = True
+                    self._finish()  # overviews, close, COG copy, then reopen the temporary to check it reads back
+                else:
+                    self._close_quietly()
+            except BaseException as fin_exc:  # a failure while finishing must still remove the temporary
+                exc_type, exc, tb = type(fin_exc), fin_exc, fin_exc.__traceback__
+            finally:
+                self._errs.__exit__()
+                self._env.__exit__(None, None, None)
+            # GDAL failing to write or finish our own file is a failed write, whatever its message says
+            if exc is not None and isinstance(exc, Exception) and not isinstance(exc, OutputError) and (
+                    self._errs.failed or is_write_failure(exc) or type(exc).__module__.startswith("rasterio")
+                    or (finishing and not isinstance(exc, (InputError, MemoryError)))):
+                exc = write_failure(self.path, exc, messages=self._errs.messages, tmp=self._tmp)
+                exc_type, tb = type(exc), None
+            if exc is None:
+                return bool(self._atomic.__exit__(None, None, None))
+            if not self._atomic.__exit__(exc_type, exc, tb):
+                raise exc
+            return True
         finally:
             if self._block_ovr is not None:
                 self._block_ovr.remove()  # the per-level temporaries, on every exit path
+
+    def _close_quietly(self) -> None:
+        if self._ds is not None:
+            try:
+                self._ds.close()
+            except Exception:  # noqa: BLE001 - already failing; the temporary is removed next
+                pass
 
     def _finish(self) -> None:
         try:
@@ -181,6 +213,10 @@ class GeoTiffWriter:
                 for leftover in (cog_tmp, self._tmp + ".vrt"):
                     if os.path.exists(leftover):
                         os.remove(leftover)
+        from geonav.io.outputs import BrokenOutput, verify_raster
+        if self._errs.failed:
+            raise BrokenOutput("; ".join(self._errs.messages[:2]))
+        verify_raster(self._tmp, height=self.grid.height, width=self.grid.width, count=self.count)
 
 
 def _overview_factors(height: int, width: int, min_px: int = 256) -> list[int]:

@@ -136,4 +136,12 @@ def read_model_file(path: str | os.PathLike) -> ModelRecord:
     except Exception as exc:  # noqa: BLE001 - any failure to parse the content means a corrupt file
         detail = str(exc).splitlines()[0] if str(exc) else ""
         raise ModelFileError(f"{path} is corrupt ({type(exc).__name__}: {detail}); retrain the model") from None
+    broken = [k for k, a in arrays.items() if a.dtype.kind == "f" and not np.all(np.isfinite(a))]
+    try:
+        norm = np.asarray([*doc.get("mean", []), *doc.get("std", [])], dtype=np.float64)
+    except (TypeError, ValueError):
+        norm = np.zeros(0)
+    if broken or not np.all(np.isfinite(norm)):
+        what = f"NaN or infinite weights ({', '.join(sorted(broken)[:3])})" if broken else "a NaN normalisation"
+        raise ModelFileError(f"{path} has {what}: its training diverged; retrain it (e.g. with a smaller learning rate)")
     return ModelRecord(arrays=arrays, doc=doc)

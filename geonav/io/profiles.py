@@ -46,6 +46,9 @@ def load_profile(path: str | os.PathLike | None) -> MissionProfile:
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such profile; check the path or omit `profile` for the defaults",
                           param="profile") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc}); fix the file", param="profile") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path} is a folder, not a profile TOML file", param="profile") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        why = "not text (a binary file?)" if isinstance(exc, UnicodeDecodeError) else f"not valid TOML ({exc})"
+        raise ConfigError(f"{path}: {why}; give a mission profile TOML (see docs/profiles.md)", param="profile") from None
     return MissionProfile.from_dict(data, source=path)

@@ -23,6 +23,7 @@ from geonav.grid import RasterGrid, Window
 
 log = logging.getLogger(__name__)
 _SHADOW_WARNED: set[str] = set()  # files whose nodata-over-alpha warning was given
+_NAN_WARNED: set[str] = set()  # files whose "NaN is nodata" note was given
 
 __all__ = ["RasterSource", "open_raster", "read_window", "parse_bands", "grid_of", "alpha_bands", "read_pixels",
            "sample_pixels", "sample_band_stats", "sample_value_range"]
@@ -281,7 +282,12 @@ def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: boo
     except RasterioIOError as exc:
         raise RasterReadError(f"{dataset.name}: read failed at {inner} ({_first_line(exc)}); the file may be truncated") from None
     if floating:  # NaN/inf is never data, nodata tag or not: a NaN in any band makes the pixel invalid
-        valid &= np.isfinite(out).all(axis=0)
+        finite = np.isfinite(out).all(axis=0)
+        if not finite[sl].all() and dataset.name not in _NAN_WARNED and all(
+                dataset.nodatavals[b - 1] is None for b in bands):
+            _NAN_WARNED.add(dataset.name)  # said once per file
+            log.warning("%s holds NaN/inf pixels and has no nodata value; they are treated as nodata", dataset.name)
+        valid &= finite
     return out, valid
 
 
