@@ -94,7 +94,7 @@ def format_resolution(grid) -> str:
     axes = grid.crs.axis_info
     unit = axes[0].unit_name if axes else "metre"
     symbol = _UNIT_SYMBOL.get(unit, unit)
-    size = f"{xres:g}" if xres == yres else f"{xres:g} x {yres:g}"
+    size = f"{xres:g}" if f"{xres:g}" == f"{yres:g}" else f"{xres:g} x {yres:g}"  # as printed, not to 1e-13
     if symbol == "m":
         return f"{size} m"
     dx, dy = grid.step_lengths_m()

@@ -11,6 +11,9 @@ from geonav_cli.options import format_resolution
 def test_metre_crs_prints_metres_only():
     grid = RasterGrid(10, 10, Affine(0.5, 0, 500000.0, 0, -0.5, 5000000.0), CRS.from_epsg(32633))
     assert format_resolution(grid) == "0.5 m"
+    # the Massachusetts tile's x and y pixel sizes differ in the 13th digit: one size, as before
+    ma = RasterGrid(10, 10, Affine(0.9990434927259951, 0, 0, 0, -0.99904349272604, 0), CRS.from_epsg(26986))
+    assert format_resolution(ma) == "0.999043 m"
 
 
 @pytest.mark.parametrize("epsg, res", [(2249, 1.0), (2272, 2.0)])  # State Plane MA / PA, US survey feet
