@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from geonav.core.astar import DIRECTIONS_8, _step_lengths
+from geonav.core.astar import DIRECTIONS_8, _per_row, _step_lengths
 from geonav.errors import InputError, NoRouteError
 
 log = logging.getLogger(__name__)
@@ -265,16 +265,6 @@ class IncrementalPlanner:
         for u in nodes:
             _update_vertex(int(u), self._g, self._rhs, self._pos, self._hk1, self._hk2, self._hnode, self._size,
                            self._flat(self.start), self._km, self._Wp, self._hscale[0], self._hscale[1])
-
-
-def _per_row(v, H: int, name: str) -> np.ndarray:
-    a = np.asarray(v, dtype=np.float64)
-    a = np.full(H, float(a)) if a.ndim == 0 else a
-    if a.shape != (H,):
-        raise InputError(f"{name} must be a number or an array of {H} per-row lengths, got shape {a.shape}")
-    if not (np.all(np.isfinite(a)) and np.all(a > 0)):
-        raise InputError(f"{name} must be finite and > 0 metres")
-    return np.ascontiguousarray(a)
 
 
 # --- numba kernels ---------------------------------------------------------------------------------
