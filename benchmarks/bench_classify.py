@@ -1,6 +1,6 @@
 """Classification engine speed against the machine's matmul ceiling and a plain torch pass, same run.
 
-Usage: ``.venv/bin/python benchmarks/bench_classify.py [--threads 2] [--side 640] [--memory]``
+Usage: ``.venv/bin/python benchmarks/bench_classify.py [--threads 2] [--side 2500] [--repeat 3] [--memory]``
 
 Measured, interleaved ``--repeat`` times (the machine is shared; the best of each is kept), on scenes
 built by mirror-tiling the real Massachusetts sample tile (dense: ``--side`` px square; fast: 4x the
@@ -16,8 +16,8 @@ side, so both modes produce the same number of output pixels):
 4. ours, end to end: ``classify_image`` with a cost raster (read, classify, calibrate, cost, write both
    COGs with overviews, .qml, quicklook), dense and fast; reported against compute alone and against
    the compute time measured inside the same run;
-5. with ``--memory``: peak resident memory (VmHWM) of a fast end-to-end run on a 1 km^2 and a 16 km^2
-   scene, each in a fresh subprocess.
+5. with ``--memory``: peak resident memory (VmHWM) of a fast end-to-end run on 1, 16 and 64 km^2
+   scenes (``--memory-sides``), each in a fresh subprocess.
 
 Exact work: 133 350 multiply-adds per dense output pixel (266.7 kFLOP), 134 750 per fast output
 pixel (one per 16 input pixels). s/km^2 is quoted at 0.8 m pixels (1 562 500 pixels per km^2).
@@ -191,9 +191,11 @@ class Ceiling:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--side", type=int, default=640, help="scene side in px (640 px = 0.26 km2 at 0.8 m)")
+    ap.add_argument("--side", type=int, default=2500, help="dense scene side in px (2500 px = 4 km2 at 0.8 m, the issue-14 scene; "
+                    "the fast scene has 4x the side)")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--memory", action="store_true", help="also peak memory of 1 km2 vs 16 km2 fast runs")
+    ap.add_argument("--memory", action="store_true", help="also peak memory of fast runs on 1, 16 and 64 km2")
+    ap.add_argument("--memory-sides", default="1250,5000,10000", help="scene sides (px) of the --memory runs")
     ap.add_argument("--precisions", default="fp32,bf16", help="CNN precisions to measure (bf16 only where supported)")
     ap.add_argument("--memory-child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--tmp", default=None, help=argparse.SUPPRESS)
@@ -269,7 +271,7 @@ def main() -> int:
                   f"end to end / its own compute time: best {min(internal[(mode, prec)]):.3f}")
         if args.memory:
             env = dict(os.environ, BENCH_THREADS=str(args.threads))
-            for side in (1250, 5000):
+            for side in (int(v) for v in args.memory_sides.split(",")):
                 path = os.path.join(tmp, f"mem{side}.tif")
                 write_scene(path, side)
                 out = subprocess.run([sys.executable, __file__, "--memory-child", path, "--tmp", tmp],

@@ -119,7 +119,8 @@ def test_outputs_are_cogs_with_cost_style_and_quicklook(tmp_path, bundle, engine
     for f in ("p.tif", "cost.tif"):
         with rasterio.open(tmp_path / f) as ds:
             st = ds.tags(ns="IMAGE_STRUCTURE")
-            assert st["LAYOUT"] == "COG" and st["COMPRESSION"] == "ZSTD" and st["PREDICTOR"] == "3"
+            # float32: no predictor (measured: the float predictor cost 0.2 s of CPU per 100 MB for 8 % of size)
+            assert st["LAYOUT"] == "COG" and st["COMPRESSION"] == "ZSTD" and st.get("PREDICTOR", "1") == "1"
             assert ds.profile["tiled"]
     probs, *_ = read_all(tmp_path / "p.tif")
     cost, _, cdesc, *_ = read_all(tmp_path / "cost.tif")

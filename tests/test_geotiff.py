@@ -78,7 +78,7 @@ def _gdal_average_overviews(tmp_path, data, grid, nodata, factors):
         return [ds.read(out_shape=(data.shape[0], -(-grid.height // f), -(-grid.width // f))) for f in factors]
 
 
-@pytest.mark.parametrize("dtype,nodata", [("float32", float("nan")), ("uint8", 255)])
+@pytest.mark.parametrize("dtype,nodata", [("float32", float("nan")), ("uint8", 255), ("float32", -9999.0)])
 def test_cog_overviews_built_from_the_blocks_match_gdals(tmp_path, dtype, nodata):
     """Blocks on the coarsest overview grid: overviews are averaged from the blocks as written (no re-read);
     the first level equals GDAL's average of the same pixels, and the file is a COG."""
@@ -102,8 +102,9 @@ def test_cog_overviews_built_from_the_blocks_match_gdals(tmp_path, dtype, nodata
         levels = [ds.read(out_shape=(2, -(-1100 // f), -(-1300 // f))) for f in factors]
     oracle = _gdal_average_overviews(tmp_path, data, grid, nodata, factors)
     np.testing.assert_allclose(levels[0].astype(float), oracle[0].astype(float), atol=1 if dtype == "uint8" else 1e-4)
-    assert np.array_equal(np.isnan(levels[0]) if dtype == "float32" else levels[0] == 255,
-                          np.isnan(oracle[0]) if dtype == "float32" else oracle[0] == 255)
+    missing = (lambda v: np.isnan(v)) if np.isnan(nodata) else (lambda v: v == nodata)
+    assert np.array_equal(missing(levels[0]), missing(oracle[0]))
+    assert not np.isnan(levels[0]).any() or np.isnan(nodata)  # a numeric nodata stays numeric in the overviews
     assert sorted(os.listdir(tmp_path)) == ["cog.tif", "oracle.tif"]
 
 

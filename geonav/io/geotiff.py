@@ -206,7 +206,7 @@ class GeoTiffWriter:
                 level = {} if self.level is None else {"level": self.level}
                 # NUM_THREADS: the COG driver compresses tiles on all cores (nothing else runs by now)
                 rasterio.shutil.copy(src, cog_tmp, driver="COG", compress=self.compress.upper(),
-                                     predictor="YES", **level, blocksize=max(16, min(self.geotiff_tile_px, 512) // 16 * 16),
+                                     predictor=("NO" if self.dtype == "float32" else "YES"), **level, blocksize=max(16, min(self.geotiff_tile_px, 512) // 16 * 16),
                                      overviews="FORCE_USE_EXISTING", BIGTIFF="IF_SAFER", num_threads="ALL_CPUS")
                 os.replace(cog_tmp, self._tmp)
             finally:

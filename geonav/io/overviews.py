@@ -16,7 +16,6 @@ falls back to GDAL's own overview building when one does not.
 from __future__ import annotations
 
 import os
-import warnings
 import xml.etree.ElementTree as ET
 from typing import Sequence
 
@@ -122,18 +121,35 @@ def _halve_until(a: np.ndarray, k: int, nodata) -> np.ndarray:
 
 
 def _halve(a: np.ndarray, nodata) -> np.ndarray:
+    """One 2 x 2 halving: the mean of the valid pixels of each cell (NaN, or ``nodata``, where none is).
+
+    Four strided views summed in float32 (a masked sum and count only where something is missing):
+    ``np.nanmean`` over a reshaped copy did the same about 5x slower and was most of the writer's CPU.
+    """
     C, h, w = a.shape
     h2, w2 = -(-h // 2), -(-w // 2)
-    x = a.astype(np.float32, copy=False) if a.dtype.kind != "f" else a
-    if nodata is not None and not (isinstance(nodata, float) and np.isnan(nodata)):
-        x = np.where(a == nodata, np.float32(np.nan), x.astype(np.float32, copy=False))
+    x = a if a.dtype == np.float32 else a.astype(np.float32)
     if h % 2 or w % 2:  # a partial last row/column: its coarse pixel averages what is there
         x = np.pad(x, ((0, 0), (0, h2 * 2 - h), (0, w2 * 2 - w)), constant_values=np.nan)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-nodata 2 x 2 cells: NaN, as intended
-        m = np.nanmean(x.reshape(C, h2, 2, w2, 2), axis=(2, 4))
+    q = (x[:, 0::2, 0::2], x[:, 1::2, 0::2], x[:, 0::2, 1::2], x[:, 1::2, 1::2])
+    miss = [np.isnan(v) for v in q] if (a.dtype.kind == "f" or h % 2 or w % 2) else None
+    if nodata is not None and not (isinstance(nodata, float) and np.isnan(nodata)):
+        eq = [v == np.float32(nodata) for v in q]
+        miss = eq if miss is None else [m | e for m, e in zip(miss, eq)]
+    if miss is None or not any(m.any() for m in miss):
+        m = (q[0] + q[1]) + (q[2] + q[3])
+        m *= np.float32(0.25)
+    else:
+        s = np.zeros(q[0].shape, np.float32)
+        n = np.zeros(q[0].shape, np.float32)
+        for v, mm in zip(q, miss):
+            s += np.where(mm, np.float32(0), v)
+            n += ~mm
+        with np.errstate(invalid="ignore", divide="ignore"):
+            m = s / n  # 0 / 0: NaN, a cell with no valid pixel
     if a.dtype.kind == "f":
+        if nodata is not None and not np.isnan(nodata):
+            m = np.where(np.isnan(m), np.float32(nodata), m)
         return m.astype(a.dtype, copy=False)
     fill = nodata if nodata is not None else 0
-    out = np.where(np.isnan(m), fill, np.floor(m + 0.5))
-    return out.astype(a.dtype)
+    return np.where(np.isnan(m), fill, np.floor(m + 0.5)).astype(a.dtype)

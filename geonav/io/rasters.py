@@ -342,25 +342,58 @@ def _first_line(exc: BaseException) -> str:
     return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
 
 
-def sample_pixels(source: RasterSource, *, max_side_px: int = 1024) -> tuple[np.ndarray, np.ndarray]:
-    """``(pixels (C, h, w), valid (h, w))`` of the whole raster decimated to at most ``max_side_px``.
+def sample_pixels(source: RasterSource, *, max_side_px: int = 1024,
+                  decode_budget_px: int = 4 * 1024 * 1024) -> tuple[np.ndarray, np.ndarray]:
+    """``(pixels (C, h, w), valid (h, w))``: a spatially even sample of the raster's pixels, for statistics.
 
-    Nearest-neighbour decimation (GDAL uses overviews where there are any); NaN is invalid.
+    A raster with overviews, or one small enough that decoding all of it costs at most
+    ``decode_budget_px`` pixels, is read whole, decimated to at most ``max_side_px`` on its longer side
+    (nearest neighbour; GDAL uses the overviews). A larger one without overviews would have every block
+    decoded by such a read (2.4 s of a 9.6 s classification of a 10 000 px square deflate image,
+    measured), so whole storage blocks spread evenly over the raster are read instead, up to
+    ``decode_budget_px`` pixels in all, each thinned to keep about ``max_side_px`` squared pixels; the
+    blocks are then laid side by side (the result is a sample, not a map). NaN is invalid.
     """
     ds = source.dataset
-    step = max(1, int(np.ceil(max(ds.height, ds.width) / max_side_px)))
-    shape = (len(source.bands), max(1, ds.height // step), max(1, ds.width // step))
+    bands = list(source.bands)
+    bh, bw = ds.block_shapes[0] if ds.block_shapes else (ds.height, ds.width)
+    n_br, n_bc = -(-ds.height // bh), -(-ds.width // bw)
+    n_blocks = max(1, decode_budget_px // (bh * bw))
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", NodataShadowWarning)
-            data = ds.read(list(source.bands), out_shape=shape, resampling=rasterio.enums.Resampling.nearest)
-            masks = ds.read_masks(list(source.bands), out_shape=shape, resampling=rasterio.enums.Resampling.nearest)
+            if ds.overviews(bands[0]) or n_br * n_bc <= n_blocks:
+                step = max(1, int(np.ceil(max(ds.height, ds.width) / max_side_px)))
+                shape = (len(bands), max(1, ds.height // step), max(1, ds.width // step))
+                data = ds.read(bands, out_shape=shape, resampling=rasterio.enums.Resampling.nearest)
+                masks = ds.read_masks(bands, out_shape=shape, resampling=rasterio.enums.Resampling.nearest)
+            else:
+                data, masks = _sample_blocks(ds, bands, (bh, bw), (n_br, n_bc), n_blocks, max_side_px ** 2)
     except RasterioIOError as exc:
         raise RasterReadError(f"{source.path}: read failed ({_first_line(exc)}); the file may be truncated") from None
     valid = _combine_masks(ds, source.bands, masks)
     if data.dtype.kind == "f":
         valid &= np.isfinite(data).all(axis=0)
     return data, valid
+
+
+def _sample_blocks(ds, bands: list[int], block: tuple[int, int], n: tuple[int, int], n_blocks: int,
+                   keep_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """About ``n_blocks`` whole storage blocks on an even lattice, thinned to ``keep_px`` pixels, side by side."""
+    (bh, bw), (n_br, n_bc) = block, n
+    g_r = int(np.clip(round(np.sqrt(n_blocks * n_br / n_bc)), 1, n_br))
+    g_c = int(np.clip(n_blocks // g_r, 1, n_bc))
+    rows = np.unique(np.linspace(0, n_br - 1, g_r).round().astype(int))
+    cols = np.unique(np.linspace(0, n_bc - 1, g_c).round().astype(int))
+    step = max(1, int(np.ceil(np.sqrt(len(rows) * len(cols) * bh * bw / keep_px))))
+    data, masks = [], []
+    for r in rows:
+        for c in cols:
+            win = rasterio.windows.Window(int(c) * bw, int(r) * bh, min(bw, ds.width - int(c) * bw),
+                                          min(bh, ds.height - int(r) * bh))
+            data.append(ds.read(bands, window=win)[:, ::step, ::step].reshape(len(bands), 1, -1))
+            masks.append(ds.read_masks(bands, window=win)[:, ::step, ::step].reshape(len(bands), 1, -1))
+    return np.concatenate(data, axis=2), np.concatenate(masks, axis=2)
 
 
 def sample_band_stats(source: RasterSource, *, max_side_px: int = 1024) -> tuple[np.ndarray, np.ndarray]:
