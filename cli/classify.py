@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from geonav_cli.options import echo_precision, format_resolution, precision_option, progress
+from geonav_cli.options import echo_precision, format_resolution, precision_option, progress, rescale_option
 
 
 @click.command(name="classify")
@@ -31,11 +31,7 @@ from geonav_cli.options import echo_precision, format_resolution, precision_opti
 @click.option("--compress", type=click.Choice(["zstd", "deflate"]), default="zstd", show_default=True,
               help="GeoTIFF compression (with predictor); deflate for readers with GDAL older than 2.3.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the cost quicklook PNG.")
-@click.option("--rescale", default=None, metavar="auto|FACTOR|LO,HI",
-              help="Map the image's values linearly into the model's training range: auto (match the "
-                   "image's 0.5-99.5 percentiles to the model's), a factor (e.g. 0.0625 for 12-bit data "
-                   "given to an 8-bit model) or LO,HI (image values mapped to 0..255 for an 8-bit model, else to "
-                   "the model's training range).")
+@rescale_option()
 @click.option("--no-resample", is_flag=True,
               help="Refuse an image whose GSD differs from the model's instead of resampling it to the "
                    "model's GSD.")

@@ -113,6 +113,15 @@ def precision_option(default: str = "auto"):
                              "bf16 where the hardware has it, else fp32.")
 
 
+def rescale_option():
+    """--rescale auto|FACTOR|LO,HI for the commands that classify imagery (classify, batch)."""
+    return click.option("--rescale", default=None, metavar="auto|FACTOR|LO,HI",
+                        help="Map the image's values linearly into the model's training range: auto (match the "
+                             "image's 0.5-99.5 percentiles to the model's), a factor (e.g. 0.0625 for 12-bit data "
+                             "given to an 8-bit model) or LO,HI (image values mapped to 0..255 for an 8-bit model, "
+                             "else to the model's training range). batch decides it once per mosaic of tiles.")
+
+
 def echo_precision(precision: str, reason: str, requested: str) -> None:
     """One line saying which precision ran and why. A bf16 request that fell back to fp32 was already
     reported by the library's warning (once per process), so it is not repeated."""

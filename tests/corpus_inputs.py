@@ -133,6 +133,13 @@ def build_inputs(d) -> dict[str, str]:
     f["unknown_toml"] = d / "unknown.toml"
     (d / "notroute.geojson").write_text(json.dumps({"type": "FeatureCollection", "features": []}))
     f["notroute"] = d / "notroute.geojson"
+    # 12-bit data stored x16 as uint16 (a 0..255 model refuses it without --rescale), a model trained at 2 m
+    f["img16"] = tif(d / "img16.tif", img.astype(np.uint16) * 16)
+    from geonav.ml.bundle import load_model
+    gsd_bundle = load_model(f["model"])
+    gsd_bundle.gsd_m = 2.0
+    save_model(d / "gsd2m.lrnav", gsd_bundle)
+    f["gsd_model"] = d / "gsd2m.lrnav"
     os.symlink(f["img"], d / "img_link.tif")
     f["img_link"] = d / "img_link.tif"
     f = {k: str(v) for k, v in f.items()}

@@ -177,6 +177,15 @@ CASES = [
     ("route-zone-not-vector", ["route", "{cost}", "--start", _lonlat(3, 3), "--goal", _lonlat(90, 90), "--exclude",
                                "{text_tif}", "-o", "{out}/r.geojson"], r"notes\.tif"),
     ("estimate-route-missing", ["estimate", "{inputs}/none.geojson", "{cost}"], r"none\.geojson"),
+    # --- value range and GSD (issue 11): classify and batch refuse alike, naming the fix ---
+    ("classify-uint16-without-rescale", ["classify", M, "{img16}", "-o", "{out}/p.tif"],
+     r"img16\.tif: band 1 holds values .*--rescale"),
+    ("batch-uint16-without-rescale", ["batch", M, "{img16}", "-o", "{out}/b"],
+     r"img16\.tif: band 1 holds values .*--rescale"),
+    ("batch-rescale-not-understood", ["batch", M, "{img16}", "-o", "{out}/b", "--rescale", "twice"],
+     r"--rescale 'twice' is not understood"),
+    ("batch-gsd-not-the-models", ["batch", "{gsd_model}", IMG, "-o", "{out}/b"],
+     r"img\.tif: a GSD of 0\.8 m, but the model was trained at 2 m and batch does not resample.*gdalwarp.*classify"),
 ]
 
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from geonav.errors import InputError
 
-__all__ = ["DTYPES", "PERCENTILES", "patch_dtype", "value_range", "merge_ranges", "check_value_range",
+__all__ = ["DTYPES", "PERCENTILES", "patch_dtype", "value_range", "band_stats", "merge_ranges", "check_value_range",
            "parse_rescale", "nominal_range", "fold_rescale", "standardise_patches", "ValueRangeError"]
 
 #: image types carried through datasets, models and classification
@@ -65,6 +65,34 @@ def value_range(pixels: np.ndarray, valid: np.ndarray | None = None) -> np.ndarr
         if v.size:
             out[b] = np.percentile(v.astype(np.float64), PERCENTILES)
     return out
+
+
+def band_stats(pixels: np.ndarray, valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-band mean and standard deviation (floored at 1e-6) of the valid, finite pixels.
+
+    The statistics a per-image model standardises an image by (``(pixel - mean) / std``).
+
+    Parameters
+    ----------
+    pixels : ndarray, shape (C, H, W)
+    valid : ndarray of bool, shape (H, W), optional
+        Default: every pixel; non-finite values of a float image never count.
+
+    Returns
+    -------
+    mean, std : ndarray of float64, shape (C,)
+        Mean 0 and std 1 when no pixel is valid.
+    """
+    c = pixels.shape[0]
+    keep = np.ones(pixels.shape[1:], dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    if pixels.dtype.kind == "f":
+        keep = keep & np.isfinite(pixels).all(axis=0)
+    mean, std = np.zeros(c), np.ones(c)
+    if keep.any():
+        for b in range(c):
+            v = pixels[b][keep].astype(np.float64)
+            mean[b], std[b] = v.mean(), max(float(v.std()), 1e-6)
+    return mean, std
 
 
 def merge_ranges(ranges) -> np.ndarray:

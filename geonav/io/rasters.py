@@ -364,15 +364,13 @@ def sample_pixels(source: RasterSource, *, max_side_px: int = 1024) -> tuple[np.
 
 
 def sample_band_stats(source: RasterSource, *, max_side_px: int = 1024) -> tuple[np.ndarray, np.ndarray]:
-    """Per-band mean and std (floored at 1e-6) of a raster's valid pixels, from :func:`sample_pixels`."""
+    """Per-band mean and std (floored at 1e-6) of a raster's valid pixels, from :func:`sample_pixels`
+    (:func:`geonav.core.radiometry.band_stats`; every pixel of an image up to ``max_side_px`` on its
+    longer side, a nearest-neighbour decimation of a larger one)."""
+    from geonav.core.radiometry import band_stats
+
     data, valid = sample_pixels(source, max_side_px=max_side_px)
-    c = data.shape[0]
-    mean, std = np.zeros(c), np.ones(c)
-    if valid.any():
-        for b in range(c):
-            v = data[b][valid].astype(np.float64)
-            mean[b], std[b] = v.mean(), max(float(v.std()), 1e-6)
-    return mean, std
+    return band_stats(data, valid)
 
 
 def sample_value_range(source: RasterSource, *, max_side_px: int = 1024) -> np.ndarray:

@@ -70,6 +70,7 @@ class BatchResult:
     scheduler: str = ""
     outputs: list[str] = field(default_factory=list)
     dry_run: bool = False
+    notes: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -107,6 +108,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
               tls: tuple[str, str, str] | None = None,
               dry_run: bool = False, retry_failed: bool = False, costmap_only: bool = False,
               quicklook: bool = True, dashboard: bool = False, precision: str = "fp32",
+              rescale: str | float | None = None,
               progress: Progress | None = None, on_event: Events | None = None) -> BatchResult:
     """Classify every tile of ``inputs`` into ``outdir`` on a Dask cluster (see the module docstring).
 
@@ -135,6 +137,11 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
         Redo tiles recorded as failed (otherwise they are reported again and kept).
     costmap_only : bool
         Only recompute the cost tiles from existing probability tiles with ``profile`` (no CNN).
+    rescale : None, "auto", float or "LO,HI"
+        Map the tiles' values linearly into the model's training range, as
+        :func:`geonav.pipeline.classify.classify_image` does an image's. The value range (and ``auto``,
+        and a per-image model's band statistics) is decided once per group, on the VRT of all its
+        tiles, so every tile of one mosaic gets the same normalisation and seams stay seamless.
     progress : callable(done_km2, total_km2), optional
     on_event : callable(dict), optional
         JSON-serialisable events: ``plan``, ``cluster``, ``tile``, ``done``.
@@ -148,13 +155,17 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     ------
     InputError, MissingCRS, ModelFileError
         Inputs that match nothing, mixed band counts, a tile without CRS, an output folder holding
-        another model's batch, ``costmap_only`` without probability tiles.
+        another model's batch, ``costmap_only`` without probability tiles, tiles at another GSD than
+        the model's (batch does not resample; nothing is written).
+    ValueRangeError
+        A group's values do not fit the model's training range and ``rescale`` does not map them
+        (nothing is written).
     """
     t0 = time.perf_counter()
     emit = on_event or (lambda e: None)
     from geonav.ml.bundle import load_model
     from geonav.ml.dense import DEFAULT_TILE_PX, bundle_fingerprint
-    from geonav.pipeline.classify import open_image_for
+    from geonav.pipeline.classify import open_image_for, prepare_input
 
     model_path = os.path.abspath(os.fspath(model_path))
     if dtype not in ("float32", "uint8"):
@@ -195,25 +206,33 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     if inside:
         raise InputError(f"input {inside[0]} lies inside the output folder {outdir}; choose an `outdir` apart "
                          f"from the inputs", param="outdir")
-    scratch = scratch_folder() if dry_run else None
-    if scratch is not None:
-        work = scratch.name
-    else:
+    # each group's input, checked and normalised once on a VRT of all its tiles, before anything is written
+    norms: dict[str, tuple | None] = {}
+    notes: list[str] = []
+    with scratch_folder() as scratch:
+        for g in groups:
+            write_group_mosaic(g, os.path.join(scratch, f"mosaic-{g.label}.vrt"))
+            if costmap_only:  # no CNN: the probabilities are there; the model must still fit the tiles
+                with open_image_for(bundle, g.mosaic_path):
+                    pass
+                norms[g.label] = None
+                continue
+            _refuse_other_gsd(bundle, g)
+            plan = prepare_input(bundle, g.mosaic_path, rescale=rescale, name=_group_name(g))
+            norms[g.label] = (plan.mean, plan.std)
+            notes += plan.notes
+    norm_fps = {label: None if n is None else _norm_fingerprint(bundle, *n) for label, n in norms.items()}
+    if not dry_run:
         tiles_dir, work = prepare_outdir(outdir)
-    try:
-        for g in groups:  # the VRT each group's tiles are read through; the model must fit it
+        for g in groups:  # the VRT each group's tiles are read through
             write_group_mosaic(g, os.path.join(work, f"mosaic-{g.label}.vrt"))
-            with open_image_for(bundle, g.mosaic_path):
-                pass
-    finally:
-        if scratch is not None:
-            scratch.cleanup()
     tile_of = {t.name: (g, t) for g in groups for t in g.tiles}
     emit({"event": "plan", "groups": [g.describe() for g in groups], "tiles": len(tile_of) + len(unreadable),
           "unreadable": [u.name for u in unreadable]})
 
     # --- what is done already ------------------------------------------------------------------
-    res = BatchResult(outdir, [g.describe() for g in groups], len(tile_of) + len(unreadable), dry_run=dry_run)
+    res = BatchResult(outdir, [g.describe() for g in groups], len(tile_of) + len(unreadable), dry_run=dry_run,
+                      notes=notes)
     res.area_km2 = sum(g.area_km2 for g in groups)
     keys = {name: g.inputs_key(t, geometry) for name, (g, t) in tile_of.items()}
     plan: dict[str, str] = {}  # name -> "classify" | "cost"
@@ -221,7 +240,8 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
         if t.out_window.height == 0 or t.out_window.width == 0:  # a sliver whose pixels its neighbours own
             res.skipped.append(name)
             continue
-        action = _decide(records.get(name), keys[name], prof_fp, outdir, retry_failed, costmap_only)
+        action = _decide(records.get(name), keys[name], norm_fps[g.label], prof_fp, outdir, retry_failed,
+                         costmap_only)
         if action == "skip":
             res.skipped.append(name)
         elif action.startswith("failed:"):
@@ -259,13 +279,18 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
             jobs = {}
             for name, action in plan.items():
                 g, tile = tile_of[name]
+                norm = norms[g.label]
+                if norm is not None and norm_fps[g.label] == "":
+                    norm = None  # the model's own normalisation
                 jobs[name] = (action, TileJob(
                     name=name, mosaic_path=g.mosaic_path, bands=tuple(bundle.bands), out_grid=g.out_grid,
                     out_window=tile.out_window, model_path=model_path, model_sha256=model_sha, mode=mode,
                     tile_px=tile_px, block_px=block_px, dtype=dtype, device=device,
                     torch_threads=tt if scheduler is None else None,
                     probs_path=os.path.join(tiles_dir, f"{name}.probs.tif"),
-                    cost_path=os.path.join(tiles_dir, f"{name}.cost.tif"), profile=profile, precision=precision))
+                    cost_path=os.path.join(tiles_dir, f"{name}.cost.tif"), profile=profile, precision=precision,
+                    mean=None if norm is None else tuple(float(v) for v in norm[0]),
+                    std=None if norm is None else tuple(float(v) for v in norm[1])))
             done_km2 = 0.0
             if progress is not None:
                 progress(0.0, total_km2)
@@ -274,13 +299,14 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
                 emit({"event": "cluster", "scheduler": desc[0], "workers": desc[1], "threads": desc[2]})
                 for name, out in _run_jobs(client, jobs):
                     g, tile = tile_of[name]
+                    norm_rec = _norm_record(norms[g.label], norm_fps[g.label], rescale, records.get(name))
                     rec = {"kind": "tile", "name": name, "group": g.label, "input": tile.source,
                            "input_bytes": os.path.getsize(tile.source) if os.path.isfile(tile.source) else None,
                            "input_fingerprint": g.fingerprints.get(name), "inputs_key": keys[name],
                            "out_window": [tile.out_window.row_off, tile.out_window.col_off, tile.out_window.height,
                                           tile.out_window.width], "area_km2": tile.area_km2, "input_mpx": _mpx(tile),
                            "action": jobs[name][0], "cores": tt,
-                           **base, **out}
+                           **base, **norm_rec, **out}
                     manifest.append(rec)
                     records[name] = rec
                     if out["status"] == "ok":
@@ -299,11 +325,17 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     return res
 
 
-def _decide(rec: dict | None, key: str, prof_fp: str, outdir: str, retry_failed: bool, costmap_only: bool) -> str:
-    """``skip``, ``classify``, ``cost``, ``missing`` (costmap_only without probabilities) or ``failed:<error>``."""
+def _decide(rec: dict | None, key: str, norm_fp: str | None, prof_fp: str, outdir: str, retry_failed: bool,
+            costmap_only: bool) -> str:
+    """``skip``, ``classify``, ``cost``, ``missing`` (costmap_only without probabilities) or ``failed:<error>``.
+
+    ``norm_fp``: the group's normalisation (:func:`_norm_fingerprint`; None: not compared, costmap_only);
+    a tile classified with another one (another ``rescale``, or per-image statistics that changed
+    with the group's tiles) is classified again, so that one mosaic never mixes normalisations.
+    """
     if rec is None:
         return "missing" if costmap_only else "classify"
-    same_inputs = rec.get("inputs_key") == key
+    same_inputs = rec.get("inputs_key") == key and (norm_fp is None or rec.get("norm", "") == norm_fp)
     if rec.get("status") != "ok":
         if same_inputs and not retry_failed:
             return f"failed:{rec.get('error', 'failed')}"
@@ -315,6 +347,50 @@ def _decide(rec: dict | None, key: str, prof_fp: str, outdir: str, retry_failed:
     if rec.get("profile") == prof_fp and _output_matches(outdir, outs.get("cost")):
         return "skip"
     return "cost"
+
+
+def _group_name(g: TileGroup) -> str:
+    """What messages call a group's input: the file of a one-tile group, else its tiles."""
+    if g.user_vrt is not None:
+        return g.user_vrt
+    if len(g.tiles) == 1:
+        return g.tiles[0].source
+    return f"the {len(g.tiles)} tiles of group {g.label} ({os.path.basename(g.tiles[0].source)}, ...)"
+
+
+def _refuse_other_gsd(bundle, g: TileGroup) -> None:
+    """Batch does not resample: a group whose GSD is not the model's is refused, naming the fix."""
+    from geonav.core.gsd import grid_at_gsd, ground_gsd_m, same_gsd
+    if bundle.gsd_m is None:
+        return
+    native = ground_gsd_m(g.grid)
+    if same_gsd(native, bundle.gsd_m):
+        return
+    rx, ry = grid_at_gsd(g.grid, float(bundle.gsd_m)).res
+    raise InputError(f"{_group_name(g)}: a GSD of {native:.3g} m, but the model was trained at {bundle.gsd_m:.3g} m "
+                     f"and batch does not resample; resample the tiles first (gdalwarp -r average -tr {rx:.6g} {ry:.6g} "
+                     f"-tap tile.tif resampled/tile.tif for each, keeping one grid) or classify each image with "
+                     f"lrnav-geo classify, which resamples")
+
+
+def _norm_fingerprint(bundle, mean, std) -> str:
+    """``""`` for the model's own normalisation, else a digest of the float32 ``mean`` and ``std``."""
+    import numpy as np
+    m, s = np.asarray(mean, dtype=np.float32), np.asarray(std, dtype=np.float32)
+    if np.array_equal(m, np.asarray(bundle.mean, dtype=np.float32)) and \
+            np.array_equal(s, np.asarray(bundle.std, dtype=np.float32)):
+        return ""
+    return hashlib.sha256(m.tobytes() + s.tobytes()).hexdigest()[:16]
+
+
+def _norm_record(norm, norm_fp: str | None, rescale, old: dict | None) -> dict:
+    """The normalisation fields of a tile record (kept from the old record for a cost-only run)."""
+    if norm_fp is None:
+        old = old or {}
+        return {k: old[k] for k in ("norm", "rescale", "normalisation") if k in old}
+    return {"norm": norm_fp, "rescale": None if rescale is None else str(rescale),
+            "normalisation": {"mean": [round(float(v), 9) for v in norm[0]],
+                              "std": [round(float(v), 9) for v in norm[1]]}}
 
 
 def _output_matches(outdir: str, out: dict | None) -> bool:

@@ -30,7 +30,8 @@ log = logging.getLogger(__name__)
 
 __all__ = ["TileJob", "classify_tile", "cost_tile", "engine_for"]
 
-_ENGINES: dict[tuple, object] = {}
+_ENGINES: dict[tuple, object] = {}  # (model, mode, tile, device, precision) -> engine
+_VIEWS: dict[tuple, object] = {}    # (that key, normalisation) -> engine (sharing the network)
 _LOCK = threading.Lock()
 
 
@@ -61,30 +62,60 @@ class TileJob:
     compress: str = "zstd"
     level: int | None = 1
     precision: str = "fp32"
+    #: per-band normalisation in the input's units, decided once for the whole group by the client
+    #: (:func:`geonav.pipeline.classify.prepare_input` on the group's VRT); None: the model's own
+    mean: tuple[float, ...] | None = None
+    std: tuple[float, ...] | None = None
 
 
 def engine_for(job: TileJob):
-    """The worker's engine for a job's model and mode, built once per process."""
+    """The worker's engine for a job's model, mode and normalisation, built once per process.
+
+    Engines of one model that differ only in their normalisation (one per group of tiles) share the
+    network: a shallow copy of the model's engine with its own ``mean``/``std``
+    (:meth:`~geonav.pipeline.classify.BlockEngine.normalise_as`).
+    """
     key = (job.model_sha256, job.mode, job.tile_px, job.device, job.precision)
+    norm = None if job.mean is None else (tuple(job.mean), tuple(job.std))
     with _LOCK:
-        engine = _ENGINES.get(key)
+        engine = _VIEWS.get((key, norm))
         if engine is not None:
             return engine
-        from geonav.io.manifest import file_sha256
-        from geonav.ml.bundle import load_model
-        from geonav.pipeline.classify import BlockEngine
-        if job.torch_threads:
-            from geonav.ml.device import set_cpu_threads
-            set_cpu_threads(job.torch_threads)
-        if file_sha256(job.model_path) != job.model_sha256:
-            raise ModelFileError(f"{job.model_path} changed while the batch ran (its SHA-256 differs from the one "
-                                 f"the batch started with); rerun the batch")
-        engine = BlockEngine(load_model(job.model_path), mode=job.mode, device=job.device, tile_px=job.tile_px,
-                             precision=job.precision)
-        if len(_ENGINES) >= 2:
-            _ENGINES.clear()
-        _ENGINES[key] = engine
+        base = _model_engine(job, key)
+        if norm is None:
+            engine = base
+        else:
+            import copy
+            import numpy as np
+            engine = copy.copy(base)
+            engine.normalise_as(np.asarray(norm[0], dtype=np.float64), np.asarray(norm[1], dtype=np.float64))
+        if len(_VIEWS) >= 16:
+            _VIEWS.clear()
+        _VIEWS[(key, norm)] = engine
         return engine
+
+
+def _model_engine(job: TileJob, key: tuple):
+    """The engine of a job's model with the model's own normalisation (call with ``_LOCK`` held)."""
+    engine = _ENGINES.get(key)
+    if engine is not None:
+        return engine
+    from geonav.io.manifest import file_sha256
+    from geonav.ml.bundle import load_model
+    from geonav.pipeline.classify import BlockEngine
+    if job.torch_threads:
+        from geonav.ml.device import set_cpu_threads
+        set_cpu_threads(job.torch_threads)
+    if file_sha256(job.model_path) != job.model_sha256:
+        raise ModelFileError(f"{job.model_path} changed while the batch ran (its SHA-256 differs from the one "
+                             f"the batch started with); rerun the batch")
+    engine = BlockEngine(load_model(job.model_path), mode=job.mode, device=job.device, tile_px=job.tile_px,
+                         precision=job.precision)
+    if len(_ENGINES) >= 2:
+        _ENGINES.clear()
+        _VIEWS.clear()
+    _ENGINES[key] = engine
+    return engine
 
 
 def _blocks(ow: Window, block_px: int, tile_px: int):

@@ -42,7 +42,7 @@ def set_cpu_threads(threads: int | None) -> None:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BlockTask", "BlockEngine", "ClassifyResult", "Probabilities", "InputPlan", "plan_tasks", "prepare_input",
+__all__ = ["BlockTask", "BlockEngine", "ClassifyResult", "Probabilities", "InputPlan", "plan_tasks", "prepare_input", "input_normalisation",
            "classify_image", "classify_array", "open_image_for", "open_probs_writer", "set_cpu_threads",
            "task_cache_key"]
 
@@ -247,7 +247,7 @@ class InputPlan:
 
 
 def prepare_input(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: str | None = None,
-                  rescale: str | float | None = None, resample: bool = True) -> InputPlan:
+                  rescale: str | float | None = None, resample: bool = True, name: str | None = None) -> InputPlan:
     """Check an image against a model and decide how to feed it: GSD, value range, normalisation.
 
     * GSD: a model that records its GSD gets images at that GSD: an image whose ground GSD differs by
@@ -260,21 +260,25 @@ def prepare_input(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: st
     * Band names: a warning (in ``notes``) when the image's band descriptions / colour
       interpretations differ from those the model was trained on (BGR vs RGB, NIR first, ...).
 
+    The value range and per-image statistics come from the whole image, decimated to at most 1024 px
+    on its longer side (:func:`geonav.io.rasters.sample_pixels`): every pixel of a smaller image.
+    ``name`` is what messages call the image (default: its path; ``batch`` names a group of tiles).
+
     Raises
     ------
     InputError, ValueRangeError, ModelFileError, MissingCRS, RasterReadError
     """
     from geonav.core.gsd import ground_gsd_m, same_gsd
-    from geonav.core.radiometry import check_value_range, fold_rescale, parse_rescale
     from geonav.io.rasters import sample_value_range, sample_band_stats
 
     path = os.fspath(image_path)
+    label = name or path
     with open_raster(path, crs=crs) as src:
         native = ground_gsd_m(src.grid)
     gsd = None
     if bundle.gsd_m is not None and not same_gsd(native, bundle.gsd_m):
         if not resample:
-            raise InputError(f"{path} has a GSD of {native:.3g} m but the model was trained at {bundle.gsd_m:.3g} m and "
+            raise InputError(f"{label} has a GSD of {native:.3g} m but the model was trained at {bundle.gsd_m:.3g} m and "
                              f"resampling is switched off (`resample`); allow it, or resample the image first, e.g. "
                              f"gdalwarp -r average -tr {bundle.gsd_m:g} {bundle.gsd_m:g} {os.path.basename(path)} "
                              f"resampled.tif (-tr is in CRS units)")
@@ -285,27 +289,50 @@ def prepare_input(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: st
         img_range = sample_value_range(src)
         stats = sample_band_stats(src) if bundle.normalisation == "per-image" else None
     if bundle.band_names is not None and tuple(names) != tuple(bundle.band_names):
-        notes.append(f"{path}: bands {list(bundle.bands)} are {', '.join(names)} but the model was trained on "
+        notes.append(f"{label}: bands {list(bundle.bands)} are {', '.join(names)} but the model was trained on "
                      f"{', '.join(bundle.band_names)}; check the band order (`bands`) if these are not the same")
     if gsd is not None:
-        notes.append(f"{path}: resampled from {native:.3g} m to the model's {gsd:.3g} m GSD")
+        notes.append(f"{label}: resampled from {native:.3g} m to the model's {gsd:.3g} m GSD")
     for n in notes:
         log.warning(n)
-    if stats is not None:
+    mean, std = input_normalisation(bundle, img_range, stats, rescale=rescale, name=label)
+    return InputPlan(gsd, mean, std, img_range, tuple(notes))
+
+
+def input_normalisation(bundle: ModelBundle, image_range: np.ndarray,
+                        image_stats: tuple[np.ndarray, np.ndarray] | None, *, rescale: str | float | None = None,
+                        name: str = "the image") -> tuple[np.ndarray, np.ndarray]:
+    """The ``(mean, std)`` (float64, shape (C,), in the image's units) an image is normalised by.
+
+    A per-image model: the image's own ``image_stats`` (``rescale`` is ignored). Otherwise the model's
+    normalisation, after checking ``image_range`` against the model's training range
+    (:func:`geonav.core.radiometry.check_value_range`), folded with ``rescale`` when one is given.
+    Shared by :func:`prepare_input` (files, batch groups) and :func:`classify_array` (arrays).
+
+    Raises
+    ------
+    ValueRangeError, InputError
+    """
+    from geonav.core.radiometry import check_value_range, fold_rescale, parse_rescale
+
+    if bundle.normalisation == "per-image":
+        if image_stats is None:
+            raise InputError(f"{name}: the model standardises every image by its own band statistics, "
+                             f"but none were given")
         if rescale not in (None, "none", ""):
             log.info("rescale is ignored: the model standardises every image by its own statistics")
-        return InputPlan(gsd, stats[0], stats[1], img_range, tuple(notes))
+        return np.asarray(image_stats[0], dtype=np.float64), np.asarray(image_stats[1], dtype=np.float64)
     model_range = bundle.training_range
-    lin = parse_rescale(rescale, img_range, model_range, bundle.dtype)
+    lin = parse_rescale(rescale, image_range, model_range, bundle.dtype)
     mean, std = np.asarray(bundle.mean, dtype=np.float64), np.asarray(bundle.std, dtype=np.float64)
     if lin is None:
-        check_value_range(img_range, model_range, path=path, model_dtype=bundle.dtype)
+        check_value_range(image_range, model_range, path=name, model_dtype=bundle.dtype)
     else:
         scale, offset = lin
-        check_value_range(img_range * scale[:, None] + offset[:, None], model_range, path=f"{path} (rescaled)",
+        check_value_range(image_range * scale[:, None] + offset[:, None], model_range, path=f"{name} (rescaled)",
                           model_dtype=bundle.dtype)
         mean, std = fold_rescale(mean, std, scale, offset)
-    return InputPlan(gsd, mean, std, img_range, tuple(notes))
+    return mean, std
 
 
 def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: str | None = None,
@@ -455,12 +482,22 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
 def classify_array(model: ModelBundle, pixels: np.ndarray, valid: np.ndarray | None = None, mode: str = "dense", *,
                    block_px: int = 512, device: str = "auto", tile_px: int | None = None,
                    precision: str = "fp32", progress: Progress | None = None,
-                   engine: BlockEngine | None = None) -> Probabilities:
+                   engine: BlockEngine | None = None, rescale: str | float | None = None,
+                   gsd_m: float | None = None) -> Probabilities:
     """Calibrated class probabilities of an in-memory image: no file, no option names.
 
     The image is classified in the same processing blocks, compute tiles and boundless edges as
     :func:`classify_image`, so the result is exactly the float32 bytes ``classify_image`` writes for
     the same pixels and validity (for any ``block_px``).
+
+    The pixels are checked and normalised as :func:`classify_image` checks and normalises an image
+    (:func:`input_normalisation`): their value range (0.5-99.5 percentiles of the valid pixels) must fit
+    the model's training range unless ``rescale`` maps it; a per-image model standardises them by the
+    mean and std of *all* their valid pixels. ``classify_image`` takes both from the image decimated to
+    at most 1024 px on its longer side, so the two agree exactly for images up to that size (a larger
+    image's statistics differ slightly). An array has no grid: resample it to the model's GSD
+    (``model.gsd_m``) first, e.g. with :func:`geonav.open_raster` ``gsd_m``; give ``gsd_m`` (the
+    array's ground metres per pixel) to have a mismatch refused.
 
     Parameters
     ----------
@@ -485,7 +522,14 @@ def classify_array(model: ModelBundle, pixels: np.ndarray, valid: np.ndarray | N
     progress : callable(done, total), optional
         Output pixels done and total.
     engine : BlockEngine, optional
-        Reuse an engine built for ``model`` and ``mode``.
+        Reuse an engine built for ``model`` and ``mode`` (its normalisation is set for these pixels).
+    rescale : None, "auto", float or "LO,HI"
+        Map the pixel values linearly into the model's training range
+        (:func:`geonav.core.radiometry.parse_rescale`), e.g. ``0.0625`` for 12-bit data stored x16
+        given to an 8-bit model; ignored by per-image models.
+    gsd_m : float, optional
+        Ground metres per pixel of ``pixels``; refused when it differs from the model's GSD by more
+        than 2 %. None: not checked (the caller resampled).
 
     Returns
     -------
@@ -496,7 +540,11 @@ def classify_array(model: ModelBundle, pixels: np.ndarray, valid: np.ndarray | N
     Raises
     ------
     InputError
-        Wrong band count or shapes, an image smaller than the window, no valid output pixel, bad mode.
+        Wrong band count or shapes, an image smaller than the window, no valid output pixel, bad mode,
+        a GSD other than the model's.
+    ValueRangeError
+        Pixel values inconsistent with the model's training range (an ``InputError``; the fix is
+        ``rescale``).
 
     Examples
     --------
@@ -525,8 +573,22 @@ def classify_array(model: ModelBundle, pixels: np.ndarray, valid: np.ndarray | N
     valid = np.ones((h, w), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
     if valid.shape != (h, w):
         raise InputError(f"`valid` of shape {valid.shape} does not match the pixels' {(h, w)}", param="valid")
+    if gsd_m is not None:
+        from geonav.core.gsd import same_gsd
+        if not (gsd_m > 0 and math.isfinite(gsd_m)):
+            raise InputError(f"`gsd_m` {gsd_m!r} must be a positive number of metres per pixel", param="gsd_m")
+        if model.gsd_m is not None and not same_gsd(float(gsd_m), float(model.gsd_m)):
+            raise InputError(f"`pixels` have a GSD of {gsd_m:.3g} m but the model was trained at {model.gsd_m:.3g} m; "
+                             f"resample them to the model's GSD first (e.g. geonav.open_raster(path, "
+                             f"gsd_m={model.gsd_m:g}))", param="gsd_m")
     engine = _engine_for(engine, model, mode=mode, device=device, tile_px=tile_px, precision=precision)
     out_h, out_w = output_shape(h, w, engine.geometry)
+    from geonav.core.radiometry import band_stats, value_range
+    if model.normalisation == "per-image":
+        mean, std = input_normalisation(model, None, band_stats(pixels, valid), rescale=rescale, name="pixels")
+    else:
+        mean, std = input_normalisation(model, value_range(pixels, valid), None, rescale=rescale, name="pixels")
+    engine.normalise_as(mean, std)
     tasks = [BlockTask(i, win, pad, engine.geometry.input_window(pad), engine.geometry)
              for i, (win, pad) in enumerate(plan_blocks(out_h, out_w, block_px=block_px,
                                                         tile_px=engine.geometry.tile_px))]
