@@ -127,3 +127,64 @@ def test_load_profile_names_the_parameter(tmp_path):
     with pytest.raises(ConfigError) as exc:
         load_profile(tmp_path / "missing.toml")
     assert exc.value.param == "profile"
+
+
+# --- classify_array on any image type (issue 11): the checks and normalisation classify_image applies ---
+
+def _crop_file(path, dtype, scale=1):
+    """A real 80x90 crop of the Massachusetts tile (as uint8, or x16 as uint16) as a GeoTIFF; its pixels."""
+    from conftest import MA_IMAGE
+    from geonav import Window
+    with open_raster(MA_IMAGE) as src:
+        px, _ = src.read(Window(300, 250, 80, 90))
+        grid = src.grid.window_grid(Window(300, 250, 80, 90))
+    px = px.astype(dtype) * scale
+    with rasterio.open(path, "w", driver="GTiff", height=80, width=90, count=3, dtype=dtype, crs=grid.crs.to_wkt(),
+                       transform=grid.transform) as dst:
+        dst.write(px)
+    with open_raster(path) as src:  # pixels and validity as the file pipeline sees them
+        return path, *src.read(src.grid.full_window(), boundless=False)
+
+
+def test_classify_array_refuses_a_value_range_and_rescales_like_classify_image(tmp_path):
+    from geonav.core.radiometry import ValueRangeError
+    b = make_bundle(3)  # an 8-bit model (0..255 training range)
+    _, px8, valid8 = _crop_file(tmp_path / "u8.tif", "uint8")
+    path16, px16, valid16 = _crop_file(tmp_path / "u16.tif", "uint16", 16)
+    with pytest.raises(ValueRangeError, match=r"^pixels: band 1 holds values .* far wider than the 0\.\.255 .*`rescale`") as exc:
+        classify_array(b, px16, valid16, device="cpu")
+    assert exc.value.param == "rescale"
+    ref = classify_array(b, px8, valid8, device="cpu")
+    got = classify_array(b, px16, valid16, device="cpu", rescale=0.0625)  # the x16 undone: the uint8 result
+    assert np.isfinite(ref.values).mean() > 0.4
+    np.testing.assert_allclose(got.values, ref.values, atol=2e-5, equal_nan=True)
+    engine = BlockEngine(b, mode="dense", device="cpu")
+    classify_image(b, path16, tmp_path / "p.tif", engine=engine, rescale="auto", quicklook=False)
+    with rasterio.open(tmp_path / "p.tif") as ds:
+        written = ds.read()
+    assert classify_array(b, px16, valid16, engine=engine, rescale="auto").values.tobytes() == written.tobytes()
+
+
+def test_classify_array_of_a_per_image_model_is_the_bytes_classify_image_writes(tmp_path):
+    b = make_bundle(5)
+    b.normalisation, b.mean, b.std = "per-image", np.zeros(3), np.ones(3)
+    path, px, valid = _crop_file(tmp_path / "u16.tif", "uint16", 16)  # any range: standardised by its own stats
+    engine = BlockEngine(b, mode="fast", device="cpu")
+    classify_image(b, path, tmp_path / "p.tif", mode="fast", engine=engine, quicklook=False)
+    with rasterio.open(tmp_path / "p.tif") as ds:
+        written = ds.read()
+    got = classify_array(b, px, valid, mode="fast", engine=engine)
+    assert got.values.tobytes() == written.tobytes() and np.isfinite(written).any()
+    x = px.astype(np.float64)  # oracle: numpy's statistics of all valid pixels
+    np.testing.assert_allclose(engine.mean, [x[i][valid].mean() for i in range(3)], rtol=1e-6)
+    np.testing.assert_allclose(1 / engine.inv_std, [x[i][valid].std() for i in range(3)], rtol=1e-5)
+
+
+def test_classify_array_refuses_pixels_at_another_gsd_when_told_theirs():
+    b = make_bundle(3)
+    b.gsd_m = 1.0
+    px = smooth_image(40, 40, seed=2)
+    with pytest.raises(InputError, match=r"GSD of 0\.5 m but the model was trained at 1 m.*gsd_m=1") as exc:
+        classify_array(b, px, gsd_m=0.5, device="cpu")
+    assert exc.value.param == "gsd_m"
+    assert classify_array(b, px, gsd_m=1.01, device="cpu").shape == (4, 40, 40)  # within 2 %
