@@ -5,7 +5,7 @@ import json
 
 import click
 
-from geonav_cli.options import precision_option, progress, rescale_option
+from geonav_cli.options import no_resample_option, precision_option, progress, rescale_option
 
 
 @click.command(name="batch")
@@ -37,10 +37,11 @@ from geonav_cli.options import precision_option, progress, rescale_option
               help="Write JSON-lines events (plan, cluster, each tile, done) to this file.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the mosaic's cost.png quicklook.")
 @rescale_option()
+@no_resample_option()
 @precision_option()
 def command(model, inputs, outdir, profile, mode, dtype, block_px, device, workers, threads_per_worker,
             scheduler, tls_ca_file, tls_cert, tls_key, dashboard, dry_run, retry_failed, costmap_only,
-            log_json, no_quicklook, rescale, precision):
+            log_json, no_quicklook, rescale, no_resample, precision):
     """Classify the GeoTIFF tiles INPUT... with MODEL into OUTDIR, on Dask.
 
     INPUT: GeoTIFF files, folders, quoted globs ('tiles/**/*.tif'), @list.txt, or a GDAL VRT.
@@ -53,8 +54,9 @@ def command(model, inputs, outdir, profile, mode, dtype, block_px, device, worke
     tiles equal a classification of the merged image. A rerun skips finished tiles (manifest.jsonl).
 
     Any of uint8, uint16, int16 and float32 tiles is read; the values of each mosaic must fit the
-    model's training range (else --rescale), checked once per mosaic. Tiles must be at the model's
-    GSD (batch does not resample; gdalwarp them first, or use classify).
+    model's training range (else --rescale), checked once per mosaic. A mosaic at another GSD than
+    the model's is resampled to the model's GSD (through GDAL) and its output tiles are on that grid
+    (same top-left corner), unless --no-resample.
     """
     from geonav import load_profile
     from geonav.errors import ConfigError, InputError
@@ -88,7 +90,7 @@ def command(model, inputs, outdir, profile, mode, dtype, block_px, device, worke
                             block_px=block_px, device=device, workers=workers, threads_per_worker=threads_per_worker,
                             scheduler=scheduler, tls=tls, dry_run=dry_run, retry_failed=retry_failed,
                             costmap_only=costmap_only, quicklook=not no_quicklook, dashboard=dashboard,
-                            precision=precision, rescale=rescale,
+                            precision=precision, rescale=rescale, resample=not no_resample,
                             progress=None if dry_run else cb, on_event=on_event)
     except ConfigError as exc:
         if profile and not str(exc).startswith(str(profile)):

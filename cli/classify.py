@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import click
 
-from geonav_cli.options import echo_precision, format_resolution, precision_option, progress, rescale_option
+from geonav_cli.options import (echo_precision, format_resolution, no_resample_option, precision_option, progress,
+                                rescale_option)
 
 
 @click.command(name="classify")
@@ -32,9 +33,7 @@ from geonav_cli.options import echo_precision, format_resolution, precision_opti
               help="GeoTIFF compression (with predictor); deflate for readers with GDAL older than 2.3.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the cost quicklook PNG.")
 @rescale_option()
-@click.option("--no-resample", is_flag=True,
-              help="Refuse an image whose GSD differs from the model's instead of resampling it to the "
-                   "model's GSD.")
+@no_resample_option()
 @precision_option()
 def command(model, image, output, cost_path, profile, mode, block_px, dtype, cache_dir, cache_limit_gb,
             device, threads, raster_crs, compress, no_quicklook, rescale, no_resample, precision):

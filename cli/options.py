@@ -122,6 +122,13 @@ def rescale_option():
                              "else to the model's training range). batch decides it once per mosaic of tiles.")
 
 
+def no_resample_option():
+    """--no-resample for the commands that classify imagery (classify, batch)."""
+    return click.option("--no-resample", is_flag=True,
+                        help="Refuse an image whose GSD differs from the model's instead of resampling it to the "
+                             "model's GSD.")
+
+
 def echo_precision(precision: str, reason: str, requested: str) -> None:
     """One line saying which precision ran and why. A bf16 request that fell back to fp32 was already
     reported by the library's warning (once per process), so it is not repeated."""

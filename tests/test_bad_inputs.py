@@ -184,8 +184,11 @@ CASES = [
      r"img16\.tif: band 1 holds values .*--rescale"),
     ("batch-rescale-not-understood", ["batch", M, "{img16}", "-o", "{out}/b", "--rescale", "twice"],
      r"--rescale 'twice' is not understood"),
-    ("batch-gsd-not-the-models", ["batch", "{gsd_model}", IMG, "-o", "{out}/b"],
-     r"img\.tif: a GSD of 0\.8 m, but the model was trained at 2 m and batch does not resample.*gdalwarp.*classify"),
+    ("batch-gsd-no-resample", ["batch", "{gsd_model}", IMG, "-o", "{out}/b", "--no-resample"],
+     r"img\.tif: a GSD of 0\.8 m, but the model was trained at 2 m and resampling is switched off \(--no-resample\)"
+     r".*gdalwarp -r average -tr 1\.999\d* 1\.999\d* -tap"),  # 2 ground m at UTM scale 0.9996
+    ("classify-gsd-no-resample", ["classify", "{gsd_model}", IMG, "-o", "{out}/p.tif", "--no-resample"],
+     r"img\.tif has a GSD of 0\.8 m but the model was trained at 2 m and resampling is switched off \(--no-resample\)"),
 ]
 
 

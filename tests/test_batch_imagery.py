@@ -125,16 +125,40 @@ def test_per_image_model_normalises_the_whole_mosaic_like_the_merged_image(data,
     assert _records(tmp_path / "out1")["t00"]["norm"] != _records(d)["t00"]["norm"]
 
 
-def test_tiles_at_another_gsd_are_refused_naming_gdalwarp_and_classify(data, run_cli, tmp_path):
+@pytest.mark.parametrize("mode, tile_px", [("dense", 16), ("fast", None)])
+def test_tiles_at_another_gsd_are_resampled_as_classify_resamples_the_merged_image(data, cluster, tmp_path, mode,
+                                                                                    tile_px):
+    """A 2 m model on the 1 m tiles: the group is resampled as one mosaic (GDAL's warper over its VRT), its
+    output tiles on that grid equal classify of the merged image (which resamples it the same way)."""
+    root, model, merged, *_ = data
+    b = load_model(model)
+    b.gsd_m = 2.0
+    save_model(tmp_path / "m2.lrnav", b)
+    d = tmp_path / "out"
+    res = run_batch(tmp_path / "m2.lrnav", [str(root / "in" / "tiles")], d, profile=PROFILE, mode=mode,
+                    tile_px=tile_px, scheduler=cluster)
+    assert res.ok and sorted(res.done) == ["t00", "t01", "t10", "t11"], res.failed
+    assert re.search(r"resampled from 0\.999\d* m pixels to the model's 2 m GSD\), 80x100 px", res.groups[0])
+    classify_image(load_model(tmp_path / "m2.lrnav"), merged, tmp_path / "ref.tif", mode=mode, tile_px=tile_px,
+                   device="cpu", quicklook=False)
+    a, got = read_bits(tmp_path / "ref.tif"), read_bits(d / "probs.vrt")
+    assert a[0].shape == got[0].shape and a[1].almost_equals(got[1])
+    assert np.array_equal(a[0], got[0])  # bit for bit, seams included
+    with rasterio.open(tmp_path / "ref.tif") as ds:
+        step = 4 if mode == "fast" else 1  # fast: one output per 4 input pixels
+        assert np.isfinite(ds.read()).mean() > 0.1 and abs(ds.res[0] - 2.0 * step) < 0.01 * step
+
+
+def test_tiles_at_another_gsd_with_no_resample_are_refused_naming_gdalwarp(data, run_cli, tmp_path):
     root, model, *_ = data
     b = load_model(model)
     b.gsd_m = 2.0
     save_model(tmp_path / "m2.lrnav", b)
     d = tmp_path / "out"
-    code, out, err = run_cli("batch", tmp_path / "m2.lrnav", root / "in" / "tiles", "-o", d, "--dry-run")
+    code, out, err = run_cli("batch", tmp_path / "m2.lrnav", root / "in" / "tiles", "-o", d, "--no-resample")
     lines = err.strip().splitlines()
     assert code == 1 and len(lines) == 1 and not d.exists(), err
-    m = re.search(r"group g1 .*: a GSD of 0\.999 m, but the model was trained at 2 m and batch does not resample; "
-                  r"resample the tiles first \(gdalwarp -r average -tr ([\d.]+) ([\d.]+) -tap ", lines[0])
+    m = re.search(r"group g1 .*: a GSD of 0\.999 m, but the model was trained at 2 m and resampling is switched "
+                  r"off \(--no-resample\); allow it, or resample the tiles first \(gdalwarp -r average -tr ([\d.]+) "
+                  r"([\d.]+) -tap ", lines[0])
     assert m and all(abs(float(v) - 2.0) < 0.01 for v in m.groups()), lines[0]  # 2 ground m in CRS units
-    assert "or classify each image with lrnav-geo classify, which resamples" in lines[0]

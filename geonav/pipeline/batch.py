@@ -108,7 +108,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
               tls: tuple[str, str, str] | None = None,
               dry_run: bool = False, retry_failed: bool = False, costmap_only: bool = False,
               quicklook: bool = True, dashboard: bool = False, precision: str = "fp32",
-              rescale: str | float | None = None,
+              rescale: str | float | None = None, resample: bool = True,
               progress: Progress | None = None, on_event: Events | None = None) -> BatchResult:
     """Classify every tile of ``inputs`` into ``outdir`` on a Dask cluster (see the module docstring).
 
@@ -142,6 +142,12 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
         :func:`geonav.pipeline.classify.classify_image` does an image's. The value range (and ``auto``,
         and a per-image model's band statistics) is decided once per group, on the VRT of all its
         tiles, so every tile of one mosaic gets the same normalisation and seams stay seamless.
+    resample : bool
+        A model that records its GSD gets every group at that GSD: a group whose GSD differs by more
+        than 2 % is read through a GDAL warped VRT of its mosaic at the model's GSD (as ``classify``
+        resamples one image: ``average`` when pixels grow, ``bilinear`` when they shrink), on a grid
+        aligned with the mosaic's top-left corner; its output tiles and mosaics are on that grid, each
+        tile owning the part of it under its footprint. ``False`` refuses such a group instead.
     progress : callable(done_km2, total_km2), optional
     on_event : callable(dict), optional
         JSON-serialisable events: ``plan``, ``cluster``, ``tile``, ``done``.
@@ -156,7 +162,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     InputError, MissingCRS, ModelFileError
         Inputs that match nothing, mixed band counts, a tile without CRS, an output folder holding
         another model's batch, ``costmap_only`` without probability tiles, tiles at another GSD than
-        the model's (batch does not resample; nothing is written).
+        the model's with ``resample=False`` (nothing is written).
     ValueRangeError
         A group's values do not fit the model's training range and ``rescale`` does not map them
         (nothing is written).
@@ -201,7 +207,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
         raise InputError(f"{outdir} holds no batch to recompute costs for (no {MANIFEST}); run lrnav-geo batch "
                          f"without `costmap_only` first", param="costmap_only")
 
-    groups, unreadable = plan_groups(paths, geometry)
+    groups, unreadable = plan_groups(paths, geometry, gsd_m=bundle.gsd_m if resample else None)
     inside = [p for p in paths if os.path.realpath(p).startswith(os.path.realpath(outdir) + os.sep)]
     if inside:
         raise InputError(f"input {inside[0]} lies inside the output folder {outdir}; choose an `outdir` apart "
@@ -217,7 +223,8 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
                     pass
                 norms[g.label] = None
                 continue
-            _refuse_other_gsd(bundle, g)
+            if not resample:
+                _refuse_other_gsd(bundle, g)
             plan = prepare_input(bundle, g.mosaic_path, rescale=rescale, name=_group_name(g))
             norms[g.label] = (plan.mean, plan.std)
             notes += plan.notes
@@ -289,6 +296,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
                     torch_threads=tt if scheduler is None else None,
                     probs_path=os.path.join(tiles_dir, f"{name}.probs.tif"),
                     cost_path=os.path.join(tiles_dir, f"{name}.cost.tif"), profile=profile, precision=precision,
+                    gsd_m=g.gsd_m,
                     mean=None if norm is None else tuple(float(v) for v in norm[0]),
                     std=None if norm is None else tuple(float(v) for v in norm[1])))
             done_km2 = 0.0
@@ -359,7 +367,7 @@ def _group_name(g: TileGroup) -> str:
 
 
 def _refuse_other_gsd(bundle, g: TileGroup) -> None:
-    """Batch does not resample: a group whose GSD is not the model's is refused, naming the fix."""
+    """With ``resample=False``, a group whose GSD is not the model's is refused, naming the fix."""
     from geonav.core.gsd import grid_at_gsd, ground_gsd_m, same_gsd
     if bundle.gsd_m is None:
         return
@@ -368,9 +376,9 @@ def _refuse_other_gsd(bundle, g: TileGroup) -> None:
         return
     rx, ry = grid_at_gsd(g.grid, float(bundle.gsd_m)).res
     raise InputError(f"{_group_name(g)}: a GSD of {native:.3g} m, but the model was trained at {bundle.gsd_m:.3g} m "
-                     f"and batch does not resample; resample the tiles first (gdalwarp -r average -tr {rx:.6g} {ry:.6g} "
-                     f"-tap tile.tif resampled/tile.tif for each, keeping one grid) or classify each image with "
-                     f"lrnav-geo classify, which resamples")
+                     f"and resampling is switched off (`resample`); allow it, or resample the tiles first "
+                     f"(gdalwarp -r average -tr {rx:.6g} {ry:.6g} -tap tile.tif resampled/tile.tif for each, keeping "
+                     f"one grid)", param="resample")
 
 
 def _norm_fingerprint(bundle, mean, std) -> str:

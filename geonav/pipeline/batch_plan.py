@@ -52,11 +52,14 @@ class BatchTile:
     source : str
         The input file (for the record and its fingerprint).
     window : Window
-        The tile's input pixels on the group's mosaic grid.
+        The tile's input pixels on the group's mosaic grid (the resampled grid of a resampled group).
     out_window : Window
         The output pixels it owns on the group's output grid (may be empty for a sliver).
     area_km2 : float
         Output area owned.
+    native_window : Window or None
+        Its pixels on the group's native mosaic grid (the VRT), for a resampled group; else None
+        (``window``).
     """
 
     name: str
@@ -64,6 +67,7 @@ class BatchTile:
     window: Window
     out_window: Window
     area_km2: float
+    native_window: Window | None = None
 
 
 @dataclass
@@ -81,6 +85,9 @@ class TileGroup:
     user_vrt: str | None = None
     mosaic_path: str = ""
     fingerprints: dict[str, str] = field(default_factory=dict)
+    #: a resampled group: the GSD (ground m) its mosaic is read at, and the tiles' own mosaic grid
+    gsd_m: float | None = None
+    native_grid: RasterGrid | None = None
 
     @property
     def area_km2(self) -> float:
@@ -89,13 +96,17 @@ class TileGroup:
     def describe(self) -> str:
         epsg = self.grid.crs.to_epsg()
         crs = f"EPSG:{epsg}" if epsg else self.grid.crs.name
-        return (f"{self.label}: {len(self.tiles)} tile(s), {crs}, {self.grid.res[0]:g} m pixels, "
+        resampled = "" if self.native_grid is None else (
+            f" (resampled from {self.native_grid.res[0]:g} m pixels to the model's {self.gsd_m:g} m GSD)")
+        return (f"{self.label}: {len(self.tiles)} tile(s), {crs}, {self.grid.res[0]:g} m pixels{resampled}, "
                 f"{self.grid.height}x{self.grid.width} px mosaic, {self.area_km2:.3f} km²")
 
     def inputs_key(self, tile: BatchTile, geometry: ModeGeometry) -> str:
         """Fingerprint of everything a tile's output depends on: the input tiles under its windows'
         halos, its place on the output grid (compute tiles are aligned on it) and the mode geometry."""
         need = geometry.input_window(tile.out_window) if tile.out_window.height and tile.out_window.width else tile.window
+        if self.native_grid is not None:  # a resampled pixel also reads its native neighbours
+            need = need.grow(2)
         deps = sorted((t.name, self.fingerprints.get(t.name, "")) for t in self.tiles
                       if _overlaps(t.window, need))
         doc = {"deps": deps, "out_window": list(_w(tile.out_window)), "out_transform": list(self.out_grid.transform)[:6],
@@ -189,8 +200,8 @@ def _nodata_key(v):
     return "nan" if isinstance(v, float) and math.isnan(v) else v
 
 
-def plan_groups(paths: list[str], geometry: ModeGeometry, *,
-                fingerprints: bool = True) -> tuple[list[TileGroup], list[UnreadableTile]]:
+def plan_groups(paths: list[str], geometry: ModeGeometry, *, fingerprints: bool = True,
+                gsd_m: float | None = None) -> tuple[list[TileGroup], list[UnreadableTile]]:
     """Group input rasters into seamless mosaics and assign each tile its output pixels.
 
     Parameters
@@ -201,6 +212,11 @@ def plan_groups(paths: list[str], geometry: ModeGeometry, *,
         The engine's mode, patch size and compute tile.
     fingerprints : bool
         Also fingerprint every input file (for the manifest).
+    gsd_m : float, optional
+        The model's GSD: a group whose ground GSD differs by more than 2 % is planned on its mosaic
+        resampled to it (:func:`geonav.core.gsd.grid_at_gsd`: aligned with the mosaic's top-left
+        corner), its tiles' windows scaled onto that grid (shared edges alike, so they still
+        partition it); the workers read it through a warped VRT of the group's VRT.
 
     Returns
     -------
@@ -262,11 +278,31 @@ def plan_groups(paths: list[str], geometry: ModeGeometry, *,
     unreadable = [UnreadableTile(next(names), p, e) for p, e in unreadable_paths]
     groups = []
     for gi, g in enumerate(raw_groups, 1):
-        groups.append(_group(f"g{gi}", g, geometry, names, fingerprints))
+        groups.append(_group(f"g{gi}", g, geometry, names, fingerprints, gsd_m))
     return groups, unreadable
 
 
-def _group(label: str, infos: list[_Info], geometry: ModeGeometry, names, fingerprints: bool) -> TileGroup:
+def _resampled(grid: RasterGrid, placed: list[tuple[str, Window]], gsd_m: float | None):
+    """``(grid, placed, native grid or None)``: the mosaic at ``gsd_m`` with its tiles' windows on it."""
+    from geonav.core.gsd import grid_at_gsd, ground_gsd_m, same_gsd
+    if gsd_m is None or same_gsd(ground_gsd_m(grid), gsd_m):
+        return grid, placed, None
+    new = grid_at_gsd(grid, gsd_m)
+    ky, kx = abs(grid.transform.e / new.transform.e), abs(grid.transform.a / new.transform.a)
+
+    def edge(a: int, full: int, new_full: int, k: float) -> int:
+        return new_full if a >= full else min(max(int(math.floor(a * k + 0.5)), 0), new_full)
+
+    out = []
+    for src, w in placed:
+        r0, r1 = edge(w.row_off, grid.height, new.height, ky), edge(w.row_off + w.height, grid.height, new.height, ky)
+        c0, c1 = edge(w.col_off, grid.width, new.width, kx), edge(w.col_off + w.width, grid.width, new.width, kx)
+        out.append((src, Window(r0, c0, max(r1 - r0, 0), max(c1 - c0, 0))))
+    return new, out, grid
+
+
+def _group(label: str, infos: list[_Info], geometry: ModeGeometry, names, fingerprints: bool,
+           gsd_m: float | None = None) -> TileGroup:
     head = infos[0]
     t = head.grid.transform
     if head.vrt_tiles is not None:
@@ -282,6 +318,8 @@ def _group(label: str, infos: list[_Info], geometry: ModeGeometry, names, finger
         origin = t @ (c0, r0)
         grid = RasterGrid(r1 - r0, c1 - c0, Affine(t.a, 0.0, origin[0], 0.0, t.e, origin[1]), head.grid.crs)
         placed = [(i.path, Window(r - r0, c - c0, i.grid.height, i.grid.width)) for i, r, c in zip(infos, rows, cols)]
+    native_placed = placed
+    grid, placed, native_grid = _resampled(grid, placed, gsd_m)
     out = output_grid(grid, geometry)
     s, c0px = geometry.step_px, geometry.centre0_px
     px_km2 = out.pixel_area_m2() / 1e6
@@ -323,23 +361,26 @@ def _group(label: str, infos: list[_Info], geometry: ModeGeometry, names, finger
         cb = snap(cb, i, lefts.get((w.col_off + w.width, w.row_off, w.height)), 1, out.width)
         ow = Window(ra, ca, max(rb - ra, 0), max(cb - ca, 0))
         name = next(names)
-        tiles.append(BatchTile(name, src, w, ow, ow.height * ow.width * px_km2))
+        tiles.append(BatchTile(name, src, w, ow, ow.height * ow.width * px_km2,
+                               native_window=None if native_grid is None else native_placed[i][1]))
         if fingerprints:
             fps[name] = file_fingerprint(src) if os.path.isfile(src) else "missing"
     if fingerprints and head.vrt_tiles is not None:
         fps["__vrt__"] = file_fingerprint(head.path)
     return TileGroup(label, grid, out, tiles, head.count, head.dtype, head.nodata, head.color_interp,
                      user_vrt=head.path if head.vrt_tiles is not None else None,
-                     mosaic_path=head.path if head.vrt_tiles is not None else "", fingerprints=fps)
+                     mosaic_path=head.path if head.vrt_tiles is not None else "", fingerprints=fps,
+                     gsd_m=None if native_grid is None else float(gsd_m), native_grid=native_grid)
 
 
 def write_group_mosaic(group: TileGroup, path: str) -> str:
-    """Write the VRT the workers read a group's pixels from (a user's VRT is used as it is)."""
+    """Write the VRT the workers read a group's pixels from (a user's VRT is used as it is), on the
+    tiles' own grid (a resampled group is read through a warped VRT of it, ``gsd_m``)."""
     if group.user_vrt is not None:
         group.mosaic_path = group.user_vrt
         return group.user_vrt
-    sources = [VrtSource(os.path.abspath(t.source), t.window) for t in group.tiles]
-    write_vrt(path, group.grid, sources, count=group.count, dtype=group.dtype, nodata=group.nodata,
+    sources = [VrtSource(os.path.abspath(t.source), t.native_window or t.window) for t in group.tiles]
+    write_vrt(path, group.native_grid or group.grid, sources, count=group.count, dtype=group.dtype, nodata=group.nodata,
               mask_from_sources=group.nodata is None, color_interp=group.color_interp)
     group.mosaic_path = path
     return path

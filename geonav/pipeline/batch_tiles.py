@@ -66,6 +66,8 @@ class TileJob:
     #: (:func:`geonav.pipeline.classify.prepare_input` on the group's VRT); None: the model's own
     mean: tuple[float, ...] | None = None
     std: tuple[float, ...] | None = None
+    #: read the mosaic resampled to this GSD (ground m; a warped VRT of it), or as it is (None)
+    gsd_m: float | None = None
 
 
 def engine_for(job: TileJob):
@@ -183,7 +185,7 @@ def _classify_tile(job: TileJob) -> dict:
     ow = job.out_window
     tile_grid = job.out_grid.window_grid(ow)
     done0, skipped0 = engine.tiles_computed, engine.tiles_skipped
-    with open_raster(job.mosaic_path, bands=job.bands) as src, \
+    with open_raster(job.mosaic_path, bands=job.bands, gsd_m=job.gsd_m) as src, \
             open_probs_writer(job.probs_path, tile_grid, engine, dtype=job.dtype, compress=job.compress,
                               level=job.level) as pw, \
             CostWriter(job.cost_path, tile_grid, job.profile, names, weights, compress=job.compress,
