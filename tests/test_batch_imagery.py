@@ -1,10 +1,11 @@
 """``batch`` on any image type (issue 11): value range and ``--rescale``, per-image models, GSD.
 
 The tiles are the real Massachusetts crop of :mod:`test_batch` cut in 4 (and a uint16 copy, x16).
-Oracles: ``classify`` of the merged image (the uint8 original, or the merged uint16 copy with the
-same ``rescale``), numpy's band means of the merged image for a per-image model. Each group's input
-is decided once on the VRT of all its tiles, so the tiles equal the merged image's classification
-(seams included) even where the normalisation depends on the whole image (``auto``, per-image).
+Oracles: ``classify`` of the merged image (the uint8 original, the merged uint16 copy with the same
+``rescale``, or the merged image resampled by ``classify`` to a 2 m model's GSD), numpy's band means of
+the merged image for a per-image model. Each group's input is decided once on the VRT of all its tiles
+(and resampled as one mosaic), so the tiles equal the merged image's classification (seams included)
+even where the normalisation depends on the whole image (``auto``, per-image).
 """
 from __future__ import annotations
 

@@ -14,6 +14,11 @@ moved, for both, to the nearest multiple of the compute tile ``T`` (where both o
 across it), so that no compute tile straddles a seam (it would be computed by both tiles): a tile's
 output then covers its footprint shifted by at most ``T/2`` output pixels at such seams. The tiles' outputs still partition the output grid, and every
 pixel is computed from the mosaic, so the mosaic is unchanged.
+
+A group at another GSD than the model's is planned on its mosaic *resampled* to the model's GSD (the
+grid ``classify`` resamples the merged image to, :func:`geonav.core.gsd.grid_at_gsd`): each tile's
+footprint is scaled onto it, a shared edge rounding to the same row or column for both tiles, and the
+rules above apply there; the workers read the group's VRT through a warped VRT at that GSD.
 """
 from __future__ import annotations
 
