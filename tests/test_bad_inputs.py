@@ -177,6 +177,18 @@ CASES = [
     ("route-zone-not-vector", ["route", "{cost}", "--start", _lonlat(3, 3), "--goal", _lonlat(90, 90), "--exclude",
                                "{text_tif}", "-o", "{out}/r.geojson"], r"notes\.tif"),
     ("estimate-route-missing", ["estimate", "{inputs}/none.geojson", "{cost}"], r"none\.geojson"),
+    # --- value range and GSD (issue 11): classify and batch refuse alike, naming the fix ---
+    ("classify-uint16-without-rescale", ["classify", M, "{img16}", "-o", "{out}/p.tif"],
+     r"img16\.tif: band 1 holds values .*--rescale"),
+    ("batch-uint16-without-rescale", ["batch", M, "{img16}", "-o", "{out}/b"],
+     r"img16\.tif: band 1 holds values .*--rescale"),
+    ("batch-rescale-not-understood", ["batch", M, "{img16}", "-o", "{out}/b", "--rescale", "twice"],
+     r"--rescale 'twice' is not understood"),
+    ("batch-gsd-no-resample", ["batch", "{gsd_model}", IMG, "-o", "{out}/b", "--no-resample"],
+     r"img\.tif: a GSD of 0\.8 m, but the model was trained at 2 m and resampling is switched off \(--no-resample\)"
+     r".*gdalwarp -r average -tr 1\.999\d* 1\.999\d* -tap"),  # 2 ground m at UTM scale 0.9996
+    ("classify-gsd-no-resample", ["classify", "{gsd_model}", IMG, "-o", "{out}/p.tif", "--no-resample"],
+     r"img\.tif has a GSD of 0\.8 m but the model was trained at 2 m and resampling is switched off \(--no-resample\)"),
 ]
 
 
