@@ -399,7 +399,7 @@ def _sample_blocks(ds, bands: list[int], block: tuple[int, int], n: tuple[int, i
 def sample_band_stats(source: RasterSource, *, max_side_px: int = 1024) -> tuple[np.ndarray, np.ndarray]:
     """Per-band mean and std (floored at 1e-6) of a raster's valid pixels, from :func:`sample_pixels`
     (:func:`geonav.core.radiometry.band_stats`; every pixel of an image up to ``max_side_px`` on its
-    longer side, a nearest-neighbour decimation of a larger one)."""
+    longer side, a nearest-neighbour decimation of a larger one, spread blocks of a large one without overviews)."""
     from geonav.core.radiometry import band_stats
 
     data, valid = sample_pixels(source, max_side_px=max_side_px)

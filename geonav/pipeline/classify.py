@@ -261,7 +261,8 @@ def prepare_input(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: st
       interpretations differ from those the model was trained on (BGR vs RGB, NIR first, ...).
 
     The value range and per-image statistics come from the whole image, decimated to at most 1024 px
-    on its longer side (:func:`geonav.io.rasters.sample_pixels`): every pixel of a smaller image.
+    on its longer side, or from whole storage blocks spread over a large image without overviews
+    (:func:`geonav.io.rasters.sample_pixels`): every pixel of a smaller image.
     ``name`` is what messages call the image (default: its path; ``batch`` names a group of tiles).
 
     Raises
