@@ -53,6 +53,15 @@ PAIRS = {
                 DATA / "spacenet-atlanta" / "SN4_AOI_6_Atlanta_732701_3729639_buildings.geojson", "building",
                 "yes=building"),
         background="other", gsd=1.0, split="halves", target_split="blocks:64", cal_share=(0.15, 0.0)),
+    # the same pair with every image at 2 m: the 29 px window then sees 58 m of ground (4x the area),
+    # the cheapest "more context" there is within the reference network's dense evaluation
+    "ma->atlanta@2m": dict(
+        source=(DATA / "massachusetts-buildings" / "22978945_15.tif",
+                DATA / "massachusetts-buildings" / "buildings_22978945_15.gpkg", "class", "1=building"),
+        target=(DATA / "spacenet-atlanta" / "SN4_AOI_6_Atlanta_732701_3729639_rgba.tif",
+                DATA / "spacenet-atlanta" / "SN4_AOI_6_Atlanta_732701_3729639_buildings.geojson", "building",
+                "yes=building"),
+        background="other", gsd=2.0, split="halves", target_split="blocks:32", cal_share=(0.15, 0.0)),
     "nb1->nb2": dict(
         source=(DATA / "nb-aerial" / "23322E759967N_clipped_1m_1of2.tif", DATA / "nb-aerial" / "BakerLake_2017_clipped.gpkg",
                 "Cinqclasses", "1=forest,2=water,4=building"),
@@ -128,15 +137,23 @@ def run_pair(name, spec, configs, args, work: Path) -> list[dict]:
             except InputError as exc:
                 print(f"  note: {exc}")
         # cross-area: the target's per-image statistics come with its dataset (image-level, label-free)
-        cross = evaluate_bundle(b, tgt_test, device="cpu")
+        from geonav.core.metrics import classification_report
+        from geonav.ml.evaluate import raw_outputs
+        from geonav.pipeline.evaluate import model_inputs
+        raw_t = raw_outputs(b.net, model_inputs(b, tgt_test), mean=b.mean, std=b.std, device="cpu")
+        cross = evaluate_bundle(b, tgt_test, device="cpu", raw=raw_t)
+        ba_cal = None
         try:
             cal = calibrate_bundle(b, tgt_cal, device="cpu", source="target calibration")
-            after = evaluate_bundle(replace(b, calibration=cal), tgt_test, device="cpu")
+            after = evaluate_bundle(replace(b, calibration=cal), tgt_test, device="cpu", raw=raw_t)
+            # decisions after target calibration: argmax of the target-calibrated probabilities (priors shift)
+            ba_cal = classification_report(2 * cal.apply(raw_t, axis=1) - 1, tgt_test.targets,
+                                           class_names=b.class_names, method=b.method).balanced_accuracy
         except InputError as exc:
             print(f"  note: no target calibration: {exc}")
             after = None
         row = {"pair": name, "config": cname, "same_image_balanced": same.report.balanced_accuracy,
-               "cross_balanced": cross.report.balanced_accuracy,
+               "cross_balanced": cross.report.balanced_accuracy, "cross_balanced_target_cal": ba_cal,
                "cross_ece_source_cal": None if cross.ece is None else float(np.mean(cross.ece)),
                "cross_ece_raw": float(np.mean(cross.ece_raw)),
                "cross_ece_target_cal": None if after is None else float(np.mean(after.ece)), "target_cal_patterns": len(tgt_cal),
@@ -144,7 +161,7 @@ def run_pair(name, spec, configs, args, work: Path) -> list[dict]:
                "seconds": time.perf_counter() - t1}
         rows.append(row)
         print(f"  {cname:<26} same {row['same_image_balanced']:.3f}  cross {row['cross_balanced']:.3f}  "
-              f"ECE src-cal {row['cross_ece_source_cal'] or float('nan'):.3f}  ECE tgt-cal {row['cross_ece_target_cal'] or float('nan'):.3f}  "
+              f"(tgt-cal {ba_cal or float('nan'):.3f})  ECE src-cal {row['cross_ece_source_cal'] or float('nan'):.3f}  ECE tgt-cal {row['cross_ece_target_cal'] or float('nan'):.3f}  "
               f"({row['epochs']} ep, {row['seconds']:.0f} s)", flush=True)
     return rows
 
