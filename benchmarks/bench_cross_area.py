@@ -89,6 +89,17 @@ CONFIGS = {
     "sdlm-photo35-w2": (dict(optimizer="sdlm", augment="none", photometric=0.35), dict(width=2.0)),
     "sdlm-photo5": (dict(optimizer="sdlm", augment="none", photometric=0.5), {}),
     "sdlm-d4-perimage": (dict(optimizer="sdlm", augment="dihedral"), dict(normalisation="per-image")),
+    "sdlm-photo35-ema": (dict(optimizer="sdlm", augment="none", photometric=0.35, ema=0.998), {}),
+    "adam-photo35": (dict(optimizer="adam", augment="none", photometric=0.35), {}),
+    "sdlm-photo35-perimage": (dict(optimizer="sdlm", augment="none", photometric=0.35), dict(normalisation="per-image")),
+    "sdlm-photo35-perimage-w2": (dict(optimizer="sdlm", augment="none", photometric=0.35),
+                                 dict(normalisation="per-image", width=2.0)),
+    "sdlm-photo5-w2": (dict(optimizer="sdlm", augment="none", photometric=0.5), dict(width=2.0)),
+    # photometric without colour changes (gamma, contrast, brightness, noise; every band alike)
+    "sdlm-luma35": (dict(optimizer="sdlm", augment="none", photometric=0.35, photometric_colour=False), {}),
+    "sdlm-d4-luma35": (dict(optimizer="sdlm", augment="dihedral", photometric=0.35, photometric_colour=False), {}),
+    "sdlm-luma5": (dict(optimizer="sdlm", augment="none", photometric=0.5, photometric_colour=False), {}),
+    "sdlm-d4-luma5": (dict(optimizer="sdlm", augment="dihedral", photometric=0.5, photometric_colour=False), {}),
 }
 
 
@@ -126,7 +137,7 @@ def run_pair(name, spec, configs, args, work: Path) -> list[dict]:
     rows = []
     for cname in configs:
         over, kw = CONFIGS[cname]
-        cfg = TrainConfig(epochs=args.epochs, patience=4, seed=args.seed, device="cpu", threads=args.threads, **over)
+        cfg = TrainConfig(epochs=args.epochs, patience=args.patience, seed=args.seed, device="cpu", threads=args.threads, **over)
         t1 = time.perf_counter()
         res = train_model(work / f"{name}-src.npz", work / f"{name}-{cname}.lrnav", config=cfg, **kw)
         b = res.bundle
@@ -173,6 +184,7 @@ def main() -> None:
     ap.add_argument("--count", type=int, default=20000, help="source patterns (all splits)")
     ap.add_argument("--epochs", type=int, default=12)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--patience", type=int, default=4, help="early-stopping patience (epochs)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()

@@ -36,6 +36,9 @@ from geonav_cli.options import as_options, progress
 @click.option("--photometric", type=float, default=0.0, show_default=True,
               help="Photometric augmentation strength P (0 = off, e.g. 0.2): random gamma, per-band gain, "
                    "saturation, contrast, brightness and noise per pattern, for models used on other areas.")
+@click.option("--photometric-colour/--photometric-luminance", "photometric_colour", default=True, show_default=True,
+              help="--photometric-luminance leaves out the per-band gain and the saturation change: every band "
+                   "gets the same change, so no colour shift is introduced (grey stays grey up to the noise).")
 @click.option("--normalise", "normalisation", type=click.Choice(["dataset", "per-image"]), default="dataset",
               show_default=True,
               help="dataset: one band mean/std for all images; per-image: standardise every image by its own "
@@ -56,7 +59,7 @@ from geonav_cli.options import as_options, progress
 @click.option("--json", "json_file", type=click.Path(dir_okay=False), default=None,
               help="Also write the training report (history, test metrics) as JSON.")
 def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patience, seed, device, threads,
-            init_model, arch, width, augment, jitter, photometric, normalisation, weight_decay, ema, class_weights,
+            init_model, arch, width, augment, jitter, photometric, photometric_colour, normalisation, weight_decay, ema, class_weights,
             calibration, prior, json_file):
     """Train on DATASET (from 'lrnav-geo dataset') and write a calibrated model file.
 
@@ -83,7 +86,8 @@ def command(dataset, output, epochs, optimizer, batch, lr, mu, lr_decay, patienc
         raise InputError(f"--threads {threads} must be >= 1")
     cfg = TrainConfig(epochs=epochs, optimizer=optimizer, batch=batch, lr=lr, mu=mu, lr_decay=lr_decay,
                       patience=patience, seed=seed, device=device, threads=threads, augment=augment, jitter=jitter,
-                      weight_decay=weight_decay, ema=ema, class_weights=class_weights, photometric=photometric)
+                      weight_decay=weight_decay, ema=ema, class_weights=class_weights, photometric=photometric,
+                      photometric_colour=photometric_colour)
 
     def on_epoch(rec: dict) -> None:
         click.echo(f"epoch {rec['epoch']:>2}/{epochs}  loss {rec['loss']:.4f}  test loss {rec['test_loss']:.4f}  "

@@ -57,6 +57,23 @@ def test_photometric_augmentation_changes_patterns_within_bounds_and_is_seeded()
     assert not off.active
 
 
+def test_luminance_photometric_changes_every_band_alike():
+    """--photometric-luminance: grey patterns stay grey (up to the per-pixel noise); the colour mode's
+    per-band gain and saturation change shift them."""
+    from geonav.ml.augment import Augmenter
+    x = (torch.rand(256, 1, 29, 29) * 4 - 2).repeat(1, 3, 1, 1)  # grey: three equal bands
+    shift = {}
+    for colour in (True, False):
+        aug = Augmenter("none", jitter=0.0, seed=3, device=torch.device("cpu"), patch_px=29, photometric=0.35,
+                        photometric_colour=colour)
+        out = aug.apply(x, None, None, slice(0, 256))
+        assert (out - x).abs().mean() > 0.05  # both modes do change the patterns
+        shift[colour] = (out[:, 0] - out[:, 1]).mean((1, 2)).abs()  # per pattern: band 1 vs band 2 offset
+    # noise sd p/20 in 0..1 units = 0.07 standardised, averaged over 841 pixels: ~0.0024 per pattern
+    assert shift[False].max() < 0.02
+    assert shift[True].median() > 0.05
+
+
 @pytest.mark.parametrize("norm", ["per-image"])
 def test_train_per_image_records_it_and_classify_uses_the_images_statistics(tmp_path, norm, make_geotiff):
     from geonav.ml.train import TrainConfig

@@ -11,7 +11,9 @@ range: ``a = std / (hi - lo)``, ``b = (mean - lo) / (hi - lo)``), in this order:
 gamma ``u <- max(u, 0) ** exp(U(-p, p))``; per-band gain ``u_c <- u_c * U(1 - p/2, 1 + p/2)``;
 saturation ``u <- g + U(1 - p, 1 + p) (u - g)`` with ``g`` the mean of the bands; contrast about the
 pattern's mean ``m``: ``u <- m + U(1 - p, 1 + p) (u - m)``; brightness ``u <- u + U(-p/2, p/2)``; noise
-``u <- u + N(0, (p/20)^2)`` per pixel; then back to normalised units.
+``u <- u + N(0, (p/20)^2)`` per pixel; then back to normalised units. Without colour changes
+(``photometric_colour=False``) the per-band gain and the saturation step are left out: every band then
+changes alike, and no colour shift is introduced (a grey pixel stays grey up to the noise).
 """
 from __future__ import annotations
 
@@ -65,7 +67,8 @@ class Augmenter:
     """
 
     def __init__(self, augment: str, *, jitter: float, seed: int, device: torch.device, patch_px: int,
-                 photometric: float = 0.0, unit_affine: tuple | None = None) -> None:
+                 photometric: float = 0.0, unit_affine: tuple | None = None,
+                 photometric_colour: bool = True) -> None:
         if augment not in AUGMENTS:
             raise InputError(f"augmentation {augment!r} is unknown; use one of {', '.join(AUGMENTS)}")
         self.dihedral = augment == "dihedral"
@@ -73,6 +76,7 @@ class Augmenter:
         self.gen = torch.Generator().manual_seed(seed + _AUG_SEED_OFFSET)
         self.device = device
         self.photometric = float(photometric)
+        self.photometric_colour = bool(photometric_colour)
         self.active = self.dihedral or self.jitter > 0 or self.photometric > 0
         if unit_affine is None:  # standardised inputs: about -2..2 -> 0..1
             unit_affine = (0.25, 0.5)
@@ -119,8 +123,9 @@ class Augmenter:
         col = lambda v: v.view(b, 1, 1, 1)  # noqa: E731
         u = x * self.unit_a + self.unit_b
         u = u.clamp_min(0).pow(col(torch.exp(r[:, 0] * p)))
-        u = u * (1 + r[:, 4:] * (p / 2)).view(b, c, 1, 1)
-        if c >= 3:
+        if self.photometric_colour:  # per-band gain and saturation change colour ratios; the rest acts on all bands alike
+            u = u * (1 + r[:, 4:] * (p / 2)).view(b, c, 1, 1)
+        if c >= 3 and self.photometric_colour:
             g = u[:, :3].mean(1, keepdim=True)
             sat = torch.cat([g + col(1 + r[:, 1] * p) * (u[:, :3] - g), u[:, 3:]], 1)
             u = sat

@@ -60,7 +60,9 @@ class TrainConfig:
     average of the weights (decay per step) instead of the last weights; ``class_weights="balanced"``
     weighs present and absent patterns of every output equally in the loss (SDLM's curvature estimate
     stays unweighted); ``photometric`` P > 0 changes gamma, per-band gain, saturation, contrast,
-    brightness and adds noise per pattern (see :mod:`geonav.ml.augment`).
+    brightness and adds noise per pattern (see :mod:`geonav.ml.augment`); ``photometric_colour=False``
+    leaves out the per-band gain and the saturation change, so every band gets the same change and
+    no colour shift is introduced.
     """
 
     epochs: int = 20
@@ -82,6 +84,7 @@ class TrainConfig:
     ema: float = 0.0
     class_weights: str = "none"
     photometric: float = 0.0
+    photometric_colour: bool = True
 
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
@@ -298,7 +301,8 @@ def train_network(net: ReferenceCNN, train_x: np.ndarray, train_t: np.ndarray, t
         if not np.all(np.isfinite(unit)):
             unit = None
     aug = Augmenter(cfg.augment, jitter=cfg.jitter, seed=cfg.seed, device=dev, patch_px=a.patch_px,
-                    photometric=cfg.photometric, unit_affine=unit)
+                    photometric=cfg.photometric, unit_affine=unit,
+                    photometric_colour=cfg.photometric_colour)
     wd = float(cfg.weight_decay) if cfg.optimizer == "sdlm" else 0.0
     sdlm = isinstance(opt, SDLM)
     consts = (torch.tensor(TANH_A, device=dev), torch.tensor(TANH_S, device=dev))
