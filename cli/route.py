@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import click
 
-from geonav_cli.options import echo_precision, echo_table, precision_option, progress
+from geonav_cli.options import (echo_precision, echo_table, no_resample_option, precision_option, progress,
+                                rescale_option)
 
 
 @click.command(name="route")
@@ -24,6 +25,8 @@ from geonav_cli.options import echo_precision, echo_table, precision_option, pro
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True,
               help="With --model: where the CNN runs.")
 @precision_option()
+@rescale_option()
+@no_resample_option()
 @click.option("--start", default=None, metavar="X,Y", help="Start point in --crs (lon,lat by default).")
 @click.option("--via", multiple=True, metavar="X,Y", help="Via point, in visiting order (repeatable).")
 @click.option("--goal", default=None, metavar="X,Y", help="Goal point in --crs.")
@@ -49,7 +52,7 @@ from geonav_cli.options import echo_precision, echo_table, precision_option, pro
 @click.option("--allow-low-cost", is_flag=True,
               help="Accept a cost raster whose values all lie in 0..1 below the profile's c_min (refused by "
                    "default: it looks like a probability raster).")
-def command(cost, model, image, mode, block_px, cache_dir, coverage, device, precision, start, via, goal, crs, points,
+def command(cost, model, image, mode, block_px, cache_dir, coverage, device, precision, rescale, no_resample, start, via, goal, crs, points,
             order_field, exclude, safety, zones_crs, margin_m, profile, connectivity, output, gpkg, allow_low_cost):
     """Plan the least-cost route on COST (cost per metre) through the waypoints.
 
@@ -76,8 +79,8 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, pre
         raise click.UsageError("planning from imagery needs both --model MODEL and --image IMAGE")
     if not lazy and cost is None:
         raise click.UsageError("give a cost raster COST, or --model MODEL --image IMAGE")
-    if not lazy and (cache_dir or coverage):
-        raise click.UsageError("--cache and --coverage work with --model/--image only")
+    if not lazy and (cache_dir or coverage or rescale is not None or no_resample):
+        raise click.UsageError("--cache, --coverage, --rescale and --no-resample work with --model/--image only")
     refuse_overwrite({"output": output, "gpkg": gpkg, "coverage": coverage},
                      {"the cost raster": cost, "the model": model, "the image": image, "the points file": points,
                       "an exclusion zone file": list(exclude), "a safety zone file": list(safety),
@@ -95,7 +98,8 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, pre
                                        connectivity=int(connectivity), mode=mode, block_px=block_px,
                                        cache_dir=cache_dir, device=device, precision=precision,
                                        out=output, gpkg=gpkg,
-                                       coverage=coverage, progress=cb)
+                                       coverage=coverage, progress=cb, rescale=rescale,
+                                       resample=not no_resample)
         extra = [p for p in (summary.gpkg_path, summary.coverage_path) if p]
         render_route(summary, title=f"wrote {summary.out_path}" + "".join(f" and {p}" for p in extra))
         echo_precision(summary.precision, summary.precision_reason, precision)

@@ -228,3 +228,59 @@ def test_cli_refuses_bad_input_in_one_line(scene, tmp_path, run_cli, what):
     expect = {"bands": ("4 channels", "3 band"), "class": ("water",), "outside": ("outside the image",)}[what]
     assert all(e in err for e in expect), err
     assert not (tmp_path / "r.geojson").exists()
+
+
+def test_route_from_imagery_checks_and_normalises_the_image_like_classify(scene, tmp_path):
+    """Issue 11 through ``route --model``: a x16 uint16 copy is refused (naming ``rescale``) and routed
+    like the uint8 original with ``rescale``; a per-image model is routed on the image's own statistics,
+    as ``classify`` then ``route`` does (before, the lazy route used the model's 0/1 and went wrong)."""
+    import copy
+
+    from geonav.core.radiometry import ValueRangeError
+    from geonav.io.profiles import load_profile
+    from geonav.pipeline.classify import classify_image
+    from geonav.pipeline.lazy_route import route_from_image
+    from geonav.pipeline.route import route_on_raster
+
+    ll = scene["ll"]
+    kw = dict(profile=PROFILE, start=ll(30, 30), goal=ll(350, 480))
+    with rasterio.open(scene["img"]) as ds:
+        prof = dict(ds.profile, dtype="uint16", nodata=None if ds.nodata is None else ds.nodata * 16)
+        data16 = ds.read().astype(np.uint16) * 16
+    img16 = tmp_path / "crop16.tif"
+    with rasterio.open(img16, "w", **prof) as dst:
+        dst.write(data16)
+    with pytest.raises(ValueRangeError, match="rescale"):
+        route_from_image(scene["bundle"], img16, **kw)
+    ref = route_on_raster(scene["cost"], **kw)
+    got = route_from_image(scene["bundle"], img16, rescale=1 / 16, **kw)
+    assert got.route.total("cost") == pytest.approx(ref.route.total("cost"), rel=1e-4)
+
+    b = copy.deepcopy(scene["bundle"])
+    b.normalisation, b.mean, b.std = "per-image", np.zeros(3), np.ones(3)
+    classify_image(b, scene["img"], tmp_path / "p.tif", cost_path=tmp_path / "c.tif",
+                   cost_profile=load_profile(PROFILE).cost, block_px=128, quicklook=False, device="cpu")
+    _pair(scene, route_on_raster(tmp_path / "c.tif", **kw), route_from_image(b, scene["img"], block_px=128, **kw))
+
+
+def test_recost_window_of_a_per_image_model_equals_classify_array(scene):
+    """The cyclic loop's re-costing (simulate) normalises a per-image model's image like classify does."""
+    import copy
+
+    from geonav.core.radiometry import band_stats
+    from geonav.grid import Window
+    from geonav.io.rasters import open_raster
+    from geonav.pipeline.classify import classify_array
+    from geonav.pipeline.recost import recost_window
+
+    b = copy.deepcopy(scene["bundle"])
+    b.normalisation, b.mean, b.std = "per-image", np.zeros(3), np.ones(3)
+    with open_raster(scene["img"]) as src:
+        pixels, valid = src.read(src.grid.full_window())
+        grid = src.grid
+    want = classify_array(b, pixels, valid, device="cpu")
+    win = Window(100, 150, 120, 200)
+    got = recost_window(b, pixels, valid, grid, win, weights=np.array([30.0, -25.0]), c_unknown=30.0, c_min=1.0,
+                        block_px=128, device="cpu", norm=band_stats(pixels, valid))
+    ref = want.values if hasattr(want, "values") else np.asarray(want)
+    np.testing.assert_array_equal(got.probs, ref[:, 100:220, 150:350])

@@ -103,7 +103,8 @@ def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float
                      image_crs: str | None = None, tile_px: int | None = None, precision: str = "fp32",
                      out: str | os.PathLike | None = None, gpkg: str | os.PathLike | None = None,
                      coverage: str | os.PathLike | None = None, max_full_px: int = 16_000_000,
-                     progress: Callable[[float, float], None] | None = None, engine=None) -> LazyRouteSummary:
+                     progress: Callable[[float, float], None] | None = None, engine=None,
+                     rescale: str | float | None = None, resample: bool = True) -> LazyRouteSummary:
     """Least-cost route through waypoints, classifying only the blocks of ``image_path`` it needs.
 
     Exact: the same route and cost as :func:`geonav.pipeline.classify.classify_image` with a cost raster
@@ -136,6 +137,10 @@ def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float
         Legs done and total.
     engine : BlockEngine, optional
         Reuse an engine built for the model and ``mode``.
+    rescale, resample
+        As :func:`geonav.pipeline.classify.classify_image`: the image is checked and normalised by
+        :func:`geonav.pipeline.classify.prepare_input` (value range, ``rescale``, a per-image model's
+        statistics, the model's GSD), so the route is the one on ``classify``'s cost raster.
 
     Returns
     -------
@@ -159,16 +164,16 @@ def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float
                       margin_m=margin_m, profile=profile, connectivity=connectivity, mode=mode, block_px=block_px,
                       cache_dir=cache_dir, cache_limit_bytes=cache_limit_bytes, device=device,
                       image_crs=image_crs, tile_px=tile_px, precision=precision, out=out, gpkg=gpkg, coverage=coverage,
-                      max_full_px=max_full_px, progress=progress, engine=engine)
+                      max_full_px=max_full_px, progress=progress, engine=engine, rescale=rescale, resample=resample)
 
 
 def _route(model, image_path, *, start, goal, via, crs, points, order_field, exclude, safety, zones_crs, margin_m,
            profile, connectivity, mode, block_px, cache_dir, cache_limit_bytes, device, image_crs, tile_px, precision, out,
-           gpkg, coverage, max_full_px, progress, engine) -> LazyRouteSummary:
+           gpkg, coverage, max_full_px, progress, engine, rescale, resample) -> LazyRouteSummary:
     import math
 
     from geonav.io.geojson import write_route
-    from geonav.pipeline.classify import BlockEngine, open_image_for, plan_tasks, task_cache_key
+    from geonav.pipeline.classify import BlockEngine, open_image_for, plan_tasks, prepare_input, task_cache_key
     from geonav.pipeline.route import _crs_name, _zones, to_cells, waypoints_from, zoned_patch
 
     t_start = time.perf_counter()
@@ -194,6 +199,11 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
                                         order_field=order_field, zones_crs=zones_crs)
     if engine is None or engine.bundle is not bundle or engine.geometry.mode != mode:
         engine = BlockEngine(bundle, mode=mode, device=device, tile_px=tile_px, precision=precision)
+    # value range, rescale, per-image statistics and GSD exactly as classify decides them
+    plan = prepare_input(bundle, image_path, crs=image_crs, rescale=rescale, resample=resample)
+    engine.normalise_as(plan.mean, plan.std)
+    for note in plan.notes:
+        log.warning("%s", note)
     cache = BlockCache(cache_dir, limit_bytes=cache_limit_bytes) if cache_dir is not None else None
     c_u, c_min = prof.cost.c_unknown, prof.cost.c_min
     floor = model_cost_floor(bundle, weights, c_u, c_min)
@@ -201,7 +211,7 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
     bs = -(-int(block_px) // T) * T
     stats = LazyStats()
     counts = {CLASSIFIED: 0, FROM_CACHE: 0}
-    with open_image_for(bundle, image_path, crs=image_crs) as src:
+    with open_image_for(bundle, image_path, crs=image_crs, gsd_m=plan.gsd_m) as src:
         grid, tasks = plan_tasks(src.grid, engine.geometry, block_px=bs, image_path=src.path, bands=src.bands)
         nbw = -(-grid.width // bs)
         status = np.zeros((-(-grid.height // bs), nbw), dtype=np.uint8)

@@ -31,7 +31,7 @@ class Recosted:
 
 def recost_window(bundle: ModelBundle, pixels: np.ndarray, valid: np.ndarray, grid: RasterGrid, window: Window, *,
                   weights: np.ndarray, c_unknown: float, c_min: float, block_px: int = 256,
-                  device: str = "auto") -> Recosted:
+                  device: str = "auto", norm: tuple[np.ndarray, np.ndarray] | None = None) -> Recosted:
     """Classify ``window`` of an in-memory image and cost it.
 
     Parameters
@@ -45,11 +45,16 @@ def recost_window(bundle: ModelBundle, pixels: np.ndarray, valid: np.ndarray, gr
         The part to re-cost (inside the image).
     weights, c_unknown, c_min
         The profile's cost model, weights in the model's class order.
+    norm : (mean, std), optional
+        The normalisation the image gets (:func:`geonav.pipeline.classify.prepare_input`: a rescale
+        folded in, or a per-image model's image statistics); default: the model's own.
     """
     from geonav.core.blocks import ModeGeometry
     from geonav.pipeline.classify import BlockEngine, plan_tasks
 
     engine = BlockEngine(bundle, mode="dense", device=device)
+    if norm is not None:
+        engine.normalise_as(*norm)
     wgrid = grid.window_grid(window)
     geometry = ModeGeometry("dense", bundle.patch_px, engine.geometry.tile_px)
     _, tasks = plan_tasks(wgrid, geometry, block_px=block_px, image_path="<memory>", bands=tuple(bundle.bands))

@@ -114,6 +114,7 @@ class _World:
         self.bundle, self.grid, self.pixels, self.valid = bundle, grid, pixels, valid
         self.truth_idx, self.true_cost, self.hazard = truth_idx, true_cost, hazard
         self.prof, self.weights, self.cfg = prof, weights, cfg
+        self.norm = None  # (mean, std) the image is normalised by (prepare_input); None: the model's own
         self.dx, self.dy = grid.step_lengths_m()
         d = float(min(self.dx.min(), self.dy.min()))
         self.margin_px = int(math.ceil(cfg.margin_m / d))
@@ -132,7 +133,7 @@ class _World:
         from geonav.pipeline.recost import recost_window
         return recost_window(bundle, self.pixels, self.valid, self.grid, window, weights=self.weights,
                              c_unknown=self.prof.cost.c_unknown, c_min=self.prof.cost.c_min,
-                             block_px=self.cfg.block_px, device=self.cfg.train.device)
+                             block_px=self.cfg.block_px, device=self.cfg.train.device, norm=self.norm)
 
     def track_cost(self, rows, cols) -> float:
         from geonav.core.route import measure_path
@@ -448,14 +449,16 @@ def simulate_mission(model: str | os.PathLike, image: str | os.PathLike, truth: 
     from geonav.ml.bundle import load_model
     from geonav.io.rasters import read_window
     from geonav.io.vectors import read_labels
-    from geonav.pipeline.classify import open_image_for
+    from geonav.pipeline.classify import open_image_for, prepare_input
 
     t_all = time.perf_counter()
     out_dir = os.fspath(out_dir)
     bundle = load_model(model)
     prof = profile if isinstance(profile, MissionProfile) else load_profile(profile)
     weights = prof.cost.weights_for(bundle.class_names, source=os.fspath(model))
-    with open_image_for(bundle, image, crs=raster_crs) as src:
+    # value range, a per-image model's statistics and the model's GSD as classify decides them
+    plan = prepare_input(bundle, image, crs=raster_crs)
+    with open_image_for(bundle, image, crs=raster_crs, gsd_m=plan.gsd_m) as src:
         grid = src.grid
         if grid.height * grid.width > config.max_pixels:
             raise InputError(f"{image} is {grid.height}x{grid.width} px; simulate holds the image in memory and takes "
@@ -479,6 +482,7 @@ def simulate_mission(model: str | os.PathLike, image: str | os.PathLike, truth: 
     tcost = true_cost_map(tidx, weights, prof.cost.c_unknown, prof.cost.c_min, valid)
     hazard = np.isfinite(tcost) & (tcost >= prof.mobility.high_cost_per_m)
     world = _World(bundle, grid, pixels, valid, tidx, tcost, hazard, prof, weights, config)
+    world.norm = (plan.mean, plan.std)
     try:
         pts_crs = CRS.from_user_input(crs)
     except Exception:
