@@ -118,6 +118,16 @@ def build(image, labels, field, classes, *, background, gsd, count, seed, calibr
     raise RuntimeError(f"no dataset possible from {image}")
 
 
+def ece_noise_floor(prob: np.ndarray, draws: int = 200, seed: int = 0) -> float:
+    """The ECE a perfectly calibrated model with these probabilities would show on this many patterns:
+    labels drawn as Bernoulli(p) (the mean over classes and ``draws`` draws). A measured ECE near it
+    is as good as this test set can tell."""
+    from geonav.core.calibration import expected_calibration_error
+    rng = np.random.default_rng(seed)
+    return float(np.mean([np.mean(expected_calibration_error(prob, (rng.random(prob.shape) < prob).astype(int)))
+                          for _ in range(draws)]))
+
+
 def run_pair(name, spec, configs, args, work: Path) -> list[dict]:
     from geonav.ml.train import TrainConfig
     from geonav.pipeline.evaluate import calibrate_bundle, evaluate_bundle, check_dataset_range
@@ -153,13 +163,15 @@ def run_pair(name, spec, configs, args, work: Path) -> list[dict]:
         from geonav.pipeline.evaluate import model_inputs
         raw_t = raw_outputs(b.net, model_inputs(b, tgt_test), mean=b.mean, std=b.std, device="cpu")
         cross = evaluate_bundle(b, tgt_test, device="cpu", raw=raw_t)
-        ba_cal = None
+        ba_cal = ece_floor = None
         try:
             cal = calibrate_bundle(b, tgt_cal, device="cpu", source="target calibration")
             after = evaluate_bundle(replace(b, calibration=cal), tgt_test, device="cpu", raw=raw_t)
             # decisions after target calibration: argmax of the target-calibrated probabilities (priors shift)
-            ba_cal = classification_report(2 * cal.apply(raw_t, axis=1) - 1, tgt_test.targets,
+            p_cal = cal.apply(raw_t, axis=1)
+            ba_cal = classification_report(2 * p_cal - 1, tgt_test.targets,
                                            class_names=b.class_names, method=b.method).balanced_accuracy
+            ece_floor = ece_noise_floor(p_cal)
         except InputError as exc:
             print(f"  note: no target calibration: {exc}")
             after = None
@@ -168,6 +180,7 @@ def run_pair(name, spec, configs, args, work: Path) -> list[dict]:
                "cross_ece_source_cal": None if cross.ece is None else float(np.mean(cross.ece)),
                "cross_ece_raw": float(np.mean(cross.ece_raw)),
                "cross_ece_target_cal": None if after is None else float(np.mean(after.ece)), "target_cal_patterns": len(tgt_cal),
+               "ece_floor_target_cal": ece_floor, "target_test_patterns": len(tgt_test),
                "epochs": len(res.history), "best_epoch": res.best_epoch, "patterns_per_s": res.patterns_per_s,
                "seconds": time.perf_counter() - t1}
         rows.append(row)
