@@ -14,9 +14,10 @@ from collections import defaultdict
 
 import numpy as np
 
-METRICS = [("same_image_balanced", "same-image bal. acc."), ("cross_balanced", "cross bal. acc."),
-           ("cross_ece_source_cal", "cross ECE, source cal."), ("cross_ece_target_cal", "cross ECE, target cal."),
-           ("ece_floor_target_cal", "ECE of a calibrated model on this test set")]
+METRICS = [("same_image_balanced", "same-image"), ("cross_balanced", "cross"),
+           ("cross_ece_target_cal", "ECE, target cal.")]
+#: printed once per pair under the table: the ECE a perfectly calibrated model shows on that test set
+FLOOR = "ece_floor_target_cal"
 
 
 def fmt(v: list[float]) -> str:
@@ -34,7 +35,7 @@ def main(paths: list[str]) -> int:
         for r in json.load(open(p)):
             pairs += [r["pair"]] if r["pair"] not in pairs else []
             configs += [r["config"]] if r["config"] not in configs else []
-            for key, _ in METRICS:
+            for key in [k for k, _ in METRICS] + [FLOOR]:
                 cells[(r["config"], r["pair"], key)].append(r.get(key))
     head = ["configuration"] + [f"{pair}: {label}" for pair in pairs for _, label in METRICS] + ["mean cross"]
     print("| " + " | ".join(head) + " |")
@@ -45,7 +46,13 @@ def main(paths: list[str]) -> int:
         rows.append((float(np.mean(means)) if len(means) == len(pairs) else float("nan"), c))
     for mean_cross, c in sorted(rows, key=lambda t: -np.nan_to_num(t[0], nan=-1)):
         vals = [fmt(cells[(c, p, k)]) for p in pairs for k, _ in METRICS]
-        print("| " + " | ".join([f"`{c}`"] + vals + [f"**{mean_cross:.3f}**"]) + " |")
+        mc = f"**{mean_cross:.3f}**" if np.isfinite(mean_cross) else "— (not every pair)"
+        print("| " + " | ".join([f"`{c}`"] + vals + [mc]) + " |")
+    for p in pairs:
+        floor = [v for c in configs for v in cells[(c, p, FLOOR)] if v is not None]
+        if floor:
+            print(f"\n{p}: a perfectly calibrated model would show an ECE of {np.mean(floor):.3f} on its test set "
+                  f"(sampling noise alone; mean over {len(floor)} runs)")
     print(f"\n({len(paths)} files: {', '.join(paths)})")
     return 0
 
