@@ -60,7 +60,8 @@ def command(model, image, truth, labels_crs, class_field, classes, label_files, 
                         buffer_field=buffer_field, labels_crs=labels_crs, all_touched=all_touched)
     cfg = SimulateConfig(sensor_m=sensor_m, cycle_m=cycle_m, perceive_every_m=perceive_every_m, margin_m=margin_m,
                          max_cycles=max_cycles, patterns_per_class=patterns_per_class, per_class=per_class, seed=seed,
-                         train=TrainConfig(epochs=epochs, optimizer="adam", patience=1, seed=seed, device=device))
+                         train=TrainConfig(epochs=epochs, optimizer="adam", patience=1, seed=seed, device=device,
+                                                           photometric=0.0))
     with progress("driving", unit="m") as cb:
         res = simulate_mission(model, image, truth, opts, profile=profile, start=parse_xy(start, "start"),
                                goal=parse_xy(goal, "goal"), via=[parse_xy(v, "via") for v in via], crs=crs,

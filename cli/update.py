@@ -62,7 +62,7 @@ def command(model, labels, image, labels_crs, class_field, classes, label_files,
     cfg = UpdateConfig(per_class=per_class, short_per_class=short_per_class, long_per_class=long_per_class,
                        add_classes=add_classes,
                        train=TrainConfig(epochs=epochs, optimizer=optimizer, lr=lr, seed=seed, device=device,
-                                         patience=max(1, min(2, epochs))))
+                                         patience=max(1, min(2, epochs)), photometric=0.0))
     s = update_model(model, image, labels, opts, output, memory=memory, memory_out=memory_out, config=cfg,
                      count=count, split=split_text, background=background, raster_crs=raster_crs, seed=seed)
     names = s.bundle.class_names

@@ -23,7 +23,7 @@ def _fit(ts, **cfg):
     s = _splits(ts)
     net = ReferenceCNN(Architecture(in_channels=3, n_classes=len(ts.class_names)))
     res = train_network(net, s["train"].patches, s["train"].targets, s["test"].patches, s["test"].targets,
-                        mean=ts.mean, std=ts.std, config=TrainConfig(device="cpu", threads=1, **cfg))
+                        mean=ts.mean, std=ts.std, config=TrainConfig(**{"device": "cpu", "threads": 1, "photometric": 0.0, **cfg}))
     return res, s
 
 

@@ -15,7 +15,8 @@ from geonav.pipeline.evaluate import evaluate_bundle
 from geonav.pipeline.train import train_model
 from synthetic_training import make_dataset, write_synthetic
 
-FAST = ["--epochs", "3", "--threads", "1", "--device", "cpu"]
+# the synthetic classes differ by colour alone: no photometric (colour) augmentation in these 3-epoch runs
+FAST = ["--epochs", "3", "--threads", "1", "--device", "cpu", "--photometric", "0"]
 
 
 @pytest.fixture(scope="module")

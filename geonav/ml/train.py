@@ -83,7 +83,7 @@ class TrainConfig:
     weight_decay: float = 0.0
     ema: float = 0.0
     class_weights: str = "none"
-    photometric: float = 0.0
+    photometric: float = 0.3  # measured best across areas (docs/guide-training.md section 8)
     photometric_colour: bool = True
 
     def __post_init__(self) -> None:

@@ -63,7 +63,7 @@ class SimulateConfig:
     short_per_class: int = 300
     long_per_class: int = 300
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=2, optimizer="adam", patience=1,
-                                                                   augment="dihedral"))
+                                                                   augment="dihedral", photometric=0.0))
     seed: int = 0
     block_px: int = 256
     max_pixels: int = 16_000_000

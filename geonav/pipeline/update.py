@@ -52,7 +52,8 @@ class UpdateConfig:
     add_classes: bool = False
     calibration: str = "bayes"
     calibration_bins: int = 64
-    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=3, optimizer="adam", patience=2))
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=3, optimizer="adam", patience=2,
+                                                                   photometric=0.0))  # same-area fine-tuning
 
     def __post_init__(self) -> None:
         if int(self.per_class) < 1:
