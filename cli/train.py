@@ -36,7 +36,7 @@ from geonav_cli.options import as_options, progress
 @click.option("--photometric", type=float, default=0.3, show_default=True,
               help="Photometric augmentation strength P (0 = off): random gamma, per-band gain, saturation, "
                    "contrast, brightness and noise per pattern, so the model holds up on other areas and sensors "
-                   "(the default measured best across areas; costs about 28 % of training speed).")
+                   "(the default measured best across areas; costs about 17 % of training speed).")
 @click.option("--photometric-colour/--photometric-luminance", "photometric_colour", default=True, show_default=True,
               help="--photometric-luminance leaves out the per-band gain and the saturation change: every band "
                    "gets the same change, so no colour shift is introduced (grey stays grey up to the noise).")

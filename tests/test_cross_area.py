@@ -104,3 +104,28 @@ def test_train_arch_reference_is_the_thesis_network_and_wide_doubles_it(run_cli,
     ref, wide = load_model(tmp_path / "reference.lrnav").net.arch, load_model(tmp_path / "wide.lrnav").net.arch
     assert (ref.conv1_maps, ref.conv2_maps, ref.hidden) == (6, 50, 100)
     assert (wide.conv1_maps, wide.conv2_maps, wide.hidden) == (12, 100, 200)
+
+
+@pytest.mark.parametrize("channels,colour", [(3, True), (4, True), (3, False)])
+def test_fused_photometric_transform_equals_the_documented_steps(channels, colour):
+    """Oracle: the module docstring's steps one by one (gamma, gain, saturation, contrast, brightness,
+    noise) on the same draws, against the fused implementation training uses."""
+    from geonav.ml.augment import photometric_transform
+    g = torch.Generator().manual_seed(5)
+    b, p = 16, 0.3
+    x = torch.randn(b, channels, 29, 29, generator=g)
+    r = torch.rand(b, 4 + channels, generator=g) * 2 - 1
+    noise = torch.randn(x.shape, generator=g)
+    a = torch.rand(1, channels, 1, 1, generator=g) * 0.3 + 0.1
+    bb = torch.rand(1, channels, 1, 1, generator=g) * 0.3 + 0.3
+    col = lambda v: v.view(b, 1, 1, 1)  # noqa: E731
+    u = (x * a + bb).clamp_min(0) ** col(torch.exp(r[:, 0] * p))
+    if colour:
+        u = u * (1 + r[:, 4:] * (p / 2)).view(b, channels, 1, 1)
+        gm = u[:, :3].mean(1, keepdim=True)
+        u = torch.cat([gm + col(1 + r[:, 1] * p) * (u[:, :3] - gm), u[:, 3:]], 1)
+    m = u.mean((1, 2, 3), keepdim=True)
+    u = m + col(1 + r[:, 2] * p) * (u - m) + col(r[:, 3] * (p / 2))
+    want = (u + noise * (p / 20) - bb) / a
+    got = photometric_transform(x.clone(), r, noise, p, a, bb, colour=colour)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-4)

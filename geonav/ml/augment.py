@@ -117,20 +117,62 @@ class Augmenter:
 
     def _photometric(self, x: torch.Tensor) -> torch.Tensor:
         """Gamma, per-band gain, saturation, contrast, brightness and noise (module docstring)."""
-        p = self.photometric
         b, c = x.shape[0], x.shape[1]
         r = torch.rand((b, 4 + c), generator=self.gen).to(self.device) * 2 - 1  # U(-1, 1)
-        col = lambda v: v.view(b, 1, 1, 1)  # noqa: E731
-        u = x * self.unit_a + self.unit_b
-        u = u.clamp_min(0).pow(col(torch.exp(r[:, 0] * p)))
-        if self.photometric_colour:  # per-band gain and saturation change colour ratios; the rest acts on all bands alike
-            u = u * (1 + r[:, 4:] * (p / 2)).view(b, c, 1, 1)
-        if c >= 3 and self.photometric_colour:
-            g = u[:, :3].mean(1, keepdim=True)
-            sat = torch.cat([g + col(1 + r[:, 1] * p) * (u[:, :3] - g), u[:, 3:]], 1)
-            u = sat
-        m = u.mean((1, 2, 3), keepdim=True)
-        u = m + col(1 + r[:, 2] * p) * (u - m) + col(r[:, 3] * (p / 2))
-        noise = torch.randn(u.shape, generator=self.gen).to(self.device)
-        u = u + noise * (p / 20)
-        return (u - self.unit_b) / self.unit_a
+        return photometric_transform(x, r, self._noise(x.shape), self.photometric, self.unit_a, self.unit_b,
+                                     colour=self.photometric_colour)
+
+    def _noise(self, shape) -> torch.Tensor:
+        """Standard normal noise of ``shape``: a random slice of a seeded bank of 2**20 draws.
+
+        Drawing fresh normals was a fifth of the photometric step; a slice at a random offset keeps
+        every pixel's noise N(0, 1) (the bank is 6x a batch of 64 RGB patterns, so two patterns of one
+        batch never share noise) at a small fraction of the cost."""
+        n = int(torch.Size(shape).numel())
+        if getattr(self, "_bank", None) is None or self._bank.numel() < 2 * n:
+            self._bank = torch.randn(max(1 << 20, 2 * n), generator=self.gen).to(self.device)
+        off = int(torch.randint(self._bank.numel() - n + 1, (1,), generator=self.gen))
+        return self._bank[off:off + n].view(shape)
+
+
+def photometric_transform(x: torch.Tensor, r: torch.Tensor, noise: torch.Tensor, p: float, unit_a: torch.Tensor,
+                          unit_b: torch.Tensor, *, colour: bool = True) -> torch.Tensor:
+    """The photometric change of the module docstring, for given draws (fused into few passes).
+
+    Parameters
+    ----------
+    x : Tensor (B, C, P, P)
+        Normalised patterns.
+    r : Tensor (B, 4 + C)
+        U(-1, 1) draws: gamma, saturation, contrast, brightness, then one gain per band.
+    noise : Tensor (B, C, P, P)
+        Standard normal draws.
+    p : float
+        Strength.
+    unit_a, unit_b : Tensor (1, C, 1, 1)
+        ``u = x * a + b`` maps normalised values to about 0..1.
+    colour : bool
+        Per-band gain and saturation on (default) or off.
+
+    Saturation, contrast and brightness are affine in the gained values ``v`` and their band mean
+    ``g``: ``u = c s v + c (1 - s) g + (1 - c) m + br`` with ``m`` the pattern mean of ``v`` (which
+    saturation leaves unchanged), so after the gamma the whole chain is two multiply-adds per pixel.
+    """
+    b, c = x.shape[0], x.shape[1]
+    col = lambda v: v.view(b, 1, 1, 1)  # noqa: E731
+    v = torch.addcmul(unit_b, x, unit_a).clamp_min_(0).pow_(col(torch.exp(r[:, 0] * p)))
+    if colour:
+        v.mul_((1 + r[:, 4:] * (p / 2)).view(b, c, 1, 1))
+    k = 1 + r[:, 2] * p
+    m = v.mean((1, 2, 3))
+    if colour and c >= 3:  # saturation on the first three bands: u = k s v + k (1 - s) g + ...
+        s = 1 + r[:, 1] * p
+        g = v[:, :3].mean(1, keepdim=True).mul_(col(k * (1 - s)))
+        v[:, :3].mul_(col(k * s)).add_(g)
+        if c > 3:
+            v[:, 3:].mul_(col(k))
+    else:
+        v.mul_(col(k))
+    v.add_(col((1 - k) * m + r[:, 3] * (p / 2)))
+    v.add_(noise, alpha=p / 20)
+    return v.sub_(unit_b).div_(unit_a)
