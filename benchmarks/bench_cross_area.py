@@ -53,15 +53,6 @@ PAIRS = {
                 DATA / "spacenet-atlanta" / "SN4_AOI_6_Atlanta_732701_3729639_buildings.geojson", "building",
                 "yes=building"),
         background="other", gsd=1.0, split="halves", target_split="blocks:64", cal_share=(0.15, 0.0)),
-    # the same pair with every image at 2 m: the 29 px window then sees 58 m of ground (4x the area),
-    # the cheapest "more context" there is within the reference network's dense evaluation
-    "ma->atlanta@2m": dict(
-        source=(DATA / "massachusetts-buildings" / "22978945_15.tif",
-                DATA / "massachusetts-buildings" / "buildings_22978945_15.gpkg", "class", "1=building"),
-        target=(DATA / "spacenet-atlanta" / "SN4_AOI_6_Atlanta_732701_3729639_rgba.tif",
-                DATA / "spacenet-atlanta" / "SN4_AOI_6_Atlanta_732701_3729639_buildings.geojson", "building",
-                "yes=building"),
-        background="other", gsd=2.0, split="halves", target_split="blocks:32", cal_share=(0.15, 0.0)),
     "nb1->nb2": dict(
         source=(DATA / "nb-aerial" / "23322E759967N_clipped_1m_1of2.tif", DATA / "nb-aerial" / "BakerLake_2017_clipped.gpkg",
                 "Cinqclasses", "1=forest,2=water,4=building"),
@@ -71,6 +62,10 @@ PAIRS = {
 }
 
 #: name -> (TrainConfig overrides, train_model keyword arguments)
+# the same pair with every image at 2 m: the 29 px window then sees 58 m of ground (4x the area),
+# the cheapest "more context" there is within the reference network's dense evaluation
+PAIRS["ma->atlanta@2m"] = dict(PAIRS["ma->atlanta"], gsd=2.0, target_split="blocks:32")
+
 CONFIGS = {
     "default-old": (dict(optimizer="sdlm", augment="dihedral"), {}),          # the defaults before issue 11
     "plain-adam": (dict(optimizer="adam", augment="none"), {}),

@@ -19,20 +19,13 @@ import pytest
 import rasterio
 
 from classify_helpers import write_calibrated_model
-from test_batch import PROFILE, _start_cluster, _stop, cut_tiles, read_bits
+from test_batch import PROFILE, cluster, cut_tiles, read_bits  # noqa: F401 (cluster: the module-scoped fixture)
 
 from geonav import load_model, save_model
 from geonav.pipeline.batch import run_batch
 from geonav.pipeline.classify import classify_image
 
 
-@pytest.fixture(scope="module")
-def cluster(tmp_path_factory):
-    addr, procs = _start_cluster(tmp_path_factory.mktemp("dask"))
-    try:
-        yield addr
-    finally:
-        _stop(*procs)
 
 
 def _x16(src: str, dst: Path) -> str:

@@ -160,17 +160,6 @@ class _Loaded:
     std: np.ndarray
 
 
-def _image_stats(pixels: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-band mean and standard deviation of the valid pixels (float64, std floored at 1e-6)."""
-    c = pixels.shape[0]
-    mean, std = np.zeros(c), np.ones(c)
-    if valid.any():
-        for b in range(c):
-            v = pixels[b][valid].astype(np.float64)
-            mean[b], std[b] = v.mean(), max(float(v.std()), 1e-6)
-    return mean, std
-
-
 def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
     from geonav.io.maskfile import read_masks_tif
     from geonav.io.rasters import open_raster
@@ -228,7 +217,8 @@ def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
         lm = burn_labels(labels, grid, all_touched=opts.all_touched, valid=valid)
         masks, names = lm.masks, lm.class_names
     labels_desc = os.path.abspath(pair.labels) if pair.labels is not None else "; ".join(opts.label_files)
-    mean, std = _image_stats(pixels, valid)
+    from geonav.core.radiometry import band_stats
+    mean, std = band_stats(pixels, valid)
     return _Loaded(os.fspath(pair.image), labels_desc, grid, pixels, valid, masks, tuple(names),
                    tuple(band_names), tuple(bands), ground_gsd_m(grid), value_range(pixels, valid), mean, std)
 
