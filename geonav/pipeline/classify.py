@@ -270,7 +270,8 @@ def prepare_input(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: st
     InputError, ValueRangeError, ModelFileError, MissingCRS, RasterReadError
     """
     from geonav.core.gsd import ground_gsd_m, same_gsd
-    from geonav.io.rasters import sample_value_range, sample_band_stats
+    from geonav.core.radiometry import band_stats, value_range
+    from geonav.io.rasters import sample_pixels
 
     path = os.fspath(image_path)
     label = name or path
@@ -287,8 +288,9 @@ def prepare_input(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: st
     notes: list[str] = []
     with open_image_for(bundle, path, crs=crs, gsd_m=gsd) as src:
         names = src.band_names
-        img_range = sample_value_range(src)
-        stats = sample_band_stats(src) if bundle.normalisation == "per-image" else None
+        sample, ok = sample_pixels(src)  # one read for both (the same sample sample_value_range takes)
+        img_range = value_range(sample, ok)
+        stats = band_stats(sample, ok) if bundle.normalisation == "per-image" else None
     if bundle.band_names is not None and tuple(names) != tuple(bundle.band_names):
         notes.append(f"{label}: bands {list(bundle.bands)} are {', '.join(names)} but the model was trained on "
                      f"{', '.join(bundle.band_names)}; check the band order (`bands`) if these are not the same")
