@@ -20,6 +20,8 @@ from geonav.io.atomic import atomic_path
 
 __all__ = ["GeoTiffWriter", "write_geotiff"]
 
+#: GDAL block cache while the COG driver copies the intermediate file into the final COG
+COG_COPY_CACHE_BYTES = 16 * 1024 * 1024
 #: a COG's intermediate file is left uncompressed up to this many bytes of pixels
 INTERMEDIATE_RAW_MAX_BYTES = 2 * 1024 ** 3
 
@@ -204,10 +206,14 @@ class GeoTiffWriter:
                 if self._block_ovr is not None:
                     src = self._block_ovr.attach(self._tmp + ".vrt")
                 level = {} if self.level is None else {"level": self.level}
-                # NUM_THREADS: the COG driver compresses tiles on all cores (nothing else runs by now)
-                rasterio.shutil.copy(src, cog_tmp, driver="COG", compress=self.compress.upper(),
-                                     predictor=("NO" if self.dtype == "float32" else "YES"), **level, blocksize=max(16, min(self.geotiff_tile_px, 512) // 16 * 16),
-                                     overviews="FORCE_USE_EXISTING", BIGTIFF="IF_SAFER", num_threads="ALL_CPUS")
+                # NUM_THREADS: the COG driver compresses tiles on all cores (nothing else runs by now).
+                # A small block cache for the copy: it streams each tile once, and with the classify
+                # cache (64 MB) its peak memory grew with the raster (measured: +124 MB -> +76 MB, same time)
+                with rasterio.Env(GDAL_CACHEMAX=COG_COPY_CACHE_BYTES):
+                    rasterio.shutil.copy(src, cog_tmp, driver="COG", compress=self.compress.upper(),
+                                         predictor=("NO" if self.dtype == "float32" else "YES"), **level,
+                                         blocksize=max(16, min(self.geotiff_tile_px, 512) // 16 * 16),
+                                         overviews="FORCE_USE_EXISTING", BIGTIFF="IF_SAFER", num_threads="ALL_CPUS")
                 os.replace(cog_tmp, self._tmp)
             finally:
                 for leftover in (cog_tmp, self._tmp + ".vrt"):
