@@ -127,8 +127,10 @@ def ece_noise_floor(prob: np.ndarray, draws: int = 200, seed: int = 0) -> float:
 
 
 def run_pair(name, spec, configs, args, work: Path) -> list[dict]:
+    from geonav.core.metrics import classification_report
+    from geonav.ml.evaluate import raw_outputs
     from geonav.ml.train import TrainConfig
-    from geonav.pipeline.evaluate import calibrate_bundle, evaluate_bundle, check_dataset_range
+    from geonav.pipeline.evaluate import calibrate_bundle, check_dataset_range, evaluate_bundle, model_inputs
     from geonav.pipeline.train import train_model
 
     t0 = time.perf_counter()
@@ -156,9 +158,6 @@ def run_pair(name, spec, configs, args, work: Path) -> list[dict]:
             except InputError as exc:
                 print(f"  note: {exc}")
         # cross-area: the target's per-image statistics come with its dataset (image-level, label-free)
-        from geonav.core.metrics import classification_report
-        from geonav.ml.evaluate import raw_outputs
-        from geonav.pipeline.evaluate import model_inputs
         raw_t = raw_outputs(b.net, model_inputs(b, tgt_test), mean=b.mean, std=b.std, device="cpu")
         cross = evaluate_bundle(b, tgt_test, device="cpu", raw=raw_t)
         ba_cal = ece_floor = None

@@ -29,6 +29,7 @@ def main() -> int:
     ap.add_argument("--count", type=int, default=60000)
     ap.add_argument("--epochs", type=int, default=30)
     args = ap.parse_args()
+    import rasterio
     import torch
     torch.set_num_threads(1)
     from PIL import Image, ImageDraw
@@ -65,7 +66,6 @@ def main() -> int:
         titles.append("SpaceNet Atlanta at 1 m (never seen in training)")
         for name, bundle in models.items():
             res = classify_image(bundle, image, work / "p.tif", device="cpu", quicklook=False, precision="fp32")
-            import rasterio
             with rasterio.open(res.probs_path) as ds:
                 p = ds.read(list(bundle.class_names).index("building") + 1)
                 out_grid = res.grid

@@ -200,7 +200,7 @@ def test_cli_route_from_imagery_writes_coverage_and_reports(scene, tmp_path, run
     assert lazy["classified_share"] == pytest.approx((st > 0).mean(), abs=1e-5)  # 128 px blocks divide the crop
 
 
-@pytest.mark.parametrize("what", ["bands", "class", "outside", "both"])
+@pytest.mark.parametrize("what", ["bands", "class", "outside", "both", "range", "rescale-no-model"])
 def test_cli_refuses_bad_input_in_one_line(scene, tmp_path, run_cli, what):
     from geonav.ml.bundle import save_model
 
@@ -214,10 +214,22 @@ def test_cli_refuses_bad_input_in_one_line(scene, tmp_path, run_cli, what):
         b = _bundle(classes=("building", "water"))
     elif what == "outside":
         g = scene["ll"](-500, 480)
+    elif what == "range":  # a x16 uint16 copy: refused before any block is classified, naming --rescale
+        with rasterio.open(scene["img"]) as ds:
+            prof16 = dict(ds.profile, dtype="uint16", nodata=None if ds.nodata is None else ds.nodata * 16)
+            data16 = ds.read().astype(np.uint16) * 16
+        img = tmp_path / "crop16.tif"
+        with rasterio.open(img, "w", **prof16) as dst:
+            dst.write(data16)
     model = tmp_path / "m.lrnav"
     save_model(model, b)
     pts = ["--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}", "-o", tmp_path / "r.geojson"]
     extra = [scene["cost"]] if what == "both" else []
+    if what == "rescale-no-model":
+        code, stdout, err = run_cli("route", scene["cost"], "--rescale", "auto", *args, *pts)
+        assert code == 1 and "--rescale" in err and "--model" in err and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / "r.geojson").exists()
+        return
     code, stdout, err = run_cli("route", *extra, "--model", model, "--image", img, *args, *pts)
     if what == "both":
         assert code == 1 and "not both" in err and len(err.strip().splitlines()) == 1  # usage errors exit 1
@@ -225,7 +237,8 @@ def test_cli_refuses_bad_input_in_one_line(scene, tmp_path, run_cli, what):
     assert code == 1, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in err
-    expect = {"bands": ("4 channels", "3 band"), "class": ("water",), "outside": ("outside the image",)}[what]
+    expect = {"bands": ("4 channels", "3 band"), "class": ("water",), "outside": ("outside the image",),
+              "range": ("crop16.tif", "--rescale")}[what]
     assert all(e in err for e in expect), err
     assert not (tmp_path / "r.geojson").exists()
 

@@ -30,7 +30,7 @@ class GeoTiffWriter:
     """Write a multi-band GeoTIFF window by window on a :class:`RasterGrid`.
 
     Use as a context manager; the file appears at ``path`` only when the ``with`` block ends without
-    error. Tiled (``geotiff_tile_px`` square GeoTIFF tiles), DEFLATE-compressed with a predictor, band descriptions set, optional
+    error. Tiled (``geotiff_tile_px`` square GeoTIFF tiles), DEFLATE-compressed (by default) with a predictor (a COG's float32 data without one), band descriptions set, optional
     overviews, and, with ``cog=True``, rewritten as a Cloud-Optimized GeoTIFF.
     """
 

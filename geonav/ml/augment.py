@@ -77,6 +77,7 @@ class Augmenter:
         self.device = device
         self.photometric = float(photometric)
         self.photometric_colour = bool(photometric_colour)
+        self._bank: torch.Tensor | None = None  # the noise bank, drawn at the first photometric batch
         self.active = self.dihedral or self.jitter > 0 or self.photometric > 0
         if unit_affine is None:  # standardised inputs: about -2..2 -> 0..1
             unit_affine = (0.25, 0.5)
@@ -129,7 +130,7 @@ class Augmenter:
         every pixel's noise N(0, 1) (the bank is 6x a batch of 64 RGB patterns, so two patterns of one
         batch never share noise) at a small fraction of the cost."""
         n = int(torch.Size(shape).numel())
-        if getattr(self, "_bank", None) is None or self._bank.numel() < 2 * n:
+        if self._bank is None or self._bank.numel() < 2 * n:
             self._bank = torch.randn(max(1 << 20, 2 * n), generator=self.gen).to(self.device)
         off = int(torch.randint(self._bank.numel() - n + 1, (1,), generator=self.gen))
         return self._bank[off:off + n].view(shape)

@@ -52,17 +52,18 @@ class TrainConfig:
     below 1 makes every epoch see only that share of the (shuffled) training split: used to build
     deliberately weak models.
 
-    Regularisation (off by default except the dihedral augmentation): ``augment="dihedral"`` gives every training
-    pattern one of the 8 flips / quarter turns, drawn per pattern and epoch (exact for nadir imagery:
-    the labels do not change; the centre pixel stays the centre); ``jitter`` J scales each normalised
-    pattern by U(1-J, 1+J) and shifts it by U(-J, J); ``weight_decay`` adds ``wd * w`` to every
-    gradient; ``ema`` (e.g. 0.998) evaluates, early-stops on and returns an exponential moving
-    average of the weights (decay per step) instead of the last weights; ``class_weights="balanced"``
-    weighs present and absent patterns of every output equally in the loss (SDLM's curvature estimate
-    stays unweighted); ``photometric`` P > 0 changes gamma, per-band gain, saturation, contrast,
-    brightness and adds noise per pattern (see :mod:`geonav.ml.augment`); ``photometric_colour=False``
-    leaves out the per-band gain and the saturation change, so every band gets the same change and
-    no colour shift is introduced.
+    Regularisation (off by default except the dihedral and photometric augmentations):
+    ``augment="dihedral"`` gives every training pattern one of the 8 flips / quarter turns, drawn per
+    pattern and epoch (exact for nadir imagery: the labels do not change; the centre pixel stays the
+    centre); ``jitter`` J scales each normalised pattern by U(1-J, 1+J) and shifts it by U(-J, J);
+    ``weight_decay`` adds ``wd * w`` to every gradient; ``ema`` (e.g. 0.998) evaluates, early-stops on
+    and returns an exponential moving average of the weights (decay per step) instead of the last
+    weights; ``class_weights="balanced"`` weighs present and absent patterns of every output equally
+    in the loss (SDLM's curvature estimate stays unweighted); ``photometric`` P > 0 (default 0.3,
+    chosen across areas) changes gamma, per-band gain, saturation, contrast, brightness and adds noise
+    per pattern (see :mod:`geonav.ml.augment`); ``photometric_colour=False`` leaves out the per-band
+    gain and the saturation change, so every band gets the same change and no colour shift is
+    introduced.
     """
 
     epochs: int = 20

@@ -201,9 +201,7 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
         engine = BlockEngine(bundle, mode=mode, device=device, tile_px=tile_px, precision=precision)
     # value range, rescale, per-image statistics and GSD exactly as classify decides them
     plan = prepare_input(bundle, image_path, crs=image_crs, rescale=rescale, resample=resample)
-    engine.normalise_as(plan.mean, plan.std)
-    for note in plan.notes:
-        log.warning("%s", note)
+    engine.normalise_as(plan.mean, plan.std)  # (prepare_input has logged its notes)
     cache = BlockCache(cache_dir, limit_bytes=cache_limit_bytes) if cache_dir is not None else None
     c_u, c_min = prof.cost.c_unknown, prof.cost.c_min
     floor = model_cost_floor(bundle, weights, c_u, c_min)
