@@ -1,6 +1,8 @@
 """Helpers for the classification-engine tests: a small random-weight model and synthetic images."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import rasterio
 import torch
@@ -82,3 +84,14 @@ def write_calibrated_model(path, seed: int = 0):
                                      prior=np.full(4, 0.25), method="bayes", n_samples=100)
     save_model(path, bundle)
     return path
+
+
+def write_x16_copy(src, dst) -> str:
+    """A uint16 copy of a uint8 GeoTIFF with every value x16 (12-bit data stored in the high bits)."""
+    with rasterio.open(src) as ds:
+        prof = dict(ds.profile, dtype="uint16", nodata=None if ds.nodata is None else ds.nodata * 16)
+        data = ds.read().astype(np.uint16) * 16
+    Path(dst).parent.mkdir(parents=True, exist_ok=True)
+    with rasterio.open(dst, "w", **prof) as out:
+        out.write(data)
+    return str(dst)

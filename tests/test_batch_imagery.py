@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import rasterio
 
-from classify_helpers import write_calibrated_model
+from classify_helpers import write_calibrated_model, write_x16_copy
 from test_batch import PROFILE, cluster, cut_tiles, read_bits  # noqa: F401 (cluster: the module-scoped fixture)
 
 from geonav import load_model, save_model
@@ -28,24 +28,13 @@ from geonav.pipeline.classify import classify_image
 
 
 
-def _x16(src: str, dst: Path) -> str:
-    """A uint16 copy of a uint8 GeoTIFF with every value x16 (12-bit data stored in the high bits)."""
-    with rasterio.open(src) as ds:
-        prof = dict(ds.profile, dtype="uint16", nodata=None if ds.nodata is None else ds.nodata * 16)
-        data = ds.read().astype(np.uint16) * 16
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    with rasterio.open(dst, "w", **prof) as out:
-        out.write(data)
-    return str(dst)
-
-
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     root = tmp_path_factory.mktemp("batchimg")
     model = write_calibrated_model(root / "model.lrnav")
     merged, tiles = cut_tiles(root / "in")
-    merged16 = _x16(merged, root / "in16" / "merged16.tif")
-    tiles16 = [_x16(t, root / "in16" / "tiles" / Path(t).name) for t in tiles]
+    merged16 = write_x16_copy(merged, root / "in16" / "merged16.tif")
+    tiles16 = [write_x16_copy(t, root / "in16" / "tiles" / Path(t).name) for t in tiles]
     return root, str(model), merged, merged16, tiles16
 
 

@@ -13,7 +13,7 @@ import shapely
 from pyproj import Transformer
 from rasterio.windows import Window as RioWindow
 
-from classify_helpers import make_bundle
+from classify_helpers import make_bundle, write_x16_copy
 from conftest import MA_IMAGE, SAMPLES
 from geonav.core.calibration import Calibration
 from geonav.errors import ConfigError, ExtentError, ModelFileError
@@ -215,12 +215,7 @@ def test_cli_refuses_bad_input_in_one_line(scene, tmp_path, run_cli, what):
     elif what == "outside":
         g = scene["ll"](-500, 480)
     elif what == "range":  # a x16 uint16 copy: refused before any block is classified, naming --rescale
-        with rasterio.open(scene["img"]) as ds:
-            prof16 = dict(ds.profile, dtype="uint16", nodata=None if ds.nodata is None else ds.nodata * 16)
-            data16 = ds.read().astype(np.uint16) * 16
-        img = tmp_path / "crop16.tif"
-        with rasterio.open(img, "w", **prof16) as dst:
-            dst.write(data16)
+        img = write_x16_copy(scene["img"], tmp_path / "crop16.tif")
     model = tmp_path / "m.lrnav"
     save_model(model, b)
     pts = ["--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}", "-o", tmp_path / "r.geojson"]
@@ -257,12 +252,7 @@ def test_route_from_imagery_checks_and_normalises_the_image_like_classify(scene,
 
     ll = scene["ll"]
     kw = dict(profile=PROFILE, start=ll(30, 30), goal=ll(350, 480))
-    with rasterio.open(scene["img"]) as ds:
-        prof = dict(ds.profile, dtype="uint16", nodata=None if ds.nodata is None else ds.nodata * 16)
-        data16 = ds.read().astype(np.uint16) * 16
-    img16 = tmp_path / "crop16.tif"
-    with rasterio.open(img16, "w", **prof) as dst:
-        dst.write(data16)
+    img16 = write_x16_copy(scene["img"], tmp_path / "crop16.tif")
     with pytest.raises(ValueRangeError, match="rescale"):
         route_from_image(scene["bundle"], img16, **kw)
     ref = route_on_raster(scene["cost"], **kw)
