@@ -11,6 +11,7 @@ is the optimum), the share of pixels geonav expanded, and geonav's peak search s
     .venv/bin/python benchmarks/bench_route.py            # 1250² and 5000², ~1-2 minutes on 2 cores
     .venv/bin/python benchmarks/bench_route.py --sizes 1250 --repeat 3
     .venv/bin/python benchmarks/bench_route.py --sizes "" --no-sample --cli 4000 --repeat 3
+    .venv/bin/python benchmarks/bench_route.py --sizes "" --no-sample --grow 6000 --repeat 3
 
 With ``--cli N``: the whole ``lrnav-geo route`` process (start-up, imports, numba cache load, reading
 the cost GeoTIFF, coarse bound, search, writing the GeoJSON) on an N x N blocky cost GeoTIFF (1 m
@@ -18,6 +19,11 @@ pixels, EPSG:32633), against MCP_Geometric's in-process ``find_costs`` on the sa
 ``--repeat`` times (median of the ratios). Also: the process with an empty numba cache (a fresh clone:
 compile + write the cache) and a start-up-only process (``route --help`` after importing what the
 command imports), and the leg's cost from the GeoJSON against MCP's.
+
+With ``--grow N``: ``plan_route`` on an N x N blocky grid read in windows, with a cheap road far outside
+the first window so that the leg's window grows (twice or more). The search continues in each larger
+window (the default) against the previous behaviour, a fresh search in every window (the same windows,
+``resume`` dropped), interleaved ``--repeat`` times: seconds, expansions and the leg's cost.
 """
 from __future__ import annotations
 
@@ -185,10 +191,52 @@ def _med(v):
     return v[len(v) // 2]
 
 
+def grow_route(n: int, repeat: int) -> dict:
+    """A leg whose window grows: the continued search against a fresh search per window, interleaved."""
+    from affine import Affine
+    import geonav.core.route as route_mod
+    from geonav.core.route import CostPatch, plan_route
+    from geonav.grid import RasterGrid
+
+    c = blocky_grid(n, seed=3)
+    m = n // 20
+    c[m, m:n - m] = c[m:n // 2, m] = c[m:n // 2, n - m] = 1.0  # a road near the top, two spurs down to mid-height
+    grid = RasterGrid(n, n, Affine(1.0, 0, 500000.0, 0, -1.0, 6000000.0), "EPSG:32633")
+    pts = [(n // 2, m), (n // 2, n - m)]
+
+    def load(win):
+        raw = c[win.slices]
+        blocked = ~np.isfinite(raw)
+        return CostPatch(raw, blocked, np.zeros_like(blocked), np.zeros_like(blocked), raw)
+
+    real = route_mod.search
+
+    def restart(*a, **kw):  # the previous behaviour: every window searched from scratch
+        kw["resume"] = None
+        return real(*a, **kw)
+
+    out = {"n": n, "continued_s": [], "restart_s": []}
+    for k in range(repeat + 1):  # round 0 loads (or compiles) the continuation's kernels: not timed
+        for mode in ("continued", "restart"):
+            route_mod.search = real if mode == "continued" else restart
+            try:
+                t0 = time.perf_counter()
+                r = plan_route(grid, pts, load, max_full_px=n * n - 1, c_floor=1.0, margin_px=n // 16)
+                if k:
+                    out[f"{mode}_s"].append(time.perf_counter() - t0)
+            finally:
+                route_mod.search = real
+            leg = r.legs[0]
+            out[f"{mode}_cost"], out[f"{mode}_expanded"], out["grown"] = leg.cost, leg.expanded, leg.windows_grown
+            out["window"] = (leg.window.height, leg.window.width)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1250,5000")
     ap.add_argument("--cli", type=int, default=0, help="also time the whole route CLI on an N x N GeoTIFF")
+    ap.add_argument("--grow", type=int, default=0, help="also time a leg whose window grows on an N x N grid")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--no-sample", action="store_true")
     args = ap.parse_args(argv)
@@ -232,6 +280,19 @@ def main(argv=None) -> int:
               f"(rel. diff {abs(o['cli_cost'] - o['mcp_cost']) / o['mcp_cost']:.1e})")
         if abs(o["cli_cost"] - o["mcp_cost"]) > 1e-6 * o["mcp_cost"] + 1e-3:
             bad.append({"grid": f"CLI {o['n']}²"})
+    if args.grow:
+        o = grow_route(args.grow, args.repeat)
+        ratio = _med([a / b for a, b in zip(o["continued_s"], o["restart_s"])])
+        print()
+        print(f"a leg whose window grows {o['grown']}x on a {o['n']}² blocky grid (final window "
+              f"{o['window'][0]}x{o['window'][1]}), {args.repeat} interleaved runs:")
+        print(f"  continued search: median {_med(o['continued_s']):.2f} s, {o['continued_expanded']} expansions, "
+              f"cost {o['continued_cost']:.3f}")
+        print(f"  a fresh search per window (before): median {_med(o['restart_s']):.2f} s, "
+              f"{o['restart_expanded']} expansions in the last window, cost {o['restart_cost']:.3f}")
+        print(f"  continued / fresh per window: median {ratio:.3f}")
+        if abs(o["continued_cost"] - o["restart_cost"]) > 1e-9 * o["restart_cost"]:
+            bad.append({"grid": f"grow {o['n']}²"})
     if bad:
         print("NOT OPTIMAL on:", [r["grid"] for r in bad])
         return 1

@@ -230,3 +230,59 @@ def test_a_full_queue_grows_in_place_and_the_search_is_not_repeated():
         assert small.cost == ref.cost and np.array_equal(small.path, ref.path)
         assert small.expanded == ref.expanded  # resumed, not restarted: no expansion is done twice
     assert ref.cost == pytest.approx(_graph_cost(c, s, t, np.ones(120), np.ones(120), 16), rel=1e-9)
+
+
+@pytest.mark.parametrize("connectivity", [8, 16])
+@pytest.mark.parametrize("seed", range(6))
+def test_a_search_continued_in_larger_windows_equals_a_fresh_one(seed, connectivity):
+    """Window -> larger window -> whole grid, each continuing the last: the optimum of a fresh whole-grid
+    search (MCP_Geometric for 8 neighbours), with fewer expansions than three separate searches."""
+    rng = np.random.default_rng(100 + seed)
+    H, W = 150, 170
+    c = _grid(seed, H, W, 0.15, blocky=seed % 2 == 1)
+    c[np.isnan(c)] = np.inf
+    c[1, :] = 0.5                      # a cheap corridor outside the first windows
+    c[:, 2] = 0.5
+    s, t = (60 + int(rng.integers(0, 10)), 70), (90, 100 + int(rng.integers(0, 10)))
+    c[s] = c[t] = 5.0
+    dy = np.full(H, 1.0)
+    dx = np.ones(H) if connectivity == 8 else np.linspace(0.8, 1.0, H)  # MCP needs constant steps
+    wins = [(s[0] - 4, s[1] - 4, t[0] + 5, t[1] + 5), (30, 40, 120, 140), (0, 0, H, W)]
+    res, prev, total_fresh = None, None, 0
+    for (r0, c0, r1, c1) in wins:
+        open_sides = (r0 > 0, r1 < H, c0 > 0, c1 < W)
+        kw = dict(dx_m=dx[r0:r1], dy_m=dy[r0:r1], connectivity=connectivity, c_floor=0.5,
+                  open_sides=open_sides)
+        ends = ((s[0] - r0, s[1] - c0), (t[0] - r0, t[1] - c0))
+        fresh = search(c[r0:r1, c0:c1], *ends, **kw)
+        total_fresh += fresh.expanded
+        at = (0, 0) if prev is None else (prev[0] - r0, prev[1] - c0)
+        res = search(c[r0:r1, c0:c1], *ends, keep_frontier=True, resume=res.frontier if res else None,
+                     resume_at=at, **kw)
+        assert res.resumed == (prev is not None)
+        assert res.cost == pytest.approx(fresh.cost, rel=1e-9)
+        assert res.certified == fresh.certified or res.certified  # never claims less than a fresh search
+        prev = (r0, c0)
+    assert res.certified
+    if connectivity == 8:
+        assert res.cost == pytest.approx(_mcp_cost(c, s, t), rel=1e-6)
+    assert res.expanded < total_fresh
+    leg = measure_path(c, res.path[:, 0], res.path[:, 1], dx_m=dx, dy_m=dy, mobility=MobilityProfile(), c_unknown=30.0)
+    assert leg.cost == pytest.approx(res.cost, rel=1e-9)  # the traced path costs what the search says
+
+
+def test_a_continuation_on_different_costs_starts_afresh_and_bad_frontiers_are_refused():
+    c = np.full((60, 60), 4.0, np.float32)
+    c[0, :] = 1.0
+    small = search(c[20:40, 10:50], (5, 5), (5, 35), c_floor=1.0, open_sides=(True, True, True, True),
+                   keep_frontier=True)
+    assert not small.certified
+    changed = c.copy()
+    changed[25, 20:40] = 2.0          # the smaller window's cells changed: the old g-values are not costs
+    res = search(changed, (25, 15), (25, 45), resume=small.frontier, resume_at=(20, 10))
+    assert not res.resumed
+    assert res.cost == pytest.approx(search(changed, (25, 15), (25, 45)).cost, rel=1e-12)
+    with pytest.raises(InputError, match="does not fit"):
+        search(c[:30, :30], (5, 5), (5, 25), resume=small.frontier, resume_at=(20, 10))
+    with pytest.raises(InputError, match="start and goal"):
+        search(c, (25, 16), (25, 45), resume=small.frontier, resume_at=(20, 10))

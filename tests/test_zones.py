@@ -125,3 +125,33 @@ def test_windowed_plan_equals_whole_and_reads_less():
     assert max(w.height * w.width for w in reads) < 400 * 400
     sizes = [w.height * w.width for w in reads]
     assert len(reads) > 1 and sizes == sorted(sizes)  # the window grew on demand
+
+
+def test_a_growing_window_continues_the_legs_search(monkeypatch):
+    """One search per leg: when its window grows, the search goes on in the larger window (``resume``),
+    and the route is the whole raster's optimum, on a geographic grid (per-row step lengths)."""
+    import geonav.core.route as route_mod
+
+    rng = np.random.default_rng(4)
+    b = rng.uniform(2, 40, (40, 40))
+    cost = np.kron(b, np.ones((10, 10))).astype(np.float32)   # 400 x 400
+    cost[5, :] = 1.0                                          # a cheap road far outside the first window
+    cost[5:260, 100] = cost[5:260, 300] = 1.0
+    grid = RasterGrid(400, 400, Affine(1e-5, 0, 10.0, 0, -1e-5, 60.0), "EPSG:4326")
+    pts = [(250, 100), (250, 300), (240, 120)]
+    calls = []
+    real = route_mod.search
+
+    def counting(*a, **kw):
+        res = real(*a, **kw)
+        calls.append(res.resumed)
+        return res
+
+    monkeypatch.setattr(route_mod, "search", counting)
+    whole = plan_route(grid, pts, _loader(cost, grid))
+    calls.clear()
+    win = plan_route(grid, pts, _loader(cost, grid), max_full_px=1000, c_floor=1.0, margin_px=8)
+    assert win.total("cost") == pytest.approx(whole.total("cost"), rel=1e-9)
+    assert [lg.windows_grown for lg in win.legs][0] >= 2
+    assert calls.count(False) == len(pts) - 1          # one fresh search per leg
+    assert calls.count(True) == sum(lg.windows_grown for lg in win.legs)

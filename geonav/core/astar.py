@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba as nb
 import numpy as np
@@ -42,7 +42,7 @@ from geonav.errors import InputError, NoRouteError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SearchResult", "search", "warm_up", "DIRECTIONS_8", "DIRECTIONS_16"]
+__all__ = ["SearchResult", "Frontier", "search", "warm_up", "DIRECTIONS_8", "DIRECTIONS_16"]
 
 #: (drow, dcol) of the moves; the index is the parent-direction code.
 DIRECTIONS_8 = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
@@ -60,6 +60,8 @@ class SearchResult:
     certified : bool — no cheaper route can leave the window through an ``open_sides`` border.
     state_bytes : int — peak bytes of search state (``g``, parents, queue).
     queue_grown : int — times the queue's entry pool was grown in place (the search never restarts).
+    resumed : bool — the search continued a previous one's :class:`Frontier` (``resume=``).
+    frontier : Frontier or None — what a continuation in a larger window needs (``keep_frontier=True``).
     """
 
     path: np.ndarray
@@ -68,17 +70,50 @@ class SearchResult:
     certified: bool
     state_bytes: int
     queue_grown: int = 0
+    resumed: bool = False
+    frontier: "Frontier | None" = field(default=None, repr=False, compare=False)
 
     @property
     def reached(self) -> bool:
         return self.path.shape[0] > 0
 
 
+@dataclass(frozen=True, eq=False)
+class Frontier:
+    """A finished search's state, to continue it in a larger window of the same raster (``resume=``).
+
+    Every node the search reached keeps its cost ``g`` and parent; the queue's live entries are
+    re-keyed with the larger window's bound, and the nodes on the window's sides that the larger
+    window extends are queued again so that their edges into the new cells are relaxed. Because every
+    ``g`` is the cost of a real path inside the smaller window (so also inside the larger one) and
+    both windows' bounds are admissible for the whole raster, the continued search is as exact as a
+    fresh one in the larger window (see :func:`search`); it only does not repeat the work.
+    """
+
+    shape: tuple[int, int]
+    P: int
+    connectivity: int
+    start: tuple[int, int]
+    goal: tuple[int, int]
+    padded: np.ndarray
+    dx: np.ndarray
+    dy: np.ndarray
+    g: np.ndarray
+    parent: np.ndarray
+    head: np.ndarray
+    node: np.ndarray
+    next: np.ndarray
+    pg: np.ndarray
+    used: int
+    expanded: int
+
+
 def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
            dx_m: np.ndarray | float = 1.0, dy_m: np.ndarray | float = 1.0, connectivity: int = 8,
            bound_block_px: int = 2, c_floor: float | None = None, step_floor_m: tuple[float, float] | None = None,
            open_sides: tuple[bool, bool, bool, bool] = (False, False, False, False),
-           queue_entries: int | None = None) -> SearchResult:
+           queue_entries: int | None = None, keep_frontier: bool = False, resume: Frontier | None = None,
+           resume_at: tuple[int, int] = (0, 0)) -> SearchResult:
     """Least-cost route between two cells of a cost grid (exact; see the module docstring).
 
     Parameters
@@ -106,6 +141,16 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
         Initial capacity of the queue's entry pool (default ``max(65536, 16 (H + W))``). A full pool is
         grown ×4 in place and the search carries on (it is never restarted), so this only trades a
         few copies against memory.
+    keep_frontier : bool
+        Return the search's state in ``SearchResult.frontier`` (about 13 bytes per grid cell kept alive),
+        for a ``resume`` in a larger window when the result is not ``certified``.
+    resume : Frontier, optional
+        Continue that search (the same start and goal, a smaller window of the same raster) instead of
+        starting afresh: the result is the same least cost, and the work already done is not repeated.
+        Where the two grids' costs or step lengths differ on the smaller window, the search starts
+        afresh instead (``resumed=False``): a continuation is exact only on identical edge costs.
+    resume_at : (row, col)
+        Where the resumed search's grid cell ``(0, 0)`` lies in this grid.
 
     Returns
     -------
@@ -169,9 +214,27 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     parent = np.full(padded.size, _NO_PARENT, dtype=np.uint8)
     cap = max(1 << 16, 16 * (H + W)) if queue_entries is None else max(int(queue_entries), 2 * len(dirs) + 2)
     head = np.full(ring, -1, dtype=np.int32)
-    pool = _Pool(cap)
     st = np.zeros(_ST_LEN, dtype=np.int64)
     border = np.full(1, np.inf)
+    resumed = resume is not None and _can_resume(resume, padded, dx, dy, P, connectivity, start, goal, resume_at)
+    if resumed:
+        h1, w1 = resume.shape
+        cap = max(cap, resume.used + 4 * P * (h1 + w1) + 2 * len(dirs) + 2)
+    pool = _Pool(cap)
+    if resumed:
+        ro, co = map(int, resume_at)
+        h1, w1 = resume.shape
+        g2 = g.reshape(H + 2 * P, Wp)
+        g2[P + ro:P + ro + h1, P + co:P + co + w1] = resume.g.reshape(h1 + 2 * P, w1 + 2 * P)[P:P + h1, P:P + w1]
+        p2 = parent.reshape(H + 2 * P, Wp)
+        p2[P + ro:P + ro + h1, P + co:P + co + w1] = resume.parent.reshape(h1 + 2 * P, w1 + 2 * P)[P:P + h1, P:P + w1]
+        grow = np.array((ro > 0, ro + h1 < H, co > 0, co + w1 < W), dtype=np.bool_)
+        _reseed(resume.g, h1, w1, resume.head, resume.node, resume.next, resume.pg, g, H, W, P, ro, co, t, grow,
+                open_arr, hblock, bound_block_px.bit_length() - 1, c_lo, dx_lo, dy_lo, goal[0], goal[1], width, ring,
+                head, pool.node, pool.next, pool.b, pool.g, st, border)
+        st[_ST_EXPANDED] = resume.expanded
+    elif resume is not None:
+        log.debug("search: the larger window's costs or step lengths differ on the smaller one; starting afresh")
     grown = 0
     while True:  # one search; a full entry pool is grown in place and the search resumes where it stopped
         expanded = _astar_kernel(
@@ -185,15 +248,138 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
         log.debug("search queue full; grown in place to %d entries", pool.cap)
     border_f, pool_peak = float(border[0]), int(st[_ST_USED])
     state_bytes = g.nbytes + parent.nbytes + padded.nbytes + ring * 4 + pool_peak * 20 + hblock.nbytes
+    frontier = None
+    if keep_frontier:
+        frontier = Frontier((H, W), P, connectivity, tuple(map(int, start)), tuple(map(int, goal)), padded, dx, dy,
+                            g, parent, head, pool.node, pool.next, pool.g, pool_peak, int(expanded))
     if not math.isfinite(g[t]):
         if math.isfinite(border_f):
-            return SearchResult(np.empty((0, 2), np.int64), math.inf, int(expanded), False, state_bytes, grown)
+            return SearchResult(np.empty((0, 2), np.int64), math.inf, int(expanded), False, state_bytes, grown,
+                                resumed, frontier)
         raise NoRouteError(f"goal unreachable: no passable connection from start {tuple(start)} to goal {tuple(goal)}")
     flat = _trace(parent, dirs, s, t, Wp)
     rr, cc = np.divmod(flat, Wp)
     path = np.stack([rr - P, cc - P], axis=1).astype(np.int64)
     total = float(g[t])
-    return SearchResult(path, total, int(expanded), bool(border_f >= total * (1 - 1e-12)), state_bytes, grown)
+    return SearchResult(path, total, int(expanded), bool(border_f >= total * (1 - 1e-12)), state_bytes, grown,
+                        resumed, frontier)
+
+
+def _can_resume(fr: Frontier, padded: np.ndarray, dx: np.ndarray, dy: np.ndarray, P: int, connectivity: int,
+                start, goal, at) -> bool:
+    """Whether ``fr`` lies inside this grid at ``at`` with the same ends and identical edge costs."""
+    ro, co = map(int, at)
+    h1, w1 = fr.shape
+    H, W = padded.shape[0] - 2 * P, padded.shape[1] - 2 * P
+    if fr.P != P or fr.connectivity != connectivity or not (0 <= ro and 0 <= co and ro + h1 <= H and co + w1 <= W):
+        raise InputError(f"resume: the previous {h1}x{w1} grid at {(ro, co)} does not fit in this {H}x{W} grid "
+                         f"with the same connectivity")
+    if (fr.start[0] + ro, fr.start[1] + co) != tuple(start) or (fr.goal[0] + ro, fr.goal[1] + co) != tuple(goal):
+        raise InputError("resume: the start and goal must be the previous search's, moved by `resume_at`")
+    if not (np.array_equal(fr.dx, dx[ro:ro + h1]) and np.array_equal(fr.dy, dy[ro:ro + h1])):
+        return False
+    old = fr.padded.reshape(h1 + 2 * P, w1 + 2 * P)[P:P + h1, P:P + w1]
+    return bool(np.array_equal(old, padded[P + ro:P + ro + h1, P + co:P + co + w1]))
+
+
+@nb.njit(cache=True, inline="always")
+def _seed(v, gv, t, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc, inv_w, g, Wp2, P, p_node, p_b, p_g, used):
+    """Queue node ``v`` (padded index of the new grid) with cost ``gv`` unless its bound proves it useless."""
+    vr = v // Wp2 - P
+    vc = v % Wp2 - P
+    fv = gv + _heur(vr, vc, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc)
+    if fv >= g[t] or not (fv < np.inf):
+        return used
+    p_node[used] = v
+    p_g[used] = gv
+    p_b[used] = int(fv * inv_w)
+    return used + 1
+
+
+@nb.njit(cache=True, inline="always")
+def _side_min(g1, r0, r1, c0, c1, Wp1, P, shift_r, shift_c, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc, best):
+    """Smallest ``g + bound`` over previous cells rows ``r0..r1``, columns ``c0..c1-1`` (a new open side)."""
+    for r in range(r0, r1 + 1):
+        for c in range(c0, c1):
+            u = (r + P) * Wp1 + c + P
+            if g1[u] < np.inf:
+                fv = g1[u] + _heur(r + shift_r, c + shift_c, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc)
+                if fv < best:
+                    best = fv
+    return best
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _reseed(g1, H1, W1, head1, n1, x1, gg1, g, H2, W2, P, ro, co, t, grow, open2, hblock, shift, c_lo, dx_lo,
+            dy_lo, gr, gc, width, ring, head, p_node, p_next, p_b, p_g, st, border):
+    """The queue of a search continued in a larger grid (see :class:`Frontier`).
+
+    Queues (1) the previous queue's live entries (``g`` unchanged since they were pushed: not expanded
+    at that cost) and (2) the previous grid's outer ``P`` rings on the sides the new grid extends (their
+    edges into the new cells were never relaxed), all keyed by the new grid's bound. Nodes the previous
+    search expanded elsewhere have every edge relaxed already; nodes it did not queue because their
+    (admissible) bound reached the goal's cost stay useless, since that cost only falls. Also takes the
+    border minimum over previous nodes that lie on the new grid's open sides.
+    """
+    Wp1 = W1 + 2 * P
+    Wp2 = W2 + 2 * P
+    c_lo2 = c_lo * c_lo
+    inv_w = 1.0 / width
+    shift_r = ro
+    shift_c = co
+    used = 0
+    for slot in range(head1.shape[0]):
+        e = head1[slot]
+        while e != -1:
+            u = n1[e]
+            if gg1[e] == g1[u]:
+                r = u // Wp1 - P
+                c = u % Wp1 - P
+                v = (r + shift_r + P) * Wp2 + c + shift_c + P
+                used = _seed(v, gg1[e], t, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc, inv_w, g, Wp2, P,
+                             p_node, p_b, p_g, used)
+            e = x1[e]
+    for r in range(H1):
+        if (grow[0] and r < P) or (grow[1] and r >= H1 - P):
+            lo_end, hi_start = W1, W1  # the whole row
+        else:
+            lo_end = min(P, W1) if grow[2] else 0
+            hi_start = max(W1 - P, lo_end) if grow[3] else W1
+        for part in range(2):
+            for c in range(0, lo_end) if part == 0 else range(hi_start, W1):
+                u = (r + P) * Wp1 + c + P
+                if g1[u] < np.inf:
+                    v = (r + shift_r + P) * Wp2 + c + shift_c + P
+                    used = _seed(v, g1[u], t, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc, inv_w, g, Wp2, P,
+                                 p_node, p_b, p_g, used)
+    border_f = np.inf
+    if open2[0] and shift_r == 0:
+        border_f = _side_min(g1, 0, 0, 0, W1, Wp1, P, shift_r, shift_c, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc, border_f)
+    if open2[1] and shift_r + H1 == H2:
+        border_f = _side_min(g1, H1 - 1, H1 - 1, 0, W1, Wp1, P, shift_r, shift_c, hblock, shift, c_lo2, dx_lo, dy_lo,
+                             gr, gc, border_f)
+    if open2[2] and shift_c == 0:
+        border_f = _side_min(g1, 0, H1 - 1, 0, 1, Wp1, P, shift_r, shift_c, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc,
+                             border_f)
+    if open2[3] and shift_c + W1 == W2:
+        border_f = _side_min(g1, 0, H1 - 1, W1 - 1, W1, Wp1, P, shift_r, shift_c, hblock, shift, c_lo2, dx_lo, dy_lo,
+                             gr, gc, border_f)
+    border[0] = border_f
+    cur = 1 << 62
+    for e in range(used):
+        if p_b[e] < cur:
+            cur = p_b[e]
+    mask = ring - 1
+    for e in range(used):
+        b = p_b[e]
+        sb = b if b - cur < ring - 1 else cur + ring - 1
+        p_next[e] = head[sb & mask]
+        head[sb & mask] = e
+    st[_ST_CUR] = cur if used > 0 else 0
+    st[_ST_COUNT] = used
+    st[_ST_USED] = used
+    st[_ST_FREE] = -1
+    st[_ST_STARTED] = 1
 
 
 def warm_up() -> None:

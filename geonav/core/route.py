@@ -4,11 +4,13 @@ The cost raster is never needed whole: :func:`plan_route` asks a ``load(window)`
 by the pipeline, which does the reading) for a :class:`CostPatch` of a window around each leg's ends,
 searches it with :func:`geonav.core.astar.search`, and, if a cheaper route could leave the window
 (the search reached a window side that is not the raster's edge with a low enough bound), asks for a
-window with twice the margin, up to the whole raster.
+window with twice the margin, up to the whole raster, and continues the same search there.
 
 Ground metres in every CRS: the search's per-row step lengths are the grid's ground steps
-(:meth:`geonav.grid.RasterGrid.step_lengths_m`, geodesic, averaged along each row of the search window),
+(:meth:`geonav.grid.RasterGrid.step_lengths_m`, geodesic, averaged along each row of the whole raster),
 so the optimal route is optimal in ground metres, not projected metres (Web Mercator's ``1/cos φ``).
+The steps do not depend on the window, so when a window grows the search continues in the larger
+window (:class:`geonav.core.astar.Frontier`) instead of starting again: one search per leg.
 Per step ``i`` of a path: length ``len_i`` (ground metres, the geodesic between the two pixel centres,
 :meth:`~geonav.grid.RasterGrid.segment_lengths_m`: ``length_m`` equals ``pyproj.Geod.line_length`` of the
 written line),
@@ -70,6 +72,7 @@ class Leg:
     share_high_cost: float
     window: Window | None = None
     expanded: int = 0
+    windows_grown: int = 0
 
     def properties(self) -> dict:
         return {"leg": self.index, "name": f"leg {self.index}", "length_m": round(self.length_m, 3), "cost": round(self.cost, 3),
@@ -164,16 +167,20 @@ def measure_path(cost: np.ndarray, rows: np.ndarray, cols: np.ndarray, *, dx_m: 
         if step_m.shape != length.shape:
             raise InputError(f"step_m has shape {step_m.shape}; expected {length.shape} (one per step)")
         length = step_m
-    c = np.asarray(cost, dtype=np.float64)
-    cu, cv = c[rows[:-1], cols[:-1]], c[rows[1:], cols[1:]]
+    cost = np.asarray(cost)
+
+    def c(r, cc):  # the path's cells only, in float64 (never a float64 copy of the whole window)
+        return cost[r, cc].astype(np.float64)
+
+    cu, cv = c(rows[:-1], cols[:-1]), c(rows[1:], cols[1:])
     mean_c = (cu + cv) / 2
     knight = d >= 8
     if knight.any():
         kd = dirs[d[knight]]
         ru, cu_ = rows[:-1][knight], cols[:-1][knight]
         one_row = np.abs(kd[:, 0]) == 1
-        a = np.where(one_row, c[ru, cu_ + kd[:, 1] // 2], c[ru + kd[:, 0] // 2, cu_])
-        b = np.where(one_row, c[ru + kd[:, 0], cu_ + kd[:, 1] // 2], c[ru + kd[:, 0] // 2, cu_ + kd[:, 1]])
+        a = np.where(one_row, c(ru, cu_ + kd[:, 1] // 2), c(ru + kd[:, 0] // 2, cu_))
+        b = np.where(one_row, c(ru + kd[:, 0], cu_ + kd[:, 1] // 2), c(ru + kd[:, 0] // 2, cu_ + kd[:, 1]))
         mean_c[knight] = (cu[knight] + a + b + cv[knight]) / 4
     if not np.all(np.isfinite(mean_c)):
         raise InputError("route crosses impassable pixels of the cost raster (nodata, inf or a zone)")
@@ -249,26 +256,32 @@ def plan_route(grid: RasterGrid, waypoints: Sequence[tuple[int, int]], load: Cal
         a, b = tuple(map(int, waypoints[i])), tuple(map(int, waypoints[i + 1]))
         extent = max(abs(a[0] - b[0]), abs(a[1] - b[1]))
         margin = margin_px if margin_px is not None else max(128, extent // 2)
+        frontier, prev, grown = None, None, 0
         while True:
             win = grid.full_window() if whole else leg_window(grid, a, b, margin)
             patch = load(win)
             open_sides = (win.row_off > 0, win.row_off + win.height < grid.height,
                           win.col_off > 0, win.col_off + win.width < grid.width)
-            steps = ground_steps(grid, win)
-            dx_w, dy_w = steps.dx_m, steps.dy_m
+            # per-row steps of the whole raster (not of the window): a grown window's edges cost the same,
+            # so the search carries on in it instead of starting again
+            dx_w, dy_w = dx_all[win.row_off:win.row_off + win.height], dy_all[win.row_off:win.row_off + win.height]
             la = (a[0] - win.row_off, a[1] - win.col_off)
             lb = (b[0] - win.row_off, b[1] - win.col_off)
+            at = (0, 0) if prev is None else (prev.row_off - win.row_off, prev.col_off - win.col_off)
             try:
                 res: SearchResult = search(patch.cost, la, lb, dx_m=dx_w, dy_m=dy_w,
                                            connectivity=connectivity,
                                            c_floor=c_floor if any(open_sides) else None,
                                            step_floor_m=step_floor,
-                                           open_sides=open_sides)
+                                           open_sides=open_sides, keep_frontier=any(open_sides),
+                                           resume=frontier, resume_at=at)
             except NoRouteError:
                 raise NoRouteError(_unreachable_message(patch, la, lb, names[i], names[i + 1], i)) from None
             if res.certified or not any(open_sides):
                 break
-            log.info("leg %d: a cheaper route may leave window %s; growing it", i + 1, win)
+            log.info("leg %d: a cheaper route may leave window %s; growing it and continuing the search", i + 1, win)
+            frontier, prev, grown = res.frontier, win, grown + 1
+            res = patch = None  # the frontier keeps what the continuation needs
             margin *= 2
         if not res.reached:
             raise NoRouteError(_unreachable_message(patch, la, lb, names[i], names[i + 1], i))
@@ -277,7 +290,7 @@ def plan_route(grid: RasterGrid, waypoints: Sequence[tuple[int, int]], load: Cal
         leg = measure_path(measured_on, res.path[:, 0], res.path[:, 1], dx_m=dx_w, dy_m=dy_w,
                            mobility=mobility, c_unknown=c_unknown, index=i + 1, row_off=win.row_off,
                            col_off=win.col_off, step_m=step_m)
-        legs.append(dataclasses.replace(leg, window=win, expanded=res.expanded))
+        legs.append(dataclasses.replace(leg, window=win, expanded=res.expanded, windows_grown=grown))
         log.info("leg %d: %.0f m, cost %.1f, %d expansions in a %dx%d window", i + 1, leg.length_m, leg.cost,
                  res.expanded, win.height, win.width)
         if progress is not None:
