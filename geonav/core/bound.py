@@ -29,7 +29,7 @@ def prepare_grid(cost: np.ndarray, P: int, k: int):
 def _fill(cost, P, k, padded):
     H, W = cost.shape
     hb, wb = (H + k - 1) // k, (W + k - 1) // k
-    bmin = np.full((hb, wb), np.inf, dtype=np.float64)
+    bmin = np.full((hb, wb), np.inf, dtype=np.float32)
     lo = np.inf
     hi = -np.inf
     n = 0
@@ -52,48 +52,74 @@ def _fill(cost, P, k, padded):
 
 def coarse_bound(bmin: np.ndarray, goal: tuple[int, int], k: int, d_lo: float, c_lo: float, *, ring: int,
                  open_sides: tuple[bool, bool, bool, bool]) -> np.ndarray:
-    """Per-block lower bound ``H`` of the cost to the goal (padded by one block on every side)."""
-    hb, wb = bmin.shape
-    # one ring of virtual blocks beyond open sides, at the outside cost floor
-    m = np.full((hb + 2, wb + 2), np.inf, dtype=np.float64)
-    m[1:-1, 1:-1] = bmin
+    """Per-block lower bound ``H`` of the cost to the goal (padded by one block on every side).
+
+    Every array here is one pass of numba over the blocks, in float32 where exact (block minima are
+    float32 costs), so that a 16-Mpx grid's bound touches about 100 MB of fresh memory, not 260 MB."""
     top, bottom, left, right = open_sides
-    if top:
-        m[0, :] = c_lo
-    if bottom:
-        m[-1, :] = c_lo
-    if left:
-        m[:, 0] = c_lo
-    if right:
-        m[:, -1] = c_lo
-    dil = m.copy()
-    for _ in range(ring):  # 3x3 minimum filter, separable, inf outside
-        t = dil.copy()
-        np.minimum(t[1:], dil[:-1], out=t[1:])
-        np.minimum(t[:-1], dil[1:], out=t[:-1])
-        dil = t.copy()
-        np.minimum(dil[:, 1:], t[:, :-1], out=dil[:, 1:])
-        np.minimum(dil[:, :-1], t[:, 1:], out=dil[:, :-1])
+    c32 = np.float32(c_lo)
+    if float(c32) > c_lo:  # the outside floor rounded down: stays a lower bound
+        c32 = np.nextafter(c32, np.float32(0))
+    # one ring of virtual blocks beyond open sides, at the outside cost floor; then the
+    # (2 ring + 1)² minimum filter, inf where the block itself is impassable
+    w = _dilated(bmin, c32, bool(top), bool(bottom), bool(left), bool(right), int(ring))
     gb = (goal[0] // k + 1, goal[1] // k + 1)
     # a segment whose next start lies in a diagonal block moved >= 1 pixel along its minor axis too:
     # at least oct(k, 1) = k + sqrt(2) - 1 (8-connected) or |(k, 1)| (knight moves) pixel steps
     diag = (k + math.sqrt(2) - 1) / k if ring == 1 else math.hypot(k, 1) / k
-    hb_ = _block_dijkstra(m, dil * (k * d_lo), gb[0], gb[1], diag)
-    return (hb_ * (1.0 - 1e-6)).astype(np.float32)  # float32, rounded down: stays a lower bound
+    return _block_dijkstra(w, float(k * d_lo), gb[0], gb[1], diag)
 
 
-def _block_dijkstra(m: np.ndarray, weight: np.ndarray, gr: int, gc: int, diag: float = 1.0) -> np.ndarray:
+@nb.njit(cache=True)
+def _dilated(bmin, c_out, top, bottom, left, right, ring):
+    """Block minima with the virtual outside ring, minimum-filtered over (2 ring + 1)² blocks (inf
+    outside the array), inf where the block's own minimum is inf (float32, (hb + 2, wb + 2))."""
+    hb, wb = bmin.shape
+    H, W = hb + 2, wb + 2
+    m = np.full((H, W), np.inf, dtype=np.float32)
+    m[1:-1, 1:-1] = bmin
+    if top:
+        m[0, :] = c_out
+    if bottom:
+        m[-1, :] = c_out
+    if left:
+        m[:, 0] = c_out
+    if right:
+        m[:, -1] = c_out
+    t = np.empty((H, W), dtype=np.float32)
+    for i in range(H):  # along rows
+        for j in range(W):
+            v = np.float32(np.inf)
+            for jj in range(max(j - ring, 0), min(j + ring + 1, W)):
+                if m[i, jj] < v:
+                    v = m[i, jj]
+            t[i, j] = v
+    out = np.empty((H, W), dtype=np.float32)
+    for i in range(H):  # along columns
+        lo, hi = max(i - ring, 0), min(i + ring + 1, H)
+        for j in range(W):
+            if not (m[i, j] < np.inf):
+                out[i, j] = np.inf
+                continue
+            v = t[lo, j]
+            for ii in range(lo + 1, hi):
+                if t[ii, j] < v:
+                    v = t[ii, j]
+            out[i, j] = v
+    return out
+
+
+def _block_dijkstra(w: np.ndarray, scale: float, gr: int, gc: int, diag: float = 1.0) -> np.ndarray:
     """Dijkstra over blocks from the 3x3 blocks around ``(gr, gc)``; a walk's step out of block ``A``
-    costs ``weight[A]`` (``× diag`` for a diagonal step).
+    costs ``w[A] × scale`` (``× diag`` for a diagonal step); float32 distances rounded down by 1e-6.
 
     A bucket queue of width = the smallest weight settles each bucket in any order (Dial/Dinitz), so
     it is exact without re-openings.
     """
-    hb, wb = m.shape
-    finite = np.isfinite(weight) & np.isfinite(m)
-    w = np.where(finite, weight, np.inf)
-    wmin = float(w[finite].min()) if finite.any() else 1.0
-    wmax = float(w[finite].max()) * diag if finite.any() else 1.0
+    hb, wb = w.shape
+    lo, hi = _finite_range(w)
+    wmin = lo * scale if hi >= lo else 1.0
+    wmax = hi * scale * diag if hi >= lo else 1.0
     ring = 1 << max(4, int(math.ceil(math.log2(wmax / wmin + 4))))
     width = wmin
     if ring > (1 << 22):
@@ -102,14 +128,34 @@ def _block_dijkstra(m: np.ndarray, weight: np.ndarray, gr: int, gc: int, diag: f
     cap = max(1 << 14, 64 * (hb + wb))
     while True:
         dist = np.full(hb * wb, np.inf)
-        ok = _block_kernel(w.ravel(), hb, wb, gr, gc, width, ring, dist, cap, diag)
+        ok = _block_kernel(w.ravel(), scale, hb, wb, gr, gc, width, ring, dist, cap, diag)
         if ok:
-            return dist.reshape(hb, wb)
+            return _rounded_down(dist).reshape(hb, wb)
         cap *= 4
 
 
+@nb.njit(cache=True)
+def _finite_range(w):
+    lo, hi = np.inf, -np.inf
+    for v in w.ravel():
+        if v < np.inf:
+            if v < lo:
+                lo = v
+            if v > hi:
+                hi = v
+    return float(lo), float(hi)
+
+
+@nb.njit(cache=True)
+def _rounded_down(dist):
+    out = np.empty(dist.shape[0], dtype=np.float32)
+    for i in range(dist.shape[0]):  # float32, rounded down: stays a lower bound
+        out[i] = np.float32(dist[i] * (1.0 - 1e-6))
+    return out
+
+
 @nb.njit(cache=True, error_model="numpy")
-def _block_kernel(w, hb, wb, gr, gc, width, ring, dist, cap, diag):
+def _block_kernel(w, scale, hb, wb, gr, gc, width, ring, dist, cap, diag):
     mask = ring - 1
     head = np.full(ring, -1, dtype=np.int32)
     p_node = np.empty(cap, dtype=np.int32)
@@ -163,7 +209,8 @@ def _block_kernel(w, hb, wb, gr, gc, width, ring, dist, cap, diag):
                     if (a == 0 and b == 0) or c < 0 or c >= wb:
                         continue
                     v = r * wb + c
-                    nd = du + (w[v] if a == 0 or b == 0 else w[v] * diag)
+                    wv = np.float64(w[v]) * scale
+                    nd = du + (wv if a == 0 or b == 0 else wv * diag)
                     if nd < dist[v]:
                         dist[v] = nd
                         bk = int(nd * inv_w)
