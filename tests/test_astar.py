@@ -52,6 +52,11 @@ def _edge_length(dx, dy, r: int, r2: int, dc: int) -> float:
 
 def _graph_cost(c: np.ndarray, s, t, dx, dy, connectivity) -> float:
     """Reference: explicit graph with the documented edge costs, scipy Dijkstra."""
+    return float(_graph_costs_from(c, s, dx, dy, connectivity)[t[0] * c.shape[1] + t[1]])
+
+
+def _graph_costs_from(c: np.ndarray, s, dx, dy, connectivity) -> np.ndarray:
+    """Least cost from ``s`` to every cell (flat) on the explicit graph of the documented edge costs."""
     H, W = c.shape
     dirs = np.array(DIRECTIONS_16 if connectivity == 16 else DIRECTIONS_8)
     src, dst, wts = [], [], []
@@ -73,7 +78,7 @@ def _graph_cost(c: np.ndarray, s, t, dx, dy, connectivity) -> float:
                     mean = (float(c[r, q]) + float(m1) + float(m2) + float(c[r2, q2])) / 4
                 src.append(r * W + q); dst.append(r2 * W + q2); wts.append(_edge_length(dx, dy, r, r2, b) * mean)
     g = coo_matrix((wts, (src, dst)), shape=(H * W, H * W)).tocsr()
-    return float(dijkstra(g, indices=s[0] * W + s[1])[t[0] * W + t[1]])
+    return dijkstra(g, indices=s[0] * W + s[1])
 
 
 def _pick(c, rng):
@@ -286,3 +291,42 @@ def test_a_continuation_on_different_costs_starts_afresh_and_bad_frontiers_are_r
         search(c[:30, :30], (5, 5), (5, 25), resume=small.frontier, resume_at=(20, 10))
     with pytest.raises(InputError, match="start and goal"):
         search(c, (25, 16), (25, 45), resume=small.frontier, resume_at=(20, 10))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10**6), h=st.integers(2, 26), w=st.integers(2, 26),
+       p_block=st.sampled_from([0.0, 0.2, 0.4]), k=st.sampled_from([2, 4]), connectivity=st.sampled_from([8, 16]))
+def test_coarse_bound_never_exceeds_the_true_cost_to_go(seed, h, w, p_block, k, connectivity):
+    """Every cell's bound <= its exact cost to the goal (scipy Dijkstra on the explicit graph, reversed)."""
+    from geonav.core.bound import coarse_bound, prepare_grid
+    c = _grid(seed, h, w, p_block, blocky=seed % 2 == 0)
+    c[np.isnan(c)] = np.inf
+    ok = np.argwhere(np.isfinite(c))
+    if len(ok) < 2:
+        return
+    goal = tuple(map(int, ok[seed % len(ok)]))
+    dx, dy = np.full(h, 1.3), np.full(h, 0.8)
+    P = 2 if connectivity == 16 else 1
+    _, bmin, c_lo, _, _ = prepare_grid(c.astype(np.float32), P, k)
+    hb = coarse_bound(bmin, goal, k, 0.8, c_lo, ring=P, open_sides=(False,) * 4)
+    assert np.isfinite(hb).any()
+    # edge costs are symmetric, so the costs from the goal are the costs to it
+    to_goal = _graph_costs_from(c, goal, dx, dy, connectivity).reshape(h, w)
+    bound = hb[np.arange(h)[:, None] // k + 1, np.arange(w)[None, :] // k + 1].astype(np.float64)
+    reach = np.isfinite(to_goal)
+    assert np.all(bound[reach] <= to_goal[reach] * (1 + 1e-9))
+
+
+def test_coarse_bound_is_tight_on_uniform_ground():
+    """On uniform cost the bound comes close to the true cost-to-go far from the goal (a bound that is
+    admissible only because it is near zero would make the search a Dijkstra)."""
+    from geonav.core.bound import coarse_bound, prepare_grid
+    c = np.full((24, 24), 3.0, np.float32)
+    goal = (0, 0)
+    dx = dy = np.full(24, 1.0)
+    to_goal = _graph_costs_from(c, goal, dx, dy, 8).reshape(24, 24)
+    _, bmin, c_lo, _, _ = prepare_grid(c, 1, 2)
+    hb = coarse_bound(bmin, goal, 2, 1.0, c_lo, ring=1, open_sides=(False,) * 4)
+    along_row = hb[1, 23 // 2 + 1] / to_goal[0, 23]
+    diagonal = hb[23 // 2 + 1, 23 // 2 + 1] / to_goal[23, 23]
+    assert 0.85 <= along_row <= 1.0 and 0.7 <= diagonal <= 1.0
