@@ -123,7 +123,7 @@ def cli_route(n: int, repeat: int) -> dict:
     s, t = (0, 0), (n - 1, n - 1)
     start = f"{500000.5},{6000000 - 0.5}"
     goal = f"{500000.5 + n - 1},{6000000 - 0.5 - (n - 1)}"
-    out = {"n": n, "cli_s": [], "mcp_s": [], "ratio": []}
+    out = {"n": n, "cli_s": [], "mcp_s": [], "ratio": [], "cli_cpu": []}
     with tempfile.TemporaryDirectory() as tmp:
         tif = os.path.join(tmp, "cost.tif")
         write_cost_tif(tif, c)
@@ -134,7 +134,10 @@ def cli_route(n: int, repeat: int) -> dict:
             if os.path.exists(os.path.join(tmp, "r.geojson")):
                 os.remove(os.path.join(tmp, "r.geojson"))
             t0 = time.perf_counter()
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             subprocess.run(cmd, check=True, capture_output=True, env=env)
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            out["cli_cpu"].append((r1.ru_utime - r0.ru_utime, r1.ru_stime - r0.ru_stime))
             return time.perf_counter() - t0
 
         # start-up alone: the whole process on a 64 x 64 raster (imports, numba cache load, read, write)
@@ -155,6 +158,7 @@ def cli_route(n: int, repeat: int) -> dict:
         fresh = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(tmp, "numba-cache"))
         out["cold_s"] = run_cli(fresh)
         out["cold_again_s"] = run_cli(fresh)
+        out["cli_cpu"].clear()
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-c", "import geonav_cli.route, geonav.pipeline.route"], check=True)
         out["imports_s"] = time.perf_counter() - t0
@@ -269,6 +273,8 @@ def main(argv=None) -> int:
               f"(runs {', '.join(f'{v:.2f}' for v in o['mcp_s'])})")
         print(f"  ratio CLI / MCP: median {_med(o['ratio']):.3f} (runs {', '.join(f'{v:.3f}' for v in o['ratio'])}); "
               f"target <= 0.3")
+        print(f"  CLI CPU, user / system s per run: {', '.join(f'{u:.2f}/{k:.2f}' for u, k in o['cli_cpu'])} "
+              f"(system time is mostly first touches of fresh memory: it swings with the VM's memory state)")
         print(f"  fresh numba cache: first process {o['cold_s']:.2f} s (compiles, writes the cache), "
               f"second {o['cold_again_s']:.2f} s; imports alone {o['imports_s']:.2f} s; "
               f"search() in process {o['kernel_s']:.2f} s (queue grown in place {o['queue_grown']}x)")

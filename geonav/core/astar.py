@@ -26,12 +26,13 @@ only when the queue's lower bound reaches the goal's cost: the result is the opt
 ring of buckets of width ``d · c_lo`` (the smallest edge cost), so a push and a pop are O(1).
 
 State per window pixel: ``g`` float64 (8 bytes) + parent direction uint8 (1 byte) + a padded float32
-copy of the cost (4 bytes) = 13 bytes; the queue holds 20-byte entries for the frontier only.
+copy of the cost (4 bytes; none for a :func:`cost_buffer`) = 13 bytes; the queue holds 20-byte entries for the frontier only.
 """
 from __future__ import annotations
 
 import logging
 import math
+import weakref
 from dataclasses import dataclass, field
 
 import numba as nb
@@ -42,12 +43,50 @@ from geonav.errors import InputError, NoRouteError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SearchResult", "Frontier", "search", "warm_up", "DIRECTIONS_8", "DIRECTIONS_16"]
+__all__ = ["SearchResult", "Frontier", "search", "cost_buffer", "warm_up", "DIRECTIONS_8", "DIRECTIONS_16"]
 
 #: (drow, dcol) of the moves; the index is the parent-direction code.
 DIRECTIONS_8 = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
 DIRECTIONS_16 = DIRECTIONS_8 + ((1, 2), (2, 1), (2, -1), (1, -2), (-1, -2), (-2, -1), (-2, 1), (-1, 2))
 _NO_PARENT = 255
+#: Impassable cells around the search's grid (room for knight moves without bounds checks).
+PAD = 2
+
+
+def cost_buffer(height: int, width: int) -> np.ndarray:
+    """A ``(height, width)`` float32 array that :func:`search` uses as it is, without its padded copy.
+
+    It is a view of an ``inf``-filled buffer with the search's padding around it: fill it (e.g. read a
+    raster window straight into it) and pass it as ``cost``. The search writes ``inf`` over its
+    non-finite cells and owns the padding; any other array is copied into a padded one first (its
+    ``4 (H + 4) (W + 4)`` bytes of fresh memory are what this saves).
+
+    >>> c = cost_buffer(3, 4); c[:] = 1.0
+    >>> search(c, (0, 0), (2, 3)).cost
+    4.414213562373095
+    """
+    buf = np.full((int(height) + 2 * PAD, int(width) + 2 * PAD), np.inf, dtype=np.float32)
+    _BUFFERS[id(buf)] = buf
+    return buf[PAD:PAD + int(height), PAD:PAD + int(width)]
+
+
+_BUFFERS: "weakref.WeakValueDictionary[int, np.ndarray]" = weakref.WeakValueDictionary()
+
+
+def _padded_base(cost: np.ndarray) -> np.ndarray | None:
+    """The padded buffer whose interior ``cost`` is, if it came from :func:`cost_buffer`, else None
+    (never another array's: the search writes into the buffer)."""
+    b = cost.base
+    if not isinstance(b, np.ndarray) or _BUFFERS.get(id(b)) is not b or cost.dtype != np.float32:
+        return None
+    H, W = cost.shape
+    if b.shape != (H + 2 * PAD, W + 2 * PAD) or cost.strides != b.strides:
+        return None
+    if cost.__array_interface__["data"][0] - b.__array_interface__["data"][0] != (PAD * b.shape[1] + PAD) * 4:
+        return None
+    b[:PAD] = b[-PAD:] = np.inf
+    b[:, :PAD] = b[:, -PAD:] = np.inf
+    return b
 
 
 @dataclass(frozen=True)
@@ -166,7 +205,9 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
     cost = np.asarray(cost)
     if cost.ndim != 2 or cost.size == 0:
         raise InputError(f"cost grid must be a non-empty 2-D array, got shape {cost.shape}")
-    cost = np.ascontiguousarray(cost, dtype=np.float32)
+    base = _padded_base(cost)
+    if base is None:
+        cost = np.ascontiguousarray(cost, dtype=np.float32)
     H, W = cost.shape
     if connectivity not in (8, 16):
         raise InputError(f"connectivity {connectivity!r} is not supported; use 8 or 16")
@@ -174,8 +215,8 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
         raise InputError(f"bound_block_px {bound_block_px!r} must be a power of two >= 2")
     dx = _per_row(dx_m, H, "dx_m")
     dy = _per_row(dy_m, H, "dy_m")
-    P = 2 if connectivity == 16 else 1
-    padded, bmin, c_lo, c_hi, n_ok = prepare_grid(cost, P, bound_block_px)
+    P = PAD
+    padded, bmin, c_lo, c_hi, n_ok = prepare_grid(cost, P, bound_block_px, padded=base)
     if n_ok == 0:
         raise NoRouteError("goal unreachable: every cell of the cost grid is impassable")
     if c_lo <= 0:

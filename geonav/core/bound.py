@@ -13,14 +13,16 @@ import numpy as np
 __all__ = ["prepare_grid", "coarse_bound"]
 
 
-def prepare_grid(cost: np.ndarray, P: int, k: int):
+def prepare_grid(cost: np.ndarray, P: int, k: int, *, padded: np.ndarray | None = None):
     """One pass: the cost padded by ``P`` impassable cells (non-finite -> inf), per-block minima of
     ``k x k`` blocks, smallest and largest finite cost, number of finite cells.
 
     The padded grid is allocated by numpy (which asks the kernel for transparent huge pages; numba's
-    allocator does not), then filled by numba."""
+    allocator does not), then filled by numba; or it is ``padded`` itself, whose interior ``cost`` is
+    (non-finite cells set to inf in place)."""
     H, W = cost.shape
-    padded = np.full((H + 2 * P, W + 2 * P), np.inf, dtype=np.float32)
+    if padded is None:
+        padded = np.full((H + 2 * P, W + 2 * P), np.inf, dtype=np.float32)
     bmin, lo, hi, n = _fill(cost, P, k, padded)
     return padded, bmin, lo, hi, n
 
@@ -47,6 +49,8 @@ def _fill(cost, P, k, padded):
                 bc = c // k
                 if v < bmin[br, bc]:
                     bmin[br, bc] = v
+            else:  # NaN / -inf: impassable (a no-op unless ``padded`` is ``cost``'s own buffer)
+                padded[r + P, c + P] = np.inf
     return bmin, lo, hi, n
 
 

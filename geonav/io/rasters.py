@@ -233,7 +233,8 @@ def _warped_to_gsd(ds, grid: RasterGrid, gsd_m: float, *, crs_override=None):
     return vrt, target
 
 
-def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: bool = True,
+                out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Read pixels and the validity mask of a window of an open dataset.
 
     The validity mask combines band nodata values, internal/external masks and an alpha band (GDAL's
@@ -243,15 +244,24 @@ def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: boo
     floating-point image a NaN or infinite value in any band makes the pixel invalid, whether or not
     the file declares a nodata value (GDAL would otherwise call an untagged NaN image all valid).
 
+    ``out``, optional: an array of shape (C, H, W) and the dataset's dtype (it may be a strided view, e.g.
+    of a :func:`geonav.core.astar.cost_buffer`) to read into instead of a new one.
+
     Returns
     -------
-    pixels : ndarray, shape (C, H, W), the dataset's dtype
+    pixels : ndarray, shape (C, H, W), the dataset's dtype (``out`` when given)
     valid : ndarray of bool, shape (H, W)
     """
     bands = list(bands)
     H, W = dataset.height, dataset.width
     inner = window.intersection(Window(0, 0, H, W))
-    out = np.zeros((len(bands), window.height, window.width), dtype=dataset.dtypes[bands[0] - 1])
+    shape, dtype = (len(bands), window.height, window.width), np.dtype(dataset.dtypes[bands[0] - 1])
+    if out is None:
+        out = np.zeros(shape, dtype=dtype)
+    elif out.shape != shape or out.dtype != dtype:
+        raise ValueError(f"read_window: out has shape {out.shape} and dtype {out.dtype}; expected {shape} {dtype}")
+    elif inner != window:
+        out[...] = 0
     valid = np.zeros((window.height, window.width), dtype=bool)
     if inner.height == 0 or inner.width == 0:
         return out, valid

@@ -201,8 +201,8 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
 
         def load(win: Window) -> CostPatch:
             read_px[0] += win.height * win.width
-            return _patch(lambda w: read_window(src.dataset, w, bands=[1]), grid, cost_path, win, excl, safe,
-                          margin_m)
+            return _patch(lambda w, out=None: read_window(src.dataset, w, bands=[1], out=out), grid, cost_path,
+                          win, excl, safe, margin_m, into_buffer=src.dataset.dtypes[0] == "float32")
 
         cells = to_cells(xy, pts_crs, grid, names, cost_path, load)
         c_floor = _cost_floor(src.dataset, prof.cost.c_min)
@@ -413,9 +413,17 @@ def _zones(paths, grid: RasterGrid, kind: str, zones_crs) -> np.ndarray | None:
     return np.concatenate([read_zones(p, grid, kind=kind, zones_crs=zones_crs) for p in paths])
 
 
-def _patch(read, grid: RasterGrid, cost_path: str, win: Window, excl, safe, margin_m: float) -> CostPatch:
-    """The searchable costs of a window: ``read(win) -> (data (1, h, w), valid (h, w))`` boundless."""
-    data, valid = read(win)
+def _patch(read, grid: RasterGrid, cost_path: str, win: Window, excl, safe, margin_m: float, *,
+           into_buffer: bool = False) -> CostPatch:
+    """The searchable costs of a window: ``read(win[, out]) -> (data (1, h, w), valid (h, w))`` boundless.
+
+    ``into_buffer``: a float32 raster is read straight into a search :func:`~geonav.core.astar.cost_buffer`
+    (``read`` takes ``out=``), so the search needs no padded copy of it."""
+    if into_buffer:
+        from geonav.core.astar import cost_buffer
+        data, valid = read(win, out=cost_buffer(win.height, win.width)[None])
+    else:
+        data, valid = read(win)
     raw = data[0] if data.dtype == np.float32 else data[0].astype(np.float32)
     ground = ~(valid & np.isfinite(raw))
     bad = ~ground & (raw <= 0)
