@@ -647,7 +647,10 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
             if cw is not None:
                 cw.write(dequantize_probability(stored) if dtype == "uint8" else probs, task.window)
 
-        with pw, (cw if cw is not None else _Null()):
+        from geonav.io.gdalenv import bounded_gdal_cache
+        with bounded_gdal_cache(_block_loop_cache_mb(src.dataset, tasks, out_grid, len(names), dtype,
+                                                     cost=cw is not None)), \
+                pw, (cw if cw is not None else _Null()):
             stats = _run_blocks(engine, tasks, lambda t: t.read(src.dataset), write, cache, progress, area_km2)
             if stats["valid_px"] == 0:  # raised inside the writers' block: no all-nodata file is left behind
                 raise _nothing_valid(engine, f"{src.path}", src.dataset.nodata)
@@ -664,6 +667,18 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
     log.info("classified %.3f km2 in %.1f s (%d blocks, %d from cache)", area_km2, result.seconds,
              result.n_blocks, result.cached_blocks)
     return result
+
+
+def _block_loop_cache_mb(dataset, tasks: list[BlockTask], out_grid: RasterGrid, n_classes: int, dtype: str, *,
+                         cost: bool) -> int:
+    """GDAL block cache for classify's block loop: one row of blocks (:func:`geonav.io.gdalenv.block_row_cache_mb`)."""
+    from geonav.io.gdalenv import block_row_cache_mb
+    in_px = sum(np.dtype(dataset.dtypes[b - 1]).itemsize for b in (tasks[0].bands or range(1, dataset.count + 1)))
+    out_px = n_classes * (4 if dtype == "float32" else 1) + (4 if cost else 0)
+    return block_row_cache_mb(in_width=dataset.width, in_rows=max(t.in_window.height for t in tasks),
+                              in_tile_rows=int(dataset.block_shapes[0][0]), in_bytes_px=in_px,
+                              out_width=out_grid.width, out_rows=max(t.window.height for t in tasks),
+                              out_bytes_px=int(math.ceil(out_px * 4 / 3)))  # + the overview levels
 
 
 def task_cache_key(engine: BlockEngine, task: BlockTask, pixels: np.ndarray, valid: np.ndarray) -> str:
