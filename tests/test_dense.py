@@ -61,3 +61,17 @@ def test_same_tile_gives_the_same_bytes():
 def test_refuses_patch_size_that_is_not_exact():
     with pytest.raises(ModelFileError, match="densely"):
         TileNet(ReferenceCNN(Architecture(patch_px=30)), mode="dense", tile_px=32)
+
+
+@pytest.mark.parametrize("mode", ["dense", "fast"])
+def test_normalising_never_writes_into_the_callers_pixels(mode):
+    """A float32 tile is normalised inside the network's own copy (it used to be normalised in place:
+    the caller's pixels, e.g. a tile that is a whole float32 block, came back changed)."""
+    tn = TileNet(_net(5), mode=mode, tile_px=8)
+    x = np.random.default_rng(6).uniform(0, 255, (3, tn.tile_input_px, tn.tile_input_px)).astype(np.float32)
+    before = x.copy()
+    mean, inv_std = np.full(3, 120, np.float32), np.full(3, 1 / 60, np.float32)
+    a = tn(x, mean=mean, inv_std=inv_std)
+    assert np.array_equal(x, before)
+    assert tn(x, mean=mean, inv_std=inv_std).tobytes() == a.tobytes()
+    np.testing.assert_allclose(a, tn((x - mean[:, None, None]) * inv_std[:, None, None]), rtol=0, atol=1e-5)

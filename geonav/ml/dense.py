@@ -130,7 +130,8 @@ class TileNet:
         if x.shape != (self.in_channels, t_in, t_in):
             raise InputError(f"tile input has shape {x.shape}, expected {(self.in_channels, t_in, t_in)}")
         with torch.inference_mode():
-            xt = torch.from_numpy(np.ascontiguousarray(x)).to(self.device, torch.float32)
+            # copy=True: normalised in place below, never in the caller's (float32) array
+            xt = torch.from_numpy(np.ascontiguousarray(x)).to(self.device, torch.float32, copy=True)
             if mean is not None:
                 xt = xt.sub_(torch.from_numpy(np.asarray(mean, np.float32)).to(self.device).view(-1, 1, 1))
                 xt = xt.mul_(torch.from_numpy(np.asarray(inv_std, np.float32)).to(self.device).view(-1, 1, 1))
@@ -142,31 +143,55 @@ class TileNet:
     def _fast(self, x: torch.Tensor) -> torch.Tensor:
         (w1, w2, w3, w4), (b1, b2, b3, b4) = self._w, self._b
         lo = w2.dtype  # float32, or bfloat16 for conv2 and the 100-unit layer
-        h = F.conv2d(x, w1, b1, stride=self.s).tanh_()
-        h = _tanh32(F.conv2d(h.to(lo), w2, b2, stride=self.s))
-        h = _tanh32(F.conv2d(h.to(lo), w3, b3))
-        return F.conv2d(h, w4, b4).tanh_()[0].contiguous()
+        h = _tanh32(F.conv2d(x, w1, b1, stride=self.s))
+        h = _tanh32(F.conv2d(_to(h, lo), w2, b2, stride=self.s))
+        h = _tanh32(F.conv2d(_to(h, lo), w3, b3))
+        return _tanh32(F.conv2d(h, w4, b4))[0].contiguous()
 
     def _dense(self, x: torch.Tensor) -> torch.Tensor:
         (w1, w2, w3, w4), (b1, b2, b3, b4) = self._w, self._b
         lo = w2.dtype
         S, T = self.step_px, self.tile_px
-        h = F.conv2d(x, w1, b1).tanh_()
-        h = _tanh32(F.conv2d(h.to(lo), w2, b2, dilation=self.s))  # (1, 50, T + (n-1)S, same)
-        c, side = h.shape[1], h.shape[2] // S                      # side = T/S + n - 1
-        # stride-S phases: phase (a, b) holds conv2 outputs at rows a + S*i, cols b + S*j
-        ph = h[0].reshape(c, side, S, side, S).permute(2, 4, 0, 1, 3).reshape(S * S, c, side, side)
-        ph = ph.to(lo, memory_format=torch.channels_last)          # one copy: re-index (and round to bf16)
-        h = _tanh32(F.conv2d(ph, w3, b3))                          # (S*S, 100, T/S, T/S)
-        h = F.conv2d(h, w4, b4).tanh_()                            # (S*S, K, T/S, T/S)
+        h = _tanh32(F.conv2d(x, w1, b1))
+        h = _tanh32(F.conv2d(_to(h, lo), w2, b2, dilation=self.s))  # (1, 50, T + (n-1)S, same), channels-last
+        c, side = h.shape[1], h.shape[2] // S                        # side = T/S + n - 1
+        # stride-S phases: phase (a, b) holds conv2 outputs at rows a + S*i, cols b + S*j. One copy on the
+        # channels-last (NHWC) storage, re-indexing and rounding to bf16 at once: NHWC (side, S, side, S, c)
+        # -> (S, S, side, side, c), i.e. S*S channels-last images
+        v = h.permute(0, 2, 3, 1).reshape(side, S, side, S, c).permute(1, 3, 0, 2, 4)
+        ph = torch.empty((S * S, side, side, c), dtype=lo, device=h.device)
+        ph.view(S, S, side, side, c).copy_(v)
+        h = _tanh32(F.conv2d(ph.permute(0, 3, 1, 2), w3, b3))        # (S*S, 100, T/S, T/S)
+        h = _tanh32(F.conv2d(h, w4, b4))                            # (S*S, K, T/S, T/S)
         k = h.shape[1]
         # interleave: dense (r, c) = phase (r % S, c % S) at (r // S, c // S)
         return h.reshape(S, S, k, T // S, T // S).permute(2, 3, 0, 4, 1).reshape(k, T, T).contiguous()
 
 
+def _nhwc(h: torch.Tensor) -> torch.Tensor | None:
+    """The contiguous NHWC view of a channels-last 4-D tensor (None otherwise)."""
+    if h.dim() == 4 and h.is_contiguous(memory_format=torch.channels_last):
+        return h.permute(0, 2, 3, 1)
+    return None
+
+
 def _tanh32(h: torch.Tensor) -> torch.Tensor:
-    """``tanh`` in float32 (in place when ``h`` already is float32): a bf16 layer output is widened once."""
-    return h.tanh_() if h.dtype == torch.float32 else h.float().tanh_()
+    """``tanh`` in float32 (in place when ``h`` already is float32): a bf16 layer output is widened once.
+
+    Runs on the channels-last storage as one contiguous NHWC tensor: torch's element-wise kernels on
+    the 4-D channels-last view took 3x as long (measured, same values bit for bit)."""
+    v = _nhwc(h)
+    if v is None:
+        return h.tanh_() if h.dtype == torch.float32 else h.float().tanh_()
+    return (v.tanh_() if h.dtype == torch.float32 else v.float().tanh_()).permute(0, 3, 1, 2)
+
+
+def _to(h: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``h`` in ``dtype``, keeping channels-last (converted as one contiguous NHWC tensor)."""
+    if h.dtype == dtype:
+        return h
+    v = _nhwc(h)
+    return h.to(dtype) if v is None else v.to(dtype).permute(0, 3, 1, 2)
 
 
 def bundle_fingerprint(bundle) -> str:
