@@ -12,6 +12,7 @@ is the optimum), the share of pixels geonav expanded, and geonav's peak search s
     .venv/bin/python benchmarks/bench_route.py --sizes 1250 --repeat 3
     .venv/bin/python benchmarks/bench_route.py --sizes "" --no-sample --cli 4000 --repeat 3
     .venv/bin/python benchmarks/bench_route.py --sizes "" --no-sample --grow 6000 --repeat 3
+    .venv/bin/python benchmarks/bench_route.py --sizes "" --no-sample --bound 4000 --repeat 3
 
 With ``--cli N``: the whole ``lrnav-geo route`` process (start-up, imports, numba cache load, reading
 the cost GeoTIFF, coarse bound, search, writing the GeoJSON) on an N x N blocky cost GeoTIFF (1 m
@@ -19,6 +20,10 @@ pixels, EPSG:32633), against MCP_Geometric's in-process ``find_costs`` on the sa
 ``--repeat`` times (median of the ratios). Also: the process with an empty numba cache (a fresh clone:
 compile + write the cache) and a start-up-only process (``route --help`` after importing what the
 command imports), and the leg's cost from the GeoJSON against MCP's.
+
+With ``--bound N``: the coarse lower bound alone (``core.bound``: block minima, dilation, block
+Dijkstra) on the N x N blocky grid, against the whole search (bound included) of the corner-to-corner
+leg on the same grid, in the same process: its share of a search.
 
 With ``--grow N``: ``plan_route`` on an N x N blocky grid read in windows, with a cheap road far outside
 the first window so that the leg's window grows (twice or more). The search continues in each larger
@@ -195,6 +200,27 @@ def _med(v):
     return v[len(v) // 2]
 
 
+def bound_share(n: int, repeat: int) -> dict:
+    """The coarse bound's time against the whole search's, same grid, same process."""
+    from geonav.core.bound import coarse_bound, prepare_grid
+    c = blocky_grid(n)
+
+    def bound():
+        _, bmin, c_lo, _, _ = prepare_grid(c, 2, 2)
+        return coarse_bound(bmin, (n - 1, n - 1), 2, 1.0, c_lo, ring=1, open_sides=(False,) * 4)
+
+    out = {"n": n, "bound_s": [], "search_s": []}
+    bound()
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        bound()
+        out["bound_s"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        search(c, (0, 0), (n - 1, n - 1))
+        out["search_s"].append(time.perf_counter() - t0)
+    return out
+
+
 def grow_route(n: int, repeat: int) -> dict:
     """A leg whose window grows: the continued search against a fresh search per window, interleaved."""
     from affine import Affine
@@ -240,6 +266,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1250,5000")
     ap.add_argument("--cli", type=int, default=0, help="also time the whole route CLI on an N x N GeoTIFF")
+    ap.add_argument("--bound", type=int, default=0, help="also time the coarse bound alone on an N x N grid")
     ap.add_argument("--grow", type=int, default=0, help="also time a leg whose window grows on an N x N grid")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--no-sample", action="store_true")
@@ -286,6 +313,12 @@ def main(argv=None) -> int:
               f"(rel. diff {abs(o['cli_cost'] - o['mcp_cost']) / o['mcp_cost']:.1e})")
         if abs(o["cli_cost"] - o["mcp_cost"]) > 1e-6 * o["mcp_cost"] + 1e-3:
             bad.append({"grid": f"CLI {o['n']}²"})
+    if args.bound:
+        o = bound_share(args.bound, args.repeat)
+        print()
+        print(f"coarse bound alone on a {o['n']}² blocky grid: median {_med(o['bound_s']):.3f} s "
+              f"(runs {', '.join(f'{v:.3f}' for v in o['bound_s'])}); whole search, bound included: median "
+              f"{_med(o['search_s']):.2f} s; bound / search {_med(o['bound_s']) / _med(o['search_s']):.3f}")
     if args.grow:
         o = grow_route(args.grow, args.repeat)
         ratio = _med([a / b for a, b in zip(o["continued_s"], o["restart_s"])])
