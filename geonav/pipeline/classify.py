@@ -672,7 +672,9 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
 def _block_loop_cache_mb(dataset, tasks: list[BlockTask], out_grid: RasterGrid, n_classes: int, dtype: str, *,
                          cost: bool) -> int:
     """GDAL block cache for classify's block loop: one row of blocks (:func:`geonav.io.gdalenv.block_row_cache_mb`)."""
-    from geonav.io.gdalenv import block_row_cache_mb
+    from geonav.io.gdalenv import DEFAULT_GDAL_CACHE_MB, block_row_cache_mb
+    if not tasks:
+        return DEFAULT_GDAL_CACHE_MB
     in_px = sum(np.dtype(dataset.dtypes[b - 1]).itemsize for b in (tasks[0].bands or range(1, dataset.count + 1)))
     out_px = n_classes * (4 if dtype == "float32" else 1) + (4 if cost else 0)
     return block_row_cache_mb(in_width=dataset.width, in_rows=max(t.in_window.height for t in tasks),
