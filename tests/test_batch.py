@@ -241,6 +241,23 @@ def test_rerun_skips_dry_run_and_costmap_only(data, oracle, batches, cluster, ru
     assert {r["action"] for r in recs[1:]} == {"cost"}
 
 
+def test_a_rerun_without_a_tile_keeps_the_batchs_compute_tile(data, batches, cluster, tmp_path):
+    """A batch started with another compute tile (e.g. an older default) resumes with it: nothing to redo,
+    no refusal; naming another tile is still refused."""
+    root, model, _, _ = data
+    d = tmp_path / "out"
+    shutil.copytree(batches["dense32"], d)
+    before = tile_hashes(d)
+    res = run_batch(model, [str(root / "in" / "tiles")], d, profile=PROFILE, mode="dense", dtype="float32",
+                    scheduler=cluster, precision="fp32")
+    assert sorted(res.skipped) == ["t00", "t01", "t10", "t11"] and not res.done
+    assert tile_hashes(d) == before
+    from geonav.errors import InputError
+    with pytest.raises(InputError, match="tile_px 32"):
+        run_batch(model, [str(root / "in" / "tiles")], d, profile=PROFILE, mode="dense", dtype="float32",
+                  scheduler=cluster, tile_px=64, precision="fp32")
+
+
 def test_kill_then_rerun_gives_identical_outputs(data, batches, cluster, tmp_path):
     root, model, _, _ = data
     d = tmp_path / "out"

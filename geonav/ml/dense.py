@@ -35,10 +35,26 @@ import torch.nn.functional as F
 from geonav.errors import InputError, ModelFileError
 from geonav.ml.model import TANH_A, TANH_S, ReferenceCNN
 
-__all__ = ["TileNet", "bundle_fingerprint", "DEFAULT_TILE_PX"]
+__all__ = ["TileNet", "bundle_fingerprint", "DEFAULT_TILE_PX", "default_tile_px"]
 
-#: compute tile side in output pixels, per mode (dense: 128 x 128 input pixels; fast: 64 x 64 outputs = 256 x 256 px)
+#: compute tile side in output pixels, per mode (dense: 128 x 128 input pixels; fast: 64 x 64 outputs = 256 x 256 px),
+#: in fp32; see :func:`default_tile_px` for bf16
 DEFAULT_TILE_PX = {"dense": 128, "fast": 64}
+
+
+def default_tile_px(mode: str, precision: str = "fp32") -> int:
+    """The compute tile side chosen by measurement for ``mode`` and ``precision``.
+
+    Measured on whole blocks (2 cores, AMX): dense 128 in both precisions (64: +25 %, 256: +5-10 %);
+    fast 64 in fp32 (128 and 256 the same within noise) and 128 in bf16 (64: +15 %: its small matrix
+    products leave the matrix units idle). Output bytes depend on the tile, so it is in the cache key.
+
+    >>> default_tile_px("fast", "bf16"), default_tile_px("fast"), default_tile_px("dense", "bf16")
+    (128, 64, 128)
+    """
+    if mode == "fast" and precision == "bf16":
+        return 128
+    return DEFAULT_TILE_PX.get(mode, 128)
 
 
 class TileNet:

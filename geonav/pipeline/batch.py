@@ -170,7 +170,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     t0 = time.perf_counter()
     emit = on_event or (lambda e: None)
     from geonav.ml.bundle import load_model
-    from geonav.ml.dense import DEFAULT_TILE_PX, bundle_fingerprint
+    from geonav.ml.dense import bundle_fingerprint, default_tile_px
     from geonav.pipeline.classify import open_image_for, prepare_input
 
     model_path = os.path.abspath(os.fspath(model_path))
@@ -183,19 +183,21 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     names = tuple(bundle.class_names)
     profile.weights_for(names, source=f"the model ({', '.join(names)})")
     prof_fp = profile_fingerprint(profile)
-    tile_px = tile_px or DEFAULT_TILE_PX.get(mode, 128)
     from geonav.ml.device import resolve_device
     from geonav.ml.precision import resolve_precision
     precision = resolve_precision(precision, resolve_device(device)).name
-    geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
 
     outdir = os.path.abspath(os.fspath(outdir))
     if os.path.exists(outdir) and not os.path.isdir(outdir):
         raise InputError(f"output folder {outdir} is a file; choose a folder name for `outdir`", param="outdir")
     tiles_dir = os.path.join(outdir, "tiles")
+    old_header, records = read_manifest(os.path.join(outdir, MANIFEST))
+    if tile_px is None:  # a resumed batch keeps the tile it was started with (the default may have changed)
+        old_tile = old_header.get("tile_px") if old_header is not None else None
+        tile_px = int(old_tile) if isinstance(old_tile, int) else default_tile_px(mode, precision)
+    geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
     header = {"kind": "batch", "version": 1, "model": model_fp, "model_file": os.path.basename(model_path),
               "mode": mode, "dtype": dtype, "tile_px": tile_px, "device": device, "precision": precision}
-    old_header, records = read_manifest(os.path.join(outdir, MANIFEST))
     if old_header is not None:
         for k in ("model", "mode", "dtype", "tile_px", "precision"):
             if old_header.get(k, "fp32" if k == "precision" else None) != header[k]:

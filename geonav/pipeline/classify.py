@@ -102,7 +102,7 @@ class BlockEngine:
     mode : {"dense", "fast"}
     device : {"auto", "cpu", "cuda"}
     tile_px : int, optional
-        Compute tile side (default per mode from :data:`geonav.ml.dense.DEFAULT_TILE_PX`). Output bytes
+        Compute tile side (default per mode and precision: :func:`geonav.ml.dense.default_tile_px`). Output bytes
         depend on it, so it is part of the cache key.
     precision : {"fp32", "bf16", "auto"}
         fp32 (the exact reference), bf16 (conv2 and the 100-unit layer on bf16 matrix units, where the
@@ -112,14 +112,14 @@ class BlockEngine:
 
     def __init__(self, bundle: ModelBundle, *, mode: str = "dense", device: str = "auto",
                  tile_px: int | None = None, precision: str = "fp32") -> None:
-        from geonav.ml.dense import DEFAULT_TILE_PX, TileNet, bundle_fingerprint
+        from geonav.ml.dense import TileNet, bundle_fingerprint, default_tile_px
         from geonav.ml.device import resolve_device
         from geonav.ml.precision import resolve_precision
         self.bundle = bundle
-        tile_px = tile_px or DEFAULT_TILE_PX.get(mode, 128)
-        self.geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
         dev = resolve_device(device)
         self.precision = resolve_precision(precision, dev)
+        tile_px = tile_px or default_tile_px(mode, self.precision.name)
+        self.geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
         self.net = TileNet(bundle.net, mode=mode, tile_px=tile_px, device=dev, precision=self.precision.name)
         self._model_fp = self.fingerprint = bundle_fingerprint(bundle)
         self.mean = np.asarray(bundle.mean, dtype=np.float32)
