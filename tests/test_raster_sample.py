@@ -66,3 +66,20 @@ def test_small_or_overviewed_rasters_keep_the_decimated_whole_view(tmp_path, big
     with open_raster(tmp_path / "ovr.tif") as src:
         px, _ = sample_pixels(src)
     assert px.shape[1:] == (2600 // 3, 2900 // 3)  # read through the overviews: a map, not a block sample
+
+
+@pytest.mark.parametrize("dtype", ["uint8", "uint16", "int16", "float32"])
+def test_value_range_equals_float64_percentiles(dtype):
+    """The percentiles of integer bands, taken without a float64 copy, equal numpy's float64 ones exactly
+    (int16 spans beyond its range when differenced: -32768..32767 is in the data)."""
+    from geonav.core.radiometry import PERCENTILES, value_range
+    rng = np.random.default_rng(3)
+    if dtype == "float32":
+        px = rng.normal(0.2, 0.1, (3, 301, 257)).astype(np.float32)
+    else:
+        info = np.iinfo(dtype)
+        px = rng.integers(info.min, info.max, (3, 301, 257), endpoint=True).astype(dtype)
+    valid = rng.random((301, 257)) > 0.3
+    got = value_range(px, valid)
+    want = np.array([np.percentile(px[b][valid].astype(np.float64), PERCENTILES) for b in range(3)])
+    assert np.array_equal(got, want)

@@ -63,8 +63,19 @@ def value_range(pixels: np.ndarray, valid: np.ndarray | None = None) -> np.ndarr
         if v.dtype.kind == "f":
             v = v[np.isfinite(v)]
         if v.size:
-            out[b] = np.percentile(v.astype(np.float64), PERCENTILES)
+            out[b] = np.percentile(_exact_for_percentile(v), PERCENTILES)
     return out
+
+
+def _exact_for_percentile(v: np.ndarray) -> np.ndarray:
+    """``v`` in a type ``np.percentile`` interpolates exactly as in float64, without a float64 copy:
+    unsigned integers as they are (sorted neighbours never wrap), signed ones widened to int32 (an int16
+    difference can overflow), anything else float64 (checked equal on random uint8/uint16/int16 data)."""
+    if v.dtype.kind == "u" and v.dtype.itemsize <= 4:
+        return v
+    if v.dtype.kind == "i" and v.dtype.itemsize <= 2:
+        return v.astype(np.int32)
+    return v.astype(np.float64)
 
 
 def band_stats(pixels: np.ndarray, valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
