@@ -17,6 +17,8 @@ $(STAMP): pyproject.toml
 	# the CPU build of torch first: a bare 'torch' on a clean machine pulls a several-GB CUDA build
 	$(BIN)/python -m pip install -q torch==2.13.0
 	$(BIN)/python -m pip install -q -e '.[test]'
+	# compile the router's numba kernels once (cached beside the sources): a first route then compiles nothing
+	$(BIN)/python -c "from geonav.core.astar import warm_up; warm_up(resume=True)"
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -423,12 +423,20 @@ def _reseed(g1, H1, W1, head1, n1, x1, gg1, g, H2, W2, P, ro, co, t, grow, open2
     st[_ST_STARTED] = 1
 
 
-def warm_up() -> None:
+def warm_up(*, resume: bool = False) -> None:
     """Load the compiled kernels (numba's on-disk cache; compiled once per clone) with a 4 x 4 search.
 
     The first call of any numba function pays for initialising numba's target (~0.3 s); callers that
-    read a raster first can run this in a thread meanwhile (the read releases the GIL)."""
+    read a raster first can run this in a thread meanwhile (the read releases the GIL). ``resume=True``
+    also runs a search continued in a larger window (the kernels a growing window needs): ``make venv``
+    does that once, so that a fresh clone's first ``route`` compiles nothing.
+    """
     search(np.ones((4, 4), np.float32), (0, 0), (3, 3))
+    if resume:
+        c = np.ones((6, 6), np.float32)
+        first = search(c[1:5, 1:5], (0, 0), (3, 3), open_sides=(True, True, True, True), c_floor=1.0,
+                       keep_frontier=True)
+        search(c, (1, 1), (4, 4), resume=first.frontier, resume_at=(1, 1))
 
 
 def _per_row(v, H: int, name: str) -> np.ndarray:
