@@ -366,8 +366,6 @@ def _reseed(g1, H1, W1, head1, n1, x1, gg1, g, H2, W2, P, ro, co, t, grow, open2
     Wp2 = W2 + 2 * P
     c_lo2 = c_lo * c_lo
     inv_w = 1.0 / width
-    shift_r = ro
-    shift_c = co
     used = 0
     for slot in range(head1.shape[0]):
         e = head1[slot]
@@ -376,7 +374,7 @@ def _reseed(g1, H1, W1, head1, n1, x1, gg1, g, H2, W2, P, ro, co, t, grow, open2
             if gg1[e] == g1[u]:
                 r = u // Wp1 - P
                 c = u % Wp1 - P
-                v = (r + shift_r + P) * Wp2 + c + shift_c + P
+                v = (r + ro + P) * Wp2 + c + co + P
                 used = _seed(v, gg1[e], t, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc, inv_w, g, Wp2, P,
                              p_node, p_b, p_g, used)
             e = x1[e]
@@ -390,20 +388,20 @@ def _reseed(g1, H1, W1, head1, n1, x1, gg1, g, H2, W2, P, ro, co, t, grow, open2
             for c in range(0, lo_end) if part == 0 else range(hi_start, W1):
                 u = (r + P) * Wp1 + c + P
                 if g1[u] < np.inf:
-                    v = (r + shift_r + P) * Wp2 + c + shift_c + P
+                    v = (r + ro + P) * Wp2 + c + co + P
                     used = _seed(v, g1[u], t, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc, inv_w, g, Wp2, P,
                                  p_node, p_b, p_g, used)
     border_f = np.inf
-    if open2[0] and shift_r == 0:
-        border_f = _side_min(g1, 0, 0, 0, W1, Wp1, P, shift_r, shift_c, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc, border_f)
-    if open2[1] and shift_r + H1 == H2:
-        border_f = _side_min(g1, H1 - 1, H1 - 1, 0, W1, Wp1, P, shift_r, shift_c, hblock, shift, c_lo2, dx_lo, dy_lo,
+    if open2[0] and ro == 0:
+        border_f = _side_min(g1, 0, 0, 0, W1, Wp1, P, ro, co, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc, border_f)
+    if open2[1] and ro + H1 == H2:
+        border_f = _side_min(g1, H1 - 1, H1 - 1, 0, W1, Wp1, P, ro, co, hblock, shift, c_lo2, dx_lo, dy_lo,
                              gr, gc, border_f)
-    if open2[2] and shift_c == 0:
-        border_f = _side_min(g1, 0, H1 - 1, 0, 1, Wp1, P, shift_r, shift_c, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc,
+    if open2[2] and co == 0:
+        border_f = _side_min(g1, 0, H1 - 1, 0, 1, Wp1, P, ro, co, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc,
                              border_f)
-    if open2[3] and shift_c + W1 == W2:
-        border_f = _side_min(g1, 0, H1 - 1, W1 - 1, W1, Wp1, P, shift_r, shift_c, hblock, shift, c_lo2, dx_lo, dy_lo,
+    if open2[3] and co + W1 == W2:
+        border_f = _side_min(g1, 0, H1 - 1, W1 - 1, W1, Wp1, P, ro, co, hblock, shift, c_lo2, dx_lo, dy_lo,
                              gr, gc, border_f)
     border[0] = border_f
     cur = 1 << 62
