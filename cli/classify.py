@@ -27,7 +27,7 @@ from geonav_cli.options import (echo_precision, format_resolution, no_resample_o
 @click.option("--cache-limit-gb", type=float, default=4.0, show_default=True,
               help="Cache size limit; least recently used blocks are evicted beyond it.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
-@click.option("--threads", type=int, default=None, help="torch CPU threads (default: all cores).")
+@click.option("--threads", type=int, default=None, help="CPU threads: compute tiles run at once (default: all cores); the output does not depend on it.")
 @click.option("--crs", "raster_crs", default=None, help="CRS to assume for an image with none (e.g. EPSG:32633).")
 @click.option("--compress", type=click.Choice(["zstd", "deflate"]), default="zstd", show_default=True,
               help="GeoTIFF compression (with predictor); deflate for readers with GDAL older than 2.3.")

@@ -115,11 +115,12 @@ def test_killed_route_resumes_from_the_cache_and_classify_reuses_its_blocks(scen
     class Killed(Exception):
         pass
 
-    class Dying(BlockEngine):
-        def compute(self, task, pixels, valid):
-            if self.blocks_computed == 3:
-                raise Killed()
-            return super().compute(task, pixels, valid)
+    class Dying(BlockEngine):  # dies as its fourth block is finished (blocks of a round run together)
+        def compute_iter(self, blocks):
+            for item in super().compute_iter(blocks):
+                if self.blocks_computed > 3:
+                    raise Killed()
+                yield item
 
     dying = Dying(scene["bundle"], mode="dense")
     with pytest.raises(Killed):

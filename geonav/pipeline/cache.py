@@ -17,9 +17,11 @@ __all__ = ["BlockCache", "CacheStats", "block_key", "DEFAULT_CACHE_LIMIT_BYTES"]
 
 def block_key(*, model_fp: str, input_fp: str, window: Window, mode: str, tile_px: int,
               precision: str = "fp32") -> str:
-    """The cache key of one block (hex SHA-256). ``precision`` is what ran (``"fp32"`` or ``"bf16"``);
-    fp32 keys are those of earlier versions, so their caches stay valid."""
-    doc = {"v": 1, "model": model_fp, "input": input_fp, "mode": mode, "tile_px": int(tile_px),
+    """The cache key of one block (hex SHA-256). ``precision`` is what ran (``"fp32"`` or ``"bf16"``).
+
+    ``v`` 2: compute tiles run on single-threaded kernels (:func:`geonav.ml.device.tile_pool`); blocks
+    cached by earlier versions (whose fast-mode bytes depended on the thread count) are not reused."""
+    doc = {"v": 2, "model": model_fp, "input": input_fp, "mode": mode, "tile_px": int(tile_px),
            "window": [window.row_off, window.col_off, window.height, window.width]}
     if precision != "fp32":
         doc["precision"] = precision

@@ -108,15 +108,21 @@ class BlockEngine:
         fp32 (the exact reference), bf16 (conv2 and the 100-unit layer on bf16 matrix units, where the
         hardware has them; fp32 with one warning elsewhere), or auto (bf16 where supported). What runs
         is :attr:`precision` (a :class:`geonav.ml.precision.Precision`); it is part of the cache key.
+    threads : int, optional
+        CPU only: how many compute tiles run at once (default: torch's CPU thread count, see
+        :func:`set_cpu_threads`). Each tile runs on single-threaded kernels
+        (:func:`geonav.ml.device.tile_pool`), so the bytes do not depend on this number.
     """
 
     def __init__(self, bundle: ModelBundle, *, mode: str = "dense", device: str = "auto",
-                 tile_px: int | None = None, precision: str = "fp32") -> None:
+                 tile_px: int | None = None, precision: str = "fp32", threads: int | None = None) -> None:
         from geonav.ml.dense import TileNet, bundle_fingerprint, default_tile_px
-        from geonav.ml.device import resolve_device
+        from geonav.ml.device import default_tile_workers, resolve_device, tile_pool
         from geonav.ml.precision import resolve_precision
         self.bundle = bundle
         dev = resolve_device(device)
+        # CPU: compute tiles run in parallel, each on single-threaded kernels (bytes independent of threads)
+        self.pool = tile_pool(threads or default_tile_workers()) if dev.type == "cpu" else None
         self.precision = resolve_precision(precision, dev)
         tile_px = tile_px or default_tile_px(mode, self.precision.name)
         self.geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
@@ -167,23 +173,50 @@ class BlockEngine:
             without one whole valid window are not run through the network (sparse mosaics cost no CNN
             work where they hold no data); their pixels are NaN as they would be anyway.
         """
+        return self.compute_many([(task, pixels, valid)])[0]
+
+    def compute_many(self, blocks: list[tuple[BlockTask, np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+        """:meth:`compute` for several blocks at once (a list, in order; see :meth:`compute_iter`)."""
+        return [probs for _, probs in self.compute_iter(blocks)]
+
+    def compute_iter(self, blocks: list[tuple[BlockTask, np.ndarray, np.ndarray]]):
+        """:meth:`compute` for several ``(task, pixels, valid)`` blocks: their compute tiles share the CPU
+        threads, so blocks of one or two tiles (the planner's on-demand blocks) still keep every core busy.
+
+        Yields ``(i, probs)`` for each block in order, as soon as its last tile is done (a caller can
+        cache it before the next is finished). The bytes of each block are those :meth:`compute` gives it
+        alone."""
         g = self.geometry
         T, s, tin = g.tile_px, g.step_px, self.net.tile_input_px
-        x = pixels
-        if x.dtype.kind == "f":  # NaN/inf at nodata: only masked outputs see them, but keep kernels finite
-            x = np.where(valid, x, 0).astype(x.dtype, copy=False)
-        ph, pw = task.padded.height, task.padded.width
-        # sparse mosaics: a compute tile with no whole valid window is all nodata and costs no CNN work
-        ok_all = None if valid.all() else window_valid(valid, patch_px=g.patch_px, step_px=s)
-        raw = (np.empty if ok_all is None else np.zeros)((self.bundle.n_classes, ph, pw), dtype=np.float32)
-        for r in range(0, ph, T):
-            for c in range(0, pw, T):
-                if ok_all is not None and not ok_all[r:r + T, c:c + T].any():
-                    self.tiles_skipped += 1
-                    continue
-                tile = x[:, s * r:s * r + tin, s * c:s * c + tin]
-                raw[:, r:r + T, c:c + T] = self.net(tile, mean=self.mean, inv_std=self.inv_std)
-                self.tiles_computed += 1
+        prepared, jobs = [], []
+        for i, (task, pixels, valid) in enumerate(blocks):
+            x = pixels
+            if x.dtype.kind == "f":  # NaN/inf at nodata: only masked outputs see them, but keep kernels finite
+                x = np.where(valid, x, 0).astype(x.dtype, copy=False)
+            ph, pw = task.padded.height, task.padded.width
+            # sparse mosaics: a compute tile with no whole valid window is all nodata and costs no CNN work
+            ok_all = None if valid.all() else window_valid(valid, patch_px=g.patch_px, step_px=s)
+            raw = (np.empty if ok_all is None else np.zeros)((self.bundle.n_classes, ph, pw), dtype=np.float32)
+            n0 = len(jobs)
+            for r in range(0, ph, T):
+                for c in range(0, pw, T):
+                    if ok_all is not None and not ok_all[r:r + T, c:c + T].any():
+                        self.tiles_skipped += 1
+                        continue
+                    jobs.append((i, r, c, x[:, s * r:s * r + tin, s * c:s * c + tin]))
+            prepared.append((task, raw, ok_all, len(jobs) - n0))
+        run = lambda job: self.net(job[3], mean=self.mean, inv_std=self.inv_std)  # noqa: E731
+        outs = iter(map(run, jobs) if self.pool is None else self.pool.map(run, jobs))
+        k = 0
+        for i, (task, raw, ok_all, n_tiles) in enumerate(prepared):
+            for _, r, c, _ in jobs[k:k + n_tiles]:
+                raw[:, r:r + T, c:c + T] = next(outs)
+            k += n_tiles
+            self.tiles_computed += n_tiles
+            yield i, self._finish(task, raw, ok_all)
+
+    def _finish(self, task: BlockTask, raw: np.ndarray, ok_all: np.ndarray | None) -> np.ndarray:
+        """Crop a block's raw outputs to its window, calibrate, mask."""
         h, w = task.window.height, task.window.width
         # the block's window may start inside its first compute tile (batch tiles on a mosaic's tile grid)
         dr, dc = task.window.row_off - task.padded.row_off, task.window.col_off - task.padded.col_off

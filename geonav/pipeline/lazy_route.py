@@ -226,22 +226,23 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
             for t, w in zip(todo, windows):
                 if t.window != w:
                     raise InputError(f"processing block {w} does not match the classification block {t.window}")
+            with ThreadPoolExecutor(1, "lrnav-read") as pool:  # reads run in a thread beside the main one
+                read_back = list(pool.map(read, todo))
+            # the round's uncached blocks go through the CNN together (their compute tiles share the threads);
+            # each is cached as soon as it is done, so a kill mid-round loses no finished block
+            probs_of = {i: r[3] for i, r in enumerate(read_back) if r[3] is not None}
+            fresh = [i for i in range(len(todo)) if i not in probs_of]
+            for j, probs in engine.compute_iter([(todo[i], read_back[i][0], read_back[i][1]) for i in fresh]):
+                if cache is not None:
+                    cache.put(read_back[fresh[j]][2], probs)
+                probs_of[fresh[j]] = probs
             out_costs = []
-            with ThreadPoolExecutor(1, "lrnav-read") as pool:  # reads run ahead of the CNN
-                futures = [pool.submit(read, t) for t in todo]
-                for t, fut in zip(todo, futures):
-                    pixels, valid, key, probs = fut.result()
-                    bi, bj = t.window.row_off // bs, t.window.col_off // bs
-                    if probs is None:
-                        probs = engine.compute(t, pixels, valid)
-                        if cache is not None:
-                            cache.put(key, probs)
-                        status[bi, bj] = CLASSIFIED
-                    else:
-                        status[bi, bj] = FROM_CACHE
-                    counts[int(status[bi, bj])] += 1
-                    cost = cost_from_probability(probs, weights, c_u, c_min)
-                    out_costs.append(np.where(np.isnan(cost), np.float32(np.inf), cost))
+            for i, t in enumerate(todo):
+                bi, bj = t.window.row_off // bs, t.window.col_off // bs
+                status[bi, bj] = FROM_CACHE if read_back[i][3] is not None else CLASSIFIED
+                counts[int(status[bi, bj])] += 1
+                cost = cost_from_probability(probs_of.pop(i), weights, c_u, c_min)
+                out_costs.append(np.where(np.isnan(cost), np.float32(np.inf), cost))
             return out_costs
 
         lazy = LazyCost(grid.shape, block_px=bs, floor=floor, classify=classify)
