@@ -12,14 +12,14 @@ import click
 @click.option("--method", type=click.Choice(["bayes", "cdf"]), default="bayes", show_default=True,
               help="bayes: posterior from smoothed class densities; cdf: the thesis's product of CDFs.")
 @click.option("--bins", type=int, default=64, show_default=True, help="Lookup-table points over the output range.")
-@click.option("--split", type=click.Choice(["calibration", "test", "train"]), default="calibration",
-              show_default=True, help="Split of DATASET to fit on.")
+@click.option("--split", type=click.Choice(["calibration", "test", "train", "validation"]), default="calibration",
+              show_default=True, help="Split of DATASET to fit on (validation: chips sets only).")
 @click.option("--prior", default="outside-test", show_default=True,
               help="Bayes prior: outside-test (class shares of DATASET's train + calibration patterns), dataset "
                    "(all its patterns), split (the fitted split's own frequencies) or probabilities like 0.25.")
 @click.option("--max-patterns", type=int, default=None, metavar="N",
-              help="Fit on at most N patterns of the split (evenly over the classes, seeded): a few hundred "
-                   "labelled patterns of a new area recalibrate the model for it.")
+              help="Fit on at most N patterns of the split (evenly over the classes, seeded; a chips set: N "
+                   "labelled pixels): a few hundred labelled patterns of a new area recalibrate the model for it.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the --max-patterns sample.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 def command(model, dataset, output, method, bins, split, prior, max_patterns, seed, device):
@@ -43,7 +43,9 @@ def command(model, dataset, output, method, bins, split, prior, max_patterns, se
                                             split=split, device=device, prior=prior,
                                             max_patterns=max_patterns, seed=seed)
     target = output or model
-    click.echo(f"calibrated {target} on the {split} split of {dataset} ({bundle.calibration.n_samples} patterns, "
+    unit = "pixels" if after is not None and after.unit == "pixels" or bundle.meta.get("calibration", {}).get("pixels") \
+        else "patterns"
+    click.echo(f"calibrated {target} on the {split} split of {dataset} ({bundle.calibration.n_samples} {unit}, "
                f"{method}); prior " + ", ".join(f"{n} {p:.3f}" for n, p in zip(bundle.class_names, bundle.calibration.prior)))
     if after is not None:
         from geonav_cli.options import echo_table
@@ -53,4 +55,4 @@ def command(model, dataset, output, method, bins, split, prior, max_patterns, se
             rows.append([name, f"{before.ece_raw[k]:.4f}", old, f"{after.ece[k]:.4f}", f"{before.brier_raw[k]:.4f}",
                          f"{after.brier[k]:.4f}"])
         echo_table(["class", "ECE raw", "ECE old cal", "ECE new cal", "Brier raw", "Brier new cal"], rows,
-                   title=f"test split ({after.report.n_patterns} patterns)")
+                   title=f"test split ({after.report.n_patterns} {unit})")

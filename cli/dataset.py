@@ -1,4 +1,5 @@
-"""``lrnav-geo dataset``: build a Method A / Method B training set with spatially disjoint splits."""
+"""``lrnav-geo dataset``: build a training set with spatially disjoint splits: dense chips (the context
+network's) or Method A / Method B patches (the reference network's)."""
 from __future__ import annotations
 
 import os
@@ -9,7 +10,7 @@ from geonav_cli.options import as_options, class_options, echo_table, progress, 
 
 
 @click.command(name="dataset")
-@click.argument("image", type=click.Path(dir_okay=False))
+@click.argument("image", required=False, type=click.Path())
 @click.argument("labels", required=False, type=click.Path(dir_okay=False))
 @class_options
 @raster_options
@@ -19,11 +20,24 @@ from geonav_cli.options import as_options, class_options, echo_table, progress, 
               help="Another image labelled by the same LABELS / --label files (repeatable).")
 @click.option("--pair", "pairs", multiple=True, nargs=2, type=click.Path(dir_okay=False), metavar="IMAGE2 LABELS2",
               help="Another image with its own labels: a vector file or a masks GeoTIFF (repeatable).")
-@click.option("--method", type=click.Choice(["A", "B", "a", "b"]), default="A", show_default=True,
-              help="A: presence of each class in the patch; B: class of the centre pixel.")
-@click.option("--count", type=int, default=30000, show_default=True, help="Patches in all splits together.")
+@click.option("--list", "list_file", default=None, type=click.Path(dir_okay=False),
+              help="A text file of image/label pairs, one per line: IMAGE LABELS [AREA] (paths relative to the "
+                   "list's folder; '#' starts a comment). Adds to IMAGE LABELS if those are given.")
+@click.option("--area", "areas", multiple=True, metavar="NAME",
+              help="The area of each image, in the order IMAGE, --image ..., --pair ... (repeatable; default: the "
+                   "image's file name). Chips sets balance training over areas and can be split by area.")
+@click.option("--method", type=click.Choice(["chips", "A", "B", "a", "b"]), default="A", show_default=True,
+              help="chips: S x S chips with a label on every pixel (dense labels, the context network); "
+                   "A: presence of each class in the patch; B: class of the centre pixel.")
+@click.option("--count", type=int, default=None,
+              help="Patches in all splits together (default 30000); chips: the most chips to keep (default: all).")
+@click.option("--chip-px", type=int, default=256, show_default=True,
+              help="Chips: chip side in pixels at the set's GSD (a multiple of 16).")
+@click.option("--validation-share", type=float, default=0.15, show_default=True,
+              help="Chips: share of each area's training chips held out for early stopping.")
 @click.option("--split", "split_text", default="halves", show_default=True,
-              help="halves (top/bottom), halves:lr, blocks:B (B x B px checkerboard) or images.")
+              help="halves (top/bottom), halves:lr, blocks:B (B x B px checkerboard), images or areas (whole "
+                   "images / whole areas per split).")
 @click.option("--test-share", type=float, default=0.3, show_default=True,
               help="Share of blocks/images for testing (halves: always the second half).")
 @click.option("--calibration-share", type=float, default=0.15, show_default=True,
@@ -42,16 +56,29 @@ from geonav_cli.options import as_options, class_options, echo_table, progress, 
               help="Largest share of nodata pixels tolerated in a patch.")
 @click.option("--gsd", "gsd_m", type=float, default=None, metavar="M",
               help="Resample every image to M ground metres per pixel first (GDAL: average when coarsening, "
-                   "bilinear when refining); a model trained on the set then resamples images to M m too.")
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Training set to write (.npz).")
+                   "bilinear when refining); a model trained on the set then resamples images to M m too. Chips: "
+                   "default the median GSD of the images (images more than 4x apart need --gsd).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Training set to write (.npz for patches; chips: a safetensors file, e.g. chips.lrchips).")
 @click.option("--quicklook", default=None, type=click.Path(dir_okay=False),
               help="PNG of splits and sampled centres (default: OUTPUT with .png).")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the quicklook PNG.")
 def command(image, labels, labels_crs, class_field, classes, label_files, buffer_m, buffer_field, all_touched,
-            bands, raster_crs, masks_file, more_images, pairs, method, count, split_text, test_share,
-            calibration_share, seed, patch_px, min_pixels, unlabelled, background, balance, max_nodata, gsd_m, output,
-            quicklook, no_quicklook):
-    """Cut a training set of P x P patches from IMAGE and its LABELS.
+            bands, raster_crs, masks_file, more_images, pairs, list_file, areas, method, count, chip_px,
+            validation_share, split_text, test_share, calibration_share, seed, patch_px, min_pixels, unlabelled,
+            background, balance, max_nodata, gsd_m, output, quicklook, no_quicklook):
+    """Cut a training set from IMAGE and its LABELS: dense chips, or P x P patches.
+
+    Chips for the context network, every labelled pixel a sample (LABELS may be vector polygons, a masks
+    GeoTIFF from 'lrnav-geo rasterize' or a label raster with a value map such as --classes 255=building):
+
+    \b
+      lrnav-geo dataset 22978945_15.tif buildings_22978945_15.gpkg --class-field class \\
+        --classes 1=building --method chips --background other -o chips.lrchips
+
+    Many images and areas: --pair IMAGE2 LABELS2 (repeatable), --list pairs.txt, IMAGE as a folder of
+    images with their labels beside them (NAME.tif + NAME.gpkg / NAME_buildings.gpkg / NAME_mask.tif),
+    --area NAME per image, --split areas.
 
     Method A (presence, tolerant of sloppy labels):
 
@@ -71,8 +98,26 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
     """
     from geonav.pipeline.dataset import SplitSpec
     from geonav.errors import InputError
-    from geonav.pipeline.dataset import ClassOptions, DatasetConfig, ImagePair, make_dataset
+    from geonav.pipeline.dataset import ClassOptions, DatasetConfig, ImagePair, make_dataset, pairs_from_folder, \
+        pairs_from_list
 
+    listed = pairs_from_list(list_file) if list_file else []
+    if image is None and not listed:
+        raise InputError("no image given: pass IMAGE LABELS, a folder of images and labels, or --list pairs.txt")
+    if image is not None and os.path.isdir(image):
+        if labels is not None:
+            raise InputError(f"{image} is a folder: its labels are found beside each image; drop LABELS ({labels})")
+        listed = pairs_from_folder(image) + listed
+        image = None
+    if image is None:
+        all_pairs = listed
+        if more_images:
+            raise InputError("--image shares the labels of IMAGE: give IMAGE LABELS, or use --pair")
+        all_pairs = all_pairs + [ImagePair(i, l) for i, l in pairs]
+        return _build(all_pairs, areas, list_file, method, count, chip_px, validation_share, split_text, test_share,
+                      calibration_share, seed, patch_px, min_pixels, unlabelled, background, balance, max_nodata,
+                      bands, raster_crs, gsd_m, output, quicklook, no_quicklook, class_field, classes, label_files,
+                      buffer_m, buffer_field, labels_crs, all_touched)
     if masks_file is not None:
         if labels is not None:
             raise InputError(f"give either LABELS ({labels}) or --masks ({masks_file}), not both")
@@ -83,31 +128,80 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
         raise InputError(f"--image shares the labels of {image}, but {labels} is a masks GeoTIFF of that image's grid; "
                          "use --pair IMAGE2 MASKS2 instead")
     all_pairs = [ImagePair(image, labels)] + [ImagePair(i, labels) for i in more_images] + [ImagePair(i, l) for i, l in pairs]
+    all_pairs += listed
+    return _build(all_pairs, areas, list_file, method, count, chip_px, validation_share, split_text, test_share,
+                  calibration_share, seed, patch_px, min_pixels, unlabelled, background, balance, max_nodata, bands,
+                  raster_crs, gsd_m, output, quicklook, no_quicklook, class_field, classes, label_files, buffer_m,
+                  buffer_field, labels_crs, all_touched)
+
+
+def _build(all_pairs, areas, list_file, method, count, chip_px, validation_share, split_text, test_share,
+           calibration_share, seed, patch_px, min_pixels, unlabelled, background, balance, max_nodata, bands,
+           raster_crs, gsd_m, output, quicklook, no_quicklook, class_field, classes, label_files, buffer_m,
+           buffer_field, labels_crs, all_touched):
+    from dataclasses import replace
+    from geonav.errors import InputError
+    from geonav.pipeline.dataset import ClassOptions, DatasetConfig, SplitSpec, make_dataset
+    if areas:
+        if len(areas) != len(all_pairs):
+            raise InputError(f"--area was given {len(areas)} time(s) for {len(all_pairs)} image(s); give one --area "
+                             f"per image, in the order IMAGE, --image ..., --pair ... (or areas in the --list file)")
+        all_pairs = [replace(p, area=a) for p, a in zip(all_pairs, areas)]
+    image = all_pairs[0].image
+    more_images = [p.image for p in all_pairs[1:]]
     opts = ClassOptions(class_field=class_field, classes=classes, label_files=tuple(label_files), buffer_m=buffer_m,
                         buffer_field=buffer_field, labels_crs=labels_crs, all_touched=all_touched)
-    cfg = DatasetConfig(method=method, count=count,
-                        split=SplitSpec.parse(split_text, test_share=test_share, calibration_share=calibration_share),
-                        seed=seed, patch_px=patch_px, min_pixels=min_pixels, unlabelled=unlabelled,
-                        background=background, balance=balance, max_nodata=max_nodata, bands=bands,
-                        raster_crs=raster_crs, gsd_m=gsd_m)
+    split = SplitSpec.parse(split_text, test_share=test_share, calibration_share=calibration_share)
     if no_quicklook:
         quicklook = None
     elif quicklook is None:
         quicklook = os.path.splitext(output)[0] + ".png"
     from geonav.pipeline.outputs import refuse_overwrite
-    label_paths = [labels, *(i.partition("=")[2] or None for i in label_files), *(l for _, l in pairs)]
+    label_paths = [p.labels for p in all_pairs] + [i.partition("=")[2] or None for i in label_files]
     refuse_overwrite({"output": output, "quicklook": quicklook},
-                     {"an input image": [image, *more_images, *(i for i, _ in pairs)], "the labels": label_paths})
+                     {"an input image": [p.image for p in all_pairs], "the labels": label_paths,
+                      "the list of pairs": list_file})
     if split_text.strip().lower() == "images":
-        images = [image, *more_images, *(i for i, _ in pairs)]
+        images = [p.image for p in all_pairs]
         for j, a in enumerate(images):
             for b in images[:j]:
                 if os.path.exists(a) and os.path.exists(b) and os.path.samefile(a, b):
                     raise InputError(f"--split images: {a} is given twice (also as {b}); train and test would be "
                                      "the same pixels; give different images or use --split halves/blocks:256")
+    if method.lower() == "chips":
+        from geonav.pipeline.chips import ChipsConfig, make_chips
+        ccfg = ChipsConfig(chip_px=chip_px, count=count, split=split, validation_share=validation_share, seed=seed,
+                           background=background, gsd_m=gsd_m, bands=bands, raster_crs=raster_crs)
+        with progress("reading and cutting chips", unit="step") as cb:
+            build = make_chips(all_pairs, opts, ccfg, output, quicklook=quicklook, progress=cb)
+        return _report_chips(build, output, quicklook)
+    cfg = DatasetConfig(method=method, count=30000 if count is None else count, split=split,
+                        seed=seed, patch_px=patch_px, min_pixels=min_pixels, unlabelled=unlabelled,
+                        background=background, balance=balance, max_nodata=max_nodata, bands=bands,
+                        raster_crs=raster_crs, gsd_m=gsd_m)
     with progress("reading and sampling", unit="step") as cb:
         build = make_dataset(all_pairs, opts, cfg, output, quicklook=quicklook, progress=cb)
     _report(build, output, quicklook)
+
+
+def _report_chips(build, output: str, quicklook: str | None) -> None:
+    m = build.meta
+    names = m["class_names"]
+    chips = m["counts"]["chips"]
+    per = m["counts"]["pixels_per_split_class"]
+    click.echo(f"wrote {output}: {sum(chips.values())} chips of {m['chip_px']}x{m['chip_px']} px at "
+               f"{m['gsd_m']:.3g} m, {len(m['bands'])} band(s), {len(m['images'])} image(s), {len(m['areas'])} area(s)")
+    rows = []
+    for s in ("train", "validation", "test", "calibration"):
+        tot = sum(per[s])
+        rows.append([s, chips[s], tot, *[f"{v / tot:.1%}" if tot else "-" for v in per[s]]])
+    echo_table(["split", "chips", "labelled px", *names], rows, title="chips per split (per class: share of labelled pixels)")
+    rows = [[a["name"], len(a["images"]), *a["pixels_per_class"]] for a in m["areas"]]
+    echo_table(["area", "images", *[f"{n} px" for n in names]], rows, title="areas")
+    for note in build.notes:
+        click.echo(f"warning: {as_options(note)}", err=True)
+    if quicklook:
+        click.echo(f"quicklook: {quicklook}")
 
 
 def _report(build, output: str, quicklook: str | None) -> None:

@@ -28,7 +28,8 @@ def render_evaluation(ev, *, title: str | None = None) -> None:
         if after:
             row += [_num(ev.ece[k]), _num(ev.brier[k]), _num(ev.mean_abs_from_prior[k])]
         rows.append(row)
-    echo_table(headers, rows, title=title or f"{ev.split} split: {r.n_patterns} patterns, Method {r.method}")
+    echo_table(headers, rows, title=title or (f"{ev.split} chips: {r.n_patterns:,} labelled pixels" if ev.unit == "pixels" else
+                                         f"{ev.split} split: {r.n_patterns} patterns, Method {r.method}"))
     click.echo(f"combined classification rate (every class right): {_pct(r.combined_rate)}")
     click.echo(f"balanced accuracy: {_pct(r.balanced_accuracy)}"
                + (" (mean recall of the confusion matrix)" if r.method == "B" else " (mean over classes)"))
@@ -43,8 +44,8 @@ def render_evaluation(ev, *, title: str | None = None) -> None:
 @click.command(name="evaluate")
 @click.argument("model", type=click.Path(dir_okay=False))
 @click.argument("dataset", type=click.Path(dir_okay=False))
-@click.option("--split", type=click.Choice(["test", "calibration", "train"]), default="test", show_default=True,
-              help="Which split of DATASET to evaluate on.")
+@click.option("--split", type=click.Choice(["test", "calibration", "train", "validation"]), default="test",
+              show_default=True, help="Which split of DATASET to evaluate on (validation: chips sets only).")
 @click.option("--json", "json_file", type=click.Path(dir_okay=False), default=None,
               help="Also write every metric to this JSON file.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)

@@ -49,6 +49,7 @@ PARAM_FLAGS: dict[str, str] = {
     "init_model": "--init", "cache_dir": "--cache", "split_text": "--split",
     "outdir": "-o", "tls": "--tls-ca-file/--tls-cert/--tls-key",
     "gsd_m": "--gsd", "resample": "--no-resample", "normalisation": "--normalise", "band_files": "BAND_FILES",
+    "list_file": "--list", "max_patterns": "--max-patterns", "area": "--area",
 }
 
 

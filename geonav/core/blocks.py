@@ -59,14 +59,19 @@ class ModeGeometry:
     ----------
     mode : {"dense", "fast"}
     patch_px : int
-        Window size P of the network (pixels, odd).
+        Window size P of the network (pixels, odd): the input an output pixel may depend on.
     tile_px : int
         Side of a compute tile in output pixels (a multiple of the step's phase count).
+    mask_px : int, optional
+        Side of the centred window that must be valid for an output to be valid (odd, <= P; default
+        P: the reference network's rule). The context network uses 1: an output is valid where its own
+        pixel is, whatever its context holds. Rasters smaller than this window are refused.
     """
 
     mode: str
     patch_px: int
     tile_px: int
+    mask_px: int | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -75,6 +80,22 @@ class ModeGeometry:
             raise InputError(f"patch size {self.patch_px} px must be odd and positive")
         if self.tile_px < FAST_STEP_PX or self.tile_px % FAST_STEP_PX:
             raise InputError(f"compute tile of {self.tile_px} px must be a positive multiple of {FAST_STEP_PX}")
+        if self.mask_px is None:
+            object.__setattr__(self, "mask_px", self.patch_px)
+        if not (1 <= self.mask_px <= self.patch_px and self.mask_px % 2 == 1):
+            raise InputError(f"validity window {self.mask_px} px must be odd and at most the {self.patch_px} px window")
+        if self.mask_px != self.patch_px and self.mode != "dense":
+            raise InputError("a validity window smaller than the network's window needs dense mode")
+
+    def output_valid(self, valid: np.ndarray) -> np.ndarray:
+        """Which outputs of a padded input block are valid: their ``mask_px`` window lies on valid pixels.
+
+        ``valid`` is the validity of the block's input window (:meth:`input_window`); the result has one
+        element per output pixel of the block."""
+        if self.mask_px == self.patch_px:
+            return window_valid(valid, patch_px=self.patch_px, step_px=self.step_px)
+        off = self.halo_px - self.mask_px // 2
+        return window_valid(valid[off:valid.shape[0] - off, off:valid.shape[1] - off], patch_px=self.mask_px)
 
     @property
     def step_px(self) -> int:
@@ -118,9 +139,9 @@ def output_shape(height: int, width: int, geometry: ModeGeometry) -> tuple[int, 
     >>> output_shape(100, 60, ModeGeometry("fast", 29, 64))
     (22, 12)
     """
-    if height < geometry.patch_px or width < geometry.patch_px:
+    if height < geometry.mask_px or width < geometry.mask_px:
         raise InputError(f"raster of {height}x{width} px is smaller than the network's "
-                         f"{geometry.patch_px}x{geometry.patch_px} window; use a larger image")
+                         f"{geometry.mask_px}x{geometry.mask_px} window; use a larger image")
     if geometry.mode == "dense":
         return height, width
     h0 = geometry.halo_px
@@ -138,9 +159,9 @@ def output_grid(grid: RasterGrid, geometry: ModeGeometry) -> RasterGrid:
     InputError
         If the raster is smaller than one P x P window.
     """
-    if grid.height < geometry.patch_px or grid.width < geometry.patch_px:
+    if grid.height < geometry.mask_px or grid.width < geometry.mask_px:
         raise InputError(f"raster of {grid.height}x{grid.width} px is smaller than the network's "
-                         f"{geometry.patch_px}x{geometry.patch_px} window; use a larger image")
+                         f"{geometry.mask_px}x{geometry.mask_px} window; use a larger image")
     if geometry.mode == "dense":
         return grid
     return grid.decimated(FAST_STEP_PX, offset_px=geometry.halo_px)

@@ -15,6 +15,12 @@ Three kinds of split (:class:`SplitSpec`):
     A checkerboard of ``B x B`` pixel blocks, each assigned by a seeded random draw: test with
     probability ``test_share``, otherwise calibration with probability ``calibration_share``,
     otherwise train.
+``none``
+    No test region: every pixel trains (a calibration share, and a chips set's validation chips, are still
+    held out). For a model that is tested on other areas or images.
+``areas``
+    Whole areas per split, as ``images`` but drawing areas (each image belongs to one area, named per
+    image pair or after its file): leave-one-area-out and cross-area tests.
 ``images``
     Whole images per split (needs two or more images). ``round(N * test_share)`` images (at least one)
     are drawn for testing; with three or more images, whole images are drawn for calibration too,
@@ -65,8 +71,8 @@ class SplitSpec:
     calibration_share: float = 0.15
 
     def __post_init__(self) -> None:
-        if self.kind not in ("halves", "blocks", "images"):
-            raise InputError(f"`split` {self.kind!r} is unknown; use halves, halves:lr, blocks:256 or images")
+        if self.kind not in ("halves", "blocks", "images", "areas", "none"):
+            raise InputError(f"`split` {self.kind!r} is unknown; use halves, halves:lr, blocks:256, images, areas or none")
         if self.axis not in ("tb", "lr"):
             raise InputError(f"`split` halves:{self.axis} is unknown; use halves:tb (top/bottom) or halves:lr")
         if self.kind == "blocks" and (self.split_block_px is None or self.split_block_px < 1):
@@ -78,7 +84,7 @@ class SplitSpec:
 
     @classmethod
     def parse(cls, text: str, *, test_share: float = 0.3, calibration_share: float = 0.15) -> "SplitSpec":
-        """Parse ``halves``, ``halves:tb``, ``halves:lr``, ``blocks:B`` or ``images``.
+        """Parse ``halves``, ``halves:tb``, ``halves:lr``, ``blocks:B``, ``images`` or ``areas``.
 
         Raises
         ------
@@ -86,9 +92,11 @@ class SplitSpec:
             Unknown kind or bad block size.
         """
         t = text.strip().lower()
+        if t in ("areas", "none"):
+            return cls(t, test_share=test_share, calibration_share=calibration_share)
         m = re.fullmatch(r"(halves)(?::(tb|lr))?|(blocks):(\d+)|(images)", t)
         if m is None:
-            raise InputError(f"`split` {text!r} is not understood; use halves, halves:lr, blocks:256 or images")
+            raise InputError(f"`split` {text!r} is not understood; use halves, halves:lr, blocks:256, images, areas or none")
         if m.group(1):
             return cls("halves", axis=m.group(2) or "tb", test_share=test_share, calibration_share=calibration_share)
         if m.group(3):
@@ -98,12 +106,14 @@ class SplitSpec:
     def describe(self) -> dict:
         """A JSON-ready description (stored in the dataset metadata)."""
         return {"kind": self.kind, "axis": self.axis if self.kind == "halves" else None,
-                "block_px": self.split_block_px, "test_share": self.test_share if self.kind != "halves" else 0.5,
+                "block_px": self.split_block_px,
+                "test_share": {"halves": 0.5, "none": 0.0}.get(self.kind, self.test_share),
                 "calibration_share": self.calibration_share}
 
 
 def assign_image_splits(n_images: int, spec: SplitSpec, *, rng: np.random.Generator) -> np.ndarray:
-    """Split code per image for ``images`` splits (``-1``: image is split internally, train + calibration strip).
+    """Split code per image (or per area) for ``images`` / ``areas`` splits (``-1``: split internally, train +
+    calibration strip).
 
     Returns
     -------
@@ -118,8 +128,9 @@ def assign_image_splits(n_images: int, spec: SplitSpec, *, rng: np.random.Genera
         Fewer than two images.
     """
     if n_images < 2:
-        raise InputError(f"`split` images needs two or more IMAGE/LABELS pairs (got {n_images}); "
-                         "add `pair` IMAGE2 LABELS2 or use `split` halves")
+        what = "areas" if spec.kind == "areas" else "IMAGE/LABELS pairs"
+        raise InputError(f"`split` {spec.kind} needs two or more {what} (got {n_images}); "
+                         "add `pair` IMAGE2 LABELS2 (of another area) or use `split` halves")
     order = rng.permutation(n_images)
     n_test = int(min(n_images - 1, max(1, round(n_images * spec.test_share))))
     out = np.full(n_images, TRAIN, dtype=np.int8)
@@ -155,7 +166,10 @@ def split_regions(shape: tuple[int, int], spec: SplitSpec, *, rng: np.random.Gen
     """
     h, w = shape
     region = np.zeros((h, w), dtype=np.int8)
-    if spec.kind == "halves":
+    if spec.kind == "none":
+        cal_start = h - int(round(h * spec.calibration_share))
+        region[cal_start:] = CALIBRATION
+    elif spec.kind == "halves":
         n = h if spec.axis == "tb" else w
         half = n // 2
         cal_start = half - int(round(half * spec.calibration_share))
@@ -173,7 +187,7 @@ def split_regions(shape: tuple[int, int], spec: SplitSpec, *, rng: np.random.Gen
         region[:] = np.repeat(np.repeat(codes, b, axis=0), b, axis=1)[:h, :w]
     else:
         if image_split is None:
-            raise InputError("an images split needs each image's split; call assign_image_splits first")
+            raise InputError(f"an {spec.kind} split needs each image's split; call assign_image_splits first")
         if image_split >= 0:
             region[:] = image_split
         else:

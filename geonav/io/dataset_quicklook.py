@@ -14,7 +14,7 @@ import numpy as np
 from geonav.io.datasetfile import TrainingSet
 from geonav.io.quicklook import preview_step, save_quicklook
 
-__all__ = ["SPLIT_COLORS", "save_dataset_quicklook"]
+__all__ = ["SPLIT_COLORS", "CHIP_SPLIT_COLORS", "save_dataset_quicklook", "save_chips_quicklook"]
 
 #: split code -> (region tint, centre dot) colours
 SPLIT_COLORS = {0: ((40, 200, 40), (255, 255, 0)), 1: ((230, 40, 40), (255, 255, 255)), 2: ((40, 90, 240), (0, 255, 255))}
@@ -88,3 +88,56 @@ def _dilate(mask: np.ndarray) -> np.ndarray:
     grown[:, 1:] |= out[:, :-1]
     grown[:, :-1] |= out[:, 1:]
     return grown
+
+
+#: chip split code -> tint (train, test, calibration, validation)
+CHIP_SPLIT_COLORS = {0: (40, 200, 40), 1: (230, 40, 40), 2: (40, 90, 240), 3: (240, 170, 30)}
+
+
+def save_chips_quicklook(path: str | os.PathLike, chips_path: str | os.PathLike, *, max_side_px: int = 1400) -> None:
+    """Write a PNG of a chips set: every image rebuilt from its chips, each chip tinted by its split
+    (train green, test red, calibration blue, validation orange), the first class's pixels in yellow,
+    images side by side in file order (atomically).
+    """
+    from geonav.io.chipfile import read_chips
+    cs = read_chips(chips_path)
+    imgs = cs.meta["images"]
+    s = cs.chip_px
+    step = max(preview_step(im["height"], im["width"], max_side_px // max(1, min(len(imgs), 3))) for im in imgs)
+    tiles = []
+    for i, im in enumerate(imgs):
+        h, w = -(-im["height"] // s) * s, -(-im["width"] // s) * s
+        px = np.zeros((cs.pixels.shape[1], h, w), dtype=cs.pixels.dtype)
+        lab = np.full((h, w), 255, np.uint8)
+        split = np.full((h, w), -1, np.int8)
+        for n in np.flatnonzero(cs.image_id == i):
+            r, c = int(cs.rows[n]), int(cs.cols[n])
+            px[:, r:r + s, c:c + s] = cs.pixels[n]
+            lab[r:r + s, c:c + s] = cs.labels[n]
+            split[r:r + s, c:c + s] = cs.split[n]
+        tiles.append((px[:, ::step, ::step], lab[::step, ::step], split[::step, ::step]))
+    height = max(t[0].shape[1] for t in tiles)
+    width = sum(t[0].shape[2] for t in tiles) + _GAP_PX * (len(tiles) - 1)
+    rgb = np.full((3, height, width), 255, dtype=np.uint8)
+    invalid = np.zeros((height, width), dtype=bool)
+    tint = {k: np.zeros((height, width), dtype=bool) for k in CHIP_SPLIT_COLORS}
+    first = np.zeros((height, width), dtype=bool)
+    x0 = 0
+    for px, lab, split in tiles:
+        h, w = lab.shape
+        ok = lab != 255
+        rgb[:, :h, x0:x0 + w] = _rgb(px, ok)
+        invalid[:h, x0:x0 + w] = ~ok
+        for k in CHIP_SPLIT_COLORS:
+            tint[k][:h, x0:x0 + w] = split == k
+        first[:h, x0:x0 + w] = lab == 0
+        x0 += w + _GAP_PX
+    overlays = [(tint[k], CHIP_SPLIT_COLORS[k], 0.22) for k in CHIP_SPLIT_COLORS]
+    overlays.append((first, (255, 230, 0), 0.45))
+    n = cs.meta["counts"]["chips"]
+    legend = [(f"train ({n['train']})", CHIP_SPLIT_COLORS[0]), (f"validation ({n['validation']})", CHIP_SPLIT_COLORS[3]),
+              (f"test ({n['test']})", CHIP_SPLIT_COLORS[1]), (f"calibration ({n['calibration']})", CHIP_SPLIT_COLORS[2]),
+              (cs.class_names[0], (255, 230, 0))]
+    title = (f"{len(cs)} chips of {s} px at {cs.meta['gsd_m']:.3g} m, {len(imgs)} image(s), "
+             f"{len(cs.meta['areas'])} area(s), classes {', '.join(cs.class_names)}")
+    save_quicklook(path, rgb, overlays, legend=legend, title=title, invalid=invalid)

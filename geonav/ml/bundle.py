@@ -27,8 +27,9 @@ class ModelBundle:
 
     Attributes
     ----------
-    net : ReferenceCNN
-        The patch network (eval mode, CPU unless moved).
+    net : ReferenceCNN or ContextNet
+        The network (eval mode, CPU unless moved): the thesis's patch network, or the context network
+        (:mod:`geonav.ml.context`) that labels every pixel from ~100 m of context.
     class_names : tuple of str
         Output order of the network.
     method : str
@@ -92,6 +93,14 @@ class ModelBundle:
     @property
     def n_classes(self) -> int:
         return len(self.class_names)
+
+
+def architecture_from_dict(d: dict):
+    """The architecture stored in a model file: the reference CNN's, or the context network's (``kind``)."""
+    if d.get("kind") == "context":
+        from geonav.ml.context import ContextArchitecture
+        return ContextArchitecture.from_dict(d)
+    return Architecture.from_dict({k: v for k, v in d.items() if k != "kind"})
 
 
 def save_model(path: str | os.PathLike, bundle: ModelBundle) -> None:
@@ -167,7 +176,7 @@ def load_model(path: str | os.PathLike) -> ModelBundle:
     record = read_model_file(path)
     doc = record.doc
     try:
-        arch = Architecture.from_dict(doc["architecture"])
+        arch = architecture_from_dict(doc["architecture"])
         calib = Calibration.from_dict(doc["calibration"]) if doc.get("calibration") else None
         class_names = tuple(str(c) for c in doc["class_names"])
         bands = tuple(int(b) for b in doc["bands"])

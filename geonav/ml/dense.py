@@ -126,7 +126,7 @@ class TileNet:
         return st * (self.tile_px - 1) + self.patch_px
 
     def __call__(self, x: np.ndarray, *, mean: np.ndarray | None = None,
-                 inv_std: np.ndarray | None = None) -> np.ndarray:
+                 inv_std: np.ndarray | None = None, valid: np.ndarray | None = None) -> np.ndarray:
         """Raw network outputs of one tile.
 
         Parameters
@@ -135,6 +135,8 @@ class TileNet:
             Input pixels; normalised here as ``(x - mean) * inv_std`` when those are given.
         mean, inv_std : ndarray, shape (C,), optional
             Per-channel normalisation.
+        valid : ndarray of bool, optional
+            Ignored: every output whose window touches an invalid pixel is masked by the caller.
 
         Returns
         -------

@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from geonav.config import CostProfile
-from geonav.core.blocks import ModeGeometry
 from geonav.errors import InputError, ModelFileError
 from geonav.io.manifest import (ManifestWriter, expand_inputs, file_sha256, prepare_outdir, read_manifest,
                                 remove_stale_temporaries, scratch_folder)
@@ -170,7 +169,8 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     t0 = time.perf_counter()
     emit = on_event or (lambda e: None)
     from geonav.ml.bundle import load_model
-    from geonav.ml.dense import bundle_fingerprint, default_tile_px
+    from geonav.ml.dense import bundle_fingerprint
+    from geonav.pipeline.classify import model_geometry
     from geonav.pipeline.classify import open_image_for, prepare_input
 
     model_path = os.path.abspath(os.fspath(model_path))
@@ -194,8 +194,9 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     old_header, records = read_manifest(os.path.join(outdir, MANIFEST))
     if tile_px is None:  # a resumed batch keeps the tile it was started with (the default may have changed)
         old_tile = old_header.get("tile_px") if old_header is not None else None
-        tile_px = int(old_tile) if isinstance(old_tile, int) else default_tile_px(mode, precision)
-    geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
+        tile_px = int(old_tile) if isinstance(old_tile, int) else None
+    geometry = model_geometry(bundle, mode, tile_px, precision)
+    tile_px = geometry.tile_px
     header = {"kind": "batch", "version": 1, "model": model_fp, "model_file": os.path.basename(model_path),
               "mode": mode, "dtype": dtype, "tile_px": tile_px, "device": device, "precision": precision}
     if old_header is not None:

@@ -24,7 +24,7 @@ from typing import Callable
 import numpy as np
 
 from geonav.config import CostProfile, MissionProfile
-from geonav.core.blocks import ModeGeometry, output_grid, output_shape, plan_blocks, read_array_window, window_valid
+from geonav.core.blocks import ModeGeometry, output_grid, output_shape, plan_blocks, read_array_window
 from geonav.core.calibration import raw_to_unit
 from geonav.core.cost import Probabilities
 from geonav.core.cost import UINT8_NODATA, UINT8_SCALE, dequantize_probability, quantize_probability
@@ -42,7 +42,7 @@ def set_cpu_threads(threads: int | None) -> None:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BlockTask", "BlockEngine", "ClassifyResult", "Probabilities", "InputPlan", "plan_tasks", "prepare_input", "input_normalisation",
+__all__ = ["BlockTask", "BlockEngine", "is_context", "model_geometry", "ClassifyResult", "Probabilities", "InputPlan", "plan_tasks", "prepare_input", "input_normalisation",
            "classify_image", "classify_array", "open_image_for", "open_probs_writer", "set_cpu_threads",
            "task_cache_key"]
 
@@ -83,6 +83,34 @@ class BlockTask:
         return read_window(dataset, self.in_window, bands=self.bands, boundless=True)
 
 
+def is_context(bundle: ModelBundle) -> bool:
+    """True when the model is the context network (:mod:`geonav.ml.context`), False for the reference CNN."""
+    return getattr(bundle.net.arch, "kind", "reference") == "context"
+
+
+def model_geometry(bundle: ModelBundle, mode: str, tile_px: int | None, precision: str = "fp32") -> ModeGeometry:
+    """The :class:`~geonav.core.blocks.ModeGeometry` an engine of ``bundle`` computes with (compute tile by
+    default per architecture, mode and precision).
+
+    Raises
+    ------
+    InputError
+        ``mode`` fast with the context network (it labels every pixel at once).
+    """
+    if is_context(bundle):
+        from geonav.ml.context import DEFAULT_CONTEXT_TILE_PX
+        if mode != "dense":
+            raise InputError(f"`mode` {mode}: the context network labels every pixel at once (its dense pass costs "
+                             f"less per km² than the reference network's); use `mode` dense", param="mode")
+        arch = bundle.net.arch
+        tile = int(tile_px or DEFAULT_CONTEXT_TILE_PX)
+        if tile % arch.down_px:
+            raise InputError(f"`tile_px` {tile} must be a multiple of {arch.down_px} for this network", param="tile_px")
+        return ModeGeometry(mode, bundle.patch_px, tile, mask_px=arch.mask_px)
+    from geonav.ml.dense import default_tile_px
+    return ModeGeometry(mode, bundle.patch_px, int(tile_px or default_tile_px(mode, precision)))
+
+
 def plan_tasks(grid: RasterGrid, geometry: ModeGeometry, *, block_px: int, image_path: str | None = None,
                bands: tuple[int, ...] = ()) -> tuple[RasterGrid, list[BlockTask]]:
     """Output grid and row-major block tasks for an input grid (see :mod:`geonav.core.blocks`)."""
@@ -116,7 +144,7 @@ class BlockEngine:
 
     def __init__(self, bundle: ModelBundle, *, mode: str = "dense", device: str = "auto",
                  tile_px: int | None = None, precision: str = "fp32", threads: int | None = None) -> None:
-        from geonav.ml.dense import TileNet, bundle_fingerprint, default_tile_px
+        from geonav.ml.dense import TileNet, bundle_fingerprint
         from geonav.ml.device import default_tile_workers, resolve_device, tile_pool
         from geonav.ml.precision import resolve_precision
         self.bundle = bundle
@@ -124,9 +152,13 @@ class BlockEngine:
         # CPU: compute tiles run in parallel, each on single-threaded kernels (bytes independent of threads)
         self.pool = tile_pool(threads or default_tile_workers()) if dev.type == "cpu" else None
         self.precision = resolve_precision(precision, dev)
-        tile_px = tile_px or default_tile_px(mode, self.precision.name)
-        self.geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
-        self.net = TileNet(bundle.net, mode=mode, tile_px=tile_px, device=dev, precision=self.precision.name)
+        self.geometry = model_geometry(bundle, mode, tile_px, self.precision.name)
+        tile_px = self.geometry.tile_px
+        if is_context(bundle):
+            from geonav.ml.context import ContextTileNet
+            self.net = ContextTileNet(bundle.net, tile_px=tile_px, device=dev, precision=self.precision.name)
+        else:
+            self.net = TileNet(bundle.net, mode=mode, tile_px=tile_px, device=dev, precision=self.precision.name)
         self._model_fp = self.fingerprint = bundle_fingerprint(bundle)
         self.mean = np.asarray(bundle.mean, dtype=np.float32)
         self.inv_std = (1.0 / np.asarray(bundle.std, dtype=np.float32)).astype(np.float32)
@@ -195,7 +227,7 @@ class BlockEngine:
                 x = np.where(valid, x, 0).astype(x.dtype, copy=False)
             ph, pw = task.padded.height, task.padded.width
             # sparse mosaics: a compute tile with no whole valid window is all nodata and costs no CNN work
-            ok_all = None if valid.all() else window_valid(valid, patch_px=g.patch_px, step_px=s)
+            ok_all = None if valid.all() else g.output_valid(valid)
             raw = (np.empty if ok_all is None else np.zeros)((self.bundle.n_classes, ph, pw), dtype=np.float32)
             n0 = len(jobs)
             for r in range(0, ph, T):
@@ -203,13 +235,14 @@ class BlockEngine:
                     if ok_all is not None and not ok_all[r:r + T, c:c + T].any():
                         self.tiles_skipped += 1
                         continue
-                    jobs.append((i, r, c, x[:, s * r:s * r + tin, s * c:s * c + tin]))
+                    sl = (slice(s * r, s * r + tin), slice(s * c, s * c + tin))
+                    jobs.append((i, r, c, x[(slice(None),) + sl], None if ok_all is None else valid[sl]))
             prepared.append((task, raw, ok_all, len(jobs) - n0))
-        run = lambda job: self.net(job[3], mean=self.mean, inv_std=self.inv_std)  # noqa: E731
+        run = lambda job: self.net(job[3], mean=self.mean, inv_std=self.inv_std, valid=job[4])  # noqa: E731
         outs = iter(map(run, jobs) if self.pool is None else self.pool.map(run, jobs))
         k = 0
         for i, (task, raw, ok_all, n_tiles) in enumerate(prepared):
-            for _, r, c, _ in jobs[k:k + n_tiles]:
+            for _, r, c, _, _ in jobs[k:k + n_tiles]:
                 raw[:, r:r + T, c:c + T] = next(outs)
             k += n_tiles
             self.tiles_computed += n_tiles
@@ -321,6 +354,7 @@ def prepare_input(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: st
     notes: list[str] = []
     with open_image_for(bundle, path, crs=crs, gsd_m=gsd) as src:
         names = src.band_names
+        grid_centre = _centre_lonlat(src.grid)
         sample, ok = sample_pixels(src)  # one read for both (the same sample sample_value_range takes)
         img_range = value_range(sample, ok)
         stats = band_stats(sample, ok) if bundle.normalisation == "per-image" else None
@@ -329,10 +363,29 @@ def prepare_input(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: st
                      f"{', '.join(bundle.band_names)}; check the band order (`bands`) if these are not the same")
     if gsd is not None:
         notes.append(f"{label}: resampled from {native:.3g} m to the model's {gsd:.3g} m GSD")
+    far = _far_from_training(bundle, grid_centre, stats[0] if stats is not None else band_stats(sample, ok)[0], label)
+    if far:
+        notes.append(far)
     for n in notes:
         log.warning(n)
     mean, std = input_normalisation(bundle, img_range, stats, rescale=rescale, name=label)
     return InputPlan(gsd, mean, std, img_range, tuple(notes))
+
+
+def _centre_lonlat(grid: RasterGrid) -> tuple[float, float]:
+    from pyproj import Transformer
+    x, y = grid.xy(grid.height // 2, grid.width // 2)
+    lon, lat = Transformer.from_crs(grid.crs, "EPSG:4326", always_xy=True).transform(float(x), float(y))
+    return float(lon), float(lat)
+
+
+def _far_from_training(bundle: ModelBundle, centre: tuple[float, float], mean: np.ndarray, label: str) -> str | None:
+    """The note of :func:`geonav.core.areas.far_note` when the model records its training areas."""
+    areas = (bundle.meta or {}).get("areas")
+    if not areas:
+        return None
+    from geonav.core.areas import area_distances, far_note
+    return far_note(area_distances(areas, centre, mean), image=label, model="the model")
 
 
 def input_normalisation(bundle: ModelBundle, image_range: np.ndarray,
@@ -397,9 +450,10 @@ def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: s
     if alpha:
         raise InputError(f"{path}: model band(s) {alpha} are the image's alpha band; use an image whose bands "
                          f"match the model's {list(bundle.bands)}")
-    if grid.height < bundle.patch_px or grid.width < bundle.patch_px:
+    need = bundle.net.arch.mask_px if is_context(bundle) else bundle.patch_px
+    if grid.height < need or grid.width < need:
         raise InputError(f"{path} is {grid.height}x{grid.width} px, smaller than the model's "
-                         f"{bundle.patch_px}x{bundle.patch_px} window; use a larger image")
+                         f"{need}x{need} window; use a larger image")
     return open_raster(path, bands=bundle.bands, crs=crs, gsd_m=gsd_m)
 
 
@@ -639,7 +693,8 @@ def classify_array(model: ModelBundle, pixels: np.ndarray, valid: np.ndarray | N
     stats = _run_blocks(engine, tasks, lambda t: read_array_window(pixels, valid, t.in_window), write,
                         None, cb, total)
     if stats["valid_px"] == 0:
-        raise InputError(f"no pixel of the {h}x{w} image has a whole {model.patch_px}x{model.patch_px} window "
+        p = engine.geometry.mask_px
+        raise InputError(f"no pixel of the {h}x{w} image has a whole {p}x{p} window "
                          f"of valid pixels, so nothing was classified; check `valid`", param="valid")
     return Probabilities(out, tuple(model.class_names))
 
@@ -738,7 +793,7 @@ def _engine_for(engine: BlockEngine | None, bundle: ModelBundle, *, mode: str, d
 
 
 def _nothing_valid(engine: BlockEngine, what: str, nodata) -> InputError:
-    p = engine.bundle.patch_px
+    p = engine.geometry.mask_px
     return InputError(f"{what}: no pixel has a whole {p}x{p} window of valid data (nodata {nodata}), so nothing "
                       f"was classified; check the image's nodata value (gdalinfo {what}) or its mask")
 

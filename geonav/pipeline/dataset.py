@@ -32,7 +32,7 @@ from geonav.io.datasetfile import FORMAT, VERSION, TrainingSet, write_dataset
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ImagePair", "ClassOptions", "DatasetConfig", "DatasetBuild", "build_dataset", "make_dataset",
+__all__ = ["ImagePair", "image_split_codes", "pairs_from_list", "pairs_from_folder", "ClassOptions", "DatasetConfig", "DatasetBuild", "build_dataset", "make_dataset",
            "is_mask_file"]
 
 ProgressFn = Callable[[float, float], None]
@@ -47,10 +47,43 @@ def is_mask_file(path: str | os.PathLike) -> bool:
 @dataclass(frozen=True)
 class ImagePair:
     """One image and its labels: a vector file (read with the class options), a masks GeoTIFF
-    (``rasterize`` output), or None (the ``label NAME=FILE`` files of the class options)."""
+    (``rasterize`` output), a label raster on the image's grid (with a value map in ``classes``), or None
+    (the ``label NAME=FILE`` files of the class options). ``area`` names the area the image shows
+    (default: the image's file name without its extension)."""
 
     image: str
     labels: str | None = None
+    area: str | None = None
+    class_field: str | None = None  # this pair's own class field and value map (labels of another schema)
+    classes: str | None = None
+
+    @property
+    def area_name(self) -> str:
+        return self.area or os.path.splitext(os.path.basename(os.fspath(self.image)))[0]
+
+
+def pairs_from_list(path: str | os.PathLike) -> list[ImagePair]:
+    """The pairs of a list file (``IMAGE LABELS [AREA]`` per line; :mod:`geonav.io.pairlist`)."""
+    from geonav.io.pairlist import read_pair_list
+    return [ImagePair(i, l, a, f, c) for i, l, a, f, c in read_pair_list(path)]
+
+
+def pairs_from_folder(folder: str | os.PathLike) -> list[ImagePair]:
+    """The pairs of a folder of images with their labels beside them (:mod:`geonav.io.pairlist`)."""
+    from geonav.io.pairlist import scan_pair_folder
+    return [ImagePair(i, l) for i, l in scan_pair_folder(folder)]
+
+
+def image_split_codes(pairs: Sequence[ImagePair], spec: SplitSpec, *, rng: np.random.Generator) -> np.ndarray | None:
+    """Split code per image for ``images`` and ``areas`` splits (None for the others): with ``areas``,
+    whole areas are drawn and every image gets its area's code."""
+    if spec.kind == "images":
+        return assign_image_splits(len(pairs), spec, rng=rng)
+    if spec.kind != "areas":
+        return None
+    names = list(dict.fromkeys(p.area_name for p in pairs))
+    codes = assign_image_splits(len(names), spec, rng=rng)
+    return np.array([codes[names.index(p.area_name)] for p in pairs], dtype=np.int8)
 
 
 @dataclass(frozen=True)
@@ -161,6 +194,9 @@ class _Loaded:
 
 
 def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
+    if pair.class_field is not None or pair.classes is not None:
+        from dataclasses import replace
+        opts = replace(opts, class_field=pair.class_field or opts.class_field, classes=pair.classes or opts.classes)
     from geonav.io.maskfile import read_masks_tif
     from geonav.io.rasters import open_raster
     from geonav.io.vectors import read_labels
@@ -194,11 +230,22 @@ def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
         else:
             pixels, valid = src.read()
         band_names, bands = src.band_names, src.bands
+        native_grid = src.native_grid
         if not valid.any():
             nd = sorted({v for v in src.dataset.nodatavals if v is not None})
             raise InputError(f"{pair.image}: every pixel is nodata ({'nodata ' + ', '.join(f'{v:g}' for v in nd) if nd else 'its mask'}), "
                              f"so no patch can be cut from it; check the image's nodata value (gdalinfo {pair.image}) or its mask")
-    if pair.labels is not None and is_mask_file(pair.labels):
+    from geonav.io.labelraster import is_label_raster
+    if pair.labels is not None and is_mask_file(pair.labels) and is_label_raster(pair.labels):
+        from geonav.io.labelraster import read_label_raster
+        if opts.label_files:
+            raise InputError(f"{pair.labels} is a label raster: its classes come from `classes` (a value map such as "
+                             f"255=building); drop `label`")
+        lm = read_label_raster(pair.labels, native_grid, opts.classes, target=grid, image=pair.image)
+        valid = valid & lm.valid
+        masks = lm.masks & valid[None]
+        names = lm.class_names
+    elif pair.labels is not None and is_mask_file(pair.labels):
         if opts.given:
             raise InputError(f"{pair.labels} is a masks GeoTIFF that defines its own classes; drop `class_field`/`classes`/`label` "
                              "or give the vector labels instead")
@@ -287,7 +334,7 @@ def build_dataset(pairs: Sequence[ImagePair], opts: ClassOptions, cfg: DatasetCo
     if not pairs:
         raise InputError("no image given; pass IMAGE LABELS")
     rng = np.random.default_rng(int(cfg.seed))
-    image_splits = assign_image_splits(len(pairs), cfg.split, rng=rng) if cfg.split.kind == "images" else None
+    image_splits = image_split_codes(pairs, cfg.split, rng=rng)
     loaded: list[_Loaded] = []
     cands: list[Candidates] = []
     regions: list[np.ndarray] = []

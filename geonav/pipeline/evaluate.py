@@ -88,6 +88,7 @@ class Evaluation:
     mean_abs_from_prior: np.ndarray | None
     dataset: str = ""
     model: str = ""
+    unit: str = "patterns"  # "pixels" for a chips set (the context network)
 
     def to_dict(self) -> dict:
         def lst(a):
@@ -219,10 +220,22 @@ def evaluate_model(model: str | os.PathLike, dataset: str | os.PathLike, *, spli
         Unreadable files, or a dataset that does not fit the model.
     """
     bundle = load_model(model)
-    part = load_split(dataset, split, bundle=bundle)
-    ev = evaluate_bundle(bundle, part, split=split, device=device)
+    if _is_chips(dataset):  # the context network: every labelled pixel of the split's chips
+        from geonav.io.chipfile import read_chips
+        from geonav.pipeline.train_context import check_chips_fit, evaluate_chips
+        cs = read_chips(dataset)
+        check_chips_fit(bundle, cs)
+        ev = evaluate_chips(bundle, cs, split=split, device=device)
+    else:
+        part = load_split(dataset, split, bundle=bundle)
+        ev = evaluate_bundle(bundle, part, split=split, device=device)
     ev.model, ev.dataset = os.fspath(model), os.fspath(dataset)
     return ev
+
+
+def _is_chips(path) -> bool:
+    from geonav.io.chipfile import is_chips_file
+    return os.path.isfile(path) and is_chips_file(path)
 
 
 def calibrate_bundle(bundle: ModelBundle, part: TrainingSet, *, method: str = "bayes", bins: int = 64,
@@ -268,6 +281,9 @@ def calibrate_model(model: str | os.PathLike, dataset: str | os.PathLike, *, out
         has no test split).
     """
     bundle = load_model(model)
+    if _is_chips(dataset):
+        return _calibrate_on_chips(bundle, model, dataset, output=output, method=method, bins=bins, split=split,
+                                   device=device, prior=prior, max_pixels=max_patterns, seed=seed)
     ts = read_dataset(dataset)
     part = load_split(dataset, split, bundle=bundle, ts=ts)
     if max_patterns is not None:
@@ -297,3 +313,28 @@ def calibrate_model(model: str | os.PathLike, dataset: str | os.PathLike, *, out
     log.info("calibrated %s on %d %s patterns (%s)", model, len(part), split, method)
     return bundle, before, after
 
+
+
+def _calibrate_on_chips(bundle: ModelBundle, model, dataset, *, output, method: str, bins: int, split: str,
+                        device: str, prior, max_pixels: int | None, seed: int):
+    """:func:`calibrate_model` for a context network and a chips set: ``max_pixels`` labelled pixels
+    (a seeded sample; default :data:`geonav.pipeline.train_context.CALIBRATION_PIXELS`)."""
+    from geonav.io.chipfile import read_chips
+    from geonav.pipeline.train_context import (CALIBRATION_PIXELS, calibrate_chips, check_chips_fit, chips_prior,
+                                               evaluate_chips)
+    cs = read_chips(dataset)
+    check_chips_fit(bundle, cs)
+    has_test = len(cs.indices("test")) > 0
+    before = evaluate_chips(bundle, cs, split="test", device=device) if has_test else None
+    calib, n = calibrate_chips(bundle, cs, split=split, method=method, bins=bins, prior=chips_prior(prior, cs),
+                               max_pixels=CALIBRATION_PIXELS if max_pixels is None else int(max_pixels), seed=seed,
+                               device=device)
+    meta = dict(bundle.meta)
+    meta["calibration"] = {"dataset": os.path.abspath(os.fspath(dataset)), "split": split, "method": method,
+                           "bins": bins, "pixels": n, "prior_source": prior if isinstance(prior, str)
+                           else [float(v) for v in prior], "prior": [float(v) for v in calib.prior], "exclusive": True}
+    bundle = replace(bundle, calibration=calib, meta=meta)
+    after = evaluate_chips(bundle, cs, split="test", device=device) if has_test else None
+    save_model(output if output is not None else model, bundle)
+    log.info("calibrated %s on %d labelled pixels of the %s chips (%s)", model, n, split, method)
+    return bundle, before, after

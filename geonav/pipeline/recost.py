@@ -49,15 +49,13 @@ def recost_window(bundle: ModelBundle, pixels: np.ndarray, valid: np.ndarray, gr
         The normalisation the image gets (:func:`geonav.pipeline.classify.prepare_input`: a rescale
         folded in, or a per-image model's image statistics); default: the model's own.
     """
-    from geonav.core.blocks import ModeGeometry
     from geonav.pipeline.classify import BlockEngine, plan_tasks
 
     engine = BlockEngine(bundle, mode="dense", device=device)
     if norm is not None:
         engine.normalise_as(*norm)
     wgrid = grid.window_grid(window)
-    geometry = ModeGeometry("dense", bundle.patch_px, engine.geometry.tile_px)
-    _, tasks = plan_tasks(wgrid, geometry, block_px=block_px, image_path="<memory>", bands=tuple(bundle.bands))
+    _, tasks = plan_tasks(wgrid, engine.geometry, block_px=block_px, image_path="<memory>", bands=tuple(bundle.bands))
     K = bundle.n_classes
     probs = np.full((K, window.height, window.width), np.nan, np.float32)
     for task in tasks:

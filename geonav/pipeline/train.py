@@ -23,7 +23,25 @@ from geonav.ml.model import Architecture, ReferenceCNN
 from geonav.ml.train import TrainConfig, train_network
 from geonav.pipeline.evaluate import Evaluation, calibrate_bundle, evaluate_bundle, resolve_prior
 
-__all__ = ["TrainSummary", "train_model", "architecture_for"]
+__all__ = ["TrainSummary", "train_model", "architecture_for", "dataset_kind", "ChipTrainConfig",
+           "train_context_model"]
+
+
+def dataset_kind(path: str | os.PathLike) -> str:
+    """``"chips"`` for a chips set (the context network's), ``"patches"`` for a Method A / B set (or
+    anything else: reading it says what is wrong)."""
+    from geonav.io.chipfile import is_chips_file
+    return "chips" if os.path.isfile(path) and is_chips_file(path) else "patches"
+
+
+def __getattr__(name: str):  # the context network's training, imported when used
+    if name == "ChipTrainConfig":
+        from geonav.ml.train_chips import ChipTrainConfig
+        return ChipTrainConfig
+    if name == "train_context_model":
+        from geonav.pipeline.train_context import train_context_model
+        return train_context_model
+    raise AttributeError(name)
 
 log = logging.getLogger(__name__)
 

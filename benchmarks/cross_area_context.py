@@ -1,0 +1,227 @@
+"""Cross-area quality of both architectures, pixel by pixel: pairs and leave-one-area-out.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_cross_area.py --loao [--archs context,reference] [--seeds 0,1,2]
+        [--gsd 0.6] [--minutes 5] [--json out.json]
+    .venv/bin/python benchmarks/bench_cross_area.py --pixel-pairs ma->atlanta [--archs context,reference] ...
+
+(``bench_cross_area.py`` forwards ``--loao`` and ``--pixel-pairs`` here.) The building areas of
+``../shared/data``: each OpenAerialMap city (Tanzania coast, Kampala, Nairobi: two mosaics each), Inria
+Austin (a label raster), Massachusetts and SpaceNet Atlanta. For each area left out, a model is trained on
+all the others, every image resampled to ``--gsd``, and tested on the area left out:
+
+* context network: a chips set of the training areas (``--split none``: every chip trains, a seeded share
+  validates and calibrates), ``train`` with the defaults and a time budget of ``--minutes``;
+* reference network: a Method B patch set of the same images (``--count`` patterns, ``--background
+  other``, 128 px blocks: a fifth early-stop the training, 15 % of the rest calibrate), ``train`` with
+  the defaults (SDLM, dihedral + photometric).
+
+The test: every labelled, valid pixel of the area left out, classified through the engine exactly as
+``classify`` would (``classify_array`` on each image at the model's GSD), truth burned from the labels at
+that GSD (buildings vs everything else; OpenStreetMap misses some roofs, so "other" holds a few).
+Reported per area: the balanced accuracy (mean recall of the two classes), and the ECE after
+calibrating on at most 500 labelled pixels of the area's calibration half (the test counts only the
+other half: the area is cut in 64 px blocks, alternate blocks for calibration and test), with the
+noise floor of an ECE measured on that many test pixels.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+DATA = ROOT.parent / "shared" / "data"
+if not DATA.exists():
+    DATA = Path("/work/shared/data")
+OAM = DATA / "openaerialmap-buildings"
+
+#: area -> list of (image, labels, class field, value map)
+AREAS = {
+    "tanzania": [(OAM / f"tanzania_{i}.tif", OAM / f"tanzania_{i}_buildings.gpkg", "class", "1=building") for i in (0, 1)],
+    "kampala": [(OAM / f"kampala_{i}.tif", OAM / f"kampala_{i}_buildings.gpkg", "class", "1=building") for i in (0, 1)],
+    "nairobi": [(OAM / f"nairobi_{i}.tif", OAM / f"nairobi_{i}_buildings.gpkg", "class", "1=building") for i in (0, 1)],
+    "austin": [(DATA / "inria-austin" / "austin_sample.tif", DATA / "inria-austin" / "austin_sample_buildings_mask.tif",
+                None, "255=building")],
+    "massachusetts": [(DATA / "massachusetts-buildings" / "22978945_15.tif",
+                       DATA / "massachusetts-buildings" / "buildings_22978945_15.gpkg", "class", "1=building")],
+    "atlanta": [(DATA / "spacenet-atlanta" / "SN4_AOI_6_Atlanta_732701_3729639_rgba.tif",
+                 DATA / "spacenet-atlanta" / "SN4_AOI_6_Atlanta_732701_3729639_buildings.geojson", "building",
+                 "yes=building")],
+}
+
+
+def truth(image, labels, field, classes, gsd):
+    """(pixels (C, H, W), valid, labels (H, W) int: 0 building, 1 other, -1 not counted) at ``gsd``."""
+    from geonav.core.chips import IGNORE, class_index
+    from geonav.pipeline.dataset import ClassOptions, DatasetConfig, ImagePair, _load
+    item = _load(ImagePair(str(image), str(labels)), ClassOptions(class_field=field, classes=classes),
+                 DatasetConfig(method="B", patch_px=5, gsd_m=gsd, bands="1,2,3"))
+    lab = class_index(item.masks, item.valid, background=True).astype(np.int64)
+    lab[lab >= IGNORE] = -1
+    return item.pixels, item.valid, lab
+
+
+def _pairs(areas):
+    from geonav.pipeline.dataset import ImagePair
+    return [ImagePair(str(i), str(l), a, f, c) for a in areas for i, l, f, c in AREAS[a]]
+
+
+def chips_for(areas: list[str], gsd: float, out: Path, *, chip_px: int, seed: int) -> Path:
+    from geonav.core.splits import SplitSpec
+    from geonav.pipeline.chips import ChipsConfig, make_chips
+    from geonav.pipeline.dataset import ClassOptions
+    path = out / f"chips-{'-'.join(areas)}-{gsd}-{chip_px}.lrchips"
+    if not path.exists():  # every pair carries its own class field and value map
+        make_chips(_pairs(areas), ClassOptions(), ChipsConfig(chip_px=chip_px, background="other", gsd_m=gsd, seed=seed,
+                                                              split=SplitSpec("none", calibration_share=0.1)), path)
+    return path
+
+
+def patches_for(areas, gsd, out: Path, *, count: int, seed: int) -> Path:
+    from geonav.core.splits import SplitSpec
+    from geonav.pipeline.dataset import ClassOptions, DatasetConfig, make_dataset
+    path = out / f"patches-{'-'.join(areas)}-{gsd}.npz"
+    if not path.exists():
+        # the test split here only early-stops the training (the test is the area left out)
+        split = SplitSpec("blocks", split_block_px=128, test_share=0.2, calibration_share=0.15)
+        make_dataset(_pairs(areas), ClassOptions(), DatasetConfig(method="B", background="other", count=count, gsd_m=gsd,
+                                                                  seed=seed, split=split), path)
+    return path
+
+
+def test_area(bundle, area: str, gsd: float, *, seed: int = 0, adapt: str = "none") -> dict:
+    """Balanced accuracy and calibrated ECE of ``bundle`` on every image of ``area``."""
+    from geonav import classify_array
+    from geonav.core.calibration import expected_calibration_error, fit_calibration
+    from geonav.ml.train_chips import balanced_accuracy, confusion
+    conf = np.zeros((2, 2), np.int64)
+    cal_raw, cal_t, test_p, test_t = [], [], [], []
+    for img, lab, field, classes in AREAS[area]:
+        px, valid, y = truth(img, lab, field, classes, gsd)
+        probs = classify_array(bundle, px, valid, device="cpu", rescale="auto" if bundle.normalisation == "dataset" else None)
+        p = probs.values
+        ok = (y >= 0) & np.isfinite(p[0])
+        conf += confusion(np.argmax(np.nan_to_num(p), 0)[ok], y[ok], 2)
+        # calibration half / test half: alternate 64 px blocks
+        rr, cc = np.indices(y.shape)
+        half = ((rr // 64 + cc // 64) % 2 == 0)
+        raw = 1.7159 * (2 * p - 1)  # the raw scale the calibration reads (probabilities of a calibrated model: refit)
+        for sel, r_out, t_out in ((ok & half, cal_raw, cal_t), (ok & ~half, test_p, test_t)):
+            r_out.append(np.moveaxis(raw[:, sel], 0, 1))
+            t_out.append(y[sel])
+    ba = balanced_accuracy(conf)
+    rng = np.random.default_rng(seed)
+    cr, ct = np.concatenate(cal_raw), np.concatenate(cal_t)
+    pick = rng.choice(len(ct), size=min(500, len(ct)), replace=False)
+    tgt = lambda y: np.where(np.arange(2)[None] == y[:, None], 1.0, -1.0)  # noqa: E731
+    ece = floor = None
+    try:
+        cal = fit_calibration(cr[pick], tgt(ct[pick]), exclusive=True)
+        tr, tt = np.concatenate(test_p), np.concatenate(test_t)
+        pc = cal.apply(tr, axis=1)
+        ece = float(np.mean(expected_calibration_error(pc, tgt(tt))))
+        floor = float(np.mean([np.mean(expected_calibration_error(pc, tgt((rng.random(len(pc)) < pc[:, 0]).astype(int) * 0
+                                                                            + np.where(rng.random(len(pc)) < pc[:, 0], 0, 1))))
+                               for _ in range(20)]))
+    except Exception as exc:  # noqa: BLE001 - a class missing from 500 pixels: reported, not fatal
+        print(f"    no target calibration: {exc}")
+    return {"balanced_accuracy": ba, "ece_target_cal": ece, "ece_floor": floor, "pixels": int(conf.sum()),
+            "recall_building": float(conf[0, 0] / max(conf[0].sum(), 1)), "recall_other": float(conf[1, 1] / max(conf[1].sum(), 1))}
+
+
+def run_loao(args) -> list[dict]:
+    from geonav import load_model
+    from geonav.ml.train import TrainConfig
+    from geonav.ml.train_chips import ChipTrainConfig
+    from geonav.pipeline.train import train_model
+    from geonav.pipeline.train_context import train_context_model
+    rows = []
+    work = Path(args.work or tempfile.mkdtemp(prefix="loao-"))
+    work.mkdir(parents=True, exist_ok=True)
+    areas = args.areas.split(",")
+    for held in areas:
+        train_areas = [a for a in AREAS if a != held and a in areas]
+        for arch in args.archs.split(","):
+            for seed in (int(s) for s in args.seeds.split(",")):
+                t0 = time.perf_counter()
+                model = work / f"{arch}-{held}-{seed}.lrnav"
+                if not model.exists():
+                    if arch == "context":
+                        chips = chips_for(train_areas, args.gsd, work, chip_px=args.chip_px, seed=0)
+                        cfg = ChipTrainConfig(seed=seed, device="cpu", threads=args.threads,
+                                              time_budget_s=60 * args.minutes, epochs=args.epochs_context)
+                        train_context_model(chips, model, config=cfg)
+                    else:
+                        patches = patches_for(train_areas, args.gsd, work, count=args.count, seed=0)
+                        train_model(patches, model, config=TrainConfig(seed=seed, device="cpu", threads=args.threads,
+                                                                       epochs=args.epochs_reference))
+                secs = time.perf_counter() - t0
+                b = load_model(model)
+                res = test_area(b, held, args.gsd, seed=seed)
+                row = {"left_out": held, "arch": arch, "seed": seed, "gsd": args.gsd, "train_s": secs, **res}
+                rows.append(row)
+                print(f"{held:<14} {arch:<9} seed {seed}  BA {res['balanced_accuracy']:.3f}  "
+                      f"(building {res['recall_building']:.3f}, other {res['recall_other']:.3f})  "
+                      f"ECE tgt-cal {res['ece_target_cal'] if res['ece_target_cal'] is None else round(res['ece_target_cal'], 3)}"
+                      f"  {secs:.0f} s", flush=True)
+    return rows
+
+
+def summary(rows: list[dict]) -> str:
+    out = ["| left out | " + " | ".join(sorted({r['arch'] for r in rows})) + " |", "|---|" + "---|" * len({r['arch'] for r in rows})]
+    archs = sorted({r["arch"] for r in rows})
+    areas = list(dict.fromkeys(r["left_out"] for r in rows))
+    means = {a: [] for a in archs}
+    for area in areas:
+        cells = []
+        for a in archs:
+            v = [r["balanced_accuracy"] for r in rows if r["arch"] == a and r["left_out"] == area]
+            means[a].append(np.mean(v) if v else np.nan)
+            cells.append(f"{np.mean(v):.3f} ({min(v):.3f}-{max(v):.3f})" if v else "-")
+        out.append(f"| {area} | " + " | ".join(cells) + " |")
+    out.append("| **mean** | " + " | ".join(f"**{np.nanmean(means[a]):.3f}**" for a in archs) + " |")
+    out.append("| **worst area** | " + " | ".join(f"{np.nanmin(means[a]):.3f}" for a in archs) + " |")
+    for a in archs:
+        e = [r["ece_target_cal"] for r in rows if r["arch"] == a and r["ece_target_cal"] is not None]
+        if e:
+            out.append(f"| ECE after <= 500 target px, {a} | mean {np.mean(e):.3f}, max {np.max(e):.3f} |")
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--loao", action="store_true")
+    ap.add_argument("--areas", default=",".join(AREAS))
+    ap.add_argument("--archs", default="context,reference")
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--gsd", type=float, default=0.6)
+    ap.add_argument("--chip-px", type=int, default=128)
+    ap.add_argument("--minutes", type=float, default=5.0, help="context: training time budget per model")
+    ap.add_argument("--epochs-context", type=int, default=40)
+    ap.add_argument("--epochs-reference", type=int, default=20)
+    ap.add_argument("--count", type=int, default=20000, help="reference: patterns per set")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--work", default=None, help="folder for the sets and models (kept: a rerun reuses them)")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    import torch
+    torch.set_num_threads(args.threads)
+    rows = run_loao(args)
+    print()
+    print(summary(rows))
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
