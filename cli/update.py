@@ -66,23 +66,32 @@ def command(model, labels, image, labels_crs, class_field, classes, label_files,
     s = update_model(model, image, labels, opts, output, memory=memory, memory_out=memory_out, config=cfg,
                      count=count, split=split_text, background=background, raster_crs=raster_crs, seed=seed)
     names = s.bundle.class_names
+    chips = s.memory.meta.get("architecture") == "context"
+    unit = "chips" if chips else "patterns"
     rows = []
     for part, label in (("new_labels", "new labels (held out)"), ("memory", "memory (before this update)")):
         for when in ("before", "after"):
             r = s.rates[part][when]
             if r is None:
-                rows.append([label, when, 0, *["-"] * len(names), "-", "-"])
-                continue
-            rows.append([label, when, r["patterns"], *[r["rate"][n] for n in names], r["combined_rate"],
-                         r["balanced_accuracy"]])
-    echo_table(["patterns of", "model", "n", *[f"rate {n}" for n in names], "combined", "balanced acc."], rows,
-               title="classification rates before and after the update")
-    click.echo(f"wrote {output} ({s.patterns['train']} new train patterns + {s.patterns['memory_drawn']} from memory, "
+                rows.append([label, when, 0, *["-"] * len(names), *(["-"] if chips else ["-", "-"])])
+            elif chips:  # the context network: pixel recall per class and balanced accuracy
+                rows.append([label, when, r["pixels"], *[("-" if r["recall"][n] is None else f"{100 * r['recall'][n]:.1f}%")
+                                                         for n in names], f"{100 * r['balanced_accuracy']:.1f}%"])
+            else:
+                rows.append([label, when, r["patterns"], *[r["rate"][n] for n in names], r["combined_rate"],
+                             r["balanced_accuracy"]])
+    if chips:
+        echo_table(["pixels of", "model", "n", *[f"recall {n}" for n in names], "balanced acc."], rows,
+                   title="pixel recall before and after the update")
+    else:
+        echo_table(["patterns of", "model", "n", *[f"rate {n}" for n in names], "combined", "balanced acc."], rows,
+                   title="classification rates before and after the update")
+    click.echo(f"wrote {output} ({s.patterns['train']} new train {unit} + {s.patterns['memory_drawn']} from memory, "
                f"{s.seconds:.1f} s)")
     if s.memory_path:
         counts = s.memory.counts()
         held = ", ".join(f"{g} {c['short']}+{c['long']}" for g, c in counts.items())
-        click.echo(f"memory {s.memory_path}: {len(s.memory)} patterns (recent+long-term per class: {held})")
+        click.echo(f"memory {s.memory_path}: {len(s.memory)} {unit} (recent+long-term per class: {held})")
     for note in s.notes:
         click.echo(f"note: {note}", err=True)
     if json_file:

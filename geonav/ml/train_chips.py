@@ -129,6 +129,7 @@ class ChipTrainResult:
     stopped_early: bool = False
     pixels_per_s: float = 0.0
     class_weights: list[float] = field(default_factory=list)
+    start_score: float | None = None  # fine-tuning: the validation balanced accuracy of the initial weights
 
 
 def chip_inputs(data: ChipData, idx: np.ndarray, r0: np.ndarray | None = None, c0: np.ndarray | None = None,
@@ -305,6 +306,11 @@ def train_context(net: ContextNet, train: ChipData, val: ChipData, *, config: Ch
     result = ChipTrainResult(net=net, class_weights=[float(v) for v in weights])
     best = -1.0
     best_state = copy.deepcopy(net.state_dict())
+    if not init:  # fine-tuning: the weights it starts from are the ones to beat (never worse than the start)
+        logits_v, labels_v = predict_chips(net, val, device=dev)
+        best = balanced_accuracy(confusion(logits_v.argmax(1), labels_v, k))
+        best = best if np.isfinite(best) else -1.0
+        result.start_score = best
     bad = done = 0
     train_s = 0.0
     t_start = time.perf_counter()

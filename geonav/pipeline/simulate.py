@@ -31,6 +31,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from geonav.core.dstar import IncrementalPlanner
+from geonav.core.chips import IGNORE as IGNORE_LABEL, NODATA as NODATA_LABEL
 from geonav.core.memory import PatternMemory
 from geonav.core.mission import advance, dedupe_track, sensor_cells, true_cost_map, truth_index
 from geonav.errors import ClassNameError, ExtentError, InputError, NoRouteError
@@ -326,13 +327,15 @@ def _drive(world: _World, waypoints: list[tuple[int, int]], *, learn: bool, memo
                         "rate_before": _map_rates(probs, world, seen_r, seen_c)})
             if learn and not reached:
                 t = time.perf_counter()
-                x, y, _, _ = _patterns(world, seen_r, seen_c, rng)
+                context = _is_context(bundle)
+                x, y = _chips_of_cells(world, seen_r, seen_c) if context else _patterns(world, seen_r, seen_c, rng)[:2]
                 perceive_s = time.perf_counter() - t
                 finish: dict = {}
                 seen_idx = world.truth_idx[known]
                 shares = np.bincount(seen_idx[seen_idx >= 0], minlength=K)[:K] / max(int((seen_idx >= 0).sum()), 1)
                 prior = np.clip(shares, 0.01, 0.99)  # the class shares of all ground perceived so far
-                row.update(_learn_cycle(world, bundle, memory, x, y, rng, n_cycle, finish, prior))
+                learn_cycle = _learn_cycle_context if context else _learn_cycle
+                row.update(learn_cycle(world, bundle, memory, x, y, rng, n_cycle, finish, prior))
                 bundle = finish.get("bundle", bundle)
                 t = time.perf_counter()
                 rc = world.recost(bundle, world.window_for([pos] + waypoints[target:]))
@@ -356,6 +359,70 @@ def _drive(world: _World, waypoints: list[tuple[int, int]], *, learn: bool, memo
     drive = Drive("update" if learn else "perceive_only", np.array(track_r), np.array(track_c), reached, cycles,
                   hazards_known, known, stuck)
     return drive, bundle, memory
+
+
+def _is_context(bundle) -> bool:
+    from geonav.pipeline.classify import is_context
+    return is_context(bundle)
+
+
+def _chips_of_cells(world: _World, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The context network's training data from perceived cells: the chips of the global chip grid that hold a
+    perceived cell, their pixels standardised as the model reads the image
+    (:func:`geonav.pipeline.update_context.standardise_chips`), labelled with the truth at the perceived
+    cells only (every other pixel unlabelled)."""
+    from geonav.pipeline.update_context import CHIP_MEMORY_PX, standardise_chips
+    s = CHIP_MEMORY_PX
+    H, W = world.valid.shape
+    c = world.pixels.shape[0]
+    idx = world.truth_idx[rows, cols]
+    rows, cols, idx = rows[idx >= 0], cols[idx >= 0], idx[idx >= 0]
+    if rows.size == 0:
+        return np.zeros((0, c, s, s), np.uint8), np.zeros((0, s, s), np.uint8)
+    lab = np.full((H, W), IGNORE_LABEL, np.uint8)
+    lab[rows, cols] = idx.astype(np.uint8)
+    lab[~world.valid] = NODATA_LABEL
+    cells = sorted({(int(r) // s * s, int(q) // s * s) for r, q in zip(rows, cols)})
+    px = np.zeros((len(cells), c, s, s), world.pixels.dtype)
+    lb = np.full((len(cells), s, s), NODATA_LABEL, np.uint8)
+    for n, (r0, c0) in enumerate(cells):
+        h, w = min(s, H - r0), min(s, W - c0)
+        px[n, :, :h, :w] = world.pixels[:, r0:r0 + h, c0:c0 + w]
+        lb[n, :h, :w] = lab[r0:r0 + h, c0:c0 + w]
+    mean, std = world.norm if world.norm is not None else (world.bundle.mean, world.bundle.std)
+    n = len(cells)
+    codes = standardise_chips(px, np.tile(np.asarray(mean, np.float64), (n, 1)), np.tile(np.asarray(std, np.float64), (n, 1)), lb)
+    return codes, lb
+
+
+def _learn_cycle_context(world: _World, bundle, memory: PatternMemory, codes, labels, rng, n_cycle: int, finish: dict,
+                         prior: np.ndarray) -> dict:
+    """:func:`_learn_cycle` for the context network: chips instead of patches (a quarter of them, at least one,
+    held out for early stopping and, with a memory draw, for the recalibration)."""
+    from geonav.pipeline.update_context import ContextUpdateConfig, finetune_context, pack_chips, unpack_chips
+    out = {"patterns_added": int(codes.shape[0])}
+    if codes.shape[0] < 2:
+        out.update({"finetune_s": 0.0, "memory_patterns": len(memory), "notes": ["too few perceived chips to train"]})
+        return out
+    t = time.perf_counter()
+    order = rng.permutation(codes.shape[0])
+    n_hold = max(1, codes.shape[0] // 4)
+    hold, train = order[:n_hold], order[n_hold:]
+    cfg = ContextUpdateConfig(seed=world.cfg.seed, device=world.cfg.train.device, threads=world.cfg.train.threads,
+                              epochs=max(2, world.cfg.train.epochs), steps_per_epoch=10)
+    mx, _ = memory.balanced_sample(cfg.per_class, rng) if len(memory) else (None, None)
+    mc, ml = unpack_chips(mx) if mx is not None and len(mx) else (codes[:0], labels[:0])
+    pat, tgt = pack_chips(codes[train], labels[train], bundle.n_classes)
+    memory.add(pat, tgt, cycle=n_cycle, rng=rng)
+    cal_c, cal_l = np.concatenate([codes[hold], mc[: max(1, len(mc) // 2)]]), np.concatenate([labels[hold], ml[: max(1, len(ml) // 2)]])
+    timings: dict = {}
+    new, notes = finetune_context(bundle, (np.concatenate([codes[train], mc]), np.concatenate([labels[train], ml])),
+                                  (codes[hold], labels[hold]), config=cfg, calib=(cal_c, cal_l), prior=prior,
+                                  timings=timings)
+    finish["bundle"] = new
+    out.update({"finetune_s": time.perf_counter() - t, **timings, "memory_patterns": len(memory), "notes": notes,
+                "train_patterns": int(len(train) + len(mc))})
+    return out
 
 
 def _learn_cycle(world: _World, bundle, memory: PatternMemory, x, y, rng, n_cycle: int, finish: dict,
@@ -514,10 +581,14 @@ def simulate_mission(model: str | os.PathLike, image: str | os.PathLike, truth: 
     srr, scc = _search_legs(first, world, cells, window_cells=cells)
     drives["static"] = Drive("static", srr, scc, True)
     drives["perceive_only"], _, _ = _drive(world, cells, learn=False, memory=None)
-    mem = PatternMemory.empty(class_names=bundle.class_names, method=bundle.method,
-                              fingerprint=bundle_fingerprint_for_memory(bundle), channels=pixels.shape[0],
-                              patch_px=bundle.patch_px, short_per_class=config.short_per_class,
-                              long_per_class=config.long_per_class)
+    if _is_context(bundle):  # a memory of chips (a few dozen per class group)
+        from geonav.pipeline.update_context import empty_chip_memory
+        mem = empty_chip_memory(bundle)
+    else:
+        mem = PatternMemory.empty(class_names=bundle.class_names, method=bundle.method,
+                                  fingerprint=bundle_fingerprint_for_memory(bundle), channels=pixels.shape[0],
+                                  patch_px=bundle.patch_px, short_per_class=config.short_per_class,
+                                  long_per_class=config.long_per_class)
     drives["update"], final, mem = _drive(world, cells, learn=True, memory=mem, progress=progress)
     summary = _summary(world, drives, cells, names, model, image, prof, config, time.perf_counter() - t_all)
     outputs = _write_outputs(out_dir, world, drives, cells, summary, final, mem)

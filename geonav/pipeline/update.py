@@ -231,9 +231,18 @@ def update_model(model: str | os.PathLike, image: str | os.PathLike, labels: str
     if not os.path.isdir(os.path.dirname(os.path.abspath(output))):
         raise InputError(f"{output}: output folder does not exist; create it first")
     bundle = load_model(model)
+    from geonav.pipeline.classify import is_context
+    from geonav.pipeline.update_context import ContextUpdateConfig, check_memory_architecture, update_context_model
+    if is_context(bundle):  # the context network learns from chips and keeps a memory of chips
+        ccfg = ContextUpdateConfig(seed=seed, device=config.train.device, threads=config.train.threads,
+                                   calibration=config.calibration, calibration_bins=config.calibration_bins)
+        return update_context_model(bundle, os.fspath(model), image, labels, opts, output, memory=memory,
+                                    memory_out=memory_out, config=ccfg, background=background,
+                                    raster_crs=raster_crs, add_classes=config.add_classes)
     fp = bundle_fingerprint_for_memory(bundle)
     mem: PatternMemory | None = None
     if memory is not None and os.path.exists(memory):
+        check_memory_architecture(load_memory(memory), context=False, path=os.fspath(memory), model=os.fspath(model))
         mem = load_memory(memory, fingerprint=fp, model=os.fspath(model))
     cfg = DatasetConfig(method=bundle.method, count=count, split=SplitSpec.parse(split), seed=seed,
                         patch_px=bundle.patch_px, background=background if bundle.method == "B" else None,

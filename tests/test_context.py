@@ -1,0 +1,162 @@
+"""The context network end to end: its reach against gradients, tiles against the plain module, block and thread
+independence through the engine, the model file, training on chips through the CLI, and its refusals."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import MA_IMAGE, MA_LABELS
+from geonav.ml.context import ContextArchitecture, ContextNet, ContextTileNet, logits_to_raw
+
+
+def _random_bn(net: ContextNet, seed: int = 0) -> ContextNet:
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for m in net.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.copy_(torch.rand(m.running_mean.shape, generator=g) - 0.5)
+                m.running_var.copy_(torch.rand(m.running_var.shape, generator=g) + 0.5)
+                m.weight.copy_(torch.rand(m.weight.shape, generator=g) + 0.5)
+                m.bias.copy_(torch.rand(m.bias.shape, generator=g) - 0.5)
+    return net.eval()
+
+
+@pytest.mark.parametrize("widths", [(4, 8), (4, 8, 8), (4, 8, 8, 8)])
+def test_reach_is_exactly_what_the_gradients_show(widths):
+    arch = ContextArchitecture(widths=widths)
+    net = _random_bn(ContextNet(arch))
+    s = 4 * arch.down_px + 2 * arch.reach_px + 8
+    s += -s % arch.down_px
+    x = torch.randn(1, 3, s, s, requires_grad=True)
+    y = net(x)
+    reach = 0
+    c = s // 2
+    for d in range(arch.down_px):  # every pooling phase
+        g, = torch.autograd.grad(y[0, 0, c + d, c + d], x, retain_graph=True)
+        nz = (g[0].abs().sum(0) > 0).nonzero()
+        reach = max(reach, int((c + d - nz.min(0).values).max()), int((nz.max(0).values - (c + d)).max()))
+    assert reach == arch.reach_px
+    assert arch.halo_px >= arch.reach_px and arch.halo_px % arch.down_px == 0
+    assert ContextArchitecture().receptive_field_px >= 100  # the default sees ~100 px (~100 m at 1 m)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_tile_equals_the_module_on_the_same_window(precision):
+    from geonav.ml.precision import bf16_support
+    if precision == "bf16" and not bf16_support("cpu")[0]:
+        pytest.skip(f"no fast bf16 here: {bf16_support('cpu')[1]}")
+    arch = ContextArchitecture(widths=(8, 16, 32))
+    net = _random_bn(ContextNet(arch), 3)
+    tile = ContextTileNet(net, tile_px=32, precision=precision)
+    x = np.random.default_rng(1).normal(size=(3, tile.tile_input_px, tile.tile_input_px)).astype(np.float32)
+    with torch.no_grad():
+        ref = logits_to_raw(net(torch.from_numpy(x)[None]))[0].numpy()
+    h = arch.halo_px
+    ref = ref[:, h:h + 32, h:h + 32]
+    got = tile(x)
+    tol = 1e-4 if precision == "fp32" else 0.08  # bf16: 8 mantissa bits through every convolution
+    assert got.shape == (2, 32, 32) and np.abs(got - ref).max() < tol
+    assert np.abs(got).max() <= 1.7159 + 1e-6
+
+
+@pytest.fixture(scope="module")
+def context_bundle():
+    from geonav.ml.bundle import ModelBundle
+    torch.manual_seed(0)
+    net = _random_bn(ContextNet(ContextArchitecture(n_classes=2, widths=(8, 16, 32, 32))), 5)
+    return ModelBundle(net=net, class_names=("building", "other"), method="B", bands=(1, 2, 3),
+                       mean=np.zeros(3), std=np.ones(3), normalisation="per-image")
+
+
+def _image(h=300, w=260, seed=0):
+    from classify_helpers import smooth_image
+    return smooth_image(h, w, seed=seed)
+
+
+def test_engine_bytes_do_not_depend_on_block_size_threads_or_nodata_layout(context_bundle):
+    from geonav import classify_array
+    from geonav.ml.device import set_cpu_threads
+    img = _image()
+    valid = np.ones(img.shape[1:], bool)
+    valid[:20, :] = False          # a nodata border
+    keep = torch.get_num_threads()
+    try:
+        ref = None
+        for threads, block in ((2, 4096), (1, 64), (2, 100), (1, 16)):
+            set_cpu_threads(threads)
+            p = classify_array(context_bundle, img, valid, device="cpu", block_px=block).values
+            ref = p if ref is None else ref
+            assert p.tobytes() == ref.tobytes(), (threads, block)
+    finally:
+        torch.set_num_threads(keep)
+    assert np.isnan(ref[:, :20]).all() and np.isfinite(ref[:, 20:]).all()  # valid where the pixel is
+    assert np.allclose(ref.sum(0)[20:], 1.0, atol=1e-5)                     # exclusive classes
+    # the whole image through the plain module (zero-padded beyond the image, as the tiles see it)
+    from geonav.core.radiometry import band_stats
+    mean, std = band_stats(img, valid)
+    x = (img.astype(np.float32) - mean[:, None, None].astype(np.float32)) / std[:, None, None].astype(np.float32)
+    x[:, ~valid] = 0
+    h = context_bundle.net.arch.halo_px
+    d = context_bundle.net.arch.down_px
+    H, W = img.shape[1:]
+    pad = np.zeros((3, -(-(H + 2 * h) // d) * d, -(-(W + 2 * h) // d) * d), np.float32)
+    pad[:, h:h + H, h:h + W] = x
+    with torch.no_grad():
+        raw = logits_to_raw(context_bundle.net(torch.from_numpy(pad)[None]))[0, :, h:h + H, h:h + W].numpy()
+    p_module = (raw + 1.7159) / (2 * 1.7159)
+    assert np.nanmax(np.abs(ref[:, 20:] - p_module[:, 20:])) < 1e-4
+
+
+def test_fast_mode_is_refused_with_the_fix(context_bundle):
+    from geonav import classify_array
+    from geonav.errors import InputError
+    with pytest.raises(InputError, match="mode.*dense"):
+        classify_array(context_bundle, _image(), mode="fast", device="cpu")
+
+
+def test_model_file_round_trips_without_pickle(tmp_path, context_bundle):
+    from geonav import classify_array, load_model, save_model
+    from geonav.ml.dense import bundle_fingerprint
+    path = tmp_path / "ctx.lrnav"
+    save_model(path, context_bundle)
+    with open(path, "rb") as f:
+        assert b"pickle" not in f.read(4096).lower()
+    back = load_model(path)
+    assert isinstance(back.net, ContextNet) and back.net.arch == context_bundle.net.arch
+    assert bundle_fingerprint(back) == bundle_fingerprint(context_bundle)
+    img = _image(120, 140, seed=4)
+    a = classify_array(context_bundle, img, device="cpu").values
+    b = classify_array(back, img, device="cpu").values
+    assert a.tobytes() == b.tobytes()
+
+
+def test_train_cli_on_chips_then_classify_evaluate_calibrate(tmp_path, run_cli):
+    import rasterio
+    chips = tmp_path / "ma.lrchips"
+    code, out, err = run_cli("dataset", MA_IMAGE, MA_LABELS, "--class-field", "class", "--classes", "1=building",
+                             "--method", "chips", "--background", "other", "--chip-px", "128", "-o", chips)
+    assert code == 0, err
+    assert "chips of 128x128 px" in out and (tmp_path / "ma.png").exists()
+    model = tmp_path / "ctx.lrnav"
+    code, out, err = run_cli("train", chips, "-o", model, "--epochs", "2", "--steps-per-epoch", "3", "--widths",
+                             "8,16,32,32", "--device", "cpu", "--threads", "1")
+    assert code == 0, err
+    assert "context network" in out and "test chips:" in out and "labelled pixels" in out
+    assert err.count("validation balanced accuracy") == 2
+    code, out, err = run_cli("evaluate", model, chips, "--split", "validation")
+    assert code == 0 and "validation chips" in out, err
+    code, out, err = run_cli("calibrate", model, chips, "--max-patterns", "500", "-o", tmp_path / "cal.lrnav")
+    assert code == 0 and "500 pixels" in out, err
+    probs = tmp_path / "p.tif"
+    code, out, err = run_cli("classify", model, MA_IMAGE, "-o", probs, "--device", "cpu", "--no-quicklook")
+    assert code == 0, err
+    with rasterio.open(probs) as src:
+        p = src.read()
+        assert src.descriptions == ("building", "other") and p.shape[1:] == (901, 1182)
+    assert np.isfinite(p).mean() > 0.95  # valid wherever the pixel is (the reference loses a 14 px border)
+    # the architectures do not mix: a patch set cannot train the context network, nor chips the reference
+    code, _, err = run_cli("train", chips, "-o", tmp_path / "r.lrnav", "--arch", "reference")
+    assert code == 1 and "chips set" in err and "--method B" in err
+    code, _, err = run_cli("classify", model, MA_IMAGE, "-o", tmp_path / "f.tif", "--mode", "fast")
+    assert code == 1 and "--mode dense" in err
