@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
-import tempfile
 import time
 
 import numpy as np
@@ -205,7 +204,8 @@ def update_context_model(bundle, model: str, image, labels, opts, output: str, *
         if mem.fingerprint != chip_memory_fingerprint(bundle, s):
             raise MemoryFileError(f"{memory} belongs to another model (classes {list(mem.class_names)}); use the "
                                   f"memory file kept with {model}, or leave it out to start a new one")
-    with tempfile.TemporaryDirectory(prefix="lrnav-update-") as tmp:
+    from geonav.io.manifest import scratch_folder
+    with scratch_folder() as tmp:
         path = os.path.join(tmp, "new.lrchips")
         cfg = ChipsConfig(chip_px=s, split=SplitSpec("blocks", split_block_px=s, test_share=0.3, calibration_share=0.2),
                           validation_share=0.2, seed=config.seed, background=background, gsd_m=bundle.gsd_m,
