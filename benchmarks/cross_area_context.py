@@ -20,7 +20,8 @@ all the others, every image resampled to ``--gsd``, and tested on the area left 
 The test: every labelled, valid pixel of the area left out, classified through the engine exactly as
 ``classify`` would (``classify_array`` on each image at the model's GSD), truth burned from the labels at
 that GSD (buildings vs everything else; OpenStreetMap misses some roofs, so "other" holds a few).
-Reported per area: the balanced accuracy (mean recall of the two classes), and the ECE after
+Reported per area: the balanced accuracy (mean recall of the two classes; decisions are the argmax of
+the raw outputs, as both networks are trained class-balanced), and the ECE after
 calibrating on at most 500 labelled pixels of the area's calibration half (the test counts only the
 other half: the area is cut in 64 px blocks, alternate blocks for calibration and test), with the
 noise floor of an ECE measured on that many test pixels.
@@ -105,16 +106,36 @@ def test_area(bundle, area: str, gsd: float, *, seed: int = 0, adapt: str = "non
     from geonav.ml.train_chips import balanced_accuracy, confusion
     conf = np.zeros((2, 2), np.int64)
     cal_raw, cal_t, test_p, test_t = [], [], [], []
-    for img, lab, field, classes in AREAS[area]:
-        px, valid, y = truth(img, lab, field, classes, gsd)
-        probs = classify_array(bundle, px, valid, device="cpu", rescale="auto" if bundle.normalisation == "dataset" else None)
-        p = probs.values
+    import dataclasses
+    # decisions: the argmax of the raw outputs (both networks are trained class-balanced), i.e. the calibration's
+    # Bayes prior (the training areas' class shares) does not tilt them towards the common class
+    raw_model = dataclasses.replace(bundle, calibration=None)
+    data = [truth(img, lab, field, classes, gsd) for img, lab, field, classes in AREAS[area]]
+    if "adabn" in adapt:
+        raw_model = dataclasses.replace(raw_model, net=adabn(bundle, [(px, valid) for px, valid, _ in data]))
+    for px, valid, y in data:
+        kw = dict(device="cpu", rescale="auto" if bundle.normalisation == "dataset" else None)
+        if "tta" in adapt:  # the 8 symmetries of the square, probabilities averaged
+            acc = None
+            for k in range(8):
+                t_px = np.rot90(px, k % 4, axes=(1, 2))
+                t_ok = np.rot90(valid, k % 4)
+                if k >= 4:
+                    t_px, t_ok = t_px[:, :, ::-1], t_ok[:, ::-1]
+                q = classify_array(raw_model, np.ascontiguousarray(t_px), np.ascontiguousarray(t_ok), **kw).values
+                if k >= 4:
+                    q = q[:, :, ::-1]
+                q = np.rot90(q, -(k % 4), axes=(1, 2))
+                acc = q if acc is None else acc + q
+            p = acc / 8
+        else:
+            p = classify_array(raw_model, px, valid, **kw).values
         ok = (y >= 0) & np.isfinite(p[0])
         conf += confusion(np.argmax(np.nan_to_num(p), 0)[ok], y[ok], 2)
         # calibration half / test half: alternate 64 px blocks
         rr, cc = np.indices(y.shape)
         half = ((rr // 64 + cc // 64) % 2 == 0)
-        raw = 1.7159 * (2 * p - 1)  # the raw scale the calibration reads (probabilities of a calibrated model: refit)
+        raw = 1.7159 * (2 * p - 1)  # the raw outputs (uncalibrated probabilities are their linear map)
         for sel, r_out, t_out in ((ok & half, cal_raw, cal_t), (ok & ~half, test_p, test_t)):
             r_out.append(np.moveaxis(raw[:, sel], 0, 1))
             t_out.append(y[sel])
@@ -129,13 +150,36 @@ def test_area(bundle, area: str, gsd: float, *, seed: int = 0, adapt: str = "non
         tr, tt = np.concatenate(test_p), np.concatenate(test_t)
         pc = cal.apply(tr, axis=1)
         ece = float(np.mean(expected_calibration_error(pc, tgt(tt))))
-        floor = float(np.mean([np.mean(expected_calibration_error(pc, tgt((rng.random(len(pc)) < pc[:, 0]).astype(int) * 0
-                                                                            + np.where(rng.random(len(pc)) < pc[:, 0], 0, 1))))
+        # the ECE a perfectly calibrated model would show on this many pixels: labels drawn from its own probabilities
+        floor = float(np.mean([np.mean(expected_calibration_error(pc, tgt(np.where(rng.random(len(pc)) < pc[:, 0], 0, 1))))
                                for _ in range(20)]))
     except Exception as exc:  # noqa: BLE001 - a class missing from 500 pixels: reported, not fatal
         print(f"    no target calibration: {exc}")
     return {"balanced_accuracy": ba, "ece_target_cal": ece, "ece_floor": floor, "pixels": int(conf.sum()),
             "recall_building": float(conf[0, 0] / max(conf[0].sum(), 1)), "recall_other": float(conf[1, 1] / max(conf[1].sum(), 1))}
+
+
+def adabn(bundle, images):
+    """A copy of a context network whose batch-norm statistics are recomputed on the target images (AdaBN):
+    every image standardised as the model reads it, in 256 px crops, cumulative averages."""
+    import copy
+    import torch
+    from geonav.core.radiometry import band_stats
+    net = copy.deepcopy(bundle.net)
+    for m in net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.reset_running_stats()
+            m.momentum = None
+    net.train()
+    with torch.no_grad():
+        for px, valid in images:
+            mean, std = band_stats(px, valid) if bundle.normalisation == "per-image" else (bundle.mean, bundle.std)
+            z = (px.astype(np.float32) - np.asarray(mean, np.float32)[:, None, None]) / np.asarray(std, np.float32)[:, None, None]
+            z[:, ~valid] = 0
+            for r in range(0, z.shape[1] - 255, 256):
+                for c in range(0, z.shape[2] - 255, 256):
+                    net(torch.from_numpy(np.ascontiguousarray(z[None, :, r:r + 256, c:c + 256])))
+    return net.eval()
 
 
 def run_loao(args) -> list[dict]:
@@ -154,6 +198,8 @@ def run_loao(args) -> list[dict]:
             for seed in (int(s) for s in args.seeds.split(",")):
                 t0 = time.perf_counter()
                 model = work / f"{arch}-{held}-{seed}.lrnav"
+                if not model.exists() and args.evaluate_only:
+                    continue
                 if not model.exists():
                     if arch == "context":
                         chips = chips_for(train_areas, args.gsd, work, chip_px=args.chip_px, seed=0)
@@ -166,8 +212,9 @@ def run_loao(args) -> list[dict]:
                                                                        epochs=args.epochs_reference))
                 secs = time.perf_counter() - t0
                 b = load_model(model)
-                res = test_area(b, held, args.gsd, seed=seed)
-                row = {"left_out": held, "arch": arch, "seed": seed, "gsd": args.gsd, "train_s": secs, **res}
+                res = test_area(b, held, args.gsd, seed=seed, adapt=args.adapt if arch == "context" else "none")
+                row = {"left_out": held, "arch": arch, "seed": seed, "gsd": args.gsd, "train_s": secs,
+                       "adapt": args.adapt, **res}
                 rows.append(row)
                 print(f"{held:<14} {arch:<9} seed {seed}  BA {res['balanced_accuracy']:.3f}  "
                       f"(building {res['recall_building']:.3f}, other {res['recall_other']:.3f})  "
@@ -212,6 +259,8 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--work", default=None, help="folder for the sets and models (kept: a rerun reuses them)")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--evaluate-only", action="store_true", help="test the models already in --work, train none")
+    ap.add_argument("--adapt", default="none", help="context network on the target: none, adabn, tta or adabn+tta")
     args = ap.parse_args(argv)
     import torch
     torch.set_num_threads(args.threads)

@@ -28,14 +28,17 @@ def test_reach_is_exactly_what_the_gradients_show(widths):
     net = _random_bn(ContextNet(arch))
     s = 4 * arch.down_px + 2 * arch.reach_px + 8
     s += -s % arch.down_px
-    x = torch.randn(1, 3, s, s, requires_grad=True)
-    y = net(x)
+    torch.manual_seed(1)
     reach = 0
     c = s // 2
-    for d in range(arch.down_px):  # every pooling phase
-        g, = torch.autograd.grad(y[0, 0, c + d, c + d], x, retain_graph=True)
-        nz = (g[0].abs().sum(0) > 0).nonzero()
-        reach = max(reach, int((c + d - nz.min(0).values).max()), int((nz.max(0).values - (c + d)).max()))
+    for _ in range(3):  # a few inputs: a pixel whose every ReLU on some path is off shows no gradient there
+        x = torch.randn(1, 3, s, s, requires_grad=True)
+        y = net(x)
+        for d in range(arch.down_px):  # every pooling phase
+            g, = torch.autograd.grad(y[0, :, c + d, c + d].sum(), x, retain_graph=True)
+            nz = (g[0].abs().sum(0) > 0).nonzero()
+            if len(nz):
+                reach = max(reach, int((c + d - nz.min(0).values).max()), int((nz.max(0).values - (c + d)).max()))
     assert reach == arch.reach_px
     assert arch.halo_px >= arch.reach_px and arch.halo_px % arch.down_px == 0
     assert ContextArchitecture().receptive_field_px >= 100  # the default sees ~100 px (~100 m at 1 m)
@@ -160,3 +163,74 @@ def test_train_cli_on_chips_then_classify_evaluate_calibrate(tmp_path, run_cli):
     assert code == 1 and "chips set" in err and "--method B" in err
     code, _, err = run_cli("classify", model, MA_IMAGE, "-o", tmp_path / "f.tif", "--mode", "fast")
     assert code == 1 and "--mode dense" in err
+
+
+def _calibrated_context(seed=5):
+    from geonav.core.calibration import Calibration
+    from geonav.ml.bundle import ModelBundle
+    torch.manual_seed(seed)
+    net = _random_bn(ContextNet(ContextArchitecture(n_classes=2, widths=(8, 16, 32, 32))), seed)
+    g = np.linspace(-1.7159, 1.7159, 9)
+    cal = Calibration(grid=g, table=np.stack([np.linspace(0.02, 0.97, 9), np.linspace(0.04, 0.95, 9)]),
+                      prior=np.full(2, 0.5), exclusive=True)
+    return ModelBundle(net=net, class_names=("building", "other"), method="B", bands=(1, 2, 3),
+                       mean=np.full(3, 110.0), std=np.full(3, 45.0), calibration=cal)
+
+
+def test_route_model_with_the_context_network_equals_classify_then_route(tmp_path):
+    """The lazy route's floor stays admissible for the context network: the same path and cost as
+    classifying everything first."""
+    import rasterio
+    from rasterio.windows import Window as RioWindow
+    from pyproj import Transformer
+    from conftest import SAMPLES
+    from geonav.io.profiles import load_profile
+    from geonav.pipeline.classify import classify_image
+    from geonav.pipeline.lazy_route import route_from_image
+    from geonav.pipeline.route import route_on_raster
+    profile = SAMPLES / "demo" / "mission.toml"
+    img = tmp_path / "crop.tif"
+    with rasterio.open(MA_IMAGE) as ds:
+        prof = ds.profile
+        win = RioWindow(300, 200, 512, 384)
+        prof.update(width=512, height=384, transform=ds.window_transform(win))
+        data = ds.read(window=win)
+    with rasterio.open(img, "w", **prof) as dst:
+        dst.write(data)
+    bundle = _calibrated_context()
+    classify_image(bundle, img, tmp_path / "p.tif", cost_path=tmp_path / "cost.tif", block_px=128, device="cpu",
+                   cost_profile=load_profile(profile).cost, quicklook=False)
+    with rasterio.open(img) as ds:
+        to_ll = Transformer.from_crs(ds.crs, "EPSG:4326", always_xy=True)
+        ll = lambda r, c: to_ll.transform(*ds.xy(r, c))  # noqa: E731
+        kw = dict(profile=profile, start=ll(30, 30), goal=ll(350, 480))
+    ref = route_on_raster(tmp_path / "cost.tif", **kw)
+    lazy = route_from_image(bundle, img, block_px=128, device="cpu", **kw)
+    assert np.array_equal(lazy.route.rows, ref.route.rows) and np.array_equal(lazy.route.cols, ref.route.cols)
+    assert lazy.route.total("cost") == pytest.approx(ref.route.total("cost"), rel=1e-9)
+    assert lazy.blocks_classified > 0
+
+
+def test_batch_with_the_context_network_equals_classify_of_the_merged_image(tmp_path):
+    """Seams included: each tile reads its context (the network's halo) from its neighbours through the group's
+    VRT, on a LocalCluster of one worker."""
+    from test_batch import cut_tiles, read_bits
+    from geonav import save_model
+    from geonav.config import CostProfile
+    from geonav.pipeline.batch import run_batch
+    from geonav.pipeline.classify import classify_image
+    bundle = _calibrated_context(7)
+    model = tmp_path / "ctx.lrnav"
+    save_model(model, bundle)
+    merged, tiles = cut_tiles(tmp_path / "in")
+    prof = CostProfile({"building": 30.0, "other": -25.0})
+    classify_image(bundle, merged, tmp_path / "p.tif", cost_path=tmp_path / "c.tif", cost_profile=prof, device="cpu",
+                   quicklook=False)
+    res = run_batch(str(model), [str(tmp_path / "in" / "tiles")], tmp_path / "out", profile=prof, mode="dense",
+                    workers=1)
+    assert res.ok, res.failed
+    for a_path, b_path in ((tmp_path / "p.tif", tmp_path / "out" / "probs.vrt"), (tmp_path / "c.tif", tmp_path / "out" / "cost.vrt")):
+        a, ta, _ = read_bits(a_path)
+        b, tb, _ = read_bits(b_path)
+        assert ta == tb
+        np.testing.assert_array_equal(a, b)

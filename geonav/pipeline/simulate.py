@@ -409,7 +409,7 @@ def _learn_cycle_context(world: _World, bundle, memory: PatternMemory, codes, la
     n_hold = max(1, codes.shape[0] // 4)
     hold, train = order[:n_hold], order[n_hold:]
     cfg = ContextUpdateConfig(seed=world.cfg.seed, device=world.cfg.train.device, threads=world.cfg.train.threads,
-                              epochs=max(2, world.cfg.train.epochs), steps_per_epoch=10)
+                              epochs=world.cfg.train.epochs, steps_per_epoch=10)
     mx, _ = memory.balanced_sample(cfg.per_class, rng) if len(memory) else (None, None)
     mc, ml = unpack_chips(mx) if mx is not None and len(mx) else (codes[:0], labels[:0])
     pat, tgt = pack_chips(codes[train], labels[train], bundle.n_classes)

@@ -235,7 +235,8 @@ def update_model(model: str | os.PathLike, image: str | os.PathLike, labels: str
     from geonav.pipeline.update_context import ContextUpdateConfig, check_memory_architecture, update_context_model
     if is_context(bundle):  # the context network learns from chips and keeps a memory of chips
         ccfg = ContextUpdateConfig(seed=seed, device=config.train.device, threads=config.train.threads,
-                                   calibration=config.calibration, calibration_bins=config.calibration_bins)
+                                   calibration=config.calibration, calibration_bins=config.calibration_bins,
+                                   epochs=config.train.epochs)
         return update_context_model(bundle, os.fspath(model), image, labels, opts, output, memory=memory,
                                     memory_out=memory_out, config=ccfg, background=background,
                                     raster_crs=raster_crs, add_classes=config.add_classes)

@@ -50,7 +50,7 @@ class ContextUpdateConfig:
     chip_px: int = CHIP_MEMORY_PX
     calibration: str = "bayes"
     calibration_bins: int = 64
-    epochs: int = 6
+    epochs: int = 3
     steps_per_epoch: int = 15
     lr: float = 1e-3
     seed: int = 0

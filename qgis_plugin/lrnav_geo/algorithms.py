@@ -247,27 +247,39 @@ class Rasterize(LrnavAlgorithm):
 
 class Dataset(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "dataset", "Build a training set", "labels"
-    FLAGS = {"--masks": "MASKS", "--class-field": "CLASS_FIELD", "--classes": "CLASSES", "--method": "METHOD", "--background": "BACKGROUND", "--count": "COUNT", "--split": "SPLIT"}
-    HELP = ("Samples Method A (presence of each class in the patch) or Method B (class of the centre pixel) "
-            "training patches with disjoint train/calibration/test regions (lrnav-geo dataset). Give the class "
-            "masks from 'Rasterize labels', or label polygons with their class field and classes.")
+    FLAGS = {"--masks": "MASKS", "--class-field": "CLASS_FIELD", "--classes": "CLASSES", "--method": "METHOD",
+             "--background": "BACKGROUND", "--count": "COUNT", "--split": "SPLIT", "--chip-px": "CHIP_PX",
+             "--gsd": "GSD"}
+    METHODS = ["chips", "A", "B"]
+    HELP = ("Cuts a training set with disjoint train/validation/test/calibration regions (lrnav-geo dataset): "
+            "chips with a label on every pixel for the context network (the default), or Method A (presence of "
+            "each class in the patch) / Method B (class of the centre pixel) patches for the thesis's reference "
+            "network. Give label polygons with their class field and classes, the class masks from 'Rasterize "
+            "labels', or a label raster on the image's grid with a value map in Classes (e.g. 255=building).")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.addParameter(QgsProcessingParameterRasterLayer("INPUT", "Image"))
-        self.addParameter(QgsProcessingParameterRasterLayer("MASKS", "Class masks (from Rasterize labels)",
-                                                            optional=True))
+        self.addParameter(QgsProcessingParameterRasterLayer("MASKS", "Class masks (from Rasterize labels) or a label "
+                                                            "raster", optional=True))
         self.addParameter(QgsProcessingParameterVectorLayer("LABELS", "Or: label polygons", optional=True))
         self.addParameter(QgsProcessingParameterField("CLASS_FIELD", "Class field", parentLayerParameterName="LABELS",
                                                       optional=True))
         self.addParameter(QgsProcessingParameterString("CLASSES", "Classes (value=name,...)", optional=True))
-        self.addParameter(QgsProcessingParameterEnum("METHOD", "Method", ["A", "B"], defaultValue=0))
-        self.addParameter(QgsProcessingParameterString("BACKGROUND", "Method B: class for unlabelled centres "
-                                                       "(e.g. other)", optional=True))
-        self.addParameter(QgsProcessingParameterNumber("COUNT", "Patches", defaultValue=30000, minValue=1))
-        self.addParameter(QgsProcessingParameterString("SPLIT", "Split (halves, halves:lr, blocks:B, images)",
-                                                       defaultValue="halves"))
+        self.addParameter(QgsProcessingParameterEnum("METHOD", "Method", self.METHODS, defaultValue=0))
+        self.addParameter(QgsProcessingParameterString("BACKGROUND", "Class for unlabelled pixels (e.g. other)",
+                                                       optional=True))
+        self.addParameter(QgsProcessingParameterNumber("COUNT", "Patches (chips: most chips; 0 = the default)",
+                                                       defaultValue=0, minValue=0))
+        self.addParameter(QgsProcessingParameterNumber("CHIP_PX", "Chips: chip side (px)", defaultValue=256,
+                                                       minValue=32))
+        self.addParameter(QgsProcessingParameterNumber("GSD", "Resample every image to this GSD (m; 0 = as they are)",
+                                                       type=QgsProcessingParameterNumber.Double, defaultValue=0.0,
+                                                       minValue=0.0))
+        self.addParameter(QgsProcessingParameterString("SPLIT", "Split (halves, halves:lr, blocks:B, images, areas, "
+                                                       "none)", defaultValue="halves"))
         self.addParameter(QgsProcessingParameterNumber("SEED", "Seed", defaultValue=0))
-        self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Training set", "Training set (*.npz)"))
+        self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Training set",
+                                                                "Chips set (*.lrchips);;Patch set (*.npz)"))
 
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
         out = self.out_path(parameters, "OUTPUT", context)
@@ -284,12 +296,20 @@ class Dataset(LrnavAlgorithm):
         classes = self.parameterAsString(parameters, "CLASSES", context)
         if classes:
             args += ["--classes", classes]
-        args += ["--method", ["A", "B"][self.parameterAsEnum(parameters, "METHOD", context)]]
+        method = self.METHODS[self.parameterAsEnum(parameters, "METHOD", context)]
+        args += ["--method", method]
         background = self.parameterAsString(parameters, "BACKGROUND", context)
         if background:
             args += ["--background", background]
-        args += ["--count", self.parameterAsInt(parameters, "COUNT", context),
-                 "--split", self.parameterAsString(parameters, "SPLIT", context),
+        count = self.parameterAsInt(parameters, "COUNT", context)
+        if count:
+            args += ["--count", count]
+        if method == "chips":
+            args += ["--chip-px", self.parameterAsInt(parameters, "CHIP_PX", context)]
+        gsd = self.parameterAsDouble(parameters, "GSD", context)
+        if gsd > 0:
+            args += ["--gsd", gsd]
+        args += ["--split", self.parameterAsString(parameters, "SPLIT", context),
                  "--seed", self.parameterAsInt(parameters, "SEED", context), "-o", out]
         self.run_command("dataset", args, feedback)
         return {"OUTPUT": out}
@@ -297,23 +317,38 @@ class Dataset(LrnavAlgorithm):
 
 class Train(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "train", "Train the classifier", "labels"
-    FLAGS = {"--epochs": "EPOCHS", "--device": "DEVICE"}
-    HELP = ("Trains the reference CNN on a training set and calibrates its outputs into probabilities "
-            "(lrnav-geo train). Early stopping on the test region.")
+    FLAGS = {"--epochs": "EPOCHS", "--device": "DEVICE", "--arch": "ARCH", "--time-budget": "MINUTES"}
+    ARCHS = ["auto", "context", "reference"]
+    HELP = ("Trains a network on a training set and calibrates its outputs into probabilities (lrnav-geo "
+            "train): the context network on a chips set, the thesis's reference CNN on a patch set (auto). Early "
+            "stopping on the validation chips / the test region.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
-        self.addParameter(QgsProcessingParameterFile("DATASET", "Training set (.npz)", extension="npz"))
-        self.addParameter(QgsProcessingParameterNumber("EPOCHS", "Most epochs", defaultValue=20, minValue=1))
+        self.addParameter(QgsProcessingParameterFile("DATASET", "Training set (.lrchips or .npz)",
+                                                     fileFilter="Training sets (*.lrchips *.npz);;All files (*)"))
+        self.addParameter(QgsProcessingParameterEnum("ARCH", "Network", self.ARCHS, defaultValue=0))
+        self.addParameter(QgsProcessingParameterNumber("EPOCHS", "Most epochs (0 = the network's default)",
+                                                       defaultValue=0, minValue=0))
+        self.addParameter(QgsProcessingParameterNumber("MINUTES", "Context network: most minutes of training "
+                                                       "(0 = no limit)", type=QgsProcessingParameterNumber.Double,
+                                                       defaultValue=0.0, minValue=0.0))
         self.addParameter(QgsProcessingParameterNumber("SEED", "Seed", defaultValue=0))
         self.addParameter(QgsProcessingParameterEnum("DEVICE", "Device", DEVICES, defaultValue=0))
         self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Model", "lrnav-geo model (*.lrnav)"))
 
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
         out = self.out_path(parameters, "OUTPUT", context)
-        self.run_command("train", [self.file_param(parameters, "DATASET", context), "-o", out,
-                            "--epochs", self.parameterAsInt(parameters, "EPOCHS", context),
-                            "--seed", self.parameterAsInt(parameters, "SEED", context),
-                            "--device", DEVICES[self.parameterAsEnum(parameters, "DEVICE", context)]], feedback)
+        args = [self.file_param(parameters, "DATASET", context), "-o", out,
+                "--arch", self.ARCHS[self.parameterAsEnum(parameters, "ARCH", context)],
+                "--seed", self.parameterAsInt(parameters, "SEED", context),
+                "--device", DEVICES[self.parameterAsEnum(parameters, "DEVICE", context)]]
+        epochs = self.parameterAsInt(parameters, "EPOCHS", context)
+        if epochs:
+            args += ["--epochs", epochs]
+        minutes = self.parameterAsDouble(parameters, "MINUTES", context)
+        if minutes > 0:
+            args += ["--time-budget", minutes]
+        self.run_command("train", args, feedback)
         return {"OUTPUT": out}
 
 
