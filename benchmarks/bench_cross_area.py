@@ -4,6 +4,11 @@ Usage::
 
     .venv/bin/python benchmarks/bench_cross_area.py [--configs default,plain,photo,...] [--count 10000]
         [--epochs 12] [--threads 2] [--json out.json]
+    .venv/bin/python benchmarks/bench_cross_area.py --loao [--archs context,reference] [--seeds 0,1,2] ...
+
+``--loao``: leave-one-area-out over every shared building area, both architectures, every pixel of the area
+left out (``benchmarks/cross_area_context.py``; its docstring says how). Without it: the reference network's
+pattern-level pairs below.
 
 Pairs (Method B, every image classified at the source model's GSD):
 
@@ -188,6 +193,10 @@ def run_pair(name, spec, configs, args, work: Path) -> list[dict]:
 
 
 def main() -> None:
+    if "--loao" in sys.argv[1:]:  # leave-one-area-out, both architectures, pixel by pixel
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        from cross_area_context import main as loao_main
+        raise SystemExit(loao_main(sys.argv[1:]))
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", default=",".join(PAIRS))
     ap.add_argument("--configs", default=",".join(CONFIGS))

@@ -192,7 +192,7 @@ def run_loao(args) -> list[dict]:
     work = Path(args.work or tempfile.mkdtemp(prefix="loao-"))
     work.mkdir(parents=True, exist_ok=True)
     areas = args.areas.split(",")
-    for held in areas:
+    for held in (args.held.split(",") if args.held else areas):
         train_areas = [a for a in AREAS if a != held and a in areas]
         for arch in args.archs.split(","):
             for seed in (int(s) for s in args.seeds.split(",")):
@@ -204,7 +204,9 @@ def run_loao(args) -> list[dict]:
                     if arch == "context":
                         chips = chips_for(train_areas, args.gsd, work, chip_px=args.chip_px, seed=0)
                         cfg = ChipTrainConfig(seed=seed, device="cpu", threads=args.threads,
-                                              time_budget_s=60 * args.minutes, epochs=args.epochs_context)
+                                              time_budget_s=60 * args.minutes, epochs=args.epochs_context,
+                                              photometric=args.photometric, scale=args.scale, loss=args.loss,
+                                              crop_px=args.crop_px)
                         train_context_model(chips, model, config=cfg)
                     else:
                         patches = patches_for(train_areas, args.gsd, work, count=args.count, seed=0)
@@ -223,7 +225,64 @@ def run_loao(args) -> list[dict]:
     return rows
 
 
+def run_same_image(args) -> list[dict]:
+    """Train on the top half of one image (halves split; calibration and validation drawn from it) and test on
+    every labelled pixel of the bottom half, both architectures."""
+    import dataclasses
+    from geonav import classify_array, load_model
+    from geonav.core.splits import SplitSpec
+    from geonav.ml.train import TrainConfig
+    from geonav.ml.train_chips import ChipTrainConfig, balanced_accuracy, confusion
+    from geonav.pipeline.chips import ChipsConfig, make_chips
+    from geonav.pipeline.dataset import ClassOptions, DatasetConfig, make_dataset
+    from geonav.pipeline.train import train_model
+    from geonav.pipeline.train_context import train_context_model
+    area = args.same_image
+    work = Path(args.work or tempfile.mkdtemp(prefix="same-"))
+    work.mkdir(parents=True, exist_ok=True)
+    (img, lab, field, classes), = AREAS[area]
+    px, valid, y = truth(img, lab, field, classes, args.gsd)
+    half = px.shape[1] // 2
+    rows = []
+    for arch in args.archs.split(","):
+        for seed in (int(s) for s in args.seeds.split(",")):
+            model = work / f"same-{arch}-{area}-{seed}.lrnav"
+            t0 = time.perf_counter()
+            if not model.exists():
+                if arch == "context":
+                    chips = work / f"same-{area}.lrchips"
+                    if not chips.exists():
+                        make_chips(_pairs([area]), ClassOptions(), ChipsConfig(chip_px=args.chip_px, background="other",
+                                                                              gsd_m=args.gsd, split=SplitSpec("halves")), chips)
+                    train_context_model(chips, model, config=ChipTrainConfig(seed=seed, device="cpu", threads=args.threads,
+                                                                              epochs=args.epochs_context,
+                                                                              time_budget_s=60 * args.minutes))
+                else:
+                    patches = work / f"same-{area}.npz"
+                    if not patches.exists():
+                        make_dataset(_pairs([area]), ClassOptions(), DatasetConfig(method="B", background="other",
+                                                                                  count=args.count, gsd_m=args.gsd,
+                                                                                  split=SplitSpec("halves")), patches)
+                    train_model(patches, model, config=TrainConfig(seed=seed, device="cpu", threads=args.threads,
+                                                                   epochs=args.epochs_reference))
+            secs = time.perf_counter() - t0
+            b = load_model(model)
+            p = classify_array(dataclasses.replace(b, calibration=None), px, valid, device="cpu",
+                               rescale="auto" if b.normalisation == "dataset" else None).values
+            ok = (y >= 0) & np.isfinite(p[0])
+            ok[:half] = False  # the bottom half only (the reference loses its 14 px edge there, as it would)
+            conf = confusion(np.argmax(np.nan_to_num(p), 0)[ok], y[ok], 2)
+            row = {"same_image": area, "arch": arch, "seed": seed, "gsd": args.gsd, "train_s": secs,
+                   "balanced_accuracy": balanced_accuracy(conf), "pixels": int(conf.sum())}
+            rows.append(row)
+            print(f"same image {area}: {arch:<9} seed {seed}  BA {row['balanced_accuracy']:.3f}  {secs:.0f} s", flush=True)
+    return rows
+
+
 def summary(rows: list[dict]) -> str:
+    if rows and "same_image" in rows[0]:
+        return "\n".join(f"| {r['same_image']} bottom half | {r['arch']} | seed {r['seed']} | {r['balanced_accuracy']:.3f} |"
+                         for r in rows)
     out = ["| left out | " + " | ".join(sorted({r['arch'] for r in rows})) + " |", "|---|" + "---|" * len({r['arch'] for r in rows})]
     archs = sorted({r["arch"] for r in rows})
     areas = list(dict.fromkeys(r["left_out"] for r in rows))
@@ -248,12 +307,20 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--loao", action="store_true")
     ap.add_argument("--areas", default=",".join(AREAS))
+    ap.add_argument("--held", default=None, help="areas to leave out (default: each of --areas in turn); e.g. "
+                                                 "--areas massachusetts,atlanta --held atlanta: the MA -> Atlanta pair")
+    ap.add_argument("--same-image", default=None, metavar="AREA",
+                    help="instead: train on the top half of AREA's image, test every pixel of its bottom half")
     ap.add_argument("--archs", default="context,reference")
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--gsd", type=float, default=0.6)
     ap.add_argument("--chip-px", type=int, default=128)
     ap.add_argument("--minutes", type=float, default=5.0, help="context: training time budget per model")
     ap.add_argument("--epochs-context", type=int, default=40)
+    ap.add_argument("--photometric", type=float, default=0.3, help="context: photometric augmentation strength")
+    ap.add_argument("--scale", type=float, default=0.0, help="context: scale augmentation")
+    ap.add_argument("--loss", default="balanced", help="context: balanced, plain or focal")
+    ap.add_argument("--crop-px", type=int, default=128, help="context: training crop side")
     ap.add_argument("--epochs-reference", type=int, default=20)
     ap.add_argument("--count", type=int, default=20000, help="reference: patterns per set")
     ap.add_argument("--threads", type=int, default=2)
@@ -264,7 +331,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     import torch
     torch.set_num_threads(args.threads)
-    rows = run_loao(args)
+    rows = run_same_image(args) if args.same_image else run_loao(args)
     print()
     print(summary(rows))
     if args.json:

@@ -234,3 +234,43 @@ def test_batch_with_the_context_network_equals_classify_of_the_merged_image(tmp_
         b, tb, _ = read_bits(b_path)
         assert ta == tb
         np.testing.assert_array_equal(a, b)
+
+
+def test_classify_warns_once_far_from_every_training_area(tmp_path, run_cli, caplog):
+    """Ground distance > 50 km and colour distance > 1 sd from every recorded area: one warning, the fix named;
+    near in either respect: no warning."""
+    from geonav import save_model
+    from geonav.core.areas import area_distances
+    b = _calibrated_context(2)
+    far = {"name": "elsewhere", "footprint": {"type": "Polygon", "coordinates": [[[100, 50], [100.1, 50], [100.1, 50.1],
+                                                                               [100, 50.1], [100, 50]]]},
+           "mean": [20.0, 20.0, 20.0], "std": [5.0, 5.0, 5.0], "pixels_per_class": [1, 1], "images": ["x.tif"]}
+    b.meta = {"areas": [far]}
+    model = tmp_path / "far.lrnav"
+    save_model(model, b)
+    import rasterio
+    from rasterio.windows import Window as RioWindow
+    crop = tmp_path / "crop.tif"
+    with rasterio.open(MA_IMAGE) as src:
+        prof = dict(src.profile, width=200, height=200, transform=src.window_transform(RioWindow(300, 300, 200, 200)))
+        data = src.read(window=RioWindow(300, 300, 200, 200))
+    with rasterio.open(crop, "w", **prof) as dst:
+        dst.write(data)
+    with caplog.at_level("WARNING"):
+        code, out, err = run_cli("classify", model, crop, "-o", tmp_path / "p.tif", "--device", "cpu",
+                                 "--no-quicklook")
+    assert code == 0, err
+    said = [r.getMessage() for r in caplog.records if "km from the nearest area" in r.getMessage()]
+    assert len(said) == 1 and "elsewhere" in said[0] and "calibrate" in said[0]
+    caplog.clear()
+    # the same colours as the image: no warning however far
+    px = data.reshape(3, -1).astype(float)
+    near_colour = dict(far, mean=list(px.mean(1)), std=list(px.std(1)))
+    b.meta = {"areas": [near_colour]}
+    save_model(model, b)
+    with caplog.at_level("WARNING"):
+        code, out, err = run_cli("classify", model, crop, "-o", tmp_path / "p2.tif", "--device", "cpu",
+                                 "--no-quicklook")
+    assert code == 0 and not [r for r in caplog.records if "km from the nearest area" in r.getMessage()], err
+    d = area_distances([far], (-71.0, 42.3), [100.0, 100.0, 100.0])[0]
+    assert d.km > 5000 and d.colour == pytest.approx(16.0)
