@@ -26,9 +26,10 @@ from geonav_cli.options import as_options, class_options, echo_table, progress, 
 @click.option("--area", "areas", multiple=True, metavar="NAME",
               help="The area of each image, in the order IMAGE, --image ..., --pair ... (repeatable; default: the "
                    "image's file name). Chips sets balance training over areas and can be split by area.")
-@click.option("--method", type=click.Choice(["chips", "A", "B", "a", "b"]), default="A", show_default=True,
+@click.option("--method", type=click.Choice(["auto", "chips", "A", "B", "a", "b"]), default="auto", show_default=True,
               help="chips: S x S chips with a label on every pixel (dense labels, the context network); "
-                   "A: presence of each class in the patch; B: class of the centre pixel.")
+                   "A: presence of each class in the patch; B: class of the centre pixel (patches, the reference "
+                   "network). auto: chips, or A when OUTPUT ends with .npz (a patch set, as before chips existed).")
 @click.option("--count", type=int, default=None,
               help="Patches in all splits together (default 30000); chips: the most chips to keep (default: all).")
 @click.option("--chip-px", type=int, default=256, show_default=True,
@@ -152,6 +153,8 @@ def _build(all_pairs, areas, list_file, method, count, chip_px, validation_share
     opts = ClassOptions(class_field=class_field, classes=classes, label_files=tuple(label_files), buffer_m=buffer_m,
                         buffer_field=buffer_field, labels_crs=labels_crs, all_touched=all_touched)
     split = SplitSpec.parse(split_text, test_share=test_share, calibration_share=calibration_share)
+    if method == "auto":
+        method = "A" if str(output).lower().endswith(".npz") else "chips"
     if no_quicklook:
         quicklook = None
     elif quicklook is None:

@@ -12,9 +12,11 @@ from geonav_cli.options import echo_table, progress as progress_bar
 @click.option("--samples", "samples_dir", default=None, type=click.Path(file_okay=False, exists=True),
               help="The sample_tiles/ folder (default: the sample tiles installed with lrnav-geo).")
 @click.option("--force", is_flag=True, help="Redo steps whose outputs already exist (default: resume).")
-@click.option("--epochs", type=int, default=None, help="Most training epochs (default 20; early stop on the test half).")
+@click.option("--epochs", type=int, default=None, help="Most training epochs (default 25 of 40 steps; early stop on "
+                                                       "the validation chips).")
+@click.option("--minutes", type=float, default=None, help="Training time budget in minutes (default 1.5).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
-def command(out_dir, samples_dir, force, epochs, device):
+def command(out_dir, samples_dir, force, epochs, minutes, device):
     """Run rasterize -> dataset -> train -> classify -> cost -> route -> estimate on sample_tiles/.
 
     Uses the Massachusetts tile (buildings from a GIS layer), writes every output into OUT, a figure
@@ -24,7 +26,11 @@ def command(out_dir, samples_dir, force, epochs, device):
 
     from geonav.pipeline.demo import DemoPlan, run_demo
 
-    plan = DemoPlan() if epochs is None else dataclasses.replace(DemoPlan(), epochs=epochs)
+    plan = DemoPlan()
+    if epochs is not None:
+        plan = dataclasses.replace(plan, epochs=epochs)
+    if minutes is not None:
+        plan = dataclasses.replace(plan, minutes=minutes)
     bars = []
 
     def progress(name):

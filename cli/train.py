@@ -16,7 +16,7 @@ from geonav_cli.options import as_options, progress
               help="auto: the context network for a chips set, the reference network for a patch set; context: the "
                    "U-Net that labels every pixel from ~100 m of context; reference: the thesis's network "
                    "(6-50-100 units, 29 px window); wide: the reference with every layer twice as wide.")
-@click.option("--epochs", type=int, default=None, help="Maximum epochs (default: reference 20, context 40; early "
+@click.option("--epochs", type=int, default=None, help="Maximum epochs (default: reference 20, context 25 of 40 steps; early "
                                                        "stop on the test split / validation chips).")
 @click.option("--optimizer", type=click.Choice(["sdlm", "adam", "sgd"]), default="sdlm", show_default=True,
               help="Reference network: sdlm (stochastic diagonal Levenberg-Marquardt), adam or plain sgd. "

@@ -235,3 +235,15 @@ def test_too_little_disk_is_refused_before_writing(tmp_path, run_cli, monkeypatc
                         "chips", "--background", "other", "--chip-px", "128", "-o", out, "--no-quicklook")[::2],
                "GB", "free", "--count")
     assert not out.exists()
+
+
+def test_default_method_follows_the_output_name(tmp_path, run_cli):
+    """No --method: a .npz output is a Method A patch set (as before chips existed), anything else a chips set."""
+    from geonav.io.datasetfile import read_dataset
+    args = ["dataset", MA_IMAGE, MA_LABELS, "--class-field", "class", "--classes", "1=building", "--no-quicklook"]
+    code, out, err = run_cli(*args, "--background", "other", "--chip-px", "128", "-o", tmp_path / "set.lrchips")
+    assert code == 0, err
+    assert is_chips_file(tmp_path / "set.lrchips") and "chips of 128x128 px" in out
+    code, out, err = run_cli(*args, "--count", "300", "-o", tmp_path / "set.npz")
+    assert code == 0, err
+    assert read_dataset(tmp_path / "set.npz").method == "A"

@@ -12,7 +12,7 @@ from geonav.pipeline.demo import DemoPlan, default_samples_dir, run_demo
 
 @pytest.mark.slow
 def test_demo_runs_end_to_end_and_resumes(tmp_path, run_cli):
-    plan = dataclasses.replace(DemoPlan(), count=4000, epochs=1)
+    plan = dataclasses.replace(DemoPlan(), epochs=1, minutes=0.2)
     out = tmp_path / "demo"
     res = run_demo(out, plan=plan, device="cpu")
     for key in ("masks", "dataset", "model", "probs", "cost", "route", "figure"):

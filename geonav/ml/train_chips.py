@@ -52,7 +52,7 @@ class ChipTrainConfig:
     """Settings of :func:`train_context` (validated on creation); defaults chosen by measurement
     (docs/guide-training.md, "The context network")."""
 
-    epochs: int = 40
+    epochs: int = 25
     steps_per_epoch: int = 40
     batch: int = 8
     crop_px: int = 128

@@ -1,8 +1,8 @@
 """The whole pipeline on the bundled sample tiles (``lrnav-geo demo`` / ``make demo``).
 
 Massachusetts tile (1 m, EPSG:26986, buildings from a GIS layer only — the thesis's GIS-database
-situation): rasterize → Method B dataset (buildings vs. ``other``, top/bottom halves) → train the
-reference CNN (SDLM, a few epochs) with Bayesian calibration → dense probability and cost GeoTIFFs →
+situation): rasterize → a chips set (buildings vs. ``other`` on every pixel, top/bottom halves) → train the
+context network (a time budget of 1.5 min) with Bayesian calibration → dense probability and cost GeoTIFFs →
 route through three waypoints (lon/lat) around an exclusion zone (a pond, given in EPSG:4326) →
 time/energy estimate → a quicklook PNG of image, cost map and route.
 
@@ -48,8 +48,9 @@ class DemoPlan:
     start: tuple[float, float] = (-71.146279, 42.296395)
     via: tuple[tuple[float, float], ...] = ((-71.13887, 42.29952),)
     goal: tuple[float, float] = (-71.134145, 42.299505)
-    count: int = 30000
-    epochs: int = 20
+    chip_px: int = 128
+    epochs: int = 25
+    minutes: float = 1.5  # the context network's training time budget (the best epoch so far is kept)
     seed: int = 0
 
 
@@ -93,12 +94,13 @@ def run_demo(out_dir: str | os.PathLike, *, samples_dir: str | os.PathLike | Non
     from geonav.io.atomic import ensure_folder
     from geonav.io.profiles import load_profile
     from geonav.ml.bundle import load_model
-    from geonav.ml.train import TrainConfig
+    from geonav.ml.train_chips import ChipTrainConfig
+    from geonav.pipeline.chips import ChipsConfig, make_chips
     from geonav.pipeline.classify import classify_image
-    from geonav.pipeline.dataset import ClassOptions, DatasetConfig, ImagePair, make_dataset
+    from geonav.pipeline.dataset import ClassOptions, ImagePair
     from geonav.pipeline.rasterize import rasterize_labels
     from geonav.pipeline.route import route_on_raster
-    from geonav.pipeline.train import train_model
+    from geonav.pipeline.train_context import train_context_model
     from geonav.core.splits import SplitSpec
 
     samples = Path(samples_dir) if samples_dir else default_samples_dir()
@@ -112,7 +114,7 @@ def run_demo(out_dir: str | os.PathLike, *, samples_dir: str | os.PathLike | Non
     ensure_folder(out)
     res = DemoResult(out_dir=str(out))
     f = {k: str(out / v) for k, v in dict(
-        masks="masks.tif", masks_png="masks.png", dataset="train.npz", dataset_png="train.png",
+        masks="masks.tif", masks_png="masks.png", dataset="train.lrchips", dataset_png="train.png",
         model="model.lrnav", probs="probs.tif", cost="cost.tif", route="route.geojson",
         route_gpkg="route.gpkg", figure="demo.png").items()}
     res.files = f
@@ -136,12 +138,13 @@ def run_demo(out_dir: str | os.PathLike, *, samples_dir: str | os.PathLike | Non
     step("rasterize", f["masks"], lambda: rasterize_labels(
         image, f["masks"], labels_path=labels, class_field="class", classes="1=building",
         quicklook_path=f["masks_png"], progress=cb("rasterize")))
-    step("dataset", f["dataset"], lambda: make_dataset(
+    step("dataset", f["dataset"], lambda: make_chips(
         [ImagePair(str(image), f["masks"])], ClassOptions(),
-        DatasetConfig(method="B", background="other", count=plan.count, split=SplitSpec("halves"), seed=plan.seed),
+        ChipsConfig(chip_px=plan.chip_px, background="other", split=SplitSpec("halves"), seed=plan.seed),
         f["dataset"], quicklook=f["dataset_png"], progress=cb("dataset")))
-    step("train", f["model"], lambda: train_model(
-        f["dataset"], f["model"], config=TrainConfig(epochs=plan.epochs, seed=plan.seed, device=device),
+    step("train", f["model"], lambda: train_context_model(
+        f["dataset"], f["model"], config=ChipTrainConfig(epochs=plan.epochs, seed=plan.seed, device=device,
+                                                         time_budget_s=60.0 * plan.minutes),
         progress=cb("train")))
     bundle = load_model(f["model"])
     res.metrics = dict((bundle.meta.get("training") or {}).get("test") or {})
