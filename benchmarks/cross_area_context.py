@@ -99,7 +99,32 @@ def patches_for(areas, gsd, out: Path, *, count: int, seed: int) -> Path:
     return path
 
 
-def test_area(bundle, area: str, gsd: float, *, seed: int = 0, adapt: str = "none") -> dict:
+def histogram_match(px: np.ndarray, valid: np.ndarray, reference: list[np.ndarray]) -> np.ndarray:
+    """Each band's values mapped so that their distribution over the valid pixels matches the pooled
+    distribution of the ``reference`` images' bands (quantile mapping, 1024 quantiles)."""
+    q = np.linspace(0, 1, 1025)
+    out = px.astype(np.float32).copy()
+    for b in range(px.shape[0]):
+        ref = np.concatenate([r[b].ravel() for r in reference]).astype(np.float64)
+        src_q = np.quantile(px[b][valid].astype(np.float64), q)
+        ref_q = np.quantile(ref, q)
+        out[b] = np.interp(px[b].astype(np.float64), src_q, ref_q)
+    return np.clip(np.rint(out), 0, 255).astype(px.dtype)
+
+
+def _reference_pixels(areas: list[str], gsd: float, max_px: int = 200_000) -> list[np.ndarray]:
+    rng = np.random.default_rng(0)
+    out = []
+    for a in areas:
+        for img, lab, field, classes in AREAS[a]:
+            px, valid, _ = truth(img, lab, field, classes, gsd)
+            v = px[:, valid]
+            out.append(v[:, rng.choice(v.shape[1], size=min(max_px, v.shape[1]), replace=False)])
+    return out
+
+
+def test_area(bundle, area: str, gsd: float, *, seed: int = 0, adapt: str = "none",
+              train_areas: list[str] | None = None) -> dict:
     """Balanced accuracy and calibrated ECE of ``bundle`` on every image of ``area``."""
     from geonav import classify_array
     from geonav.core.calibration import expected_calibration_error, fit_calibration
@@ -111,6 +136,9 @@ def test_area(bundle, area: str, gsd: float, *, seed: int = 0, adapt: str = "non
     # Bayes prior (the training areas' class shares) does not tilt them towards the common class
     raw_model = dataclasses.replace(bundle, calibration=None)
     data = [truth(img, lab, field, classes, gsd) for img, lab, field, classes in AREAS[area]]
+    if "histmatch" in adapt:  # the target's band histograms matched to the training areas' pooled ones
+        ref = _reference_pixels(train_areas, gsd)
+        data = [(histogram_match(px, valid, ref), valid, y) for px, valid, y in data]
     if "adabn" in adapt:
         raw_model = dataclasses.replace(raw_model, net=adabn(bundle, [(px, valid) for px, valid, _ in data]))
     for px, valid, y in data:
@@ -214,7 +242,7 @@ def run_loao(args) -> list[dict]:
                                                                        epochs=args.epochs_reference))
                 secs = time.perf_counter() - t0
                 b = load_model(model)
-                res = test_area(b, held, args.gsd, seed=seed, adapt=args.adapt if arch == "context" else "none")
+                res = test_area(b, held, args.gsd, seed=seed, adapt=args.adapt, train_areas=train_areas)
                 row = {"left_out": held, "arch": arch, "seed": seed, "gsd": args.gsd, "train_s": secs,
                        "adapt": args.adapt, **res}
                 rows.append(row)
@@ -327,7 +355,9 @@ def main(argv=None) -> int:
     ap.add_argument("--work", default=None, help="folder for the sets and models (kept: a rerun reuses them)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--evaluate-only", action="store_true", help="test the models already in --work, train none")
-    ap.add_argument("--adapt", default="none", help="context network on the target: none, adabn, tta or adabn+tta")
+    ap.add_argument("--adapt", default="none", help="adaptation to the target area: none, tta (8 flips averaged), "
+                                                   "histmatch (band histograms matched to the training areas'), "
+                                                   "adabn (context: batch-norm statistics of the target) or combinations")
     args = ap.parse_args(argv)
     import torch
     torch.set_num_threads(args.threads)

@@ -247,3 +247,58 @@ def test_default_method_follows_the_output_name(tmp_path, run_cli):
     code, out, err = run_cli(*args, "--count", "300", "-o", tmp_path / "set.npz")
     assert code == 0, err
     assert read_dataset(tmp_path / "set.npz").method == "A"
+
+
+def test_training_draws_evenly_over_areas(monkeypatch):
+    """Area A holds 9 times the chips of area B: balanced draws take about as many crops from each, unbalanced
+    ones follow the chip counts."""
+    import geonav.ml.train_chips as tc
+    from geonav.ml.context import ContextArchitecture, ContextNet
+    rng = np.random.default_rng(0)
+    n_a, n_b = 27, 3
+    px = rng.integers(0, 255, (n_a + n_b, 3, 32, 32)).astype(np.uint8)
+    lab = (px.mean(1) > 127).astype(np.uint8)
+    area = np.r_[np.zeros(n_a, int), np.ones(n_b, int)]
+    seen = []
+    real = tc.chip_inputs
+
+    def spy(data, idx, *a, **k):
+        if a:  # training crops (validation reads whole chips without offsets)
+            seen.extend(int(data.area_id[data.chip(int(i))]) for i in idx)
+        return real(data, idx, *a, **k)
+
+    monkeypatch.setattr(tc, "chip_inputs", spy)
+    data = tc.ChipData(px, lab, np.zeros(n_a + n_b, int), area, np.full((1, 3), 127.0), np.full((1, 3), 74.0))
+    for balance, expect in ((True, 0.5), (False, n_b / (n_a + n_b))):
+        seen.clear()
+        cfg = tc.ChipTrainConfig(epochs=1, steps_per_epoch=50, batch=8, crop_px=16, device="cpu", threads=1,
+                                 area_balance=balance)
+        tc.train_context(ContextNet(ContextArchitecture(widths=(4, 8))), data, data, config=cfg)
+        share_b = np.mean(np.asarray(seen) == 1)
+        assert len(seen) == 400 and abs(share_b - expect) < 0.07, (balance, share_b)
+
+
+def test_model_records_its_training_areas(tmp_path):
+    """Footprints against rasterio's own transform of the image bounds; pixel counts per class; colour stats."""
+    from rasterio.warp import transform_bounds
+    from shapely.geometry import box, shape
+    from geonav import load_model
+    from geonav.ml.train_chips import ChipTrainConfig
+    from geonav.pipeline.train_context import train_context_model
+    chips = tmp_path / "ma.lrchips"
+    make_chips([ImagePair(str(MA_IMAGE), str(MA_LABELS), "boston")], ClassOptions(class_field="class", classes="1=building"),
+               ChipsConfig(chip_px=128, background="other"), chips)
+    train_context_model(chips, tmp_path / "m.lrnav", widths=(4, 8, 8, 8),
+                        config=ChipTrainConfig(epochs=1, steps_per_epoch=1, device="cpu", threads=1))
+    areas = load_model(tmp_path / "m.lrnav").meta["areas"]
+    assert [a["name"] for a in areas] == ["boston"]
+    with rasterio.open(MA_IMAGE) as src:
+        expect = box(*transform_bounds(src.crs, "EPSG:4326", *src.bounds, densify_pts=21))
+        px = src.read()
+        valid = src.read_masks(1) > 0
+    got = shape(areas[0]["footprint"])
+    assert got.symmetric_difference(expect).area < 0.01 * expect.area
+    assert np.allclose(areas[0]["mean"], px[:, valid].mean(1), rtol=1e-6)
+    cs = read_chips(chips)
+    assert areas[0]["pixels_per_class"] == cs.meta["areas"][0]["pixels_per_class"]
+    assert sum(areas[0]["pixels_per_class"]) == int(valid.sum())  # every valid pixel: a building or other
