@@ -139,7 +139,8 @@ def test_area(bundle, area: str, gsd: float, *, seed: int = 0, adapt: str = "non
     if "histmatch" in adapt:  # the target's band histograms matched to the training areas' pooled ones
         ref = _reference_pixels(train_areas, gsd)
         data = [(histogram_match(px, valid, ref), valid, y) for px, valid, y in data]
-    if "adabn" in adapt:
+    from geonav.pipeline.classify import is_context
+    if "adabn" in adapt and is_context(bundle):
         raw_model = dataclasses.replace(raw_model, net=adabn(bundle, [(px, valid) for px, valid, _ in data]))
     for px, valid, y in data:
         kw = dict(device="cpu", rescale="auto" if bundle.normalisation == "dataset" else None)
