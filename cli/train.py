@@ -43,9 +43,9 @@ from geonav_cli.options import as_options, progress
               help="Context: side of the random crops of the chips each step trains on.")
 @click.option("--steps-per-epoch", type=int, default=40, show_default=True,
               help="Context: training steps between two validations.")
-@click.option("--loss", type=click.Choice(["balanced", "plain", "focal"]), default="balanced", show_default=True,
-              help="Context: cross-entropy with every class weighing the same in total (balanced), every pixel "
-                   "alike (plain), or balanced with the focal term (focal).")
+@click.option("--loss", type=click.Choice(["balanced", "sqrt", "plain", "focal"]), default="balanced", show_default=True,
+              help="Context: cross-entropy with every class weighing the same in total (balanced), the square root "
+                   "of those weights (sqrt), every pixel alike (plain), or balanced with the focal term (focal).")
 @click.option("--area-balance/--no-area-balance", default=True, show_default=True,
               help="Context: draw the crops of every batch evenly over the set's areas, so a large area does not "
                    "drown a small one.")

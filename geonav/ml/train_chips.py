@@ -11,7 +11,8 @@ drawn uniformly, then one of its chips, then a crop offset) unless ``area_balanc
 uniformly), each given one of the 8 symmetries of the square (exact for nadir imagery: labels move
 with the pixels) and a photometric change (:func:`geonav.ml.augment.photometric_transform`); loss:
 cross-entropy over labelled pixels, class-weighted so every class weighs the same in total
-(``loss="balanced"``; "plain" weighs pixels alike, "focal" adds the focal term with gamma 2);
+(``loss="balanced"``; "sqrt" takes the square root of those weights, "plain" weighs pixels alike,
+"focal" adds the focal term with gamma 2);
 AdamW with a one-cycle learning rate (warm-up over the first 15 % of the planned steps, cosine decay to
 1/100). After every epoch of ``steps_per_epoch`` steps the validation chips are classified whole and
 their balanced accuracy (mean recall over classes, labelled pixels) decides early stopping (``patience``
@@ -44,7 +45,7 @@ log = logging.getLogger(__name__)
 
 IGNORE = 254  # a valid pixel without a label: not in the loss, not in the metrics
 NODATA = 255  # an invalid pixel: not in the loss, enters the network as 0 (the mean colour)
-LOSSES = ("balanced", "plain", "focal")
+LOSSES = ("balanced", "sqrt", "plain", "focal")
 
 
 @dataclass(frozen=True)
@@ -218,6 +219,8 @@ def _class_weights(counts: np.ndarray, n_classes: int, mode: str) -> np.ndarray:
         return np.ones(n_classes)
     share = counts / counts.sum()
     w = np.where(share > 0, 1.0 / (n_classes * np.maximum(share, 1e-12)), 0.0)
+    if mode == "sqrt":  # half-way between plain and balanced (in log weight)
+        w = np.sqrt(w)
     return np.clip(w, 0.05, 20.0)
 
 
