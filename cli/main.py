@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "batch": ("batch", "Classify many tiles on Dask into seamless tiles, VRT mosaics and a manifest."),
     "route": ("route", "Plan a least-cost route through waypoints."),
     "estimate": ("estimate", "Time and energy of a route; does the battery suffice?"),
+    "export": ("export", "Export a cost map and route: ROS 2 Nav2 map and waypoints, GPX, KML."),
     "demo": ("demo", "Run the whole pipeline on the bundled sample tiles."),
     "update": ("update", "Fine-tune a model from new labels, with a pattern memory."),
     "simulate": ("simulate", "Simulate a robot that perceives, learns, re-costs and replans."),

@@ -51,6 +51,10 @@ _API: dict[str, str] = {
     "route_on_array": "geonav.pipeline.route",
     "route_on_raster": "geonav.pipeline.route",
     "write_route": "geonav.io.geojson",
+    # exports: ROS 2 Nav2, GPX, KML
+    "export_nav2": "geonav.pipeline.export",
+    "export_gpx": "geonav.pipeline.export",
+    "export_kml": "geonav.pipeline.export",
     # errors
     "GeonavError": "geonav.errors",
 }
@@ -86,4 +90,5 @@ if TYPE_CHECKING:  # static analysers and IDEs see the real objects
     from geonav.pipeline.classify import classify_array, classify_image
     from geonav.pipeline.costmap import recompute_cost
     from geonav.pipeline.dataset import make_dataset
+    from geonav.pipeline.export import export_gpx, export_kml, export_nav2
     from geonav.pipeline.route import route_on_array, route_on_raster

@@ -109,14 +109,31 @@ def write_route(path: str | os.PathLike, route: Route, grid: RasterGrid, *, meta
 
 
 class RouteFile:
-    """A route read back: per-leg lon/lat vertex arrays and properties."""
+    """A route read back: per-leg lon/lat vertex arrays and properties.
+
+    ``crs`` is the CRS the file's coordinates were written in: EPSG:4326 (lon/lat) for RFC 7946 GeoJSON,
+    or the CRS named by an old-style (2008) ``"crs"`` member, e.g. a route edited and saved in QGIS in a
+    projected CRS; the vertices here are always lon/lat.
+    """
 
     def __init__(self, path: str, legs: list[tuple[np.ndarray, dict]], whole: tuple[np.ndarray, dict] | None,
-                 meta: dict) -> None:
+                 meta: dict, crs: CRS | None = None) -> None:
         self.path = path
         self.legs = legs
         self.whole = whole
         self.meta = meta
+        self.crs = _WGS84 if crs is None else crs
+
+    @property
+    def planned_crs(self) -> CRS | None:
+        """The CRS of the cost raster the route was planned on (``lrnav.raster_crs``), if recorded."""
+        text = self.meta.get("raster_crs")
+        if not text:
+            return None
+        try:
+            return CRS.from_user_input(text)
+        except Exception:  # noqa: BLE001 - a foreign or damaged member: unknown
+            return None
 
 
 def read_route(path: str | os.PathLike) -> RouteFile:
@@ -138,6 +155,10 @@ def read_route(path: str | os.PathLike) -> RouteFile:
     feats = data.get("features") if isinstance(data, dict) else None
     if not isinstance(feats, list):
         raise VectorReadError(f"{path}: not a GeoJSON FeatureCollection; give a route written by lrnav-geo route")
+    src_crs = _crs_member(data.get("crs"), path)
+    to_ll = None
+    if src_crs is not None and not _is_lonlat(src_crs):
+        to_ll = Transformer.from_crs(src_crs, _WGS84, always_xy=True)
     legs, whole = [], None
     for ft in feats:
         geom = (ft or {}).get("geometry") or {}
@@ -146,6 +167,9 @@ def read_route(path: str | os.PathLike) -> RouteFile:
         xy = np.asarray(geom.get("coordinates"), dtype=np.float64)
         if xy.ndim != 2 or xy.shape[1] < 2:
             raise VectorReadError(f"{path}: a LineString has malformed coordinates")
+        if to_ll is not None:
+            lon, lat = to_ll.transform(xy[:, 0], xy[:, 1])
+            xy = np.column_stack([lon, lat])
         props = dict(ft.get("properties") or {})
         if props.get("leg") in (0, "0", "all") or props.get("name") == "route":
             whole = (xy[:, :2], props)
@@ -155,4 +179,21 @@ def read_route(path: str | os.PathLike) -> RouteFile:
         legs = [whole]
     if not legs:
         raise InputError(f"{path}: no LineString features; give a route written by lrnav-geo route")
-    return RouteFile(path, legs, whole, dict(data.get("lrnav") or {}))
+    return RouteFile(path, legs, whole, dict(data.get("lrnav") or {}), src_crs)
+
+
+def _crs_member(member, path: str) -> CRS | None:
+    """The CRS of an old-style GeoJSON ``"crs"`` member (``{"type": "name", "properties": {"name": ...}}``)."""
+    if member is None:
+        return None
+    name = (member.get("properties") or {}).get("name") if isinstance(member, dict) else None
+    try:
+        return CRS.from_user_input(name)
+    except Exception:  # noqa: BLE001 - any unreadable member is the same user mistake
+        raise VectorReadError(f"{path}: its \"crs\" member {member!r} names no CRS pyproj understands; save the "
+                              "route as RFC 7946 GeoJSON (lon/lat, no crs member)") from None
+
+
+def _is_lonlat(crs: CRS) -> bool:
+    """WGS 84 lon/lat, whatever its axis order (``CRS84``, ``EPSG:4326``): GeoJSON writers put lon first."""
+    return crs.equals(_WGS84, ignore_axis_order=True)

@@ -18,7 +18,7 @@ from geonav.io.vectors import _to_grid_polygons, read_layer
 
 log = logging.getLogger(__name__)
 
-__all__ = ["read_zones"]
+__all__ = ["read_zones", "read_zone_polygons"]
 
 
 def read_zones(path: str | os.PathLike, grid: RasterGrid, *, kind: str = "exclusion",
@@ -52,12 +52,36 @@ def read_zones(path: str | os.PathLike, grid: RasterGrid, *, kind: str = "exclus
         The zones do not overlap the raster (a safety file that misses the raster would block everything).
     """
     path = os.fspath(path)
-    geoms, _attrs, crs, _fields = read_layer(path, columns=[], labels_crs=zones_crs, crs_param="zones_crs")
+    polys = read_zone_polygons(path, grid.crs, kind=kind, zones_crs=zones_crs, buffer_m=buffer_m)
+    b = shapely.total_bounds(polys)
+    gb = grid.bounds
+    if not (b[0] < gb[2] and b[2] > gb[0] and b[1] < gb[3] and b[3] > gb[1]):
+        raise ExtentError(f"{path}: the {kind} zones {tuple(round(float(v), 1) for v in b)} do not overlap the cost "
+                          f"raster {tuple(round(v, 1) for v in gb)} (both in the raster CRS); check the file and its CRS")
+    log.info("%s: %d %s polygon(s)", path, polys.size, kind)
+    return polys
+
+
+def read_zone_polygons(path: str | os.PathLike, crs, *, kind: str = "exclusion", zones_crs=None,
+                       buffer_m: float | None = None) -> np.ndarray:
+    """Zone polygons of a vector file in ``crs`` (no extent check; see :func:`read_zones`).
+
+    Raises
+    ------
+    VectorReadError, MissingCRS, InputError
+        As :func:`read_zones`.
+    """
+    from affine import Affine
+    from pyproj import CRS
+
+    path = os.fspath(path)
+    target = RasterGrid(1, 1, Affine.identity(), CRS.from_user_input(crs))  # only its CRS is used
+    geoms, _attrs, src_crs, _fields = read_layer(path, columns=[], labels_crs=zones_crs, crs_param="zones_crs")
     if geoms.size == 0:
         raise InputError(f"{path}: the {kind} zone file holds no features; give a file with polygons")
     widths = np.full(geoms.shape, np.nan if buffer_m is None else float(buffer_m))
     try:
-        polys = _to_grid_polygons(geoms, widths, crs, grid, path)
+        polys = _to_grid_polygons(geoms, widths, src_crs, target, path)
     except InputError:
         raise InputError(f"{path}: {kind} zones must be polygons; it holds lines or points "
                          "(buffer them first, e.g. in QGIS: Vector > Geoprocessing > Buffer)") from None
@@ -65,10 +89,4 @@ def read_zones(path: str | os.PathLike, grid: RasterGrid, *, kind: str = "exclus
     polys = polys[np.isin(shapely.get_type_id(polys), [3, 6]) & ~shapely.is_empty(polys)]
     if polys.size == 0:
         raise InputError(f"{path}: no {kind} polygons in the file; give a file with polygons")
-    b = shapely.total_bounds(polys)
-    gb = grid.bounds
-    if not (b[0] < gb[2] and b[2] > gb[0] and b[1] < gb[3] and b[3] > gb[1]):
-        raise ExtentError(f"{path}: the {kind} zones {tuple(round(float(v), 1) for v in b)} do not overlap the cost "
-                          f"raster {tuple(round(v, 1) for v in gb)} (both in the raster CRS); check the file and its CRS")
-    log.info("%s: %d %s polygon(s)", path, polys.size, kind)
     return polys
