@@ -107,8 +107,7 @@ def test_utm_zone_of_a_point_includes_the_norway_and_svalbard_exceptions(lon, la
 def test_frame_crs_keeps_a_metric_raster_and_reprojects_lonlat_and_feet():
     t = Affine(1, 0, 229000, 0, -1, 895000)
     assert choose_frame_crs(RasterGrid(10, 10, t, CRS.from_epsg(26986)), "auto")[0].to_epsg() == 26986
-    assert choose_frame_crs(RasterGrid(10, 10, t, CRS.from_epsg(26986)), "utm")[0].to_epsg() == 26919 or \
-        choose_frame_crs(RasterGrid(10, 10, t, CRS.from_epsg(26986)), "utm")[0].to_epsg() == 32619
+    assert choose_frame_crs(RasterGrid(10, 10, t, CRS.from_epsg(26986)), "utm")[0].to_epsg() == 32619
     ll = RasterGrid(10, 10, Affine(1e-5, 0, -71.14, 0, -1e-5, 42.30), CRS.from_epsg(4326))
     assert choose_frame_crs(ll, "auto")[0].to_epsg() == 32619
     feet = RasterGrid(10, 10, Affine(1, 0, 700000, 0, -1, 2900000), CRS.from_epsg(2249))  # MA state plane, US ft
@@ -204,3 +203,20 @@ def test_map_frame_round_trips_and_cells_count_from_the_lower_left():
     assert (float(X2), float(Y2)) == (float(X), float(Y))
     back = MapFrame.from_dict(f.as_dict())
     assert back == f
+
+
+def test_grid_convergence_turns_a_true_heading_into_the_frames_yaw():
+    """yaw = pi/2 - heading + convergence, checked against the projection itself."""
+    from geonav.core.frames import grid_convergence_deg
+    crs = CRS.from_epsg(32619)
+    lon, lat = -66.0, 45.0  # 3 degrees east of the zone's central meridian
+    conv = grid_convergence_deg(crs, lon, lat)
+    assert conv == pytest.approx(2.12, abs=0.01)
+    tr = Transformer.from_crs(4326, crs, always_xy=True)
+    for heading_deg in (0.0, 45.0, 90.0, 200.0):
+        from pyproj import Geod
+        lon2, lat2, _ = Geod(ellps="WGS84").fwd(lon, lat, heading_deg, 10.0)
+        (e0, e1), (n0, n1) = tr.transform([lon, lon2], [lat, lat2])
+        yaw = math.atan2(n1 - n0, e1 - e0)
+        want = math.pi / 2 - math.radians(heading_deg) + math.radians(conv)
+        assert math.remainder(yaw - want, 2 * math.pi) == pytest.approx(0.0, abs=1e-4)

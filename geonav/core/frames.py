@@ -12,8 +12,8 @@ CRS and ``origin_x``, ``origin_y``, so a pose ``(x, y)`` goes back to coordinate
 :meth:`MapFrame.to_crs`.
 
 **Yaw** is in radians, counter-clockwise from +x (grid east): 0 faces east, pi/2 north
-(REP 103). Grid north differs from true north by the grid convergence (:func:`grid_convergence_deg`); a
-yaw measured from true north (a compass) must be corrected by it.
+(REP 103). Grid north differs from true north by the grid convergence (:func:`grid_convergence_deg`):
+a compass heading ``h`` (radians clockwise from true north) is ``yaw = pi/2 - h + convergence``.
 
 **Poses along a route** (:func:`path_poses`): points every ``spacing_m`` metres of arc length along each
 leg, the leg's ends always included; each pose faces the next one (the last faces along the last segment).
@@ -236,8 +236,9 @@ class MapFrame:
 
 
 def grid_convergence_deg(crs: CRS, lon: float, lat: float) -> float:
-    """Meridian convergence at a point: the angle in degrees from true north to the CRS's grid north
-    (PROJ's ``meridian_convergence``; about 1.8° at the edge of a UTM zone at 45° latitude)."""
+    """Meridian convergence at a point: the angle in degrees from true north to the CRS's grid north,
+    clockwise positive (PROJ's ``meridian_convergence``; +2.1° at 3° east of a UTM zone's central meridian at
+    45° N). A true azimuth ``a`` (clockwise from true north) is the grid azimuth ``a - convergence``."""
     try:
         return float(Proj(crs).get_factors(lon, lat).meridian_convergence)
     except Exception:  # noqa: BLE001 - a projection PROJ cannot differentiate: report no convergence

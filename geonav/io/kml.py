@@ -78,7 +78,7 @@ def render_cost_overlay(cost_path: str | os.PathLike, *, max_side_px: int = 2048
     from PIL import Image
     from rasterio.enums import Resampling
     from rasterio.vrt import WarpedVRT
-    from rasterio.warp import calculate_default_transform
+    from rasterio.warp import calculate_default_transform, transform_bounds
 
     from geonav.io.quicklook import colorize
     from geonav.io.rasters import open_raster
@@ -87,12 +87,12 @@ def render_cost_overlay(cost_path: str | os.PathLike, *, max_side_px: int = 2048
     with open_raster(cost_path, bands=[1]) as src:  # the georeference checks of every reader
         ds = src.dataset
         dst_crs = rasterio.crs.CRS.from_epsg(4326)
-        transform, width, height = calculate_default_transform(ds.crs, dst_crs, ds.width, ds.height, *ds.bounds)
-        scale = max(1.0, max(width, height) / float(max_side_px))
-        width, height = max(1, int(math.ceil(width / scale))), max(1, int(math.ceil(height / scale)))
-        west, north = transform.c, transform.f
-        east = west + transform.a * scale * width
-        south = north + transform.e * scale * height
+        # the box: the raster's outline in lon/lat (densified); the pixel size: GDAL's suggestion, or coarser
+        west, south, east, north = transform_bounds(ds.crs, dst_crs, *ds.bounds, densify_pts=21)
+        suggested, _, _ = calculate_default_transform(ds.crs, dst_crs, ds.width, ds.height, *ds.bounds)
+        px = max(abs(suggested.a), abs(suggested.e), max(east - west, north - south) / float(max_side_px))
+        width = max(1, int(math.ceil((east - west) / px)))
+        height = max(1, int(math.ceil((north - south) / px)))
         t = Affine((east - west) / width, 0.0, west, 0.0, -(north - south) / height, north)
         nodata = ds.nodata if ds.nodata is not None else float("nan")
         with WarpedVRT(ds, crs=dst_crs, transform=t, width=width, height=height,
@@ -157,6 +157,16 @@ def write_kml(path: str | os.PathLike, placemarks: Sequence[Placemark], *, name:
     return written
 
 
+def _brush_colour(style: str) -> str | None:
+    """The KML colour (``aabbggrr``) of an OGR style string's ``BRUSH(fc:#RRGGBB[AA])``, or None."""
+    import re
+    m = re.search(r"BRUSH\([^)]*fc:#([0-9A-Fa-f]{6})([0-9A-Fa-f]{2})?", style or "")
+    if not m:
+        return None
+    rgb, alpha = m.group(1), (m.group(2) or "ff")
+    return (alpha + rgb[4:6] + rgb[2:4] + rgb[0:2]).lower()
+
+
 def _finish(kml: bytes, *, name: str, description: str, overlay: Overlay | None, href: str) -> bytes:
     """OGR's KML document with a name, a description, the ground overlay, and no ``OGR_STYLE`` field."""
     ET.register_namespace("", KML_NS)
@@ -171,6 +181,20 @@ def _finish(kml: bytes, *, name: str, description: str, overlay: Overlay | None,
                 schema.remove(sf)
         if not len(schema):
             doc.remove(schema)
+    for pm in root.iter(q("Placemark")):  # OGR's KML driver writes PEN as a LineStyle but no BRUSH fill
+        style_text = next((d.text or "" for d in pm.iter(q("SimpleData")) if d.get("name") == "OGR_STYLE"), "")
+        fill = _brush_colour(style_text)
+        poly = pm.find(f"{q('Style')}/{q('PolyStyle')}")
+        if fill is not None and poly is not None:
+            for child in list(poly):
+                poly.remove(child)
+            ET.SubElement(poly, q("color")).text = fill
+            ET.SubElement(poly, q("fill")).text = "1"
+            ET.SubElement(poly, q("outline")).text = "1"
+        for line in pm.iter(q("LineString")):  # follow the ground between vertices
+            if line.find(q("tessellate")) is None:
+                line.insert(0, ET.Element(q("tessellate")))
+                line[0].text = "1"
     for parent in root.iter():
         for ext in parent.findall(q("ExtendedData")):
             for sd in ext.iter(q("SchemaData")):

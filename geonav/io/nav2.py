@@ -26,16 +26,21 @@ from geonav.errors import InputError
 from geonav.io.atomic import atomic_path
 
 __all__ = ["write_map_yaml", "write_pgm", "write_png_grey_alpha", "write_waypoints_yaml", "write_frame_json",
-           "read_frame_json"]
+           "read_frame_json", "remove_stale"]
 
 
 def _num(v: float) -> str:
-    """A float as YAML reads it back exactly (shortest repr; integers keep a ``.0``)."""
+    """A float in plain decimal notation, read back exactly by YAML 1.1 (PyYAML) and 1.2 (yaml-cpp) parsers
+    alike: no exponent (YAML 1.1 reads ``9e-06`` as text), always a decimal point."""
     v = float(v)
     if not math.isfinite(v):
         raise InputError(f"cannot write {v!r} into a Nav2 YAML file")
+    if v == 0:
+        return "0.0"
     text = repr(v)
-    return text if ("." in text or "e" in text or "n" in text) else text + ".0"
+    if "e" in text or "E" in text:
+        text = f"{v:.20f}".rstrip("0")
+    return text if "." in text else text + ".0"
 
 
 def _comment(lines: Sequence[str]) -> str:
@@ -144,3 +149,15 @@ def _write_text(path: str | os.PathLike, text: str) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "w", encoding="utf-8", newline="\n") as f:
             f.write(text)
+
+
+def remove_stale(paths: Sequence[str | os.PathLike]) -> list[str]:
+    """Remove files an earlier export left that this one does not write (a keepout mask of zones no longer
+    given, the other mode's map image), so that a folder never mixes two exports; returns those removed."""
+    removed = []
+    for p in paths:
+        p = os.fspath(p)
+        if os.path.isfile(p):
+            os.remove(p)
+            removed.append(p)
+    return removed

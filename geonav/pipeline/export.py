@@ -72,8 +72,10 @@ def check_nav2_outputs(outdir: str | os.PathLike, inputs: dict, *, mode: str = "
     if os.path.exists(outdir) and not os.path.isdir(outdir):
         raise InputError(f"`outdir` {outdir} is a file; a Nav2 export writes a folder of files: give a folder name",
                          param="outdir")
-    if os.path.isdir(outdir):
-        refuse_overwrite({"outdir": list(nav2_outputs(outdir, mode=mode).values())}, inputs)
+    if os.path.isdir(outdir):  # both modes' names: an export removes the other mode's map image
+        names = list(nav2_outputs(outdir, mode=mode).values())
+        names.append(nav2_outputs(outdir, mode="scale" if mode == "trinary" else "trinary")["map_image"])
+        refuse_overwrite({"outdir": names}, inputs)
     else:
         parent = os.path.dirname(os.path.abspath(outdir))
         while parent and not os.path.isdir(parent) and os.path.dirname(parent) != parent:
@@ -110,7 +112,7 @@ def export_nav2(cost: str | os.PathLike, outdir: str | os.PathLike, *, route: st
     Parameters
     ----------
     cost : path-like
-        Cost-per-metre raster (``classify --cost``, ``costmap``; NaN/nodata unknown, ``inf`` impassable).
+        Cost-per-metre raster (from classify with a cost output, or costmap; NaN/nodata unknown, ``inf`` impassable).
     outdir : path-like
         Folder for ``map.yaml``, ``map.pgm`` (``map.png`` in scale mode), ``keepout.yaml``/``keepout.pgm``
         (with zones), ``waypoints.yaml`` (with a route) and ``frame.json``; created if missing.
@@ -170,7 +172,8 @@ def export_nav2(cost: str | os.PathLike, outdir: str | os.PathLike, *, route: st
     """
     from geonav.io.atomic import ensure_folder
     from geonav.io.geojson import read_route
-    from geonav.io.nav2 import write_frame_json, write_map_yaml, write_pgm, write_png_grey_alpha, write_waypoints_yaml
+    from geonav.io.nav2 import (remove_stale, write_frame_json, write_map_yaml, write_pgm, write_png_grey_alpha,
+                                write_waypoints_yaml)
     from geonav.io.profiles import load_profile
     from geonav.io.rasters import open_raster, read_window
     from geonav.pipeline.route import _check_cost_raster, _crs_name
@@ -313,6 +316,14 @@ def export_nav2(cost: str | os.PathLike, outdir: str | os.PathLike, *, route: st
                  "occupancy": {**rule.as_dict(), "occupied_thresh": occ_t, "free_thresh": free_t},
                  "files": {k: os.path.basename(v) for k, v in {**written, "map_yaml": files["map_yaml"]}.items()},
                  "notes": notes}
+    other_image = nav2_outputs(outdir, mode="scale" if mode == "trinary" else "trinary")["map_image"]
+    stale = [p for k, p in files.items() if p not in written.values() and k not in ("frame", "map_yaml")]
+    stale.append(other_image)
+    for p in remove_stale(stale):
+        msg = f"removed {p}, left by an earlier export into {outdir} (this one does not write it)"
+        notes.append(msg)
+        log.info(msg)
+    frame_doc["notes"] = notes
     write_frame_json(files["frame"], frame_doc)
     written["frame"] = files["frame"]
     write_map_yaml(files["map_yaml"], image=os.path.basename(files["map_image"]), mode=mode,
@@ -347,7 +358,7 @@ def _rule(mode: str, free_cost, occupied_cost, prof: MissionProfile, tags: dict)
             free_cost = occ
         else:
             weights, c_unknown, c_min = list(prof.cost.weights.values()), prof.cost.c_unknown, prof.cost.c_min
-            try:  # the weights the cost raster was made with (classify --cost, costmap record them)
+            try:  # the weights the cost raster was made with (classify with a cost output and costmap record them)
                 if "lrnav_weights" in tags:
                     weights = [float(kv.split("=", 1)[1]) for kv in tags["lrnav_weights"].split(",") if "=" in kv]
                     c_unknown, c_min = float(tags["lrnav_c_unknown"]), float(tags["lrnav_c_min"])

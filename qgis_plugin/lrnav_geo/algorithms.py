@@ -86,7 +86,7 @@ class LrnavAlgorithm(QgsProcessingAlgorithm):
 
     def group(self):
         return {"labels": "1 Labels and training", "maps": "2 Classification and cost",
-                "routes": "3 Routes", "demo": "0 Demo"}[self.GROUP]
+                "routes": "3 Routes", "export": "4 Export (Nav2, GPX, KML)", "demo": "0 Demo"}[self.GROUP]
 
     def groupId(self):  # noqa: N802
         return self.GROUP
@@ -589,4 +589,128 @@ class Batch(LrnavAlgorithm):
         return {"OUTPUT": out}
 
 
-ALGORITHMS = [Demo, Rasterize, Dataset, Train, Classify, Costmap, Batch, Route, Estimate]
+NAV2_MODES = ["trinary", "scale"]
+
+
+class ExportNav2(LrnavAlgorithm):
+    NAME, DISPLAY, GROUP = "export_nav2", "Export a Nav2 map, keepout mask and waypoints", "export"
+    FLAGS = {"--route": "ROUTE", "--exclude": "EXCLUDE", "--safety": "SAFETY", "--mode": "MODE",
+             "--free-cost": "FREE_COST", "--occupied-cost": "OCCUPIED_COST", "--profile": "PROFILE", "--crs": "CRS",
+             "--resolution-m": "RESOLUTION_M", "--spacing-m": "SPACING_M", "--max-cells": "MAX_CELLS", "-o": "OUTPUT"}
+    HELP = ("Writes a ROS 2 Nav2 map of a cost raster into a folder (lrnav-geo export nav2): map.yaml + map.pgm "
+            "(map.png in scale mode) for the map_server, keepout.yaml + keepout.pgm (a keepout filter mask of the "
+            "exclusion zones and the outside of the safety zones), waypoints.yaml (the route's waypoints and a path "
+            "of poses x, y, yaw every few metres) and frame.json (the map frame's CRS and origin). Cells cheaper "
+            "than the free cost are free, from the occupied cost on occupied (default: the profile's "
+            "high_cost_per_m), nodata unknown. See docs/guide-export.md.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterRasterLayer("INPUT", "Cost raster (cost per metre)"))
+        self.addParameter(QgsProcessingParameterVectorLayer("ROUTE", "Route (GeoJSON from Plan a route)",
+                                                            [QgsProcessing.TypeVectorLine], optional=True))
+        self.addParameter(QgsProcessingParameterMultipleLayers("EXCLUDE", "Exclusion zones",
+                                                               QgsProcessing.TypeVectorPolygon, optional=True))
+        self.addParameter(QgsProcessingParameterMultipleLayers("SAFETY", "Safety zones (travel only inside)",
+                                                               QgsProcessing.TypeVectorPolygon, optional=True))
+        self.addParameter(QgsProcessingParameterEnum("MODE", "Occupancy", NAV2_MODES, defaultValue=0))
+        self.addParameter(QgsProcessingParameterNumber("FREE_COST", "Free below this cost per metre (empty: default)",
+                                                       QgsProcessingParameterNumber.Double, optional=True,
+                                                       minValue=0.0))
+        self.addParameter(QgsProcessingParameterNumber("OCCUPIED_COST", "Occupied from this cost per metre "
+                                                       "(empty: the profile's high_cost_per_m)",
+                                                       QgsProcessingParameterNumber.Double, optional=True,
+                                                       minValue=0.0))
+        self.addParameter(QgsProcessingParameterFile("PROFILE", "Mission profile (.toml)", extension="toml",
+                                                     optional=True))
+        self.addParameter(QgsProcessingParameterCrs("CRS", "Map frame CRS (empty: the raster's own if in metres, "
+                                                    "else its UTM zone)", optional=True))
+        self.addParameter(QgsProcessingParameterNumber("RESOLUTION_M", "Cell size (m; empty: the raster's)",
+                                                       QgsProcessingParameterNumber.Double, optional=True,
+                                                       minValue=0.0))
+        self.addParameter(QgsProcessingParameterNumber("SPACING_M", "Distance between path poses (m)",
+                                                       QgsProcessingParameterNumber.Double, defaultValue=5.0,
+                                                       minValue=0.0))
+        self.addParameter(QgsProcessingParameterNumber("MAX_CELLS", "Largest map (cells)", defaultValue=100000000,
+                                                       minValue=1))
+        self.addParameter(QgsProcessingParameterFolderDestination("OUTPUT", "Output folder"))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        out = self.parameterAsFileOutput(parameters, "OUTPUT", context)
+        args = ["nav2", self.raster_file(parameters, "INPUT", context), "-o", out,
+                "--mode", NAV2_MODES[self.parameterAsEnum(parameters, "MODE", context)],
+                "--spacing-m", repr(self.parameterAsDouble(parameters, "SPACING_M", context)),
+                "--max-cells", self.parameterAsInt(parameters, "MAX_CELLS", context)]
+        route = self.vector_param(parameters, "ROUTE", context)
+        if route:
+            args += ["--route", route]
+        for pname, flag in (("EXCLUDE", "--exclude"), ("SAFETY", "--safety")):
+            for layer in self.parameterAsLayerList(parameters, pname, context):
+                args += [flag, self.vector_file(layer)]
+        for pname, flag in (("FREE_COST", "--free-cost"), ("OCCUPIED_COST", "--occupied-cost"),
+                            ("RESOLUTION_M", "--resolution-m")):
+            if not _empty(parameters.get(pname)):
+                args += [flag, repr(self.parameterAsDouble(parameters, pname, context))]
+        profile = self.file_param(parameters, "PROFILE", context)
+        if profile:
+            args += ["--profile", profile]
+        crs = self.crs_text(self.parameterAsCrs(parameters, "CRS", context))
+        if crs:
+            args += ["--crs", crs]
+        self.run_command("export", args, feedback)
+        return {"OUTPUT": out}
+
+
+class ExportGpx(LrnavAlgorithm):
+    NAME, DISPLAY, GROUP = "export_gpx", "Export a route as GPX (handheld GPS)", "export"
+    FLAGS = {"-o": "OUTPUT"}
+    HELP = ("Writes a route as GPX 1.1 for a handheld GPS (lrnav-geo export gpx): one waypoint per start, via and "
+            "goal point and one route, lengths in the descriptions, no elevation.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterVectorLayer("ROUTE", "Route (GeoJSON from Plan a route)",
+                                                            [QgsProcessing.TypeVectorLine]))
+        self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "GPX file", "GPX (*.gpx)"))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        out = self.out_path(parameters, "OUTPUT", context)
+        self.run_command("export", ["gpx", self.vector_param(parameters, "ROUTE", context), "-o", out], feedback)
+        return {"OUTPUT": out}
+
+
+class ExportKml(LrnavAlgorithm):
+    NAME, DISPLAY, GROUP = "export_kml", "Export a plan as KML/KMZ (Google Earth)", "export"
+    FLAGS = {"--zones": "ZONES", "--safety": "SAFETY", "--cost": "COST", "--overlay-px": "OVERLAY_PX", "-o": "OUTPUT"}
+    HELP = ("Writes the route, its waypoints, zones and (optionally) the cost map as a ground overlay for Google "
+            "Earth (lrnav-geo export kml). A .kmz holds everything in one file; a .kml has its overlay image "
+            "beside it.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterVectorLayer("ROUTE", "Route (GeoJSON from Plan a route)",
+                                                            [QgsProcessing.TypeVectorLine]))
+        self.addParameter(QgsProcessingParameterMultipleLayers("ZONES", "Exclusion zones",
+                                                               QgsProcessing.TypeVectorPolygon, optional=True))
+        self.addParameter(QgsProcessingParameterMultipleLayers("SAFETY", "Safety zones",
+                                                               QgsProcessing.TypeVectorPolygon, optional=True))
+        self.addParameter(QgsProcessingParameterRasterLayer("COST", "Cost raster for the ground overlay",
+                                                            optional=True))
+        self.addParameter(QgsProcessingParameterNumber("OVERLAY_PX", "Overlay image size (longest side, px)",
+                                                       defaultValue=2048, minValue=1))
+        self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "KML or KMZ file",
+                                                                "KMZ (*.kmz);;KML (*.kml)"))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        out = self.out_path(parameters, "OUTPUT", context)
+        args = ["kml", self.vector_param(parameters, "ROUTE", context), "-o", out,
+                "--overlay-px", self.parameterAsInt(parameters, "OVERLAY_PX", context)]
+        for pname, flag in (("ZONES", "--zones"), ("SAFETY", "--safety")):
+            for layer in self.parameterAsLayerList(parameters, pname, context):
+                args += [flag, self.vector_file(layer)]
+        cost = self.raster_file(parameters, "COST", context)
+        if cost:
+            args += ["--cost", cost]
+        self.run_command("export", args, feedback)
+        return {"OUTPUT": out}
+
+
+ALGORITHMS = [Demo, Rasterize, Dataset, Train, Classify, Costmap, Batch, Route, Estimate, ExportNav2, ExportGpx,
+              ExportKml]
