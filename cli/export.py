@@ -25,7 +25,7 @@ def _notes(notes) -> None:
         click.echo(f"note: {as_options(n)}")
 
 
-@command.command(name="nav2")
+@command.command(name="nav2", short_help="ROS 2 Nav2 map, keepout mask and waypoint poses of a cost raster.")
 @click.argument("cost", type=click.Path(dir_okay=False))
 @click.option("--route", type=click.Path(dir_okay=False), default=None,
               help="Route GeoJSON (lrnav-geo route): its waypoints and path as poses in waypoints.yaml.")
@@ -90,8 +90,10 @@ def nav2(cost, route, exclude, safety, zones_crs, mode, free_cost, occupied_cost
         click.echo("  keepout.yaml + keepout.pgm: keepout filter mask of the zones, same grid")
     if "waypoints" in res.files:
         rv = res.route_vertices
+        where = "free cells" if res.rule.mode == "trinary" else "free or graded cells"
+        ok = rv.get("free", 0) + (rv.get("graded", 0) if res.rule.mode == "scale" else 0)
         click.echo(f"  waypoints.yaml: {res.n_waypoints} waypoints and {res.n_poses} poses every {spacing_m:g} m; "
-                   f"route vertices on free cells: {rv.get('free', 0)} of {sum(rv.values())}")
+                   f"route vertices on {where}: {ok} of {sum(rv.values())}")
     d = f.as_dict()
     click.echo(f"  frame.json: map origin (0, 0) = ({f.origin_x:.3f}, {f.origin_y:.3f}) m in {crs_text} "
                f"= lon {d['origin_lon']:.7f}, lat {d['origin_lat']:.7f}; grid convergence "
@@ -99,7 +101,7 @@ def nav2(cost, route, exclude, safety, zones_crs, mode, free_cost, occupied_cost
     _notes(res.notes)
 
 
-@command.command(name="gpx")
+@command.command(name="gpx", short_help="A route and its waypoints as GPX for a handheld GPS.")
 @click.argument("route", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="GPX file to write.")
 def gpx(route, output):
@@ -118,7 +120,7 @@ def gpx(route, output):
                f"{res.n_points} points, {res.length_m:.1f} m ({legs}); no elevation")
 
 
-@command.command(name="kml")
+@command.command(name="kml", short_help="Route, zones and a cost overlay as KML/KMZ for Google Earth.")
 @click.argument("route", type=click.Path(dir_okay=False))
 @click.option("--zones", multiple=True, type=click.Path(dir_okay=False),
               help="Exclusion zones to draw (any vector format and CRS; repeatable).")

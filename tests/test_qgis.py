@@ -330,7 +330,8 @@ def test_plugin_zip_installs_into_a_fresh_profile_and_lists_its_algorithms(plugi
     assert r["module_file"].startswith(str(r["work"] / "profile" / "python" / "plugins" / "lrnav_geo"))
     assert r["metadata_version"] == "0.1.0"
     assert r["provider"] == "lrnav-geo"
-    want = {f"lrnavgeo:{n}" for n in ("rasterize", "dataset", "train", "classify", "costmap", "route", "estimate")}
+    want = {f"lrnavgeo:{n}" for n in ("rasterize", "dataset", "train", "classify", "costmap", "route", "estimate",
+                                      "export_nav2", "export_gpx", "export_kml")}
     assert want <= set(r["algorithms"])
     assert {"START", "VIA", "GOAL"} <= set(r["point_params"])  # points picked on the map
 

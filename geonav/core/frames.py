@@ -35,8 +35,8 @@ from pyproj import CRS, Proj, Transformer
 from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
 
-__all__ = ["MapFrame", "covering_window", "utm_crs_for", "is_metric_projected", "choose_frame_crs", "metric_grid", "path_poses",
-           "yaw_quaternion", "drop_collinear", "grid_convergence_deg", "FRAME_ID"]
+__all__ = ["MapFrame", "covering_window", "crs_label", "utm_crs_for", "is_metric_projected", "choose_frame_crs",
+           "metric_grid", "path_poses", "yaw_quaternion", "drop_collinear", "grid_convergence_deg", "FRAME_ID"]
 
 FRAME_ID = "map"
 _WGS84 = CRS.from_epsg(4326)
@@ -143,7 +143,7 @@ def metric_grid(grid: RasterGrid, crs: CRS, resolution_m: float | None = None) -
         X, Y = Transformer.from_crs(grid.crs, crs, always_xy=True).transform(np.asarray(xs), np.asarray(ys))
     X, Y = np.asarray(X, dtype=np.float64), np.asarray(Y, dtype=np.float64)
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Y))):
-        raise InputError(f"the cost raster's outline does not transform to {_name(crs)}; choose a CRS that covers "
+        raise InputError(f"the cost raster's outline does not transform to {crs_label(crs)}; choose a CRS that covers "
                          "it with `crs`", param="crs")
     left, right = math.floor(X.min() / res) * res, math.ceil(X.max() / res) * res
     bottom, top = math.floor(Y.min() / res) * res, math.ceil(Y.max() / res) * res
@@ -222,7 +222,7 @@ class MapFrame:
 
     def as_dict(self) -> dict:
         lon, lat = Transformer.from_crs(self.crs, _WGS84, always_xy=True).transform(self.origin_x, self.origin_y)
-        return {"frame_id": FRAME_ID, "crs": _name(self.crs), "crs_wkt": self.crs.to_wkt(),
+        return {"frame_id": FRAME_ID, "crs": crs_label(self.crs), "crs_wkt": self.crs.to_wkt(),
                 "origin_x": self.origin_x, "origin_y": self.origin_y,
                 "origin_lon": round(float(lon), 9), "origin_lat": round(float(lat), 9),
                 "resolution_m": self.resolution_m, "width": self.width, "height": self.height,
@@ -326,6 +326,7 @@ def drop_collinear(xy: np.ndarray, tol_m: float = 0.001) -> np.ndarray:
     return np.asarray(keep)
 
 
-def _name(crs: CRS) -> str:
+def crs_label(crs: CRS) -> str:
+    """``EPSG:n`` where the CRS has a code, else its name."""
     epsg = crs.to_epsg()
     return f"EPSG:{epsg}" if epsg else crs.name

@@ -81,7 +81,7 @@ def write_pgm(path: str | os.PathLike, grey: np.ndarray, *, comment: str | None 
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             f.write(head)
-            f.write(g.tobytes(order="C"))
+            f.write(memoryview(g).cast("B"))  # the array's own bytes, no copy
 
 
 def write_png_grey_alpha(path: str | os.PathLike, grey: np.ndarray, alpha: np.ndarray) -> None:

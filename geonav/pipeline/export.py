@@ -25,7 +25,7 @@ from pyproj import CRS, Geod, Transformer
 
 from geonav import __version__
 from geonav.config import MissionProfile
-from geonav.core.frames import (FRAME_ID, MapFrame, choose_frame_crs, covering_window, drop_collinear,
+from geonav.core.frames import (FRAME_ID, MapFrame, choose_frame_crs, covering_window, crs_label, drop_collinear,
                                 is_metric_projected, metric_grid, path_poses)
 from geonav.core.occupancy import (OCCUPIED, UNKNOWN, YAML_THRESHOLDS, OccupancyRule, cheapest_cost,
                                    occupancy_from_cost, occupancy_from_severity, pixels_from_occupancy,
@@ -176,7 +176,7 @@ def export_nav2(cost: str | os.PathLike, outdir: str | os.PathLike, *, route: st
                                 write_waypoints_yaml)
     from geonav.io.profiles import load_profile
     from geonav.io.rasters import open_raster, read_window
-    from geonav.pipeline.route import _check_cost_raster, _crs_name
+    from geonav.io.costfile import check_cost_raster
 
     t0 = time.perf_counter()
     _check_count(max_cells, "max_cells")
@@ -195,7 +195,7 @@ def export_nav2(cost: str | os.PathLike, outdir: str | os.PathLike, *, route: st
         except MissingCRS:
             raise MissingCRS(f"{cost} has no CRS; give it one first, e.g. gdal_edit.py -a_srs EPSG:xxxx "
                              f"{os.path.basename(cost)}") from None
-        _check_cost_raster(src.dataset, cost)
+        check_cost_raster(src.dataset, cost)
         grid = src.grid
         rule = _rule(mode, free_cost, occupied_cost, prof, src.dataset.tags())
         frame_crs, reason = choose_frame_crs(grid, crs)
@@ -210,11 +210,11 @@ def export_nav2(cost: str | os.PathLike, outdir: str | os.PathLike, *, route: st
                              f"raise `max_cells`", param="max_cells")
         if not is_metric_projected(grid.crs):
             kind = "lon/lat" if grid.crs.is_geographic else "not in metres"
-            notes.append(f"{cost} is in {_crs_name(grid.crs)} ({kind}): the map is reprojected to metres, "
-                         f"{_crs_name(frame_crs)} ({frame_crs.name}, {reason}), {target.res[0]:g} m cells")
+            notes.append(f"{cost} is in {crs_label(grid.crs)} ({kind}): the map is reprojected to metres, "
+                         f"{crs_label(frame_crs)} ({frame_crs.name}, {reason}), {target.res[0]:g} m cells")
         elif resampled:
-            notes.append(f"{cost} is resampled from {_crs_name(grid.crs)} at {grid.res[0]:g} m to "
-                         f"{_crs_name(frame_crs)} at {target.res[0]:g} m cells (each cell the most severe of the "
+            notes.append(f"{cost} is resampled from {crs_label(grid.crs)} at {grid.res[0]:g} m to "
+                         f"{crs_label(frame_crs)} at {target.res[0]:g} m cells (each cell the most severe of the "
                          "cost pixels it covers)")
         for n in notes:
             log.info(n)
@@ -262,7 +262,7 @@ def export_nav2(cost: str | os.PathLike, outdir: str | os.PathLike, *, route: st
     occ_t, free_t = YAML_THRESHOLDS[mode]
     head = [f"lrnav-geo {__version__} export nav2 of {os.path.basename(cost)} (docs/guide-export.md)",
             f"occupancy: {rule.describe()}",
-            f"frame: {_crs_name(frame.crs)} shifted by ({frame.origin_x!r}, {frame.origin_y!r}) m: see frame.json"]
+            f"frame: {crs_label(frame.crs)} shifted by ({frame.origin_x!r}, {frame.origin_y!r}) m: see frame.json"]
     grey, alpha = pixels_from_occupancy(occ, mode)
     if mode == "scale":
         write_png_grey_alpha(files["map_image"], grey, alpha)
@@ -311,7 +311,7 @@ def export_nav2(cost: str | os.PathLike, outdir: str | os.PathLike, *, route: st
                  "axes": "x = X - origin_x (grid east), y = Y - origin_y (grid north), metres, in crs",
                  "yaw": "radians, counter-clockwise from +x (grid east), ROS REP 103",
                  "map_origin": [0.0, 0.0, 0.0],
-                 "source": {"cost": os.path.basename(cost), "crs": _crs_name(grid.crs), "resampled": resampled,
+                 "source": {"cost": os.path.basename(cost), "crs": crs_label(grid.crs), "resampled": resampled,
                             "frame_crs_from": reason},
                  "occupancy": {**rule.as_dict(), "occupied_thresh": occ_t, "free_thresh": free_t},
                  "files": {k: os.path.basename(v) for k, v in {**written, "map_yaml": files["map_yaml"]}.items()},
@@ -417,7 +417,6 @@ def _counts(occ: np.ndarray) -> dict[str, int]:
 def _route_in_frame(rf, frame: MapFrame, cost_crs: CRS, route_path: str, cost_path: str):
     """The route's legs as vertex arrays in the map frame (metres), and a note when the route is in (or was
     planned on) another CRS than the cost raster's."""
-    from geonav.pipeline.route import _crs_name
     tr = Transformer.from_crs(_WGS84, frame.crs, always_xy=True)
     legs = []
     for lonlat, _props in rf.legs:
@@ -433,11 +432,11 @@ def _route_in_frame(rf, frame: MapFrame, cost_crs: CRS, route_path: str, cost_pa
                           f"{cost_path}; export the cost raster the route was planned on")
     note = None
     if not rf.crs.equals(_WGS84, ignore_axis_order=True) and not _same(rf.crs, cost_crs):
-        note = (f"{route_path} is in {_crs_name(rf.crs)}, the cost map {cost_path} in {_crs_name(cost_crs)}: the route "
+        note = (f"{route_path} is in {crs_label(rf.crs)}, the cost map {cost_path} in {crs_label(cost_crs)}: the route "
                 "is reprojected")
     elif rf.planned_crs is not None and not _same(rf.planned_crs, cost_crs):
-        note = (f"{route_path} was planned on a raster in {_crs_name(rf.planned_crs)}, the cost map {cost_path} is in "
-                f"{_crs_name(cost_crs)}: the route is reprojected")
+        note = (f"{route_path} was planned on a raster in {crs_label(rf.planned_crs)}, the cost map {cost_path} is in "
+                f"{crs_label(cost_crs)}: the route is reprojected")
     return legs, note
 
 

@@ -26,6 +26,7 @@ from geonav.core.route import CostPatch, Leg, Route, measure_path, plan_route
 from geonav.errors import ExtentError, InputError
 from geonav.grid import RasterGrid, Window
 from geonav.io.geojson import read_route, write_route
+from geonav.io.costfile import check_cost_raster as _check_cost_raster
 from geonav.io.rasters import open_raster, read_window
 
 log = logging.getLogger(__name__)
@@ -373,37 +374,6 @@ def _warm_up_search():
     t = threading.Thread(target=warm_up, name="lrnav-numba-warm-up", daemon=True)
     t.start()
     return t
-
-
-def _check_cost_raster(dataset, cost_path: str, *, c_min: float | None = None, allow_low_cost: bool = False) -> None:
-    """Refuse rasters that are plainly not a cost raster: several bands, a probability GeoTIFF, or values
-    that look like probabilities (all in [0, 1], some below the profile's cost floor ``c_min``), read on a
-    decimated view (the overviews, at most 512 x 512 pixels)."""
-    tags = dataset.tags()
-    probs = "lrnav_mode" in tags and "lrnav_weights" not in tags
-    if dataset.count != 1 or probs:
-        names = ", ".join(d or f"band {i + 1}" for i, d in enumerate(dataset.descriptions))
-        kind = "a probability GeoTIFF" if probs else f"{dataset.count} bands ({names})"
-        raise InputError(f"{cost_path} is {kind}, not a one-band cost raster (cost per metre); make one with "
-                         f"'lrnav-geo costmap' (geonav.recompute_cost) from the probabilities and a mission profile, "
-                         f"or classify with a cost output (`cost_path`)")
-    if c_min is None:
-        return
-    step = max(1, -(-max(dataset.height, dataset.width) // 512))
-    shape = (max(1, dataset.height // step), max(1, dataset.width // step))
-    with np.errstate(invalid="ignore"):
-        v = dataset.read(1, out_shape=shape, masked=True).astype(np.float64).filled(np.nan)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return
-    lo, hi = float(v.min()), float(v.max())
-    if lo < c_min and lo >= 0 and hi <= 1 and not allow_low_cost:
-        raise InputError(f"{cost_path}: every cost lies in 0..1 ({lo:.3g}..{hi:.3g}) and some are below the profile's "
-                         f"cost floor c_min = {c_min:g}: this looks like a probability raster, not cost per metre; "
-                         "make a cost raster with 'lrnav-geo costmap' (geonav.recompute_cost) from the probabilities, "
-                         "or pass `allow_low_cost` if these really are costs per metre", param="allow_low_cost")
-    if lo < c_min:
-        log.warning("%s: costs as low as %.3g per metre, below the profile's cost floor c_min = %g", cost_path, lo, c_min)
 
 
 def _zones(paths, grid: RasterGrid, kind: str, zones_crs) -> np.ndarray | None:
