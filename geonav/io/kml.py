@@ -195,7 +195,7 @@ def _finish(kml: bytes, *, name: str, description: str, overlay: Overlay | None,
             if line.find(q("tessellate")) is None:
                 line.insert(0, ET.Element(q("tessellate")))
                 line[0].text = "1"
-    for parent in root.iter():
+    for parent in list(root.iter()):
         for ext in parent.findall(q("ExtendedData")):
             for sd in ext.iter(q("SchemaData")):
                 for d in sd.findall(q("SimpleData")):
