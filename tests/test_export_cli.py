@@ -30,9 +30,17 @@ HIGH_COST = 45.0
 def demo(tmp_path_factory) -> dict:
     """The demo pipeline's cost.tif and route.geojson (small settings), and its exclusion zone."""
     from geonav.pipeline.demo import DemoPlan, default_samples_dir, run_demo
-    plan = dataclasses.replace(DemoPlan(), count=4000, epochs=1)
+    plan = dataclasses.replace(DemoPlan(), epochs=1, minutes=0.2)
     out = tmp_path_factory.mktemp("export_demo")
     res = run_demo(out, plan=plan, device="cpu")
+    # The context network classifies every pixel (no nodata border as the 29-px network left): a nodata strip
+    # along the north edge, away from the route, stands for one so that "nodata is unknown" is exercised.
+    import rasterio
+    with rasterio.open(res.files["cost"], "r+", IGNORE_COG_LAYOUT_BREAK="YES") as ds:
+        assert np.isnan(ds.nodata)
+        strip = ds.read(1, window=((0, 6), (0, ds.width)))
+        strip[:] = np.nan
+        ds.write(strip, 1, window=((0, 6), (0, ds.width)))
     return {"dir": out, "cost": Path(res.files["cost"]), "route": Path(res.files["route"]),
             "zone": default_samples_dir() / plan.exclusion, "profile": default_samples_dir() / plan.profile}
 
