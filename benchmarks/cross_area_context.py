@@ -173,18 +173,24 @@ def test_area(bundle, area: str, gsd: float, *, seed: int = 0, adapt: str = "non
     cr, ct = np.concatenate(cal_raw), np.concatenate(cal_t)
     pick = rng.choice(len(ct), size=min(500, len(ct)), replace=False)
     tgt = lambda y: np.where(np.arange(2)[None] == y[:, None], 1.0, -1.0)  # noqa: E731
-    ece = floor = None
+    ece = floor = ba_cal = ba_half = None
     try:
         cal = fit_calibration(cr[pick], tgt(ct[pick]), exclusive=True)
         tr, tt = np.concatenate(test_p), np.concatenate(test_t)
         pc = cal.apply(tr, axis=1)
         ece = float(np.mean(expected_calibration_error(pc, tgt(tt))))
+        # with those <= 500 target pixels: decisions by the calibrated posteriors divided by the class shares of the
+        # 500 (the balanced-accuracy-optimal rule), and the raw decisions, both on the test half
+        prior = np.maximum(np.bincount(ct[pick], minlength=2) / len(pick), 1e-6)
+        ba_cal = balanced_accuracy(confusion(np.argmax(pc / prior, 1), tt, 2))
+        ba_half = balanced_accuracy(confusion(np.argmax(tr, 1), tt, 2))
         # the ECE a perfectly calibrated model would show on this many pixels: labels drawn from its own probabilities
         floor = float(np.mean([np.mean(expected_calibration_error(pc, tgt(np.where(rng.random(len(pc)) < pc[:, 0], 0, 1))))
                                for _ in range(20)]))
     except Exception as exc:  # noqa: BLE001 - a class missing from 500 pixels: reported, not fatal
         print(f"    no target calibration: {exc}")
     return {"balanced_accuracy": ba, "ece_target_cal": ece, "ece_floor": floor, "pixels": int(conf.sum()),
+            "ba_test_half": ba_half, "ba_target_cal": ba_cal,
             "recall_building": float(conf[0, 0] / max(conf[0].sum(), 1)), "recall_other": float(conf[1, 1] / max(conf[1].sum(), 1))}
 
 
@@ -250,6 +256,7 @@ def run_loao(args) -> list[dict]:
                 print(f"{held:<14} {arch:<9} seed {seed}  BA {res['balanced_accuracy']:.3f}  "
                       f"(building {res['recall_building']:.3f}, other {res['recall_other']:.3f})  "
                       f"ECE tgt-cal {res['ece_target_cal'] if res['ece_target_cal'] is None else round(res['ece_target_cal'], 3)}"
+                      f"  BA tgt-cal {res['ba_target_cal'] if res['ba_target_cal'] is None else round(res['ba_target_cal'], 3)}"
                       f"  {secs:.0f} s", flush=True)
     return rows
 
