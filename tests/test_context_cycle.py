@@ -94,3 +94,20 @@ def test_simulate_with_the_context_network(ctx_model, run_cli, tmp_path):
     from geonav import load_model
     from geonav.ml.context import ContextNet
     assert isinstance(load_model(out / "model_final.lrnav").net, ContextNet)
+
+
+def test_update_on_an_image_smaller_than_its_chips_names_the_size_not_a_missing_option(ctx_model, run_cli, tmp_path):
+    import rasterio
+    from rasterio.windows import Window
+    d, model = ctx_model
+    small = tmp_path / "small.tif"
+    with rasterio.open(MA_IMAGE) as src:
+        win = Window(400, 400, 300, 60)  # 60 rows at 1 m, with buildings: under one 128 px chip
+        with rasterio.open(small, "w", **(src.profile | {"width": 300, "height": 60, "transform": src.window_transform(win)})) as dst:
+            dst.write(src.read(window=win))
+    out = tmp_path / "u.lrnav"
+    code, _, err = run_cli("update", model, MA_LABELS, "--image", small, *TRUTH, "-o", out, "--device", "cpu")
+    lines = err.strip().splitlines()
+    assert code == 1 and len(lines) == 1, err
+    assert "small.tif" in lines[0] and "128 px chips" in lines[0] and "--chip-px" not in lines[0]
+    assert not out.exists()

@@ -210,7 +210,16 @@ def update_context_model(bundle, model: str, image, labels, opts, output: str, *
         cfg = ChipsConfig(chip_px=s, split=SplitSpec("blocks", split_block_px=s, test_share=0.3, calibration_share=0.2),
                           validation_share=0.2, seed=config.seed, background=background, gsd_m=bundle.gsd_m,
                           bands=",".join(str(b) for b in bundle.bands), raster_crs=raster_crs, min_labelled=0.02)
-        build = make_chips([ImagePair(os.fspath(image), None if labels is None else os.fspath(labels))], opts, cfg, path)
+        try:
+            build = make_chips([ImagePair(os.fspath(image), None if labels is None else os.fspath(labels))], opts, cfg,
+                               path)
+        except InputError as exc:
+            if exc.param != "chip_px":
+                raise
+            # update's chip side is fixed (its memory keeps chips of that side): the fix is a larger image
+            raise InputError(f"{os.fspath(image)} is smaller than the {s} px chips update cuts at the model's "
+                             f"{bundle.gsd_m:g} m; give labels on an image of at least {s} x {s} px at that GSD "
+                             f"({s * bundle.gsd_m:g} m a side)", param="image") from None
         cs = read_chips(path)
         names = cs.class_names
         extra = [n for n in names if n not in bundle.class_names]
