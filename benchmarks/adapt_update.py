@@ -8,7 +8,7 @@ Usage::
 atlanta --work DIR`` keeps ``DIR/context-atlanta-0.lrnav``). The area's first image is cut: its top ``--share`` (default half)
 of rows (a new GeoTIFF, native resolution) goes to ``lrnav-geo update`` with the area's labels (the command
 keeps only the labels on that image, splits them into its own training, test and calibration parts and keeps
-no memory); the bottom half is never seen and is scored pixel by pixel at ``--gsd``, before and after, with the
+no memory); the rows below it are never seen and are scored pixel by pixel at ``--gsd``, before and after, with the
 decisions of ``cross_area_context.py`` (argmax of the raw outputs) and the BA of the calibrated model with its
 probabilities divided by the calibration's class shares.
 """
@@ -67,8 +67,8 @@ def main() -> int:
     cmd += ["--epochs", str(args.epochs)] if args.epochs else []
     subprocess.run(cmd, check=True)
     px, valid, y = truth(img, lab, field, classes, args.gsd)
-    half = px.shape[1] // 2
-    bottom = px[:, half:], valid[half:], y[half:]
+    first = int(np.ceil(args.share * px.shape[1])) + 1  # the rows below the part given to update
+    bottom = px[:, first:], valid[first:], y[first:]
     before, after = score(load_model(args.model), *bottom), score(load_model(out), *bottom)
     res = {"area": args.area, "share": args.share, "rows_for_update": rows, "before": before, "after": after}
     print(json.dumps(res))

@@ -111,3 +111,13 @@ def test_update_on_an_image_smaller_than_its_chips_names_the_size_not_a_missing_
     assert code == 1 and len(lines) == 1, err
     assert "small.tif" in lines[0] and "128 px chips" in lines[0] and "--chip-px" not in lines[0]
     assert not out.exists()
+    # one row of chips: too few to hold training, validation and test chips apart
+    with rasterio.open(MA_IMAGE) as src:
+        win = Window(400, 400, 260, 140)
+        with rasterio.open(small, "w", **(src.profile | {"width": 260, "height": 140, "transform": src.window_transform(win)})) as dst:
+            dst.write(src.read(window=win))
+    code, _, err = run_cli("update", model, MA_LABELS, "--image", small, *TRUTH, "-o", out, "--device", "cpu")
+    lines = err.strip().splitlines()
+    assert code == 1 and len(lines) == 1, err
+    assert "too few 128 px chips" in lines[0] and "--chip-px" not in lines[0]
+    assert not out.exists()

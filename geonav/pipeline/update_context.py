@@ -214,12 +214,16 @@ def update_context_model(bundle, model: str, image, labels, opts, output: str, *
             build = make_chips([ImagePair(os.fspath(image), None if labels is None else os.fspath(labels))], opts, cfg,
                                path)
         except InputError as exc:
-            if exc.param != "chip_px":
-                raise
             # update's chip side is fixed (its memory keeps chips of that side): the fix is a larger image
-            raise InputError(f"{os.fspath(image)} is smaller than the {s} px chips update cuts at the model's "
-                             f"{bundle.gsd_m:g} m; give labels on an image of at least {s} x {s} px at that GSD "
-                             f"({s * bundle.gsd_m:g} m a side)", param="image") from None
+            if exc.param == "chip_px":
+                raise InputError(f"{os.fspath(image)} is smaller than the {s} px chips update cuts at the model's "
+                                 f"{bundle.gsd_m:g} m; give labels on an image of at least {s} x {s} px at that GSD "
+                                 f"({s * bundle.gsd_m:g} m a side)", param="image") from None
+            if exc.param == "split" and "no chip falls in the" in str(exc):
+                raise InputError(f"{os.fspath(image)}: its labels give too few {s} px chips (at the model's "
+                                 f"{bundle.gsd_m:g} m) to hold training, validation and test chips apart; give labels "
+                                 f"on a larger image (a few times {s * bundle.gsd_m:g} m a side)", param="image") from None
+            raise
         cs = read_chips(path)
         names = cs.class_names
         extra = [n for n in names if n not in bundle.class_names]
