@@ -1,6 +1,7 @@
 """Lazy routing (``route --model``) against classify-everything-then-route, in one run.
 
-Usage: ``.venv/bin/python benchmarks/bench_lazy.py [--side 5000] [--mode fast] [--epochs 6] [--json out.json]
+Usage: ``.venv/bin/python benchmarks/bench_lazy.py [--side 5000] [--mode dense] [--precision auto] [--epochs 6]
+[--cases short,diagonal,weak,featureless] [--restarted] [--blocks 64,128,256] [--json out.json]
 [--figure docs/img/lazy_coverage.png]``
 
 Set-up (in a temporary folder): the Massachusetts tile's buildings are rasterised, a Method B dataset
@@ -11,11 +12,16 @@ into a ``--side`` x ``--side`` px tiled GeoTIFF (0.8 m pixels). The demo mission
 Measured, each in the same process, with a fresh engine per case and no block cache:
 
 1. baseline: ``classify_image`` of the whole scene with a cost raster (``--mode``) + ``route_on_raster``;
-2. lazy: ``route_from_image`` (same mode), exact: its cost and path are compared with the baseline's;
+2. lazy: ``route_from_image`` (same mode, same precision), exact: its cost and path are compared with the
+   baseline's; with ``--restarted`` also the previous method (every round a whole new search) on the
+   same engine, for the measure-and-pick of issue 27;
 
 for (a) a route of about 2.5 km inside the scene, (b) the scene's full diagonal, (c) the weak model on
 route (a), (d) a featureless scene (uniform grey with sensor noise) on route (a). Reported: classified
-share, blocks, rounds, wall time of each and the ratio lazy / baseline.
+share, blocks, rounds, wall time of each and the ratio lazy / baseline, the per-round blocks, classify
+and search seconds, and the seconds per classified block in both runs (the halo share of the lazy
+blocks against the baseline's compute tiles). ``--blocks`` repeats case (a) with other processing
+block sizes (the block-size default). The CPU is printed (model name and bf16/AMX flags).
 """
 from __future__ import annotations
 
@@ -88,7 +94,19 @@ def lonlat(img: str, r: int, c: int):
         return Transformer.from_crs(ds.crs, "EPSG:4326", always_xy=True).transform(x, y)
 
 
-def run_case(name, model, img, tmp, start_rc, goal_rc, mode, block_px, figure=None) -> dict:
+def cpu_name() -> str:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return "unknown CPU"
+    name = next((ln.split(":", 1)[1].strip() for ln in text.splitlines() if ln.startswith("model name")), "unknown CPU")
+    flags = next((ln.split(":", 1)[1].split() for ln in text.splitlines() if ln.startswith("flags")), [])
+    have = [f for f in ("avx512f", "avx512_bf16", "amx_bf16") if f in flags]
+    return f"{name} ({os.cpu_count()} cores; {', '.join(have) or 'no avx512'})"
+
+
+def run_case(name, model, img, tmp, start_rc, goal_rc, mode, block_px, figure=None, precision="auto",
+             restarted=False) -> dict:
     from geonav.io.profiles import load_profile
     from geonav.ml.bundle import load_model
     from geonav.pipeline.classify import BlockEngine, classify_image
@@ -100,20 +118,32 @@ def run_case(name, model, img, tmp, start_rc, goal_rc, mode, block_px, figure=No
     s, g = lonlat(img, *start_rc), lonlat(img, *goal_rc)
     probs, cost = os.path.join(tmp, f"{name}_p.tif"), os.path.join(tmp, f"{name}_c.tif")
     t0 = time.perf_counter()
-    eng = BlockEngine(bundle, mode=mode, device="cpu")
-    classify_image(bundle, img, probs, mode=mode, cost_path=cost, cost_profile=prof.cost, engine=eng, quicklook=False)
+    eng = BlockEngine(bundle, mode=mode, device="cpu", precision=precision)
+    res = classify_image(bundle, img, probs, mode=mode, cost_path=cost, cost_profile=prof.cost, engine=eng,
+                         quicklook=False)
     t_cls = time.perf_counter() - t0
     ref = route_on_raster(cost, start=s, goal=g, profile=prof)
     t_base = time.perf_counter() - t0
     t0 = time.perf_counter()
-    eng2 = BlockEngine(bundle, mode=mode, device="cpu")
+    eng2 = BlockEngine(bundle, mode=mode, device="cpu", precision=precision)
     cov = figure and os.path.join(tmp, f"{name}_cov.tif")
     lazy = route_from_image(bundle, img, start=s, goal=g, profile=prof, mode=mode, block_px=block_px, engine=eng2,
-                            coverage=cov)
+                            coverage=cov, precision=precision)
     t_lazy = time.perf_counter() - t0
+    old = None
+    if restarted:  # the previous method, same engine (its blocks computed again: no cache)
+        t1 = time.perf_counter()
+        eng3 = BlockEngine(bundle, mode=mode, device="cpu", precision=precision)
+        o = route_from_image(bundle, img, start=s, goal=g, profile=prof, mode=mode, block_px=block_px, engine=eng3,
+                             precision=precision, repair=False)
+        old = {"lazy_s": round(time.perf_counter() - t1, 2), "search_s": round(o.stats.search_s, 2),
+               "classify_s": round(o.stats.classify_s, 2), "rounds": o.stats.rounds,
+               "expanded": sum(r["expanded"] for r in o.stats.per_round),
+               "same_path": bool(np.array_equal(o.route.rows, ref.route.rows) and np.array_equal(o.route.cols, ref.route.cols))}
     for p in (probs, cost):
         os.remove(p)
     R, L = ref.route, lazy.route
+    rep = lazy.report()
     rel = abs(L.total("cost") - R.total("cost")) / R.total("cost")
     same = bool(np.array_equal(R.rows, L.rows) and np.array_equal(R.cols, L.cols))
     if figure:
@@ -124,7 +154,11 @@ def run_case(name, model, img, tmp, start_rc, goal_rc, mode, block_px, figure=No
            "time_ratio": round(t_lazy / t_base, 3), "classified_share": round(lazy.classified_share, 4),
            "blocks": f"{lazy.blocks_classified}/{lazy.stats.blocks_total}", "rounds": lazy.stats.rounds,
            "lazy_classify_s": round(lazy.stats.classify_s, 2), "lazy_search_s": round(lazy.stats.search_s, 2),
-           "floor": round(lazy.floor, 3), "cost_rel_diff": rel, "same_path": same}
+           "floor": round(lazy.floor, 3), "cost_rel_diff": rel, "same_path": same,
+           "precision": lazy.precision, "baseline_s_per_block": round(t_cls / max(res.n_blocks, 1), 4),
+           "baseline_blocks": res.n_blocks, "lazy_s_per_block": rep["classify_s_per_block"],
+           "expanded": sum(r["expanded"] for r in lazy.stats.per_round), "per_round": rep["per_round"],
+           "restarted": old}
     print(json.dumps(out), flush=True)
     return out
 
@@ -132,7 +166,11 @@ def run_case(name, model, img, tmp, start_rc, goal_rc, mode, block_px, figure=No
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--side", type=int, default=5000)
-    ap.add_argument("--mode", choices=["dense", "fast"], default="fast")
+    ap.add_argument("--mode", choices=["dense", "fast"], default="dense")
+    ap.add_argument("--precision", choices=["fp32", "bf16", "auto"], default="auto",
+                    help="CNN precision of both runs (default auto, the CLI's default)")
+    ap.add_argument("--restarted", action="store_true", help="also time the previous method (no search repair)")
+    ap.add_argument("--blocks", default="", help="also run case 'short' with these block sizes, e.g. 64,128,256")
     ap.add_argument("--block", type=int, default=None, help="processing block (default 128 dense, 64 fast)")
     ap.add_argument("--epochs", type=int, default=6)
     ap.add_argument("--threads", type=int, default=2)
@@ -158,22 +196,34 @@ def main() -> int:
         scene = os.path.join(tmp, "scene.tif")
         write_scene(scene, side)
         cases = args.cases.split(",")
+        kw = dict(precision=args.precision, restarted=args.restarted)
+        print(f"CPU: {cpu_name()}", flush=True)
         if "short" in cases:
-            results.append(run_case("short", good, scene, tmp, *short, args.mode, block, figure=args.figure))
+            results.append(run_case("short", good, scene, tmp, *short, args.mode, block, figure=args.figure, **kw))
         if "diagonal" in cases:
-            results.append(run_case("diagonal", good, scene, tmp, *diag, args.mode, block))
+            results.append(run_case("diagonal", good, scene, tmp, *diag, args.mode, block, **kw))
         if "weak" in cases:
-            results.append(run_case("weak", weak, scene, tmp, *short, args.mode, block))
+            results.append(run_case("weak", weak, scene, tmp, *short, args.mode, block, **kw))
         if "featureless" in cases:
             flat = os.path.join(tmp, "flat.tif")
             featureless(flat, side)
-            results.append(run_case("featureless", good, flat, tmp, *short, args.mode, block))
-    print(f"\nscene {side}x{side} px (0.8 m), mode {args.mode}, blocks {block} px, {args.threads} threads")
+            results.append(run_case("featureless", good, flat, tmp, *short, args.mode, block, **kw))
+        for b in [int(v) for v in args.blocks.split(",") if v]:
+            results.append(run_case(f"short@{b}", good, scene, tmp, *short, args.mode, b, precision=args.precision))
+    print(f"\nscene {side}x{side} px (0.8 m), mode {args.mode}, precision {args.precision}, blocks {block} px, "
+          f"{args.threads} threads, CPU {cpu_name()}")
     print(f"{'case':12s} {'route_m':>8s} {'share':>7s} {'blocks':>10s} {'rounds':>6s} {'base_s':>7s} {'lazy_s':>7s} "
-          f"{'ratio':>6s} {'same':>5s}")
+          f"{'(cls + search)':>15s} {'ratio':>6s} {'same':>5s} {'s/blk base':>10s} {'s/blk lazy':>10s} {'restarted_s':>11s}")
     for r in results:
+        old = r.get("restarted")
         print(f"{r['case']:12s} {r['route_m']:8.0f} {r['classified_share']:7.1%} {r['blocks']:>10s} {r['rounds']:6d} "
-              f"{r['baseline_s']:7.1f} {r['lazy_s']:7.1f} {r['time_ratio']:6.2f} {str(r['same_path']):>5s}")
+              f"{r['baseline_s']:7.1f} {r['lazy_s']:7.1f} {r['lazy_classify_s']:7.1f}+{r['lazy_search_s']:<7.1f} "
+              f"{r['time_ratio']:6.2f} {str(r['same_path']):>5s} {r['baseline_s_per_block']:10.4f} "
+              f"{(r['lazy_s_per_block'] or 0):10.4f} {(old['lazy_s'] if old else float('nan')):11.1f}")
+    for r in results:
+        print(f"\n{r['case']}: per round (blocks classified after it, classify s, search s, expansions)")
+        print("  " + "  ".join(f"{p['round']}:{p['blocks']}/{p['classify_s']:.2f}/{p['search_s']:.2f}/{p['expanded']}"
+                               for p in r["per_round"]))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     return 0

@@ -104,10 +104,7 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, pre
         render_route(summary, title=f"wrote {summary.out_path}" + "".join(f" and {p}" for p in extra))
         echo_precision(summary.precision, summary.precision_reason, precision)
         rep = summary.report()
-        click.echo(f"classified {rep['classified_share']:.1%} of the image: {rep['blocks_classified']} of "
-                   f"{rep['blocks_total']} blocks of {rep['block_px']} px now, {rep['blocks_from_cache']} from the "
-                   f"cache, in {rep['seconds']:.1f} s ({rep['classify_s']:.1f} s classifying, {rep['search_s']:.1f} s "
-                   f"searching, {rep['rounds']} rounds)")
+        render_lazy_report(rep)
         return
     with progress("routing", unit="leg") as cb:
         summary = route_on_raster(cost, start=s, goal=g, via=v, crs=crs, points=points, order_field=order_field,
@@ -115,6 +112,22 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, pre
                                   profile=profile, connectivity=int(connectivity), out=output, gpkg=gpkg,
                                   allow_low_cost=allow_low_cost, progress=cb)
     render_route(summary, title=f"wrote {summary.out_path}" + (f" and {summary.gpkg_path}" if summary.gpkg_path else ""))
+
+
+def render_lazy_report(rep: dict) -> None:
+    """Per-round table, the classified share and the time against classifying everything first."""
+    rows = [[r["round"], r["leg"], r["blocks"], f"{r['classify_s']:.2f}", f"{r['search_s']:.2f}"] for r in rep["per_round"]]
+    if len(rows) > 1:
+        echo_table(["round", "leg", "blocks classified after it", "classify_s", "search_s"], rows,
+                   title="search rounds (each round's route crossed these unclassified blocks; the last crosses none)")
+    click.echo(f"classified {rep['classified_share']:.1%} of the image: {rep['blocks_classified']} of "
+               f"{rep['blocks_total']} blocks of {rep['block_px']} px now, {rep['blocks_from_cache']} from the "
+               f"cache, in {rep['seconds']:.1f} s ({rep['classify_s']:.1f} s classifying, {rep['search_s']:.1f} s "
+               f"searching, {rep['rounds']} rounds)")
+    if rep.get("classify_all_estimate_s"):
+        est = rep["classify_all_estimate_s"]
+        click.echo(f"classifying all {rep['blocks_total']} blocks at this run's rate ({rep['classify_s_per_block']:.3f} s "
+                   f"per block) would take about {est:.1f} s before routing: this run took {rep['seconds'] / est:.2f}x that")
 
 
 def render_route(summary, *, title: str) -> None:

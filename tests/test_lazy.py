@@ -9,9 +9,9 @@ from scipy.optimize import linprog
 
 from geonav.core.calibration import Calibration
 from geonav.core.cost import cost_from_probability
-from geonav.core.lazy import LazyCost, cost_floor, path_cells, probability_range, route_lazily
+from geonav.core.lazy import LazyCost, LazyStats, cost_floor, path_cells, probability_range, route_lazily
 from geonav.core.route import CostPatch, plan_route
-from geonav.errors import NoRouteError
+from geonav.errors import InputError, NoRouteError
 from geonav.grid import RasterGrid
 
 
@@ -124,8 +124,47 @@ def test_a_wall_found_lazily_gives_no_route():
 def test_a_floor_above_a_real_cost_is_detected():
     true = np.full((32, 32), 2.0, np.float32)
     lazy, _ = _lazy_for(true, 16, floor=3.0)
-    route_lazily(_grid(32, 32), [(1, 1), (30, 30)], lazy)
+    route_lazily(_grid(32, 32), [(1, 1), (30, 30)], lazy, repair=False)
     assert lazy.violations > 0
+    lazy, _ = _lazy_for(true, 16, floor=3.0)
+    with pytest.raises(InputError, match="less than the assumed floor"):  # the repaired search stops at once
+        route_lazily(_grid(32, 32), [(1, 1), (30, 30)], lazy)
+    assert lazy.violations > 0
+
+
+@pytest.mark.parametrize("seed,connectivity,eps,max_full_px", [(10, 8, 1.0, 16_000_000), (11, 16, 1.0, 16_000_000),
+                                                               (12, 8, 2.0, 16_000_000), (13, 8, 1.0, 4000),
+                                                               (14, 16, 1.5, 4000)])
+def test_repaired_rounds_equal_restarted_rounds_and_the_full_route(seed, connectivity, eps, max_full_px):
+    """Continuing each leg's search from round to round (weighted rounds first with ``eps``, windows
+    that grow with ``max_full_px``) gives the route of searching afresh every round, and of the full grid."""
+    true = _true_cost(200, 220, seed)
+    grid = _grid(*true.shape)
+    rng = np.random.default_rng(seed)
+    wp = []
+    while len(wp) < 3:
+        r, c = int(rng.integers(0, 200)), int(rng.integers(0, 220))
+        if np.isfinite(true[r, c]):
+            wp.append((r, c))
+    ref = plan_route(grid, wp, _full_patch(true), connectivity=connectivity, max_full_px=max_full_px,
+                     c_floor=6.0)
+    old, _ = _lazy_for(true, 16)
+    restarted = route_lazily(grid, wp, old, connectivity=connectivity, max_full_px=max_full_px, repair=False)
+    lazy, _ = _lazy_for(true, 16)
+    stats = LazyStats()
+    got = route_lazily(grid, wp, lazy, connectivity=connectivity, max_full_px=max_full_px, eps=eps, stats=stats)
+    for r in (restarted, got):
+        assert r.total("cost") == pytest.approx(ref.total("cost"), rel=1e-9)
+        assert np.array_equal(r.rows, ref.rows) and np.array_equal(r.cols, ref.cols)
+        for a, b in zip(r.legs, ref.legs):
+            assert (a.length_m, a.time_s, a.energy_kj) == pytest.approx((b.length_m, b.time_s, b.energy_kj), rel=1e-9)
+    if eps == 1.0:  # the same rounds, the same blocks
+        assert np.array_equal(lazy.known, old.known)
+    assert stats.rounds == len(stats.per_round) >= 2
+    wp_blocks = len({(r // 16, c // 16) for r, c in wp})
+    assert lazy.known.sum() == wp_blocks + sum(r["new_blocks"] for r in stats.per_round)
+    assert all(r["search_s"] >= 0 and r["classify_s"] >= 0 for r in stats.per_round)
+    assert stats.per_round[-1]["new_blocks"] == 0
 
 
 def test_path_cells_adds_the_knight_move_middles():

@@ -22,8 +22,8 @@ PROFILE = SAMPLES / "demo" / "mission.toml"
 H, W = 384, 512  # a crop of the Massachusetts tile: 3 x 4 processing blocks of 128 px
 
 
-def _bundle(**kw):
-    b = make_bundle(3, **{"classes": ("building", "other"), **kw})
+def _bundle(seed: int = 3, **kw):
+    b = make_bundle(seed, **{"classes": ("building", "other"), **kw})
     g = np.linspace(-1.7159, 1.7159, 9)
     b.calibration = Calibration(grid=g, table=np.stack([np.linspace(0.02, 0.97, 9), np.linspace(0.04, 0.95, 9)]),
                                 prior=np.full(2, 0.5), exclusive=True)
@@ -288,3 +288,106 @@ def test_recost_window_of_a_per_image_model_equals_classify_array(scene):
                         block_px=128, device="cpu", norm=band_stats(pixels, valid))
     ref = want.values if hasattr(want, "values") else np.asarray(want)
     np.testing.assert_array_equal(got.probs, ref[:, 100:220, 150:350])
+
+
+@pytest.fixture(scope="module")
+def weak(scene):
+    """A less sure model (narrow calibration tables: a higher floor, costs near c_unknown) and its cost raster."""
+    from geonav.io.profiles import load_profile
+    from geonav.pipeline.classify import classify_image
+
+    b = _bundle(seed=3)
+    g = np.linspace(-1.7159, 1.7159, 9)
+    b.calibration = Calibration(grid=g, table=np.stack([np.linspace(0.30, 0.72, 9), np.linspace(0.32, 0.66, 9)]),
+                                prior=np.full(2, 0.5), exclusive=True)
+    d = scene["dir"]
+    classify_image(b, scene["img"], d / "weak_p.tif", cost_path=d / "weak_c.tif",
+                   cost_profile=load_profile(PROFILE).cost, block_px=128, quicklook=False, device="cpu")
+    return b, d / "weak_c.tif"
+
+
+@pytest.mark.parametrize("case", ["diagonal", "weak", "diagonal-16"])
+def test_repaired_rounds_are_exact_on_a_diagonal_and_with_a_weak_model(scene, weak, case):
+    """Issue 27: the continued search gives the route of classify-everything-then-route, and of the
+    previous method (a whole new search every round), on the crop's full diagonal and with a weak model."""
+    from geonav.pipeline.lazy_route import route_from_image
+    from geonav.pipeline.route import route_on_raster
+
+    ll = scene["ll"]
+    bundle, cost = (weak if case == "weak" else (scene["bundle"], scene["cost"]))
+    kw = dict(profile=PROFILE, start=ll(16, 16), goal=ll(H - 17, W - 17), connectivity=16 if case.endswith("16") else 8)
+    ref = route_on_raster(cost, **kw)
+    got = route_from_image(bundle, scene["img"], block_px=128, device="cpu", **kw)
+    _pair(scene, ref, got)
+    old = route_from_image(bundle, scene["img"], block_px=128, device="cpu", repair=False, **kw)
+    _pair(scene, ref, old)
+    assert got.classified_share == old.classified_share < 1.0
+    rep = got.report()
+    assert rep["rounds"] == len(rep["per_round"]) >= 2 and rep["per_round"][-1]["blocks"] == 0
+    assert sum(r["blocks"] for r in rep["per_round"]) <= rep["blocks_classified"]
+    assert rep["classify_s_per_block"] > 0
+    assert rep["classify_all_estimate_s"] == pytest.approx(rep["classify_s_per_block"] * rep["blocks_total"], rel=0.01)
+    if case == "weak":
+        assert got.floor > _floor_of(scene["bundle"])
+
+
+def _floor_of(bundle):
+    from geonav.io.profiles import load_profile
+    from geonav.pipeline.lazy_route import model_cost_floor
+    prof = load_profile(PROFILE)
+    return model_cost_floor(bundle, prof.cost.weights_for(bundle.class_names), prof.cost.c_unknown, prof.cost.c_min)
+
+
+def test_window_zones_cost_every_part_as_zoned_patch_costs_the_window(scene):
+    """The repaired search re-zones only the blocks it gets: each part equals the whole window's zoning."""
+    from geonav.grid import RasterGrid, Window
+    from geonav.pipeline.lazy_route import window_zones
+    from geonav.pipeline.route import _zones as zones_in_grid_crs
+    from geonav.pipeline.route import zoned_patch
+
+    pond, safe = _zones(scene)
+    with rasterio.open(scene["cost"]) as ds:
+        raw = ds.read(1)
+        grid = RasterGrid(ds.height, ds.width, ds.transform, ds.crs)
+    raw = np.where(np.isfinite(raw), raw, np.float32(np.inf)).astype(np.float32)
+    excl = zones_in_grid_crs([pond], grid, "exclusion", None)
+    saf = zones_in_grid_crs([safe], grid, "safety", None)
+    win = Window(10, 20, 300, 400)
+    want = zoned_patch(raw[win.slices], ~np.isfinite(raw[win.slices]), grid, win, excl, saf, 12.0)
+    z = window_zones(grid, win, excl, saf, 12.0)
+    np.testing.assert_array_equal(z.apply(raw[win.slices]), want.cost)
+    assert np.isinf(want.cost).any() and (want.cost[np.isfinite(want.cost)] > raw[win.slices][np.isfinite(want.cost)]).any()
+    for r0, c0, h, w in ((0, 0, 128, 128), (100, 250, 77, 150), (290, 390, 10, 10)):
+        part = z.apply(raw[win.row_off + r0:win.row_off + r0 + h, win.col_off + c0:win.col_off + c0 + w],
+                       rows=slice(r0, r0 + h), cols=slice(c0, c0 + w))
+        np.testing.assert_array_equal(part, want.cost[r0:r0 + h, c0:c0 + w])
+    p = z.patch(raw[win.slices])
+    np.testing.assert_array_equal(p.excluded, want.excluded)
+    np.testing.assert_array_equal(p.outside_safety, want.outside_safety)
+
+
+def test_cli_prints_rounds_and_the_classify_everything_estimate(scene, tmp_path, run_cli):
+    from geonav.ml.bundle import save_model
+
+    model = tmp_path / "m.lrnav"
+    save_model(model, scene["bundle"])
+    s, g = scene["ll"](16, 16), scene["ll"](H - 17, W - 17)  # the dense edge (14 px) is nodata
+    out, cov = tmp_path / "r.geojson", tmp_path / "cov.tif"
+    code, stdout, err = run_cli("route", "--model", model, "--image", scene["img"], "--profile", PROFILE,
+                                "--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}", "--precision", "fp32",
+                                "--coverage", cov, "-o", out)
+    assert code == 0, err
+    lazy = json.loads(out.read_text())["lrnav"]["lazy"]
+    assert lazy["rounds"] == len(lazy["per_round"]) >= 2
+    assert {"round", "leg", "blocks", "classify_s", "search_s", "expanded"} <= set(lazy["per_round"][0])
+    assert "search rounds" in stdout and "classifying all 12 blocks at this run's rate" in stdout
+    assert f"{lazy['rounds']} rounds" in stdout
+    with rasterio.open(cov) as ds:
+        st, rnd = ds.read(1), ds.read(2)
+        assert ds.descriptions == ("classified", "round")
+        per_round = json.loads(ds.tags()["lrnav_rounds"])
+    assert len(per_round) == lazy["rounds"]
+    assert (st > 0).sum() == lazy["blocks_classified"] and rnd.max() <= lazy["rounds"]
+    # a block classified after round k was crossed by round k's route: each round's count is in the raster
+    for r in per_round:
+        assert (rnd[st > 0] == r["round"]).sum() == r["blocks"]

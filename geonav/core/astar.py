@@ -49,6 +49,8 @@ __all__ = ["SearchResult", "Frontier", "search", "cost_buffer", "warm_up", "DIRE
 DIRECTIONS_8 = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
 DIRECTIONS_16 = DIRECTIONS_8 + ((1, 2), (2, 1), (2, -1), (1, -2), (-1, -2), (-2, -1), (-2, 1), (-1, 2))
 _NO_PARENT = 255
+#: the kernel's ``closed`` argument when it need not track expanded nodes
+_NO_CLOSED = np.zeros(1, dtype=np.uint8)
 #: Impassable cells around the search's grid (room for knight moves without bounds checks).
 PAD = 2
 
@@ -281,7 +283,7 @@ def search(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], *,
         expanded = _astar_kernel(
             padded.ravel(), H, W, P, s, t, dirs, lens, hblock, bound_block_px.bit_length() - 1,
             c_lo, dx_lo, dy_lo, goal[0], goal[1], width, ring, open_arr, g, parent,
-            head, pool.node, pool.next, pool.b, pool.g, st, border)
+            head, pool.node, pool.next, pool.b, pool.g, st, border, _NO_CLOSED, False, 1.0)
         if expanded >= 0:
             break
         pool.grow(int(st[_ST_USED]))
@@ -501,7 +503,7 @@ class _Pool:
 
 @nb.njit(cache=True, error_model="numpy")
 def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, dy_lo, gr, gc,
-                  width, ring, open_sides, g, parent, head, p_node, p_next, p_b, p_g, st, border):
+                  width, ring, open_sides, g, parent, head, p_node, p_next, p_b, p_g, st, border, closed, track, eps):
     """Bucket-queue A* on a grid padded by ``P`` impassable cells (flat indices are padded).
 
     Resumable: the queue (``head`` + the entry pool) and the scalars in ``st`` / ``border`` live in the
@@ -509,6 +511,12 @@ def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, d
     state and returns ``-1`` *before* popping; the caller grows the pool (indices unchanged) and calls
     again with the same arrays, and the search continues exactly where it stopped. (Re-binding arrays
     inside the loop instead makes numba's code several times slower.) Returns the expansion count.
+
+    ``track``: keep ``closed[u] = 1`` while ``u`` is expanded at its current ``g`` (0 once ``g[u]``
+    improves), so that :mod:`geonav.core.repair` can continue the search after costs change.
+    ``eps``: the heuristic's weight in the queue's keys (1: exact A*; > 1 with ``track``: weighted A*
+    without re-openings, a cheap candidate route; a cell whose cost improves after its expansion is
+    left not closed for the next repair. The open sides' certificate always uses the unweighted bound).
     """
     Wp = W + 2 * P
     nd = dirs.shape[0]
@@ -531,7 +539,7 @@ def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, d
     inv_w = 1.0 / width
     if st[5] == 0:  # a fresh search
         sr, sc = s // Wp - P, s % Wp - P
-        f0 = _heur(sr, sc, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc)
+        f0 = eps * _heur(sr, sc, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc)
         if not (f0 < np.inf):  # the coarse bound already proves the goal unreachable
             return 0
         g[s] = 0.0
@@ -583,6 +591,8 @@ def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, d
             if gu >= g[t]:
                 continue
             expanded += 1
+            if track:
+                closed[u] = 1
             ur = u // Wp - P
             uc = u % Wp - P
             cu = np.float64(cost[u])
@@ -603,13 +613,19 @@ def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, d
                 if ng < g[v]:
                     g[v] = ng
                     parent[v] = d
+                    if track:
+                        if eps > 1.0 and closed[v] != 0:  # weighted A* re-opens nothing (queued by a repair)
+                            closed[v] = 0
+                            continue
+                        closed[v] = 0
                     vr = ur + dirs[d, 0]
                     vc = uc + dirs[d, 1]
-                    fv = ng + _heur(vr, vc, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc)
+                    hv = _heur(vr, vc, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc)
+                    fv = ng + eps * hv
                     if (top and vr == 0) or (bottom and vr == H - 1) or (left and vc == 0) or \
                             (right and vc == W - 1):
-                        if fv < border_f:
-                            border_f = fv
+                        if ng + hv < border_f:
+                            border_f = ng + hv
                     if fv >= g[t] or not (fv < np.inf):
                         continue
                     b = int(fv * inv_w)

@@ -36,13 +36,14 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from geonav.core.route import CostPatch, Route, plan_route
-from geonav.errors import InputError
-from geonav.grid import RasterGrid, Window
+from geonav.config import MobilityProfile
+from geonav.core.route import CostPatch, Leg, Route, _unreachable_message, leg_window, measure_path, plan_route
+from geonav.errors import InputError, NoRouteError
+from geonav.grid import RasterGrid, Window, ground_steps
 
 log = logging.getLogger(__name__)
 
-__all__ = ["cost_floor", "probability_range", "LazyCost", "LazyStats", "route_lazily", "path_cells"]
+__all__ = ["cost_floor", "probability_range", "LazyCost", "LazyStats", "WindowZones", "route_lazily", "path_cells"]
 
 #: A block classifier: processing-block windows -> cost per metre of each, float32 ``(h, w)``, NaN/inf impassable.
 BlockClassifier = Callable[[Sequence[Window]], Sequence[np.ndarray]]
@@ -177,6 +178,9 @@ class LazyCost:
     cost : ndarray, float32, shape (H, W)
         Real cost where ``known``, ``floor`` elsewhere, ``inf`` where impassable.
     known : ndarray of bool, shape (ceil(H / block_px), ceil(W / block_px))
+    round_of : ndarray of uint16, same shape
+        The search round whose route made each block classified (the value of :attr:`round` when it
+        was: 0 before the first search, e.g. the waypoints' blocks).
     """
 
     def __init__(self, shape: tuple[int, int], *, block_px: int, floor: float, classify: BlockClassifier) -> None:
@@ -191,6 +195,8 @@ class LazyCost:
         self.classify = classify
         self.cost = np.full((H, W), np.float32(floor), dtype=np.float32)
         self.known = np.zeros((-(-H // block_px), -(-W // block_px)), dtype=bool)
+        self.round_of = np.zeros(self.known.shape, dtype=np.uint16)
+        self.round = 0
         self.violations = 0
 
     def block_window(self, bi: int, bj: int) -> Window:
@@ -228,6 +234,7 @@ class LazyCost:
                             self.floor, float(c[low].min()))
             self.cost[win.slices] = c
             self.known[bi, bj] = True
+            self.round_of[bi, bj] = min(self.round, 65535)
         return len(blocks)
 
     def coverage(self) -> float:
@@ -258,10 +265,10 @@ def path_cells(rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def route_lazily(grid: RasterGrid, waypoints: Sequence[tuple[int, int]], lazy: LazyCost, *,
-                 make_patch: Callable[[np.ndarray, Window], CostPatch] | None = None,
+                 zones_of: Callable[[Window], "WindowZones"] | None = None,
                  names: Sequence[str] | None = None, connectivity: int = 8, mobility=None, c_unknown: float = 30.0,
                  max_full_px: int = 16_000_000, progress: Callable[[float, float], None] | None = None,
-                 stats: LazyStats | None = None) -> Route:
+                 stats: LazyStats | None = None, repair: bool = True, eps: float = 1.0) -> Route:
     """Least-cost route through ``waypoints`` on a :class:`LazyCost`, classifying only what it needs.
 
     Exact: the same least cost as :func:`geonav.core.route.plan_route` on the fully classified grid
@@ -274,15 +281,19 @@ def route_lazily(grid: RasterGrid, waypoints: Sequence[tuple[int, int]], lazy: L
     waypoints : sequence of (row, col)
     lazy : LazyCost
         Filled in place; what it holds afterwards is reusable (e.g. for the next mission).
-    make_patch : callable(cost window (h, w), Window) -> CostPatch, optional
-        Turns a window of ``lazy.cost`` into a searchable patch (zones, soft margin). Default: the
-        costs as they are, non-finite impassable.
+    zones_of : callable(Window) -> WindowZones, optional
+        The zones of a search window (exclusion, safety, soft margin). Default: none, the costs as
+        they are, non-finite impassable.
     names, connectivity, mobility, c_unknown, max_full_px
         As :func:`geonav.core.route.plan_route`.
     progress : callable(done, total), optional
         Legs done and total.
     stats : LazyStats, optional
-        Filled with blocks filled, rounds, searches and seconds.
+        Filled with blocks filled, rounds, searches, seconds and one entry per round (``per_round``).
+    repair : bool
+        Continue each leg's search from round to round (:class:`geonav.core.repair.RepairableSearch`,
+        the default); False repeats the whole search every round (the previous method, kept to
+        measure against).
 
     Returns
     -------
@@ -298,7 +309,7 @@ def route_lazily(grid: RasterGrid, waypoints: Sequence[tuple[int, int]], lazy: L
     stats = stats if stats is not None else LazyStats()
     stats.blocks_total = int(lazy.known.size)
     t_all = time.perf_counter()
-    patch_of = make_patch or _plain_patch
+    zones_of = zones_of or (lambda win: NO_ZONES)
     wp = [tuple(map(int, w)) for w in waypoints]
     if len(wp) < 2:
         raise InputError("a route needs at least a start and a goal")
@@ -306,46 +317,195 @@ def route_lazily(grid: RasterGrid, waypoints: Sequence[tuple[int, int]], lazy: L
     t0 = time.perf_counter()
     stats.blocks_filled += lazy.ensure(lazy.blocks_of(np.array([w[0] for w in wp]), np.array([w[1] for w in wp])))
     stats.classify_s += time.perf_counter() - t0
-
-    def load(win: Window) -> CostPatch:
-        return patch_of(lazy.cost[win.slices], win)
-
+    mobility = mobility or MobilityProfile()
     legs = []
     n_legs = len(wp) - 1
     for i in range(n_legs):
-        margin = None
-        while True:
-            stats.rounds += 1
-            t0 = time.perf_counter()
-            leg_route = plan_route(grid, [wp[i], wp[i + 1]], load, names=[names[i], names[i + 1]],
-                                   connectivity=connectivity, c_floor=lazy.floor, mobility=mobility,
-                                   c_unknown=c_unknown, max_full_px=max_full_px, margin_px=margin)
-            stats.search_s += time.perf_counter() - t0
-            stats.searches += 1
-            leg = leg_route.legs[0]
-            margin = _margin_of(leg.window, wp[i], wp[i + 1], grid) if leg.window is not None else None
-            rr, cc = path_cells(leg.rows, leg.cols)
-            missing = lazy.unknown_blocks_of(rr, cc)
-            stats.per_round.append({"leg": i + 1, "new_blocks": int(len(missing)), "cost": leg.cost,
-                                    "expanded": leg.expanded})
-            if len(missing) == 0:
-                break
-            t0 = time.perf_counter()
-            stats.blocks_filled += lazy.ensure(missing)
-            stats.classify_s += time.perf_counter() - t0
-            log.info("leg %d round %d: route crosses %d unclassified block(s); classified them (%.1f %% of the grid known)",
-                     i + 1, stats.rounds, len(missing), 100 * lazy.coverage())
+        leg_names = (names[i], names[i + 1])
+        if repair:
+            leg = _leg_repaired(grid, wp[i], wp[i + 1], lazy, zones_of, i, leg_names, connectivity=connectivity,
+                                mobility=mobility, c_unknown=c_unknown, max_full_px=max_full_px, stats=stats, eps=eps)
+        else:
+            leg = _leg_restarted(grid, wp[i], wp[i + 1], lazy, zones_of, i, leg_names, connectivity=connectivity,
+                                 mobility=mobility, c_unknown=c_unknown, max_full_px=max_full_px, stats=stats)
         legs.append(dataclasses.replace(leg, index=i + 1))
         if progress is not None:
             progress(i + 1, n_legs)
     stats.seconds += time.perf_counter() - t_all
-    return Route(tuple(legs), leg_route.battery_kj, leg_route.usable_kj)
+    battery = mobility.battery_kwh * 3600.0
+    return Route(tuple(legs), battery, battery * (1 - mobility.reserve))
 
 
-def _plain_patch(cost: np.ndarray, win: Window) -> CostPatch:
-    blocked = ~np.isfinite(cost)
-    none = np.zeros_like(blocked)
-    return CostPatch(np.where(blocked, np.float32(np.inf), cost).astype(np.float32), blocked, none, none, None)
+def _classify_round(lazy: LazyCost, missing: np.ndarray, stats: LazyStats, row: dict) -> None:
+    t0 = time.perf_counter()
+    lazy.round = stats.rounds
+    stats.blocks_filled += lazy.ensure(missing)
+    dt = time.perf_counter() - t0
+    stats.classify_s += dt
+    row["classify_s"] = round(dt, 4)
+
+
+def _check_floor(lazy: LazyCost) -> None:
+    """The repaired search relies on the floor (a cost below it breaks its bound): stop at once."""
+    if lazy.violations:
+        raise InputError(f"{lazy.violations} classified pixel(s) cost less than the assumed floor {lazy.floor:g} "
+                         "per metre, so the route may not be the least-cost one; this is a bug, please report it")
+
+
+def _leg_repaired(grid: RasterGrid, a, b, lazy: LazyCost, zones_of, i: int, leg_names, *, connectivity: int,
+                  mobility, c_unknown: float, max_full_px: int, stats: LazyStats, eps: float = 1.0) -> Leg:
+    """One leg: one search, repaired after every round's classification and continued in grown windows."""
+    from geonav.core.repair import RepairableSearch
+    dx_all, dy_all = grid.step_lengths_m()
+    spread = ground_steps(grid, grid.full_window()).spread
+    step_floor = (float(dx_all.min()) * (1 - spread), float(dy_all.min()) * (1 - spread))
+    whole = grid.height * grid.width <= max_full_px
+    margin = max(128, max(abs(a[0] - b[0]), abs(a[1] - b[1])) // 2)
+    win = grid.full_window() if whole else leg_window(grid, a, b, margin)
+
+    def open_sides(w: Window):
+        return (w.row_off > 0, w.row_off + w.height < grid.height, w.col_off > 0, w.col_off + w.width < grid.width)
+
+    _check_floor(lazy)  # the waypoints' blocks are classified already
+    zones = zones_of(win)
+    t0 = time.perf_counter()
+    search = RepairableSearch(zones.apply(lazy.cost[win.slices]), (a[0] - win.row_off, a[1] - win.col_off),
+                              (b[0] - win.row_off, b[1] - win.col_off), dx_m=dx_all[win.row_off:win.row_off + win.height],
+                              dy_m=dy_all[win.row_off:win.row_off + win.height], connectivity=connectivity,
+                              c_floor=lazy.floor, step_floor_m=step_floor, open_sides=open_sides(win))
+    setup_s = time.perf_counter() - t0
+    while True:
+        stats.rounds += 1
+        row = {"leg": i + 1, "round": stats.rounds}
+        t0 = time.perf_counter()
+        expanded = invalidated = 0
+        bound_s = repair_s = 0.0
+        while True:
+            try:
+                res = search.run(eps=eps)
+            except NoRouteError:
+                raise NoRouteError(_unreachable_message(zones.patch(lazy.cost[win.slices]), search.start, search.goal,
+                                                        leg_names[0], leg_names[1], i)) from None
+            expanded += search.stats.expanded
+            invalidated += search.stats.invalidated
+            bound_s += search.stats.bound_s
+            repair_s += search.stats.repair_s
+            if res.certified or not any(open_sides(win)):
+                break
+            margin *= 2
+            bigger = leg_window(grid, a, b, margin)
+            log.info("leg %d: a cheaper route may leave window %s; growing it and continuing the search", i + 1, win)
+            zones = zones_of(bigger)
+            search.grow(zones.apply(lazy.cost[bigger.slices]), (win.row_off - bigger.row_off, win.col_off - bigger.col_off),
+                        dx_m=dx_all[bigger.row_off:bigger.row_off + bigger.height],
+                        dy_m=dy_all[bigger.row_off:bigger.row_off + bigger.height], open_sides=open_sides(bigger))
+            win = bigger
+        dt = time.perf_counter() - t0 + setup_s
+        setup_s = 0.0
+        stats.search_s += dt
+        stats.searches += 1
+        if not res.reached:
+            raise NoRouteError(_unreachable_message(zones.patch(lazy.cost[win.slices]), search.start, search.goal,
+                                                    leg_names[0], leg_names[1], i))
+        rows, cols = res.path[:, 0] + win.row_off, res.path[:, 1] + win.col_off
+        missing = lazy.unknown_blocks_of(*path_cells(rows, cols))
+        row.update({"new_blocks": int(len(missing)), "cost": res.cost, "expanded": int(expanded),
+                    "invalidated": int(invalidated), "search_s": round(dt, 4), "classify_s": 0.0, "eps": eps,
+                    "bound_s": round(bound_s, 4), "repair_s": round(repair_s, 4)})
+        stats.per_round.append(row)
+        if len(missing) == 0:
+            if eps == 1.0:
+                break
+            eps = 1.0  # the weighted rounds found their blocks: now the exact search, continued
+            continue
+        _classify_round(lazy, missing, stats, row)
+        _check_floor(lazy)
+        t0 = time.perf_counter()
+        for bi, bj in missing:  # the new costs of the blocks inside the search window
+            bw = lazy.block_window(int(bi), int(bj)).intersection(win)
+            if bw is None:
+                continue
+            r0, c0 = bw.row_off - win.row_off, bw.col_off - win.col_off
+            search.set_costs(r0, c0, zones.apply(lazy.cost[bw.slices], rows=slice(r0, r0 + bw.height),
+                                                 cols=slice(c0, c0 + bw.width)))
+        setup_s = time.perf_counter() - t0
+        log.info("leg %d round %d: route crosses %d unclassified block(s); classified them (%.1f %% of the grid known)",
+                 i + 1, stats.rounds, len(missing), 100 * lazy.coverage())
+    raw = lazy.cost[win.slices]
+    dx_w, dy_w = dx_all[win.row_off:win.row_off + win.height], dy_all[win.row_off:win.row_off + win.height]
+    leg = measure_path(raw, res.path[:, 0], res.path[:, 1], dx_m=dx_w, dy_m=dy_w, mobility=mobility,
+                       c_unknown=c_unknown, index=i + 1, row_off=win.row_off, col_off=win.col_off,
+                       step_m=grid.segment_lengths_m(rows, cols))
+    return dataclasses.replace(leg, window=win, expanded=search.expanded_total)
+
+
+def _leg_restarted(grid: RasterGrid, a, b, lazy: LazyCost, zones_of, i: int, leg_names, *, connectivity: int,
+                   mobility, c_unknown: float, max_full_px: int, stats: LazyStats) -> Leg:
+    """One leg, every round a whole new search (the method before :mod:`geonav.core.repair`)."""
+    def load(win: Window) -> CostPatch:
+        return zones_of(win).patch(lazy.cost[win.slices])
+
+    margin = None
+    expanded = 0
+    while True:
+        stats.rounds += 1
+        row = {"leg": i + 1, "round": stats.rounds}
+        t0 = time.perf_counter()
+        leg_route = plan_route(grid, [a, b], load, names=list(leg_names), connectivity=connectivity,
+                               c_floor=lazy.floor, mobility=mobility, c_unknown=c_unknown, max_full_px=max_full_px,
+                               margin_px=margin)
+        dt = time.perf_counter() - t0
+        stats.search_s += dt
+        stats.searches += 1
+        leg = leg_route.legs[0]
+        expanded += leg.expanded
+        margin = _margin_of(leg.window, a, b, grid) if leg.window is not None else None
+        missing = lazy.unknown_blocks_of(*path_cells(leg.rows, leg.cols))
+        row.update({"new_blocks": int(len(missing)), "cost": leg.cost, "expanded": int(leg.expanded),
+                    "invalidated": 0, "search_s": round(dt, 4), "classify_s": 0.0})
+        stats.per_round.append(row)
+        if len(missing) == 0:
+            return dataclasses.replace(leg, expanded=expanded)
+        _classify_round(lazy, missing, stats, row)
+
+
+@dataclass(frozen=True)
+class WindowZones:
+    """The zones of one search window, as :func:`geonav.pipeline.route.zoned_patch` applies them:
+    searched cost ``= inf`` where ``excluded | outside_safety``, else ``raw × factor`` (the soft
+    margin, float32), pixel by pixel, so a part of the window is zoned exactly as the whole.
+
+    ``excluded``, ``outside_safety`` (bool) and ``factor`` (float32) are ``(h, w)`` arrays of the
+    window, or None (no such zone).
+    """
+
+    excluded: np.ndarray | None = None
+    outside_safety: np.ndarray | None = None
+    factor: np.ndarray | None = None
+
+    def apply(self, raw: np.ndarray, *, rows: slice = slice(None), cols: slice = slice(None)) -> np.ndarray:
+        """Searched costs of ``raw``, the raw costs of the part ``rows, cols`` of the window (float32)."""
+        out = np.where(np.isfinite(raw), raw, np.float32(np.inf)).astype(np.float32, copy=False)
+        if self.factor is not None:
+            out = out * self.factor[rows, cols]
+        blocked = None
+        for m in (self.excluded, self.outside_safety):
+            if m is not None:
+                blocked = m[rows, cols] if blocked is None else blocked | m[rows, cols]
+        if blocked is not None and blocked.any():
+            out = np.where(blocked, np.float32(np.inf), out)
+        return out
+
+    def patch(self, raw: np.ndarray) -> CostPatch:
+        """The :class:`CostPatch` of the whole window (for messages and the previous method)."""
+        ground = ~np.isfinite(raw)
+        none = np.zeros_like(ground)
+        ex = self.excluded if self.excluded is not None else none
+        out = self.outside_safety if self.outside_safety is not None else none
+        return CostPatch(self.apply(raw), ground, ex, out, np.where(ground, np.float32(np.inf), raw).astype(np.float32))
+
+
+NO_ZONES = WindowZones()
 
 
 def _margin_of(win: Window, a, b, grid: RasterGrid) -> int | None:

@@ -26,7 +26,8 @@ def coverage_grid(grid: RasterGrid, block_px: int) -> RasterGrid:
 
 
 def write_coverage(path: str | os.PathLike, status: np.ndarray, grid: RasterGrid, block_px: int, source, geometry,
-                   route, *, quicklook: bool = True, max_side_px: int = 1500) -> tuple[str, str | None]:
+                   route, *, rounds: np.ndarray | None = None, per_round: list | None = None, quicklook: bool = True,
+                   max_side_px: int = 1500) -> tuple[str, str | None]:
     """Write the coverage GeoTIFF (atomically) and, optionally, ``<path stem>.png``.
 
     Parameters
@@ -43,6 +44,11 @@ def write_coverage(path: str | os.PathLike, status: np.ndarray, grid: RasterGrid
         Maps cost-grid pixels to image pixels (fast mode: stride 4).
     route : Route, optional
         Drawn on the quicklook.
+    rounds : ndarray of uint16, same shape as ``status``, optional
+        The search round after which each block was classified (0: before the first search, or not
+        classified): a second band ``round``.
+    per_round : list of dict, optional
+        One entry per search round (blocks, classify and search seconds): the ``lrnav_rounds`` tag (JSON).
 
     Returns
     -------
@@ -53,9 +59,17 @@ def write_coverage(path: str | os.PathLike, status: np.ndarray, grid: RasterGrid
     path = os.fspath(path)
     cgrid = coverage_grid(grid, block_px)
     share = float((status > 0).mean()) if status.size else 0.0
-    write_geotiff(path, status[None].astype(np.uint8), cgrid, band_names=["classified"],
-                  tags={"lrnav_coverage": "0 not classified, 1 classified by this run, 2 from the block cache",
-                        "lrnav_block_px": block_px, "lrnav_blocks_share": f"{share:.5f}"})
+    tags = {"lrnav_coverage": "0 not classified, 1 classified by this run, 2 from the block cache",
+            "lrnav_block_px": block_px, "lrnav_blocks_share": f"{share:.5f}"}
+    if rounds is None:
+        write_geotiff(path, status[None].astype(np.uint8), cgrid, band_names=["classified"], tags=tags)
+    else:
+        import json
+        tags["lrnav_round"] = "band 2: the search round after which the block was classified (0: before the first)"
+        if per_round is not None:
+            tags["lrnav_rounds"] = json.dumps(per_round, separators=(",", ":"))
+        bands = np.stack([status.astype(np.uint16), np.where(status > 0, rounds, 0).astype(np.uint16)])
+        write_geotiff(path, bands, cgrid, band_names=["classified", "round"], tags=tags)
     if not quicklook:
         return path, None
     from geonav.io.quicklook import read_preview, save_quicklook

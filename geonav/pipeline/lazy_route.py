@@ -24,7 +24,7 @@ from pyproj import CRS
 
 from geonav.config import MissionProfile
 from geonav.core.cost import cost_from_probability
-from geonav.core.lazy import LazyCost, LazyStats, cost_floor, probability_range, route_lazily
+from geonav.core.lazy import NO_ZONES, LazyCost, LazyStats, WindowZones, cost_floor, probability_range, route_lazily
 from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
 from geonav.io.profiles import load_profile
@@ -32,7 +32,8 @@ from geonav.pipeline.cache import DEFAULT_CACHE_LIMIT_BYTES, BlockCache
 
 log = logging.getLogger(__name__)
 
-__all__ = ["LazyRouteSummary", "route_from_image", "model_cost_floor", "DEFAULT_ROUTE_BLOCK_PX"]
+__all__ = ["LazyRouteSummary", "route_from_image", "model_cost_floor", "window_zones", "summary_round_rows",
+           "DEFAULT_ROUTE_BLOCK_PX"]
 
 #: processing block side of a route from imagery in output pixels (rounded up to whole compute tiles)
 DEFAULT_ROUTE_BLOCK_PX = 128
@@ -68,13 +69,39 @@ class LazyRouteSummary:
     quicklook_path: str | None = None
 
     def report(self) -> dict:
-        """The figures recorded in the GeoJSON (``lrnav.lazy``) and printed by the CLI."""
+        """The figures recorded in the GeoJSON (``lrnav.lazy``) and printed by the CLI.
+
+        ``classify_s_per_block``: the measured seconds per classified block (None when every block came
+        from the cache); ``classify_all_estimate_s``: that rate times every block of the grid, an
+        estimate of classifying the whole image first; ``per_round``: blocks, classify and search
+        seconds of each search round."""
         s = self.stats
+        per_block = s.classify_s / self.blocks_classified if self.blocks_classified else None
         return {"classified_share": round(self.classified_share, 5), "blocks_total": s.blocks_total,
                 "blocks_classified": self.blocks_classified, "blocks_from_cache": self.blocks_from_cache,
                 "block_px": self.block_px, "floor_cost_per_m": round(self.floor, 6), "rounds": s.rounds,
                 "seconds": round(s.seconds, 2), "classify_s": round(s.classify_s, 2),
-                "search_s": round(s.search_s, 2)}
+                "search_s": round(s.search_s, 2),
+                "classify_s_per_block": round(per_block, 4) if per_block is not None else None,
+                "classify_all_estimate_s": round(per_block * s.blocks_total, 1) if per_block is not None else None,
+                "per_round": summary_round_rows(s)}
+
+
+def summary_round_rows(stats: LazyStats) -> list[dict]:
+    """One row per search round: leg, round, blocks classified after it, classify and search seconds."""
+    return [{"round": r["round"], "leg": r["leg"], "blocks": r["new_blocks"], "classify_s": round(r["classify_s"], 3),
+             "search_s": round(r["search_s"], 3), "expanded": r["expanded"]} for r in stats.per_round]
+
+
+def window_zones(grid: RasterGrid, win: Window, excl, safe, margin_m: float) -> WindowZones:
+    """The zones of a search window exactly as :func:`geonav.pipeline.route.zoned_patch` applies them
+    (exclusion and safety polygons in the grid CRS, or None; the soft margin in metres)."""
+    if excl is None and safe is None:
+        return NO_ZONES
+    from geonav.core.zones import rasterize_zones, window_margin_factor
+    zones = rasterize_zones(grid.window_grid(win), exclude=excl, safety=safe)
+    factor = window_margin_factor(grid, win, excl, margin_m) if margin_m > 0 and excl is not None else None
+    return WindowZones(zones.excluded, zones.outside_safety, factor)
 
 
 def model_cost_floor(bundle, weights: np.ndarray, c_unknown: float, c_min: float) -> float:
@@ -104,7 +131,8 @@ def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float
                      out: str | os.PathLike | None = None, gpkg: str | os.PathLike | None = None,
                      coverage: str | os.PathLike | None = None, max_full_px: int = 16_000_000,
                      progress: Callable[[float, float], None] | None = None, engine=None,
-                     rescale: str | float | None = None, resample: bool = True) -> LazyRouteSummary:
+                     rescale: str | float | None = None, resample: bool = True, repair: bool = True,
+                     eps: float = 1.0) -> LazyRouteSummary:
     """Least-cost route through waypoints, classifying only the blocks of ``image_path`` it needs.
 
     Exact: the same route and cost as :func:`geonav.pipeline.classify.classify_image` with a cost raster
@@ -141,6 +169,9 @@ def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float
         As :func:`geonav.pipeline.classify.classify_image`: the image is checked and normalised by
         :func:`geonav.pipeline.classify.prepare_input` (value range, ``rescale``, a per-image model's
         statistics, the model's GSD), so the route is the one on ``classify``'s cost raster.
+    repair, eps
+        As :func:`geonav.core.lazy.route_lazily` (the search continued from round to round; its
+        heuristic weight in the rounds before the exact ones).
 
     Returns
     -------
@@ -164,17 +195,18 @@ def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float
                       margin_m=margin_m, profile=profile, connectivity=connectivity, mode=mode, block_px=block_px,
                       cache_dir=cache_dir, cache_limit_bytes=cache_limit_bytes, device=device,
                       image_crs=image_crs, tile_px=tile_px, precision=precision, out=out, gpkg=gpkg, coverage=coverage,
-                      max_full_px=max_full_px, progress=progress, engine=engine, rescale=rescale, resample=resample)
+                      max_full_px=max_full_px, progress=progress, engine=engine, rescale=rescale, resample=resample,
+                      repair=repair, eps=eps)
 
 
 def _route(model, image_path, *, start, goal, via, crs, points, order_field, exclude, safety, zones_crs, margin_m,
            profile, connectivity, mode, block_px, cache_dir, cache_limit_bytes, device, image_crs, tile_px, precision, out,
-           gpkg, coverage, max_full_px, progress, engine, rescale, resample) -> LazyRouteSummary:
+           gpkg, coverage, max_full_px, progress, engine, rescale, resample, repair, eps) -> LazyRouteSummary:
     import math
 
     from geonav.io.geojson import write_route
     from geonav.pipeline.classify import BlockEngine, open_image_for, plan_tasks, prepare_input, task_cache_key
-    from geonav.pipeline.route import _crs_name, _zones, to_cells, waypoints_from, zoned_patch
+    from geonav.pipeline.route import _crs_name, _zones, to_cells, waypoints_from
 
     t_start = time.perf_counter()
     prof = profile if isinstance(profile, MissionProfile) else load_profile(profile)
@@ -249,19 +281,19 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
         excl = _zones(exclude, grid, "exclusion", zones_crs)
         safe = _zones(safety, grid, "safety", zones_crs)
 
-        def make_patch(cost_win: np.ndarray, win: Window):
-            return zoned_patch(cost_win, ~np.isfinite(cost_win), grid, win, excl, safe, margin_m, source=image_path)
+        def zones_of(win: Window) -> WindowZones:
+            return window_zones(grid, win, excl, safe, margin_m)
 
         def load_point(win: Window):
             lazy.ensure(lazy.blocks_of(np.array([win.row_off]), np.array([win.col_off])))
-            return make_patch(lazy.cost[win.slices], win)
+            return zones_of(win).patch(lazy.cost[win.slices])
 
         t0 = time.perf_counter()
         cells = to_cells(xy, pts_crs, grid, names, image_path, load_point, what="the image")
         stats.classify_s += time.perf_counter() - t0
-        route = route_lazily(grid, cells, lazy, make_patch=make_patch, names=names, connectivity=connectivity,
+        route = route_lazily(grid, cells, lazy, zones_of=zones_of, names=names, connectivity=connectivity,
                              mobility=prof.mobility, c_unknown=c_u, max_full_px=max_full_px, progress=progress,
-                             stats=stats)
+                             stats=stats, repair=repair, eps=eps)
         if lazy.violations:
             raise InputError(f"{model_name}: {lazy.violations} classified pixel(s) cost less than the assumed floor "
                              f"{floor:g} per metre, so the route may not be the least-cost one; this is a bug, please report it")
@@ -273,7 +305,8 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
         cov_path = png_path = None
         if coverage is not None:
             from geonav.io.coverage import write_coverage
-            cov_path, png_path = write_coverage(coverage, status, grid, bs, src, engine.geometry, route)
+            cov_path, png_path = write_coverage(coverage, status, grid, bs, src, engine.geometry, route,
+                                                rounds=lazy.round_of, per_round=summary_round_rows(stats))
     meta = {"image": os.path.basename(image_path), "model": model_name, "mode": mode,
             "precision": engine.precision.name, "raster_crs": _crs_name(grid.crs),
             "connectivity": connectivity, "profile": prof.source, "waypoints": names,
