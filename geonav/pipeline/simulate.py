@@ -11,9 +11,15 @@ One mission, four drives on the same image, truth and profile:
 * ``update``: as ``perceive_only``, and every ``cycle_m`` metres a *cycle*: the patterns perceived
   since the last cycle go into the memory (:mod:`geonav.core.memory`), the model is fine-tuned on them
   plus a balanced draw from the memory and recalibrated (:func:`geonav.pipeline.update.finetune_bundle`),
-  the search window is re-costed with the new model (:func:`geonav.pipeline.recost.recost_window`, the
-  function the lazy cost replaces), and the route is planned afresh from where the robot stands (a
-  model change alters every cost: a full search, not a local repair).
+  and the route is planned afresh from where the robot stands (a model change alters every cost: a
+  full search, not a local repair) on the new model's **lazy cost**
+  (:class:`geonav.pipeline.recost.ModelCost`): only the blocks the replanned route needs are classified.
+
+Every map is a lazy cost: a block is classified with a model only when a route needs it (ground the
+robot has perceived needs no model). Each plan is settled (:func:`_settle`): plan on the map with
+unclassified ground at the model's cost floor, classify the blocks the path crosses, give the planner
+their costs, plan again, until the path crosses classified or perceived ground only: then it is the
+least-cost path of the fully classified map (the argument of :mod:`geonav.core.lazy`).
 
 Regret of a drive = (true cost of its track - optimal true cost) / optimal true cost. The search window
 of a leg is the bounding box of the robot and the remaining waypoints grown by ``margin_m`` (the whole
@@ -31,6 +37,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from geonav.core.dstar import IncrementalPlanner
+from geonav.core.lazy import path_cells
 from geonav.core.memory import PatternMemory
 from geonav.core.mission import advance, dedupe_track, sensor_cells, true_cost_map, truth_index
 from geonav.errors import ClassNameError, ExtentError, InputError, NoRouteError
@@ -118,6 +125,7 @@ class _World:
         self.dx, self.dy = grid.step_lengths_m()
         d = float(min(self.dx.min(), self.dy.min()))
         self.margin_px = int(math.ceil(cfg.margin_m / d))
+        self._stores: dict = {}
 
     def window_for(self, cells: Sequence[tuple[int, int]], *, whole: bool = False) -> Window:
         if whole:
@@ -129,11 +137,26 @@ class _World:
         r1, c1 = min(max(rs) + m + 1, self.grid.height), min(max(cs) + m + 1, self.grid.width)
         return Window(r0, c0, r1 - r0, c1 - c0)
 
-    def recost(self, bundle, window: Window):
-        from geonav.pipeline.recost import recost_window
-        return recost_window(bundle, self.pixels, self.valid, self.grid, window, weights=self.weights,
-                             c_unknown=self.prof.cost.c_unknown, c_min=self.prof.cost.c_min,
-                             block_px=self.cfg.block_px, device=self.cfg.train.device, norm=self.norm)
+    def model_cost(self, bundle):
+        """A new lazy cost of the image under ``bundle`` (one per drive and model); the blocks a model has
+        classified are kept (``store``) and shared by its maps, so no block is computed twice."""
+        from geonav.pipeline.recost import ModelCost
+        key = id(bundle)
+        if key not in self._stores or self._stores[key][0] is not bundle:
+            self._stores[key] = (bundle, {}, None)
+        _, store, engine = self._stores[key]
+        mc = ModelCost(bundle, self.pixels, self.valid, self.grid, weights=self.weights,
+                       c_unknown=self.prof.cost.c_unknown, c_min=self.prof.cost.c_min, block_px=self.cfg.block_px,
+                       device=self.cfg.train.device, norm=self.norm, engine=engine, store=store)
+        self._stores[key] = (bundle, store, mc.engine)
+        return mc
+
+    def blocks_in(self, window: Window, block_px: int) -> int:
+        """Processing blocks a window overlaps (what re-costing the whole window would classify)."""
+        r0, c0 = window.row_off // block_px, window.col_off // block_px
+        r1 = (window.row_off + window.height - 1) // block_px
+        c1 = (window.col_off + window.width - 1) // block_px
+        return (r1 - r0 + 1) * (c1 - c0 + 1)
 
     def track_cost(self, rows, cols) -> float:
         from geonav.core.route import measure_path
@@ -154,21 +177,36 @@ class _World:
         return int(self.hazard[cells[:, 0], cells[:, 1]].sum())
 
 
-def _search_legs(cost_full: np.ndarray, world: _World, cells: Sequence[tuple[int, int]], *,
-                 window_cells: Sequence[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
-    """Exact A* through ``cells`` on ``cost_full`` restricted to the window (the whole image if needed)."""
+def _search_legs(cost_full: np.ndarray | None, world: _World, cells: Sequence[tuple[int, int]], *,
+                 window_cells: Sequence[tuple[int, int]], mc=None) -> tuple[np.ndarray, np.ndarray]:
+    """Exact A* through ``cells`` on ``cost_full`` (or on the lazy map ``mc``, settled: see :func:`_settle`)
+    restricted to the window (the whole image if needed)."""
     from geonav.core.astar import search
+    from geonav.core.repair import RepairableSearch
     for whole in (False, True):
         win = world.window_for(window_cells, whole=whole)
         sl = (slice(win.row_off, win.row_off + win.height), slice(win.col_off, win.col_off + win.width))
-        c = np.where(np.isfinite(cost_full[sl]), cost_full[sl], np.inf).astype(np.float32)
+        src = cost_full if mc is None else mc.lazy.cost
+        c = np.where(np.isfinite(src[sl]), src[sl], np.inf).astype(np.float32)
         rows, cols = [cells[0][0]], [cells[0][1]]
         try:
             for a, b in zip(cells[:-1], cells[1:]):
-                res = search(c, (a[0] - win.row_off, a[1] - win.col_off), (b[0] - win.row_off, b[1] - win.col_off),
-                             dx_m=world.dx[sl[0]], dy_m=world.dy[sl[0]])
-                rows += list(res.path[1:, 0] + win.row_off)
-                cols += list(res.path[1:, 1] + win.col_off)
+                la, lb = (a[0] - win.row_off, a[1] - win.col_off), (b[0] - win.row_off, b[1] - win.col_off)
+                if mc is None:
+                    path = search(c, la, lb, dx_m=world.dx[sl[0]], dy_m=world.dy[sl[0]]).path + \
+                        np.array([win.row_off, win.col_off])
+                else:  # the map as it is now (the previous legs classified blocks too)
+                    c = np.where(np.isfinite(mc.lazy.cost[sl]), mc.lazy.cost[sl], np.inf).astype(np.float32)
+                    srch = RepairableSearch(c, la, lb, dx_m=world.dx[sl[0]], dy_m=world.dy[sl[0]], c_floor=mc.floor)
+
+                    def refresh(blocks, srch=srch):
+                        for bi, bj in blocks:
+                            bw = mc.lazy.block_window(int(bi), int(bj)).intersection(win)
+                            if bw is not None:
+                                srch.set_costs(bw.row_off - win.row_off, bw.col_off - win.col_off, mc.lazy.cost[bw.slices])
+                    path = _settle(lambda srch=srch: srch.run().path, refresh, mc, None, win)
+                rows += list(path[1:, 0])
+                cols += list(path[1:, 1])
             return np.array(rows, np.int64), np.array(cols, np.int64)
         except NoRouteError:
             if whole:
@@ -235,8 +273,7 @@ def _drive(world: _World, waypoints: list[tuple[int, int]], *, learn: bool, memo
     rng = np.random.default_rng(cfg.seed)
     bundle = world.bundle
     K = bundle.n_classes
-    belief = np.full((H, W), np.nan, np.float32)
-    probs = np.full((K, H, W), np.nan, np.float32)
+    mc = world.model_cost(bundle)  # the map: classified on demand
     known = np.zeros((H, W), bool)
     override = np.where(world.hazard, np.float32(np.inf), world.true_cost).astype(np.float32)
     pos = waypoints[0]
@@ -244,12 +281,6 @@ def _drive(world: _World, waypoints: list[tuple[int, int]], *, learn: bool, memo
     track_r, track_c = [pos[0]], [pos[1]]
     cycles: list[dict] = []
     hazards_known = 0
-    t0 = time.perf_counter()
-    rc = world.recost(bundle, world.window_for([pos] + waypoints[target:]))
-    w = rc.window
-    belief[w.row_off:w.row_off + w.height, w.col_off:w.col_off + w.width] = rc.cost
-    probs[:, w.row_off:w.row_off + w.height, w.col_off:w.col_off + w.width] = rc.probs
-    first_recost_s = time.perf_counter() - t0
     new_r: list[np.ndarray] = []
     new_c: list[np.ndarray] = []
 
@@ -269,13 +300,13 @@ def _drive(world: _World, waypoints: list[tuple[int, int]], *, learn: bool, memo
     stuck = None
     try:
         while n_cycle < cfg.max_cycles:
-            row = {"cycle": n_cycle + 1}
+            row = {"cycle": n_cycle + 1,
+                   "blocks_window": world.blocks_in(world.window_for([pos] + waypoints[target:]), mc.block_px)}
+            blocks0, cls0 = mc.blocks_loaded, mc.classify_s
             # --- plan from scratch on the current map (after a model change every cost moved) ------------
             t = time.perf_counter()
-            planner, win = _new_planner(world, belief, known, override, pos, waypoints[target])
-            res = planner.plan()
+            planner, win, path = _new_planner(world, mc, known, override, pos, waypoints[target])
             full_s = time.perf_counter() - t
-            path = res.path + np.array([win.row_off, win.col_off])
             i = 0
             incremental_s, n_incremental = 0.0, 0
             driven = 0.0
@@ -295,8 +326,7 @@ def _drive(world: _World, waypoints: list[tuple[int, int]], *, learn: bool, memo
                         reached = True
                         break
                     perceive(pos)
-                    planner, win = _new_planner(world, belief, known, override, pos, waypoints[target])
-                    path = planner.plan().path + np.array([win.row_off, win.col_off])
+                    planner, win, path = _new_planner(world, mc, known, override, pos, waypoints[target])
                     i = 0
                     continue
                 rr, cc = perceive(pos)
@@ -306,10 +336,9 @@ def _drive(world: _World, waypoints: list[tuple[int, int]], *, learn: bool, memo
                 planner.update_costs(rr[inside] - win.row_off, cc[inside] - win.col_off, override[rr[inside], cc[inside]])
                 planner.move_to((pos[0] - win.row_off, pos[1] - win.col_off))
                 try:
-                    path = planner.plan().path + np.array([win.row_off, win.col_off])
+                    path = _settle_dstar(planner, mc, known, win)
                 except NoRouteError:  # the window is closed off: plan on the whole image
-                    planner, win = _new_planner(world, belief, known, override, pos, waypoints[target], whole=True)
-                    path = planner.plan().path + np.array([win.row_off, win.col_off])
+                    planner, win, path = _new_planner(world, mc, known, override, pos, waypoints[target], whole=True)
                 incremental_s += time.perf_counter() - t
                 n_incremental += 1
                 i = 0
@@ -319,11 +348,14 @@ def _drive(world: _World, waypoints: list[tuple[int, int]], *, learn: bool, memo
             seen_c = np.concatenate(new_c) if new_c else np.zeros(0, np.int64)
             new_r.clear()
             new_c.clear()
+            rate_blocks = mc.ensure_cells(seen_r, seen_c)  # the map's rates on the perceived ground need its blocks
             row.update({"distance_m": distance, "true_cost_so_far": world.track_cost(np.array(track_r), np.array(track_c)),
                         "full_replan_s": full_s, "incremental_replans": n_incremental, "incremental_replan_s": incremental_s,
                         "replan_s": full_s + incremental_s, "perceived_cells": int(seen_r.size),
                         "hazard_steps_on_perceived": hazards_known - hz_before,
-                        "rate_before": _map_rates(probs, world, seen_r, seen_c)})
+                        "rate_before": _map_rates(mc.probs, world, seen_r, seen_c),
+                        "blocks_classified": mc.blocks_loaded - blocks0 - rate_blocks,
+                        "classify_s": mc.classify_s - cls0})
             if learn and not reached:
                 t = time.perf_counter()
                 x, y, _, _ = _patterns(world, seen_r, seen_c, rng)
@@ -333,18 +365,15 @@ def _drive(world: _World, waypoints: list[tuple[int, int]], *, learn: bool, memo
                 shares = np.bincount(seen_idx[seen_idx >= 0], minlength=K)[:K] / max(int((seen_idx >= 0).sum()), 1)
                 prior = np.clip(shares, 0.01, 0.99)  # the class shares of all ground perceived so far
                 row.update(_learn_cycle(world, bundle, memory, x, y, rng, n_cycle, finish, prior))
-                bundle = finish.get("bundle", bundle)
+                if "bundle" in finish:  # a new model: a new map, classified where the next plans need it
+                    bundle = finish["bundle"]
+                    mc = world.model_cost(bundle)
                 t = time.perf_counter()
-                rc = world.recost(bundle, world.window_for([pos] + waypoints[target:]))
-                w = rc.window
-                belief[w.row_off:w.row_off + w.height, w.col_off:w.col_off + w.width] = rc.cost
-                probs[:, w.row_off:w.row_off + w.height, w.col_off:w.col_off + w.width] = rc.probs
-                row.update({"patterns_s": perceive_s, "recost_s": time.perf_counter() - t, "blocks_reclassified": rc.blocks,
-                            "rate_after": _map_rates(probs, world, seen_r, seen_c)})
+                mc.ensure_cells(seen_r, seen_c)
+                row.update({"patterns_s": perceive_s, "recost_s": time.perf_counter() - t,
+                            "rate_after": _map_rates(mc.probs, world, seen_r, seen_c)})
             else:
-                row.update({"blocks_reclassified": 0, "rate_after": row["rate_before"]})
-            if n_cycle == 1:
-                row["first_recost_s"] = first_recost_s
+                row.update({"rate_after": row["rate_before"]})
             cycles.append(row)
             if progress is not None:
                 progress(distance, distance + world.track_length(path[i:, 0], path[i:, 1]))
@@ -353,6 +382,10 @@ def _drive(world: _World, waypoints: list[tuple[int, int]], *, learn: bool, memo
     except NoRouteError as exc:  # perceived hazards closed every way: the robot stops
         stuck = str(exc)
         log.warning("%s robot stopped: %s", "learning" if learn else "perceiving", exc)
+    # a cycle's blocks: those its plans classified (the re-costing of the map the robot drives on)
+    for k, c in enumerate(cycles):
+        c["blocks_reclassified"] = c.pop("blocks_classified")
+        c["recost_s"] = c.pop("classify_s") + c.get("recost_s", 0.0)
     drive = Drive("update" if learn else "perceive_only", np.array(track_r), np.array(track_c), reached, cycles,
                   hazards_known, known, stuck)
     return drive, bundle, memory
@@ -390,10 +423,12 @@ def _learn_cycle(world: _World, bundle, memory: PatternMemory, x, y, rng, n_cycl
     return out
 
 
-def _new_planner(world: _World, belief, known, override, pos, target, *, whole: bool = False):
+def _new_planner(world: _World, mc, known, override, pos, target, *, whole: bool = False):
+    """A D* Lite planner from ``pos`` to ``target`` on the map (perceived cells at their true cost), its
+    window and its settled path (image cells)."""
     win = world.window_for([pos, target], whole=whole)
     sl = (slice(win.row_off, win.row_off + win.height), slice(win.col_off, win.col_off + win.width))
-    c = np.where(known[sl], override[sl], belief[sl])
+    c = np.where(known[sl], override[sl], mc.lazy.cost[sl])
     c = np.where(np.isfinite(c), c, np.inf).astype(np.float32)
     lp = (pos[0] - win.row_off, pos[1] - win.col_off)
     if not np.isfinite(c[lp]):  # the robot stands where it now knows it should not be: it may leave
@@ -401,12 +436,55 @@ def _new_planner(world: _World, belief, known, override, pos, target, *, whole: 
     try:
         p = IncrementalPlanner(c, lp, (target[0] - win.row_off, target[1] - win.col_off), dx_m=world.dx[sl[0]],
                                dy_m=world.dy[sl[0]], c_floor=world.prof.cost.c_min)
-        p.plan()
-        return p, win
+        return p, win, _settle_dstar(p, mc, known, win)
     except NoRouteError:
         if whole:
             raise
-        return _new_planner(world, belief, known, override, pos, target, whole=True)
+        return _new_planner(world, mc, known, override, pos, target, whole=True)
+
+
+def _settle(plan: Callable[[], np.ndarray], refresh: Callable[[np.ndarray], None], mc, known: np.ndarray | None,
+            win: Window) -> np.ndarray:
+    """Plan, classify the model blocks the path crosses on ground not perceived yet, ``refresh`` the
+    planner with them, and again, until the path needs no unclassified block: the least-cost path of the
+    fully classified map (unclassified ground was priced at the model's floor). Returns image cells."""
+    while True:
+        path = plan() + np.array([win.row_off, win.col_off])
+        rr, cc = path_cells(path[:, 0], path[:, 1])
+        if known is not None:
+            need = ~known[rr, cc]
+            rr, cc = rr[need], cc[need]
+        missing = mc.lazy.unknown_blocks_of(rr, cc)
+        if len(missing) == 0:
+            return path
+        mc.lazy.ensure(missing)
+        refresh(missing)
+
+
+def _block_cells(mc, blocks: np.ndarray, win: Window):
+    """Image rows and cols of the blocks' cells inside ``win``."""
+    rows, cols = [], []
+    for bi, bj in blocks:
+        bw = mc.lazy.block_window(int(bi), int(bj)).intersection(win)
+        if bw is None:
+            continue
+        r, c = np.mgrid[bw.row_off:bw.row_off + bw.height, bw.col_off:bw.col_off + bw.width]
+        rows.append(r.ravel())
+        cols.append(c.ravel())
+    if not rows:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(rows), np.concatenate(cols)
+
+
+def _settle_dstar(planner: IncrementalPlanner, mc, known: np.ndarray, win: Window) -> np.ndarray:
+    def refresh(blocks):
+        rr, cc = _block_cells(mc, blocks, win)
+        start = (planner.start[0] + win.row_off, planner.start[1] + win.col_off)
+        v = mc.lazy.cost[rr, cc]
+        keep = ~known[rr, cc] & ~(((rr == start[0]) & (cc == start[1])) & ~np.isfinite(v))
+        planner.update_costs(rr[keep] - win.row_off, cc[keep] - win.col_off, v[keep])
+
+    return _settle(lambda: planner.plan().path, refresh, mc, known, win)
 
 
 def simulate_mission(model: str | os.PathLike, image: str | os.PathLike, truth: str | os.PathLike | None, opts, *,
@@ -507,11 +585,7 @@ def simulate_mission(model: str | os.PathLike, image: str | os.PathLike, truth: 
     orr, occ = _search_legs(tcost, world, cells, window_cells=cells)
     drives["oracle"] = Drive("oracle", orr, occ, True)
     # static: the first map, never updated
-    rc = world.recost(bundle, world.window_for(cells))
-    first = np.full((grid.height, grid.width), np.nan, np.float32)
-    w = rc.window
-    first[w.row_off:w.row_off + w.height, w.col_off:w.col_off + w.width] = rc.cost
-    srr, scc = _search_legs(first, world, cells, window_cells=cells)
+    srr, scc = _search_legs(None, world, cells, window_cells=cells, mc=world.model_cost(bundle))
     drives["static"] = Drive("static", srr, scc, True)
     drives["perceive_only"], _, _ = _drive(world, cells, learn=False, memory=None)
     mem = PatternMemory.empty(class_names=bundle.class_names, method=bundle.method,
