@@ -326,7 +326,9 @@ def test_repaired_rounds_are_exact_on_a_diagonal_and_with_a_weak_model(scene, we
     assert rep["rounds"] == len(rep["per_round"]) >= 2 and rep["per_round"][-1]["blocks"] == 0
     assert sum(r["blocks"] for r in rep["per_round"]) <= rep["blocks_classified"]
     assert rep["classify_s_per_block"] > 0
-    assert rep["classify_all_estimate_s"] == pytest.approx(rep["classify_s_per_block"] * rep["blocks_total"], rel=0.01)
+    # both figures are rounded in the report (4 decimals per block, 0.1 s for the estimate)
+    assert rep["classify_all_estimate_s"] == pytest.approx(rep["classify_s_per_block"] * rep["blocks_total"],
+                                                           rel=0.01, abs=0.05 + 5e-5 * rep["blocks_total"])
     if case == "weak":
         assert got.floor > _floor_of(scene["bundle"])
 
