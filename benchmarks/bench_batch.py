@@ -1,24 +1,33 @@
-"""``lrnav-geo batch`` on Dask against one ``classify`` of the merged image, same run.
+"""``lrnav-geo batch`` against one ``classify`` of the merged image, same run; plans of 10^5 tiles; sparse mosaics.
 
-Usage: ``.venv/bin/python benchmarks/bench_batch.py [--tile 512] [--counts 1,4,16,64] [--mode fast]
-[--external] [--dense-check]``
+Usage::
 
-For each N in ``--counts``: a square region of N tiles of ``--tile`` px, built by mirror-tiling the real
-Massachusetts sample tile (1 m, EPSG:26986), written both as N GeoTIFF tiles and as one merged GeoTIFF.
+    .venv/bin/python benchmarks/bench_batch.py [--tile 1024] [--counts 1,4,9,16,64] [--modes fast,dense]
+        [--precisions fp32,bf16] [--external]                      # 1. batch / classify ratios
+    .venv/bin/python benchmarks/bench_batch.py --counts "" --plan 100000 --resume 100000   # 2, 3
+    .venv/bin/python benchmarks/bench_batch.py --counts "" --estimate 16                   # 4
+    .venv/bin/python benchmarks/bench_batch.py --counts "" --sparse 200000                 # 5
 
-1. baseline: ``lrnav-geo classify`` of the merged GeoTIFF with ``--cost`` (torch on all cores), wall time
-   of the whole command (a fresh process: imports, model load, outputs);
-2. ``lrnav-geo batch`` over the N tiles with the default LocalCluster (one single-threaded worker process
-   per core, torch threads = cores / workers), wall time of the whole command (cluster start, worker
-   imports, tiles, mosaics); also the time from the cluster being up to the last tile (``--log-json``
-   events), and per tile the worker seconds: the first tile of each worker (which pays its imports and
-   model load) and the median of the others;
-3. checks that the mosaic equals the merged classification byte for byte;
-4. reports s/km² (total and cluster-up-to-done), batch ÷ classify, and the peak RSS of each worker
-   process (from the manifest: ``ru_maxrss`` after the worker's last tile).
+1. For each mode, precision and N in ``--counts``: a square region of N tiles of ``--tile`` px, built by
+   mirror-tiling the real Massachusetts sample tile (1 m, EPSG:26986), written as N GeoTIFF tiles and as one
+   merged GeoTIFF. Baseline: ``lrnav-geo classify`` of the merged file with ``--cost`` (torch on all cores),
+   the whole command timed (a fresh process: imports, model load, outputs). Then ``lrnav-geo batch`` of the
+   tiles with the defaults (in this process for N <= 4, else a LocalCluster whose workers start while the
+   client plans and runs the first tiles), the whole command timed, and the mosaic checked byte for byte
+   against the merged classification. With ``--external``: the largest N again on ``dask scheduler`` + two
+   ``dask worker`` processes started here (tiles byte-identical to the LocalCluster run).
+2. ``--plan N``: N small one-source VRT tiles on one grid (64 px each, windows of one base GeoTIFF), listed in
+   a file; in a fresh process: expand the list, read the headers, group, assign output windows, key every
+   tile, write the group's VRT, the probability and cost VRTs over all N tiles and tiles.gpkg (as a finished
+   run writes them); and, separately, ``lrnav-geo batch MODEL @list --dry-run`` as a user types it. Wall
+   time, CPU time and peak RSS of each process (``wait4``).
+3. ``--resume N``: the same N tiles recorded as done (a manifest written by the batch's own record code,
+   with an output pair per tile on disk); ``lrnav-geo batch MODEL @list --dry-run`` decides what is left.
+4. ``--estimate N``: ``--dry-run`` of N tiles, then the run itself: the estimate against the measured time.
+5. ``--sparse SIDE``: a SIDE x SIDE px BigTIFF (SPARSE_OK, the rest never written) holding the real tile in a
+   corner, and a 20 000 px copy of that corner: ``rasterize`` and ``classify --mode fast`` on both, wall time
+   and peak RSS, and their outputs compared where they overlap.
 
-With ``--external``: the largest N again against a cluster started here with ``dask scheduler`` and two
-``dask worker`` processes on 127.0.0.1 (ended here): the tiles must be byte-identical to the LocalCluster run.
 The machine is shared (2 cores, other engineers' jobs running): compare the ratios within one run.
 """
 from __future__ import annotations
@@ -27,6 +36,7 @@ import argparse
 import hashlib
 import json
 import os
+import resource
 import shutil
 import signal
 import subprocess
@@ -41,6 +51,39 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 MA = ROOT / "sample_tiles" / "massachusetts-buildings" / "22978945_15.tif"
+MA_LABELS = ROOT / "sample_tiles" / "massachusetts-buildings" / "buildings_22978945_15.gpkg"
+CLI = [sys.executable, "-m", "geonav_cli.main"]
+
+
+def timed(cmd: list[str], **kw) -> dict:
+    """Run a command; its wall time, user+system CPU and peak RSS (MB), from ``wait4``."""
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, text=True, **kw)
+    out, err = "", ""
+    import threading
+    bufs = {"out": [], "err": []}
+    th = [threading.Thread(target=lambda s, k: bufs[k].append(s.read()), args=(p.stdout, "out")),
+          threading.Thread(target=lambda s, k: bufs[k].append(s.read()), args=(p.stderr, "err"))]
+    for t in th:
+        t.start()
+    _, status, ru = os.wait4(p.pid, 0)
+    for t in th:
+        t.join()
+    p.returncode = os.waitstatus_to_exitcode(status)
+    out, err = "".join(bufs["out"]), "".join(bufs["err"])
+    if p.returncode != 0:
+        raise SystemExit(f"{' '.join(map(str, cmd))} failed ({p.returncode}):\n{out[-2000:]}\n{err[-3000:]}")
+    return {"wall_s": time.perf_counter() - t0, "cpu_s": ru.ru_utime + ru.ru_stime, "rss_mb": ru.ru_maxrss / 1024,
+            "out": out, "err": err}
+
+
+def mirrored(side: int) -> np.ndarray:
+    import rasterio
+    with rasterio.open(MA) as ds:
+        a = np.minimum(ds.read()[:, :880, :880], 254)
+    reps = -(-side // 880)
+    row = np.concatenate([a if i % 2 == 0 else a[:, :, ::-1] for i in range(reps)], axis=2)
+    return np.concatenate([row if i % 2 == 0 else row[:, ::-1] for i in range(reps)], axis=1)[:, :side, :side]
 
 
 def region(folder: Path, n: int, tile: int) -> tuple[str, str, float]:
@@ -50,12 +93,9 @@ def region(folder: Path, n: int, tile: int) -> tuple[str, str, float]:
     k = int(round(n ** 0.5))
     assert k * k == n, "N must be a square number"
     with rasterio.open(MA) as ds:
-        a = np.minimum(ds.read()[:, :880, :880], 254)
         crs, t0 = ds.crs, ds.transform
     side = k * tile
-    reps = -(-side // 880)
-    row = np.concatenate([a if i % 2 == 0 else a[:, :, ::-1] for i in range(reps)], axis=2)
-    full = np.concatenate([row if i % 2 == 0 else row[:, ::-1] for i in range(reps)], axis=1)[:, :side, :side]
+    full = mirrored(side)
     t = Affine(t0.a, 0, t0.c, 0, t0.e, t0.f)
     prof = dict(driver="GTiff", count=3, dtype="uint8", crs=crs, tiled=True, blockxsize=256, blockysize=256,
                 compress="deflate", nodata=255)
@@ -97,91 +137,313 @@ def external_cluster(folder: Path, workers: int = 2):
     return addr, procs + [sched]
 
 
+# --- 1. ratios -------------------------------------------------------------------------------------------
+def ratios(args, tmp: Path, model: str) -> list[dict]:
+    rows = []
+    for mode in args.modes.split(","):
+        for precision in args.precisions.split(","):
+            last = None
+            for n in [int(x) for x in args.counts.split(",") if x]:
+                d = tmp / f"{mode}-{precision}-n{n}"
+                d.mkdir()
+                merged, tiles, km2 = region(d, n, args.tile)
+                c = timed(CLI + ["classify", model, merged, "-o", str(d / "m.probs.tif"), "--cost",
+                                 str(d / "m.cost.tif"), "--mode", mode, "--precision", precision])
+                ev = d / "events.jsonl"
+                b = timed(CLI + ["batch", model, tiles, "-o", str(d / "out"), "--mode", mode, "--log-json", str(ev),
+                                 "--precision", precision])
+                identical = same(str(d / "m.probs.tif"), str(d / "out" / "probs.vrt")) and \
+                    same(str(d / "m.cost.tif"), str(d / "out" / "cost.vrt"))
+                recs = [json.loads(x) for x in (d / "out" / "manifest.jsonl").read_text().splitlines()]
+                tiles_recs = [r for r in recs if r["kind"] == "tile"]
+                start = [r for r in recs if r["kind"] == "run"][0]
+                where = "in-process" if start["in_process"] else "LocalCluster"
+                here = sum(bool(r.get("ran_in_process")) for r in tiles_recs)
+                rows.append(dict(mode=mode, precision=precision, n=n, km2=km2, classify_s=c["wall_s"],
+                                 batch_s=b["wall_s"], ratio=b["wall_s"] / c["wall_s"],
+                                 classify_cpu_s=c["cpu_s"], batch_cpu_s=b["cpu_s"], where=where,
+                                 tiles_in_process=here, classify_rss=c["rss_mb"], batch_rss=b["rss_mb"],
+                                 identical=identical))
+                print(json.dumps(rows[-1]), flush=True)
+                last = (n, d, tiles, mode, precision)
+                shutil.rmtree(d / "tiles", ignore_errors=True) if not args.external else None
+            if args.external and last is not None:
+                n, d, tiles, mode, precision = last
+                addr, procs = external_cluster(tmp)
+                try:
+                    e = timed(CLI + ["batch", model, tiles, "-o", str(d / "ext"), "--mode", mode, "--scheduler", addr,
+                                     "--precision", precision])
+                finally:
+                    for p in procs:
+                        p.send_signal(signal.SIGINT)
+                    for p in procs:
+                        try:
+                            p.wait(15)
+                        except subprocess.TimeoutExpired:
+                            p.kill()
+                print(json.dumps({"external_n": n, "mode": mode, "precision": precision, "seconds": e["wall_s"],
+                                  "tiles_identical_to_localcluster": hashes(d / "ext") == hashes(d / "out")}),
+                      flush=True)
+    if rows:
+        print("\n| mode | precision | N tiles | km² | classify merged (s) | batch (s) | batch ÷ classify | "
+              "batch ran | CPU s classify / batch | peak RSS MB classify / batch (client) | mosaic = merged |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        for r in rows:
+            ran = r["where"] + (f" ({r['tiles_in_process']} tile(s) in the client)" if r["where"] == "LocalCluster"
+                                and r["tiles_in_process"] else "")
+            print(f"| {r['mode']} | {r['precision']} | {r['n']} | {r['km2']:.2f} | {r['classify_s']:.1f} | "
+                  f"{r['batch_s']:.1f} | **{r['ratio']:.2f}** | {ran} | {r['classify_cpu_s']:.0f} / "
+                  f"{r['batch_cpu_s']:.0f} | {r['classify_rss']:.0f} / {r['batch_rss']:.0f} | "
+                  f"{'byte-identical' if r['identical'] else 'NO'} |")
+    return rows
+
+
+# --- 2 and 3: plans of many tiles -----------------------------------------------------------------------
+def vrt_tiles(folder: Path, n: int, tile: int = 64) -> Path:
+    """``n`` one-source VRT tiles on a grid (``tile`` px; windows of one 512 px base GeoTIFF) and their list."""
+    import rasterio
+    from xml.sax.saxutils import escape
+    folder.mkdir(parents=True, exist_ok=True)
+    base = folder / "base.tif"
+    with rasterio.open(MA) as ds:
+        crs, t0 = ds.crs, ds.transform
+        a = np.minimum(ds.read()[:, :512, :512], 254)
+    with rasterio.open(base, "w", driver="GTiff", height=512, width=512, count=3, dtype="uint8", crs=crs,
+                       transform=t0, tiled=True, nodata=255) as dst:
+        dst.write(a)
+    wkt = escape(crs.to_wkt())
+    k = int(np.ceil(n ** 0.5))
+    names = []
+    for idx in range(n):
+        i, j = divmod(idx, k)
+        x0, y0 = t0.c + j * tile * t0.a, t0.f + i * tile * t0.e
+        sr, sc = (i * tile) % (512 - tile), (j * tile) % (512 - tile)
+        bands = "".join(
+            f'<VRTRasterBand dataType="Byte" band="{b}"><NoDataValue>255</NoDataValue><SimpleSource>'
+            f'<SourceFilename relativeToVRT="1">base.tif</SourceFilename><SourceBand>{b}</SourceBand>'
+            f'<SourceProperties RasterXSize="512" RasterYSize="512" DataType="Byte" BlockXSize="256" BlockYSize="256"/>'
+            f'<SrcRect xOff="{sc}" yOff="{sr}" xSize="{tile}" ySize="{tile}"/>'
+            f'<DstRect xOff="0" yOff="0" xSize="{tile}" ySize="{tile}"/></SimpleSource></VRTRasterBand>' for b in (1, 2, 3))
+        name = f"r{i:04d}c{j:04d}.vrt"
+        (folder / name).write_text(f'<VRTDataset rasterXSize="{tile}" rasterYSize="{tile}"><SRS>{wkt}</SRS>'
+                                   f"<GeoTransform>{x0!r}, {t0.a!r}, 0.0, {y0!r}, 0.0, {t0.e!r}</GeoTransform>{bands}"
+                                   f"</VRTDataset>\n")
+        names.append(name)
+    lst = folder / "list.txt"
+    lst.write_text("\n".join(names) + "\n")
+    return lst
+
+
+PLAN_CHILD = r'''
+import json, os, sys, time
+sys.path.insert(0, {root!r})
+t0 = time.perf_counter()
+from geonav.core.blocks import ModeGeometry
+from geonav.io.manifest import expand_inputs
+from geonav.io.vrt import VrtSource, write_vrt
+from geonav.io.tileindex import TileRow, write_tile_index
+from geonav.pipeline.batch_plan import plan_groups, write_group_mosaic
+t_import = time.perf_counter() - t0
+t = time.perf_counter()
+paths = expand_inputs(["@" + {lst!r}])
+t_expand = time.perf_counter() - t
+geometry = ModeGeometry("fast", 29, 64)
+t = time.perf_counter()
+groups, bad = plan_groups(paths, geometry)
+t_plan = time.perf_counter() - t
+t = time.perf_counter()
+n_keys = sum(len(g.inputs_key(tl, geometry)) > 0 for g in groups for tl in g.tiles)
+t_keys = time.perf_counter() - t
+t = time.perf_counter()
+out = {out!r}
+os.makedirs(out, exist_ok=True)
+for g in groups:
+    write_group_mosaic(g, os.path.join(out, "mosaic-" + g.label + ".vrt"))
+    write_vrt(os.path.join(out, "probs.vrt"), g.out_grid, [VrtSource("tiles/" + tl.name + ".probs.tif", tl.out_window,
+              relative=True) for tl in g.tiles], count=4, dtype="float32", nodata=float("nan"),
+              band_names=["building", "road", "grass", "debris"])
+    write_vrt(os.path.join(out, "cost.vrt"), g.out_grid, [VrtSource("tiles/" + tl.name + ".cost.tif", tl.out_window,
+              relative=True) for tl in g.tiles], count=1, dtype="float32", nodata=float("nan"), band_names=["cost_per_m"])
+t_vrt = time.perf_counter() - t
+t = time.perf_counter()
+rows = []
+for g in groups:
+    wkt, tr = g.grid.crs.to_wkt(), g.grid.transform
+    for tl in g.tiles:
+        w = tl.window
+        x0, y0 = tr @ (w.col_off, w.row_off + w.height)
+        x1, y1 = tr @ (w.col_off + w.width, w.row_off)
+        rows.append(TileRow(tl.name, tl.source, g.label, (x0, y0, x1, y1), wkt, "ok", 1.0))
+write_tile_index(os.path.join(out, "tiles.gpkg"), rows)
+t_gpkg = time.perf_counter() - t
+print(json.dumps(dict(tiles=sum(len(g.tiles) for g in groups), groups=len(groups), import_s=t_import,
+                      expand_s=t_expand, plan_s=t_plan, keys_s=t_keys, vrts_s=t_vrt, gpkg_s=t_gpkg,
+                      vrt_mb=sum(os.path.getsize(os.path.join(out, f)) for f in os.listdir(out)
+                                 if f.endswith(".vrt")) / 2 ** 20)))
+'''
+
+
+RESUME_CHILD = r'''
+import json, os, sys, time
+sys.path.insert(0, {root!r})
+from geonav import load_model
+from geonav.config import CostProfile, THESIS_URBAN_WEIGHTS
+from geonav.core.blocks import ModeGeometry
+from geonav.io.manifest import ManifestWriter, expand_inputs
+from geonav.ml.dense import bundle_fingerprint
+from geonav.pipeline import batch as B
+from geonav.pipeline.batch_plan import plan_groups
+bundle = load_model({model!r})
+paths = expand_inputs(["@" + {lst!r}])
+geometry = ModeGeometry("fast", bundle.patch_px, 64)
+headers = {{}}
+groups, _ = plan_groups(paths, geometry, headers_out=headers)
+norms, _ = B._normalisations(bundle, groups, rescale=None, resample=True, costmap_only=False)
+norm_fps = {{k: B._norm_fingerprint(bundle, *v) for k, v in norms.items()}}
+out = {out!r}
+tiles_dir = os.path.join(out, "tiles")
+os.makedirs(tiles_dir, exist_ok=True)
+os.makedirs(os.path.join(out, ".batch"), exist_ok=True)
+profile = CostProfile(weights=dict(THESIS_URBAN_WEIGHTS))
+base = dict(model=bundle_fingerprint(bundle), mode="fast", dtype="float32", profile=B.profile_fingerprint(profile))
+header = dict(kind="batch", version=1, model=base["model"], model_file=os.path.basename({model!r}), mode="fast",
+              dtype="float32", tile_px=64, device="cpu", precision="fp32")
+crs = {{B._crs_id(h.crs_wkt): h.crs_wkt for h in headers.values()}}
+with ManifestWriter(os.path.join(out, "manifest.jsonl")) as m:
+    m.start(header)
+    m.append(dict(kind="run", event="start", crs=crs))
+    for g in groups:
+        for tl in g.tiles:
+            outs = {{}}
+            for kind in ("probs", "cost"):
+                p = os.path.join(tiles_dir, tl.name + "." + kind + ".tif")
+                with open(p, "wb") as f:
+                    f.write(b"x")
+                st = os.stat(p)
+                outs[kind] = dict(file="tiles/" + os.path.basename(p), sha256="0" * 64, bytes=st.st_size,
+                                  mtime_ns=st.st_mtime_ns)
+            rec = B._tile_record(tl.name, g, tl, "classify", dict(status="ok", seconds=1.0, outputs=outs,
+                                 cost_min=1.0, cost_max=2.0), {{}}, geometry, headers, g.fp_cache, base, norms,
+                                 norm_fps, None, {{}}, 1)
+            m.append(rec)
+print(json.dumps(dict(records=sum(len(g.tiles) for g in groups))))
+'''
+
+
+def plans(args, tmp: Path, model: str) -> None:
+    n = args.plan or args.resume
+    folder = tmp / f"vrt{n}"
+    t0 = time.perf_counter()
+    lst = vrt_tiles(folder, n)
+    print(json.dumps({"generated_tiles": n, "seconds": round(time.perf_counter() - t0, 1)}), flush=True)
+    if args.plan:
+        r = timed([sys.executable, "-c", PLAN_CHILD.format(root=str(ROOT), lst=str(lst), out=str(tmp / "plan-out"))])
+        print(json.dumps({"plan_vrts_index": json.loads(r["out"].strip().splitlines()[-1]), "wall_s": r["wall_s"],
+                          "cpu_s": r["cpu_s"], "peak_rss_mb": r["rss_mb"]}), flush=True)
+        r = timed(CLI + ["batch", model, f"@{lst}", "-o", str(tmp / "dry"), "--mode", "fast", "--dry-run",
+                         "--precision", "fp32"])
+        print(json.dumps({"dry_run_fresh": r["out"].strip().splitlines()[-2:], "wall_s": r["wall_s"],
+                          "cpu_s": r["cpu_s"], "peak_rss_mb": r["rss_mb"]}), flush=True)
+    if args.resume:
+        out = tmp / "resume"
+        r = timed([sys.executable, "-c", RESUME_CHILD.format(root=str(ROOT), lst=str(lst), out=str(out),
+                                                               model=model)])
+        print(json.dumps({"manifest_written": r["out"].strip(), "wall_s": r["wall_s"]}), flush=True)
+        r = timed(CLI + ["batch", model, f"@{lst}", "-o", str(out), "--mode", "fast", "--dry-run",
+                         "--precision", "fp32"])
+        line = [ln for ln in r["out"].splitlines() if ln.startswith("dry run:")]
+        print(json.dumps({"dry_run_resume": line, "wall_s": r["wall_s"], "cpu_s": r["cpu_s"],
+                          "peak_rss_mb": r["rss_mb"]}), flush=True)
+
+
+# --- 4. the dry-run estimate ------------------------------------------------------------------------------
+def estimate(args, tmp: Path, model: str) -> None:
+    import re
+    for mode in args.modes.split(","):
+        d = tmp / f"est-{mode}"
+        d.mkdir()
+        _, tiles, km2 = region(d, args.estimate, args.tile)
+        r = timed(CLI + ["batch", model, tiles, "-o", str(d / "out"), "--mode", mode, "--dry-run", "--precision",
+                         args.precisions.split(",")[0]])
+        line = [ln for ln in r["out"].splitlines() if ln.startswith("dry run:")][0]
+        m = re.search(r"estimated ([0-9.]+) (s|min|h)", line)
+        est = float(m.group(1)) * {"s": 1, "min": 60, "h": 3600}[m.group(2)]
+        b = timed(CLI + ["batch", model, tiles, "-o", str(d / "out"), "--mode", mode, "--precision",
+                         args.precisions.split(",")[0]])
+        print(json.dumps({"estimate_n": args.estimate, "mode": mode, "dry_run_line": line, "estimate_s": est,
+                          "dry_run_wall_s": r["wall_s"], "measured_s": b["wall_s"],
+                          "estimate_over_measured": est / b["wall_s"]}), flush=True)
+
+
+# --- 5. sparse mosaics ------------------------------------------------------------------------------------
+def sparse(args, tmp: Path, model: str) -> None:
+    import rasterio
+    from rasterio.windows import Window
+    with rasterio.open(MA) as src:
+        a, t, crs = np.minimum(src.read(), 254), src.transform, src.crs
+    prof = dict(driver="GTiff", count=3, dtype="uint8", nodata=255, crs=crs, transform=t, tiled=True,
+                blockxsize=256, blockysize=256, compress="deflate", BIGTIFF="YES")
+    big, copy = tmp / "sparse.tif", tmp / "copy.tif"
+    side, cside = args.sparse, min(args.sparse, args.sparse_copy)
+    with rasterio.open(big, "w", height=side, width=side, SPARSE_OK="TRUE", **prof) as ds:
+        ds.write(a, window=Window(0, 0, a.shape[2], a.shape[1]))
+    with rasterio.open(copy, "w", height=cside, width=cside, **prof) as ds:
+        ds.write(a, window=Window(0, 0, a.shape[2], a.shape[1]))  # written blocks: the tile; the rest nodata
+    print(json.dumps({"sparse_file_mb": os.path.getsize(big) / 2 ** 20, "copy_file_mb": os.path.getsize(copy) / 2 ** 20}),
+          flush=True)
+    res = {}
+    for name, img in (("sparse", big), ("copy", copy)):
+        r = timed(CLI + ["rasterize", str(img), "--label", f"building={MA_LABELS}", "-o", str(tmp / f"{name}.m.tif")])
+        c = timed(CLI + ["classify", model, str(img), "-o", str(tmp / f"{name}.p.tif"), "--cost",
+                         str(tmp / f"{name}.c.tif"), "--mode", "fast", "--precision", "fp32"])
+        res[name] = (r, c)
+        print(json.dumps({"image": name, "side_px": side if name == "sparse" else cside,
+                          "rasterize_wall_s": r["wall_s"], "rasterize_rss_mb": r["rss_mb"],
+                          "classify_fast_wall_s": c["wall_s"], "classify_rss_mb": c["rss_mb"],
+                          "outputs_mb": sum(os.path.getsize(tmp / f"{name}.{k}.tif") for k in ("m", "p", "c")) / 2 ** 20}),
+              flush=True)
+    equal = {}
+    for k in ("m", "p", "c"):
+        with rasterio.open(tmp / f"sparse.{k}.tif") as s, rasterio.open(tmp / f"copy.{k}.tif") as c:
+            x = s.read(window=Window(0, 0, c.width, c.height))
+            y = c.read()
+            equal[k] = bool(np.array_equal(x.view(np.uint8), y.view(np.uint8)))
+    print(json.dumps({"outputs_equal_on_the_overlap": equal}), flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--tile", type=int, default=512)
-    ap.add_argument("--counts", default="1,4,16,64")
-    ap.add_argument("--mode", default="fast", choices=["fast", "dense"])
+    ap.add_argument("--tile", type=int, default=1024)
+    ap.add_argument("--counts", default="1,4,9,16,64")
+    ap.add_argument("--modes", default="fast,dense")
+    ap.add_argument("--precisions", default="fp32,bf16")
     ap.add_argument("--external", action="store_true")
-    ap.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"])
+    ap.add_argument("--plan", type=int, default=0)
+    ap.add_argument("--resume", type=int, default=0)
+    ap.add_argument("--estimate", type=int, default=0)
+    ap.add_argument("--sparse", type=int, default=0)
+    ap.add_argument("--sparse-copy", type=int, default=20000)
+    ap.add_argument("--keep", action="store_true", help="keep the temporary folder")
     args = ap.parse_args()
 
     from classify_helpers import write_calibrated_model
 
-    cli = [sys.executable, "-m", "geonav_cli.main"]
-    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT, check=True)
     tmp = Path(tempfile.mkdtemp(prefix="bench-batch-"))
-    rows = []
     try:
         model = str(write_calibrated_model(tmp / "model.lrnav"))
-        last = None
-        for n in [int(x) for x in args.counts.split(",")]:
-            d = tmp / f"n{n}"
-            d.mkdir()
-            merged, tiles, km2 = region(d, n, args.tile)
-            t0 = time.perf_counter()
-            subprocess.run(cli + ["classify", model, merged, "-o", str(d / "m.probs.tif"), "--cost",
-                                  str(d / "m.cost.tif"), "--mode", args.mode, "--precision", args.precision], **quiet)
-            t_classify = time.perf_counter() - t0
-            ev = d / "events.jsonl"
-            t0 = time.perf_counter()
-            subprocess.run(cli + ["batch", model, tiles, "-o", str(d / "out"), "--mode", args.mode, "--log-json",
-                                  str(ev), "--precision", args.precision], **quiet)
-            t_batch = time.perf_counter() - t0
-            stamps = {}
-            for line in ev.read_text().splitlines():
-                e = json.loads(line)
-                stamps.setdefault(e["event"], e["time"])
-            identical = same(str(d / "m.probs.tif"), str(d / "out" / "probs.vrt")) and \
-                same(str(d / "m.cost.tif"), str(d / "out" / "cost.vrt"))
-            recs = [json.loads(x) for x in (d / "out" / "manifest.jsonl").read_text().splitlines()[1:]]
-            rss, first, rest = {}, {}, []
-            for r in recs:  # manifest order = completion order
-                pid = r["worker_pid"]
-                rss[pid] = max(rss.get(pid, 0), r["worker_peak_rss_mb"])
-                if pid not in first:
-                    first[pid] = r["seconds"]
-                else:
-                    rest.append(r["seconds"])
-            t_process = stamps["done"] - stamps["cluster"]
-            rows.append(dict(n=n, km2=km2, classify_s=t_classify, batch_s=t_batch, process_s=t_process,
-                             ratio=t_batch / t_classify, s_km2=t_batch / km2, s_km2_process=t_process / km2,
-                             s_km2_classify=t_classify / km2, workers=len(rss),
-                             first_tile_s=sorted(round(v, 1) for v in first.values()),
-                             other_tiles_median_s=round(float(np.median(rest)), 2) if rest else None,
-                             rss=sorted(round(v) for v in rss.values()), identical=identical))
-            print(json.dumps(rows[-1]), flush=True)
-            last = (n, d, tiles)
-        if args.external and last is not None:
-            n, d, tiles = last
-            addr, procs = external_cluster(tmp)
-            try:
-                t0 = time.perf_counter()
-                subprocess.run(cli + ["batch", model, tiles, "-o", str(d / "ext"), "--mode", args.mode,
-                                      "--scheduler", addr, "--precision", args.precision], **quiet)
-                t_ext = time.perf_counter() - t0
-            finally:
-                for p in procs:
-                    p.send_signal(signal.SIGINT)
-                for p in procs:
-                    try:
-                        p.wait(15)
-                    except subprocess.TimeoutExpired:
-                        p.kill()
-            ok = hashes(d / "ext") == hashes(d / "out")
-            print(json.dumps({"external_n": n, "workers": 2, "seconds": t_ext,
-                              "tiles_identical_to_localcluster": ok}), flush=True)
-        print("\n| N tiles | km² | classify merged (s) | batch (s) | batch ÷ classify | s/km² classify | s/km² batch | "
-              "s/km² batch, cluster up→done | first tile per worker (s) | other tiles, median (s) | "
-              "peak RSS per worker (MB) | mosaic = merged |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-        for r in rows:
-            print(f"| {r['n']} | {r['km2']:.2f} | {r['classify_s']:.1f} | {r['batch_s']:.1f} | {r['ratio']:.2f} | "
-                  f"{r['s_km2_classify']:.2f} | {r['s_km2']:.2f} | {r['s_km2_process']:.2f} | "
-                  f"{', '.join(map(str, r['first_tile_s']))} | {r['other_tiles_median_s']} | "
-                  f"{', '.join(map(str, r['rss']))} | {'yes' if r['identical'] else 'NO'} |")
+        if args.counts:
+            ratios(args, tmp, model)
+        if args.plan or args.resume:
+            plans(args, tmp, model)
+        if args.estimate:
+            estimate(args, tmp, model)
+        if args.sparse:
+            sparse(args, tmp, model)
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if args.keep:
+            print(f"kept {tmp}")
+        else:
+            shutil.rmtree(tmp, ignore_errors=True)
     return 0
 
 

@@ -36,22 +36,30 @@ from geonav_cli.options import no_resample_option, precision_option, progress, r
 @click.option("--log-json", type=click.Path(dir_okay=False), default=None,
               help="Write JSON-lines events (plan, cluster, each tile, done) to this file.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the mosaic's cost.png quicklook.")
+@click.option("--overview-cog", is_flag=True,
+              help="Also write probs.overview.tif and cost.overview.tif: COGs of the whole mosaic at a coarser "
+                   "resolution, used by the VRTs (and QGIS) when zoomed out.")
+@click.option("--connect-timeout", type=float, default=20.0, show_default=True, metavar="SECONDS",
+              help="How long --scheduler has to answer before the run is refused.")
 @rescale_option()
 @no_resample_option()
 @precision_option()
 def command(model, inputs, outdir, profile, mode, dtype, block_px, device, workers, threads_per_worker,
             scheduler, tls_ca_file, tls_cert, tls_key, dashboard, dry_run, retry_failed, costmap_only,
-            log_json, no_quicklook, rescale, no_resample, precision):
+            log_json, no_quicklook, overview_cog, connect_timeout, rescale, no_resample, precision):
     """Classify the GeoTIFF tiles INPUT... with MODEL into OUTDIR, on Dask.
 
-    INPUT: GeoTIFF files, folders, quoted globs ('tiles/**/*.tif'), @list.txt, or a GDAL VRT.
+    INPUT: GeoTIFF files, folders, quoted globs ('tiles/**/*.tif'), @list.txt, or a GDAL VRT
+    (a VRT of one source is a tile; of several, a mosaic).
 
     \b
       lrnav-geo batch model.lrnav 'ortho/*.tif' -o out --profile mission.toml
       lrnav-geo route out/cost.vrt --start X,Y --goal X,Y -o route.geojson
 
     Tiles on one grid form one seamless mosaic: each tile's halo is read from its neighbours, so the
-    tiles equal a classification of the merged image. A rerun skips finished tiles (manifest.jsonl).
+    tiles equal a classification of the merged image. A rerun skips finished tiles (manifest.jsonl);
+    tiles.gpkg indexes the tiles (footprint, status, seconds, error). One run at a time per OUTDIR.
+    Up to 4 tiles run in this process; more run on a Dask LocalCluster (or --scheduler).
 
     Any of uint8, uint16, int16 and float32 tiles is read; the values of each mosaic must fit the
     model's training range (else --rescale), checked once per mosaic. A mosaic at another GSD than
@@ -65,6 +73,8 @@ def command(model, inputs, outdir, profile, mode, dtype, block_px, device, worke
     for opt, v in (("--workers", workers), ("--threads-per-worker", threads_per_worker), ("--block", block_px)):
         if v is not None and v < 1:
             raise InputError(f"{opt} {v} must be >= 1")
+    if not connect_timeout > 0:
+        raise InputError(f"--connect-timeout {connect_timeout:g} must be a positive number of seconds")
     if scheduler and (workers or threads_per_worker):
         click.echo("warning: --workers/--threads-per-worker size a LocalCluster; with --scheduler the cluster's "
                    "own workers are used", err=True)
@@ -91,6 +101,7 @@ def command(model, inputs, outdir, profile, mode, dtype, block_px, device, worke
                             scheduler=scheduler, tls=tls, dry_run=dry_run, retry_failed=retry_failed,
                             costmap_only=costmap_only, quicklook=not no_quicklook, dashboard=dashboard,
                             precision=precision, rescale=rescale, resample=not no_resample,
+                            overview_cog=overview_cog, connect_timeout=connect_timeout,
                             progress=None if dry_run else cb, on_event=on_event)
     except ConfigError as exc:
         if profile and not str(exc).startswith(str(profile)):
@@ -99,31 +110,45 @@ def command(model, inputs, outdir, profile, mode, dtype, block_px, device, worke
     finally:
         if log_file is not None:
             log_file.close()
-    for g in res.groups:
+    from geonav_cli.options import as_options
+    for g in res.groups[:20]:
         click.echo(f"group {g}")
+    if len(res.groups) > 20:
+        click.echo(f"... and {len(res.groups) - 20} more groups")
+    for note in res.notes:
+        click.echo(f"note: {as_options(note)}", err=True)
     if dry_run:
         km2 = res.area_to_do_km2
         failed = (f", {len(res.kept_failed)} recorded as failed (--retry-failed redoes them)"
                   if res.kept_failed else "")
+        where = "in this process" if res.in_process else ("on the cluster" if scheduler else "on a Dask LocalCluster")
         click.echo(f"dry run: {len(res.to_do)} tile(s) to classify, {len(res.cost_only)} to re-cost, "
-                   f"{len(res.skipped)} to skip (done){failed}; {km2:.3f} of {res.area_km2:.3f} km² to do, "
-                   f"estimated {_duration(res.estimate_s)} of CNN work (plus about a minute to start the "
-                   f"workers on a busy machine)")
+                   f"{len(res.skipped)} to skip (done){failed}; {km2:.3f} of {res.area_km2:.3f} km² to do {where}; "
+                   f"estimated {_duration(res.estimate_s)} (from {res.estimate_basis}; planning took "
+                   f"{res.plan_seconds:.1f} s)")
         for name in res.to_do[:20]:
             click.echo(f"  to do: {name}")
         if len(res.to_do) > 20:
             click.echo(f"  ... and {len(res.to_do) - 20} more")
         return
     rate = res.area_to_do_km2 / res.seconds if res.seconds > 0 else float("nan")
-    where = f"{res.workers} worker(s) x {res.threads // max(res.workers, 1)} thread(s) at {res.scheduler}" if res.workers else "no cluster needed"
-    click.echo(f"{len(res.done)} tile(s) done, {len(res.skipped)} skipped (already done), {len(res.failed)} failed; "
-               f"{res.area_to_do_km2:.3f} km² in {res.seconds:.1f} s ({rate:.3g} km²/s); {where}")
+    if res.workers:
+        where = f"{res.workers} worker(s) x {res.threads // max(res.workers, 1)} thread(s) at {res.scheduler}"
+        if res.ran_in_process:
+            where += f" ({res.ran_in_process} tile(s) in this process while the workers started)"
+    elif res.in_process and (res.done or res.failed):
+        where = "in this process"
+    else:
+        where = "no cluster needed"
+    lost = f", {res.lost_workers} worker(s) lost and their tiles rerun" if res.lost_workers else ""
+    click.echo(f"{len(res.done)} tile(s) done, {len(res.skipped)} skipped (already done), {len(res.failed)} failed"
+               f"{lost}; {res.area_to_do_km2:.3f} km² in {res.seconds:.1f} s ({rate:.3g} km²/s); {where}")
     for path in res.outputs:
         click.echo(f"wrote {path}")
     failures = res.failed + res.kept_failed
     if failures:
         for name, err in failures[:20]:
-            click.echo(f"failed: {name}: {err}", err=True)
+            click.echo(f"failed: {name}: {as_options(err)}", err=True)
         if len(failures) > 20:
             click.echo(f"... and {len(failures) - 20} more failed tiles (see {outdir}/manifest.jsonl)", err=True)
         hint = "fix them and rerun" + (" with --retry-failed" if res.kept_failed else "")

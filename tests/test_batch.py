@@ -182,7 +182,8 @@ def test_tiles_equal_the_merged_image_byte_for_byte_seams_included(oracle, batch
                 assert abs(r - round(r)) < 1e-9 and abs(c - round(c)) < 1e-9
     recs = [json.loads(x) for x in (d / "manifest.jsonl").read_text().splitlines()]
     assert recs[0]["kind"] == "batch" and recs[0]["mode"] == mode
-    tile = {r["name"]: r for r in recs[1:]}
+    tile = {r["name"]: r for r in recs[1:] if r["kind"] == "tile"}
+    assert [r["kind"] for r in recs[1:]].count("run") == 2  # the run's start and end
     assert set(tile) == {"t00", "t01", "t10", "t11"}
     # where a tile's edge is (dense: output pixel = input pixel): at the cut, or moved to a compute-tile edge
     want = {"dense": [0, 0, 70, 90], "fast": [0, 0, 14, 19], "dense32": [0, 0, 64, 96]}[run]
@@ -238,7 +239,11 @@ def test_rerun_skips_dry_run_and_costmap_only(data, oracle, batches, cluster, ru
     assert [e["event"] for e in events][0] == "plan" and events[-1]["event"] == "done"
     assert sum(e["event"] == "tile" and e["status"] == "ok" for e in events) == 4
     recs = [json.loads(x) for x in (d / "manifest.jsonl").read_text().splitlines()]
-    assert {r["action"] for r in recs[1:]} == {"cost"}
+    newest = {r["name"]: r for r in recs if r["kind"] == "tile"}
+    assert {r["action"] for r in newest.values()} == {"cost"}
+    # appended, never rewritten: the first run's records are still there, ahead of the new ones
+    assert (batches["dense"] / "manifest.jsonl").read_bytes() == (d / "manifest.jsonl").read_bytes()[
+        :len((batches["dense"] / "manifest.jsonl").read_bytes())]
 
 
 def test_a_rerun_without_a_tile_keeps_the_batchs_compute_tile(data, batches, cluster, tmp_path):
@@ -267,7 +272,7 @@ def test_kill_then_rerun_gives_identical_outputs(data, batches, cluster, tmp_pat
     man = d / "manifest.jsonl"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:  # kill once the first tile is recorded
-        if man.exists() and len(man.read_text().splitlines()) >= 2:
+        if man.exists() and '"kind": "tile"' in man.read_text():
             break
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)

@@ -139,7 +139,8 @@ def outputs(tmp_path_factory) -> dict:
             with rasterio.open(tiles[-1], "w", **prof) as dst:
                 dst.write(part)
         cli("batch", model, *tiles, "-o", work / "batch", "--workers", "1", "--no-quicklook")
-        f.update(batch_probs=work / "batch" / "probs.vrt", batch_cost=work / "batch" / "cost.vrt")
+        f.update(batch_probs=work / "batch" / "probs.vrt", batch_cost=work / "batch" / "cost.vrt",
+                 batch_index=work / "batch" / "tiles.gpkg")
     return {"work": work, "crop": crop, "model": model, **f}
 
 
@@ -155,8 +156,10 @@ def seen(outputs) -> dict:
     rasters = {"probs": o["probs"], "cost": o["cost"], "masks": o["masks"]}
     if "batch_cost" in o:
         rasters.update(batch_probs=o["batch_probs"], batch_cost=o["batch_cost"])
-    args = {"profile": str(o["work"] / "profile"), "rasters": rasters,
-            "vectors": {"route": o["route"], "gpkg": o["gpkg"]},
+    vectors = {"route": o["route"], "gpkg": o["gpkg"]}
+    if o.get("batch_index") is not None and Path(o["batch_index"]).exists():
+        vectors["batch_index"] = o["batch_index"]
+    args = {"profile": str(o["work"] / "profile"), "rasters": rasters, "vectors": vectors,
             "render": {"cost": o["cost"], "route": o["route"], "png": o["work"] / "render.png", "width_px": 600}}
     return run_qgis_script("inspect_outputs.py", args, o["work"])
 
@@ -216,6 +219,23 @@ def test_batch_vrt_mosaics_open_seamless_and_styled(seen, outputs):
     # the mosaic of two tiles holds what one classify of the whole crop holds
     with rasterio.open(outputs["batch_cost"]) as a, rasterio.open(outputs["cost"]) as b:
         np.testing.assert_array_equal(a.read(1), b.read(1))
+
+
+def test_batch_tile_index_opens_with_footprints_status_and_crs(seen, outputs):
+    if "batch_index" not in seen["vectors"]:
+        pytest.skip("this build writes no tiles.gpkg (issue 25)")
+    v = seen["vectors"]["batch_index"]
+    assert v["valid"] and v["crs"] == "EPSG:26986" and v["feature_count"] == 2
+    assert v["geometry_type"].startswith("Polygon")
+    for want in ("location", "name", "status", "seconds", "error", "probs", "cost"):
+        assert want in v["fields"]
+    assert [a["status"] for a in v["attributes"]] == ["ok", "ok"]
+    assert sorted(a["name"] for a in v["attributes"]) == ["tile0", "tile1"]
+    for a, verts in zip(v["attributes"], v["vertices"]):  # each footprint is its tile's bounds
+        with rasterio.open(a["location"]) as ds:
+            x0, y0, x1, y1 = ds.bounds
+        xs, ys = [p[0] for p in verts], [p[1] for p in verts]
+        assert (min(xs), min(ys), max(xs), max(ys)) == pytest.approx((x0, y0, x1, y1), abs=1e-6)
 
 
 def test_route_geojson_and_geopackage_open_with_features_attributes_and_crs(seen, outputs):

@@ -59,7 +59,7 @@ class CostWriter:
 
     def __init__(self, path: str | os.PathLike, grid: RasterGrid, profile: CostProfile, names: Sequence[str],
                  weights: np.ndarray, *, compress: str = "zstd", level: int | None = 1,
-                 extra_tags: dict | None = None) -> None:
+                 extra_tags: dict | None = None, data_px: int | None = None) -> None:
         self.path = os.fspath(path)
         self.profile = profile
         self.weights = np.asarray(weights)
@@ -67,7 +67,7 @@ class CostWriter:
         self._writer = GeoTiffWriter(self.path, grid, count=1, dtype="float32", nodata=float("nan"),
                                      band_names=[COST_BAND], geotiff_tile_px=512, cog=True,
                                      tags={**cost_tags(profile, tuple(names), self.weights), **(extra_tags or {})},
-                                     compress=compress, level=level)
+                                     compress=compress, level=level, data_px=data_px, skip_empty=True)
 
     def __enter__(self) -> "CostWriter":
         self._writer.__enter__()

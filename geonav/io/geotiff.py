@@ -24,6 +24,9 @@ __all__ = ["GeoTiffWriter", "write_geotiff"]
 COG_COPY_CACHE_BYTES = 16 * 1024 * 1024
 #: a COG's intermediate file is left uncompressed up to this many bytes of pixels
 INTERMEDIATE_RAW_MAX_BYTES = 2 * 1024 ** 3
+#: a file of which less than this share of the pixels was written is copied to its final layout by
+#: GDAL's GTiff driver (which skips unwritten blocks) rather than its COG driver (which reads them)
+SPARSE_COPY_SHARE = 0.5
 
 
 class GeoTiffWriter:
@@ -40,7 +43,8 @@ class GeoTiffWriter:
                  tags: dict | None = None, band_tags: Sequence[dict] | None = None,
                  scales: Sequence[float] | None = None, offsets: Sequence[float] | None = None,
                  overview_resampling: Resampling = Resampling.average,
-                 compress: str = "deflate", level: int | None = None) -> None:
+                 compress: str = "deflate", level: int | None = None, data_px: int | None = None,
+                 skip_empty: bool = False) -> None:
         if compress.lower() not in ("deflate", "zstd", "lzw"):
             raise InputError(f"compression {compress!r} is not supported; use deflate, zstd or lzw")
         if band_names is not None and len(band_names) != count:
@@ -61,6 +65,9 @@ class GeoTiffWriter:
         self.overview_resampling = overview_resampling
         self.compress = compress.lower()
         self.level = level
+        self.data_px = data_px
+        self.skip_empty = skip_empty
+        self.written_px = 0
         self._atomic = None
         self._ds = None
         self._block_ovr = None
@@ -69,14 +76,19 @@ class GeoTiffWriter:
         kind = np.dtype(self.dtype).kind
         predictor = 3 if kind == "f" else 2
         tiled = self.grid.height >= 16 and self.grid.width >= 16
+        # SPARSE_OK: a block never written takes no space and reads as nodata (GDAL would otherwise fill
+        # every unwritten block at close: gigabytes of nodata for a sparse country mosaic)
         prof = dict(driver="GTiff", height=self.grid.height, width=self.grid.width, count=self.count,
                     dtype=self.dtype, crs=self.grid.crs.to_wkt(), transform=self.grid.transform,
-                    compress=self.compress, predictor=predictor, BIGTIFF="IF_SAFER")
+                    compress=self.compress, predictor=predictor, BIGTIFF="IF_SAFER", SPARSE_OK="TRUE")
         if self.cog:
             # the intermediate is rewritten by the COG driver, which compresses once for real: keep it
             # uncompressed (measured: half the CPU of a zstd-1 intermediate, write + COG copy), or, when
-            # that would take much disk, zstd level 1 without a predictor (the cheapest compressed form)
-            raw = self.grid.height * self.grid.width * self.count * np.dtype(self.dtype).itemsize
+            # that would take much disk, zstd level 1 without a predictor (the cheapest compressed form);
+            # a sparse file takes the disk of the blocks written (``data_px``), not of its declared size
+            px = self.grid.height * self.grid.width if self.data_px is None else min(
+                self.data_px, self.grid.height * self.grid.width)
+            raw = px * self.count * np.dtype(self.dtype).itemsize
             del prof["predictor"]
             if raw <= INTERMEDIATE_RAW_MAX_BYTES:
                 del prof["compress"]
@@ -128,11 +140,13 @@ class GeoTiffWriter:
         if self.offsets is not None:
             self._ds.offsets = tuple(self.offsets)
         factors = _overview_factors(self.grid.height, self.grid.width) if self.cog else []
-        if factors and self.overview_resampling == Resampling.average:
-            # average overviews from the blocks as they arrive: finishing never re-reads the file
+        if factors and self.overview_resampling in (Resampling.average, Resampling.nearest):
+            # overviews from the blocks as they arrive: finishing never re-reads the file
             from geonav.io.overviews import BlockOverviews
             self._block_ovr = BlockOverviews(tmp, self.grid, factors, count=self.count, dtype=self.dtype,
-                                             nodata=self.nodata).open()
+                                             nodata=self.nodata, resampling=self.overview_resampling.name).open()
+            if self.overview_resampling != Resampling.average:  # recorded as GDAL's own overview pass records it
+                self._ds.update_tags(OVERVIEW_RESAMPLING=self.overview_resampling.name)
 
     def write(self, data: np.ndarray, window: Window | None = None) -> None:
         """Write ``(C, h, w)`` (or ``(h, w)`` for one band) at ``window`` (default: whole grid)."""
@@ -142,6 +156,9 @@ class GeoTiffWriter:
             raise InputError(f"writing {data.shape[0]} bands into a {self.count}-band file")
         window = window or self.grid.full_window()
         data = data.astype(self.dtype, copy=False)
+        if self.skip_empty and _all_nodata(data, self.nodata):
+            return  # a block of nodata is left unwritten: it reads as nodata (SPARSE_OK), in overviews too
+        self.written_px += window.height * window.width
         self._ds.write(data, window=window.to_rasterio())
         if self._block_ovr is not None:
             if self._block_ovr.accepts(window):
@@ -209,11 +226,27 @@ class GeoTiffWriter:
                 # NUM_THREADS: the COG driver compresses tiles on all cores (nothing else runs by now).
                 # A small block cache for the copy: it streams each tile once, and with the classify
                 # cache (64 MB) its peak memory grew with the raster (measured: +124 MB -> +76 MB, same time)
+                bs = max(16, min(self.geotiff_tile_px, 512) // 16 * 16)
                 with rasterio.Env(GDAL_CACHEMAX=COG_COPY_CACHE_BYTES):
-                    rasterio.shutil.copy(src, cog_tmp, driver="COG", compress=self.compress.upper(),
-                                         predictor=("NO" if self.dtype == "float32" else "YES"), **level,
-                                         blocksize=max(16, min(self.geotiff_tile_px, 512) // 16 * 16),
-                                         overviews="FORCE_USE_EXISTING", BIGTIFF="IF_SAFER", num_threads="ALL_CPUS")
+                    if self.written_px < SPARSE_COPY_SHARE * self.grid.height * self.grid.width:
+                        # mostly unwritten: GDAL's COG driver reads and checks every empty block (1.4 ms
+                        # each, measured: minutes for a country mosaic); the GTiff driver's copy skips
+                        # them from the block layout and, with COPY_SRC_OVERVIEWS, writes the same
+                        # cloud-optimized layout (IFDs first, overviews before the full resolution)
+                        opts = dict(tiled=True, blockxsize=bs, blockysize=bs, COPY_SRC_OVERVIEWS="YES")
+                        if self.dtype != "float32":
+                            opts["predictor"] = 2
+                        if self.level is not None:
+                            opts["zlevel" if self.compress == "deflate" else "zstd_level"] = self.level
+                        if self.count > 1:
+                            opts["interleave"] = "pixel"
+                        rasterio.shutil.copy(src, cog_tmp, driver="GTiff", compress=self.compress.upper(),
+                                             BIGTIFF="IF_SAFER", SPARSE_OK="TRUE", num_threads="ALL_CPUS", **opts)
+                    else:
+                        rasterio.shutil.copy(src, cog_tmp, driver="COG", compress=self.compress.upper(),
+                                             predictor=("NO" if self.dtype == "float32" else "YES"), **level,
+                                             blocksize=bs, overviews="FORCE_USE_EXISTING", BIGTIFF="IF_SAFER",
+                                             num_threads="ALL_CPUS", SPARSE_OK="TRUE")
                 # remove the intermediate first: ext4 flushes a file renamed over an existing one
                 # to disk before the rename returns (auto_da_alloc; measured 29 ms per 50 MB here)
                 os.remove(self._tmp)
@@ -226,6 +259,20 @@ class GeoTiffWriter:
         if self._errs.failed:
             raise BrokenOutput("; ".join(self._errs.messages[:2]))
         verify_raster(self._tmp, height=self.grid.height, width=self.grid.width, count=self.count)
+
+
+def _all_nodata(data: np.ndarray, nodata) -> bool:
+    """Whether every value of ``data`` is ``nodata`` (NaN included); the first value decides most blocks."""
+    if nodata is None or data.size == 0:
+        return False
+    flat = data.reshape(-1)
+    if isinstance(nodata, float) and np.isnan(nodata):
+        if data.dtype.kind != "f" or not np.isnan(flat[0]):
+            return False
+        return bool(np.isnan(flat).all())
+    if flat[0] != nodata:
+        return False
+    return bool((flat == data.dtype.type(nodata)).all())
 
 
 def _overview_factors(height: int, width: int, min_px: int = 256) -> list[int]:

@@ -1,10 +1,16 @@
 """The batch manifest (``OUTDIR/manifest.jsonl``) and the fingerprints it records; batch input lists.
 
 The manifest is JSON lines: a header record (``"kind": "batch"``: model fingerprint, mode, dtype, compute
-tile) then one record per tile (``"kind": "tile"``). A tile's newest record wins, so a record is appended
-(and flushed to disk) the moment its tile is finished: a run killed at any moment loses at most the
-tiles in flight. A line cut short by a kill is ignored on reading. At the start of each run the file is
-rewritten (atomically) with only the newest record per tile.
+tile) then one record per finished tile (``"kind": "tile"``) and one per run (``"kind": "run"``: when,
+where, how it ended). A tile's newest record wins. The file is only ever **appended to**, one flushed
+and fsynced line per record the moment its tile is finished, so a run killed at any moment loses at
+most the tiles in flight, and a resume over 10^5 finished tiles reads it once. A line cut short by a
+kill (the last one) is cut off before the next run appends; a record that cannot be written whole (a
+full disk) is cut off at once, so the file always ends with a whole line.
+
+A tile record keeps its input's header and fingerprint with the file's size and modification time,
+and its outputs' size, modification time and SHA-256: a rerun over unchanged files opens and hashes
+none of them (:func:`output_matches`, :class:`FingerprintCache`).
 
 Tile records hold *names* and checksums; no path read from a manifest is ever used to write.
 """
@@ -23,7 +29,8 @@ from geonav.errors import InputError
 log = logging.getLogger(__name__)
 
 __all__ = ["file_sha256", "file_fingerprint", "read_manifest", "ManifestWriter", "expand_inputs", "RASTER_EXTENSIONS",
-           "remove_stale_temporaries", "prepare_outdir", "scratch_folder"]
+           "remove_stale_temporaries", "prepare_outdir", "scratch_folder", "output_matches", "output_record",
+           "FingerprintCache"]
 
 #: file endings taken from folders given as INPUT
 RASTER_EXTENSIONS = (".tif", ".tiff")
@@ -57,8 +64,71 @@ def file_fingerprint(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def read_manifest(path: str | os.PathLike) -> tuple[dict | None, dict[str, dict]]:
+class FingerprintCache:
+    """Fingerprints of input files, reused while a file's size and modification time are unchanged.
+
+    ``known`` maps a path to ``((size, mtime_ns), fingerprint)`` from earlier records; a file whose
+    :func:`geonav.io.headers.stat_key` still matches is not read again.
+    """
+
+    def __init__(self, known: dict[str, tuple[tuple[int, int], str]] | None = None) -> None:
+        self.known = dict(known or {})
+        self.computed = 0
+
+    def get(self, path: str, stat: tuple[int, int] | None = None) -> str:
+        """The fingerprint of ``path`` (``"missing"`` when it cannot be read)."""
+        from geonav.io.headers import stat_key
+        st = stat if stat is not None else stat_key(path)
+        if st is None:
+            return "missing"
+        old = self.known.get(path)
+        if old is not None and tuple(old[0]) == tuple(st):
+            return old[1]
+        try:
+            fp = file_fingerprint(path)
+        except OSError:
+            return "missing"
+        self.computed += 1
+        self.known[path] = (st, fp)
+        return fp
+
+    def stat_of(self, path: str) -> tuple[int, int] | None:
+        old = self.known.get(path)
+        return None if old is None else tuple(old[0])  # type: ignore[return-value]
+
+
+def output_record(path: str) -> dict:
+    """What a tile record keeps of an output file: its name under ``tiles/``, SHA-256, size and mtime."""
+    st = os.stat(path)
+    return {"file": os.path.join("tiles", os.path.basename(path)), "sha256": file_sha256(path),
+            "bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+def output_matches(outdir: str, out: dict | None) -> bool:
+    """Whether ``OUTDIR/tiles/<name>`` is the file a record describes.
+
+    Same size and modification time: yes, without reading it (a resume over 10^5 tiles hashes
+    nothing); same size, other time (e.g. a folder copied without ``cp -p``): its SHA-256 decides.
+    """
+    if not out or not isinstance(out.get("file"), str):
+        return False
+    name = os.path.basename(out["file"])  # a name, never a path from the record
+    path = os.path.join(outdir, "tiles", name)
+    try:
+        st = os.stat(path)
+        if st.st_size != out.get("bytes"):
+            return False
+        if out.get("mtime_ns") is not None and st.st_mtime_ns == out.get("mtime_ns"):
+            return True
+        return file_sha256(path) == out.get("sha256")
+    except OSError:
+        return False
+
+
+def read_manifest(path: str | os.PathLike, *, runs: list | None = None) -> tuple[dict | None, dict[str, dict]]:
     """``(header, newest record per tile name)`` of a manifest; ``(None, {})`` if there is none.
+
+    Run records (``"kind": "run"``) are appended to ``runs`` when it is given.
 
     Raises
     ------
@@ -69,25 +139,32 @@ def read_manifest(path: str | os.PathLike) -> tuple[dict | None, dict[str, dict]
     if not os.path.exists(path):
         return None, {}
     header, tiles = None, {}
-    with open(path, "r", encoding="utf-8", errors="replace") as f:
-        lines = f.read().split("\n")
+    with open(path, "rb") as f:
+        lines = f.read().split(b"\n")
+    last = len(lines) - 1
+    while last >= 0 and not lines[last].strip():
+        last -= 1
+    loads = json.loads
     for n, line in enumerate(lines, 1):
         if not line.strip():
             continue
         try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            if n >= len(lines) - 1:  # the last line, cut short by a kill
+            rec = loads(line)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            if n - 1 == last:  # the last line, cut short by a kill
                 log.warning("%s: ignoring an incomplete last line (an interrupted run)", path)
                 continue
             raise InputError(f"{path}: line {n} is not JSON; this is not a batch manifest (move it away or use "
                              f"another output folder)") from None
         if not isinstance(rec, dict):
             raise InputError(f"{path}: line {n} is not a record; this is not a batch manifest")
-        if rec.get("kind") == "batch":
-            header = rec
-        elif rec.get("kind") == "tile" and isinstance(rec.get("name"), str):
+        kind = rec.get("kind")
+        if kind == "tile" and isinstance(rec.get("name"), str):
             tiles[rec["name"]] = rec
+        elif kind == "batch":
+            header = rec
+        elif kind == "run" and runs is not None:
+            runs.append(rec)
     if header is None and tiles:
         raise InputError(f"{path} has tile records but no batch header; this is not a manifest written by "
                          f"lrnav-geo batch (move it away or use another output folder)")
@@ -95,33 +172,62 @@ def read_manifest(path: str | os.PathLike) -> tuple[dict | None, dict[str, dict]
 
 
 class ManifestWriter:
-    """Appends records to a manifest, one flushed and fsynced line per record.
+    """Appends records to a manifest, one flushed and fsynced line per record (never rewrites it).
 
-    :meth:`start` rewrites the file with the header and the records kept from earlier runs (atomically).
+    :meth:`start` writes the header when the file is new (atomically), or checks the file ends with a
+    whole line (a line cut short by a killed run is cut off), then opens it for appending. A record that
+    cannot be written whole (disk full) is cut off again and raises :class:`~geonav.errors.OutputError`
+    naming the folder, so the file stays a valid manifest.
     """
 
     def __init__(self, path: str | os.PathLike) -> None:
         self.path = os.fspath(path)
         self._f = None
 
-    def start(self, header: dict, kept: Iterable[dict]) -> None:
+    def start(self, header: dict) -> None:
         from geonav.io.atomic import atomic_path
-        with atomic_path(self.path) as tmp:
-            with open(tmp, "w", encoding="utf-8") as f:
-                for rec in [header, *kept]:
-                    f.write(json.dumps(rec, sort_keys=True) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
-        self._f = open(self.path, "a", encoding="utf-8")
+        from geonav.io.outputs import write_failure
+        if not os.path.exists(self.path):
+            with atomic_path(self.path) as tmp:
+                with open(tmp, "w", encoding="utf-8") as f:
+                    f.write(json.dumps(header, sort_keys=True) + "\n")
+                    f.flush()
+                    os.fsync(f.fileno())
+        try:
+            self._f = open(self.path, "r+b")
+            size = self._f.seek(0, os.SEEK_END)
+            if size:
+                self._f.seek(max(0, size - 1))
+                if self._f.read(1) != b"\n":  # a torn last line (killed mid-write): cut it off
+                    keep = _last_newline_end(self._f, size)
+                    self._f.truncate(keep)
+                    log.warning("%s: removed an incomplete last line left by an interrupted run", self.path)
+            self._f.seek(0, os.SEEK_END)
+        except OSError as exc:
+            self.close()
+            raise write_failure(self.path, exc) from None
 
     def append(self, record: dict) -> None:
-        self._f.write(json.dumps(record, sort_keys=True) + "\n")
-        self._f.flush()
-        os.fsync(self._f.fileno())
+        from geonav.io.outputs import write_failure
+        data = (json.dumps(record, sort_keys=True) + "\n").encode("utf-8")
+        pos = self._f.tell()
+        try:
+            self._f.write(data)
+            self._f.flush()
+            os.fsync(self._f.fileno())
+        except OSError as exc:
+            try:  # keep the file a whole number of lines
+                self._f = _reopen_truncated(self._f, self.path, pos)
+            except OSError:
+                pass
+            raise write_failure(self.path, exc) from None
 
     def close(self) -> None:
         if self._f is not None:
-            self._f.close()
+            try:
+                self._f.close()
+            except OSError:
+                pass
             self._f = None
 
     def __enter__(self) -> "ManifestWriter":
@@ -130,6 +236,38 @@ class ManifestWriter:
     def __exit__(self, *exc) -> bool:
         self.close()
         return False
+
+
+def _last_newline_end(f, size: int) -> int:
+    """Offset just after the last newline before ``size`` (0 if none)."""
+    step = 1 << 16
+    end = size
+    while end > 0:
+        start = max(0, end - step)
+        f.seek(start)
+        chunk = f.read(end - start)
+        k = chunk.rfind(b"\n")
+        if k >= 0:
+            return start + k + 1
+        end = start
+    return 0
+
+
+def _reopen_truncated(f, path: str, pos: int):
+    """Drop whatever a failed write left after ``pos`` (the buffer too) and return a file open at ``pos``."""
+    try:
+        f.close()  # flushing the rest of a failed buffer may fail again: the truncate below fixes it
+    except OSError:
+        pass
+    fd = os.open(path, os.O_RDWR)
+    try:
+        os.ftruncate(fd, pos)
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    g = open(path, "r+b")
+    g.seek(pos)
+    return g
 
 
 def expand_inputs(items: Sequence[str]) -> list[str]:
@@ -164,11 +302,16 @@ def expand_inputs(items: Sequence[str]) -> list[str]:
                     lines = [ln.strip() for ln in f]
             except OSError as exc:
                 raise InputError(f"{item}: cannot read the list file ({exc.strerror}); check the path") from None
-            entries = [ln for ln in lines if ln and not ln.startswith("#")]
+            entries = [(n, ln) for n, ln in enumerate(lines, 1) if ln and not ln.startswith("#")]
             if not entries:
                 raise InputError(f"{item}: the list file names no input; put one GeoTIFF path per line")
-            for ln in entries:
-                expand(ln, os.path.dirname(os.path.abspath(lst)), depth + 1)
+            for n, ln in entries:
+                try:
+                    expand(ln, os.path.dirname(os.path.abspath(lst)), depth + 1)
+                except InputError as exc:
+                    if str(exc).startswith(f"{lst} line "):
+                        raise
+                    raise InputError(f"{lst} line {n}: {exc}") from None
             return
         path = item if os.path.isabs(item) else os.path.join(base, item)
         if os.path.isdir(path):
@@ -196,15 +339,25 @@ def expand_inputs(items: Sequence[str]) -> list[str]:
     return out
 
 
-_TEMPORARY = re.compile(r"^\..+\.[0-9a-f]{8}\.tmp\.tif(\.cog\.tif|\.aux\.xml|\.ovr)?$")
+_TEMPORARY = re.compile(r"^\..+\.(?:\d+-[0-9a-f]{6}|[0-9a-f]{8})\.tmp\.tif"
+                        r"(\.cog\.tif|\.aux\.xml|\.ovr|\.ovr\d+\.tif|\.vrt)?$")
 
 
-def remove_stale_temporaries(folder: str | os.PathLike) -> int:
-    """Remove the temporaries a killed run left in a tiles folder (``.<name>.<8 hex>.tmp.tif``, see
-    :func:`geonav.io.atomic.atomic_path`); never a final name. Returns how many were removed."""
+def remove_stale_temporaries(folder: str | os.PathLike, *, dead_only: bool = False) -> int:
+    """Remove the temporaries a killed run left in a tiles folder (``.<name>.<pid>-<hex>.tmp.tif`` and
+    their side files, see :func:`geonav.io.atomic.atomic_path`); never a final name. The caller holds
+    the folder's run lock, so no other run is writing them. ``dead_only``: only those whose writing
+    process (the pid in the name) no longer runs on this host (a worker killed mid-tile, at the end of
+    a run). Returns how many were removed."""
+    from geonav.io.outputs import pid_alive
     n = 0
     for name in os.listdir(folder):
-        if _TEMPORARY.match(name):
+        m = _TEMPORARY.match(name)
+        if m:
+            if dead_only:
+                pid = re.search(r"\.(\d+)-[0-9a-f]{6}\.tmp\.tif", name)
+                if pid is None or pid_alive(int(pid.group(1))):
+                    continue
             try:
                 os.remove(os.path.join(folder, name))
                 n += 1

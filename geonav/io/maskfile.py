@@ -50,14 +50,15 @@ class MaskWriter:
         A class is named ``labelled``, the output folder does not exist, or a block does not match.
     """
 
-    def __init__(self, path: str | os.PathLike, grid: RasterGrid, class_names, *, tags: dict | None = None) -> None:
+    def __init__(self, path: str | os.PathLike, grid: RasterGrid, class_names, *, tags: dict | None = None,
+                 data_px: int | None = None) -> None:
         check_mask_target(path, class_names)
         self.class_names = tuple(class_names)
         all_tags = {"LRNAV_CLASSES": ",".join(self.class_names), "LRNAV_KIND": "label-masks"}
         all_tags.update(tags or {})
         self._writer = GeoTiffWriter(path, grid, count=len(self.class_names) + 1, dtype="uint8",
                                      nodata=MASK_NODATA, band_names=list(self.class_names) + [LABELLED_BAND],
-                                     tags=all_tags, cog=True,
+                                     tags=all_tags, cog=True, skip_empty=True, data_px=data_px,
                                      overview_resampling=Resampling.nearest)  # 0/1 classes: no blending
 
     def __enter__(self) -> "MaskWriter":

@@ -331,7 +331,11 @@ def pid_alive(pid: int) -> bool:
         return True
     except OSError:
         return True
-    return True
+    try:  # a killed process its parent has not reaped yet (a zombie) writes nothing more
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[1].split()[0] != b"Z"
+    except (OSError, IndexError):
+        return True
 
 
 def remove_stale_temporaries(target: str | os.PathLike, *, legacy_age_s: float = 60.0) -> list[str]:

@@ -4,7 +4,9 @@ GDAL's ``BuildOverviews`` reads the whole full-resolution file back (decompressi
 down; for a classification that pass took about as long as compressing the output. Here every block
 handed to :meth:`BlockOverviews.add` is averaged down in memory, level by level, the way GDAL does it
 (level ``2f`` from level ``f``; a coarse pixel is the mean of the valid pixels under it, nodata where
-there is none; integer data rounded to nearest), and written into one uncompressed GeoTIFF per level.
+there is none; integer data rounded to nearest; or, for class masks, ``nearest``: the pixel at the
+middle of each ``f x f`` cell), and written into one uncompressed, sparse GeoTIFF per level (a block of
+the full resolution that was never written is left out of every level too: it reads as nodata).
 :meth:`BlockOverviews.attach` then returns a VRT of the full-resolution file that lists those files
 as its overviews; GDAL's COG driver copies them (``OVERVIEWS=FORCE_USE_EXISTING``) instead of
 computing them, and the result is an ordinary COG.
@@ -26,7 +28,7 @@ from affine import Affine
 
 from geonav.grid import RasterGrid, Window
 
-__all__ = ["BlockOverviews"]
+__all__ = ["BlockOverviews", "mosaic_overview_factor", "write_mosaic_overview"]
 
 
 class BlockOverviews:
@@ -48,12 +50,15 @@ class BlockOverviews:
     """
 
     def __init__(self, base_path: str, grid: RasterGrid, factors: Sequence[int], *, count: int, dtype: str,
-                 nodata: float | int | None) -> None:
+                 nodata: float | int | None, resampling: str = "average") -> None:
         self.base_path = base_path
         self.grid = grid
         self.factors = [int(f) for f in factors]
         if any(f & (f - 1) or f < 2 for f in self.factors) or self.factors != sorted(self.factors):
             raise ValueError(f"overview factors {self.factors} must be increasing powers of two")
+        if resampling not in ("average", "nearest"):
+            raise ValueError(f"overview resampling {resampling!r} is not average or nearest")
+        self.resampling = resampling
         self.count, self.dtype, self.nodata = count, np.dtype(dtype), nodata
         self.paths = [f"{base_path}.ovr{f}.tif" for f in self.factors]
         self._ds = []
@@ -70,7 +75,8 @@ class BlockOverviews:
             h, w = -(-self.grid.height // f), -(-self.grid.width // f)
             prof = dict(driver="GTiff", height=h, width=w, count=self.count, dtype=self.dtype.name,
                         crs=self.grid.crs.to_wkt(), transform=self.grid.transform @ Affine.scale(f),
-                        BIGTIFF="IF_SAFER")
+                        BIGTIFF="IF_SAFER", SPARSE_OK="TRUE", tiled=h >= 16 and w >= 16, blockxsize=256,
+                        blockysize=256)
             if self.nodata is not None:
                 prof["nodata"] = self.nodata
             self._ds.append(rasterio.open(path, "w", **prof))
@@ -81,7 +87,12 @@ class BlockOverviews:
         level = data
         prev = 1
         for f, ds in zip(self.factors, self._ds):
-            level = _halve_until(level, f // prev, self.nodata)
+            if self.resampling == "nearest":  # the pixel at the middle of each f x f cell (the block's last at its edge)
+                rows = np.minimum(np.arange(0, data.shape[1], f) + f // 2, data.shape[1] - 1)
+                cols = np.minimum(np.arange(0, data.shape[2], f) + f // 2, data.shape[2] - 1)
+                level = data[:, rows][:, :, cols]
+            else:
+                level = _halve_until(level, f // prev, self.nodata)
             prev = f
             r0, c0 = window.row_off // f, window.col_off // f
             ds.write(level, window=rasterio.windows.Window(c0, r0, level.shape[2], level.shape[1]))
@@ -153,3 +164,59 @@ def _halve(a: np.ndarray, nodata) -> np.ndarray:
         return m.astype(a.dtype, copy=False)
     fill = nodata if nodata is not None else 0
     return np.where(np.isnan(m), fill, np.floor(m + 0.5)).astype(a.dtype)
+
+
+def mosaic_overview_factor(windows: Sequence[Window], *, block_px: int = 256) -> int:
+    """The overview factor of a mosaic's overview COG: the smallest power of two (at least 2) at which its
+    median tile is at most ``block_px`` across (one block per tile: zoomed out that far, a viewer reads
+    one file instead of every tile's)."""
+    sides = sorted(max(w.height, w.width) for w in windows if w.height and w.width) or [block_px]
+    side = sides[len(sides) // 2]
+    f = 2
+    while side / f > block_px and f < 4096:
+        f *= 2
+    return f
+
+
+def write_mosaic_overview(vrt_path: str, out_path: str, *, factor: int, windows: Sequence[Window],
+                          block_px: int = 512) -> str:
+    """Write a COG of a VRT mosaic at ``1/factor`` of its resolution (with its own overviews); returns its path.
+
+    Block by block over the coarse grid, each block read from the mosaic with GDAL's ``average``
+    resampling (GDAL reads the tiles' own overviews); blocks no tile covers (``windows``: the tiles'
+    rectangles on the mosaic) are not read and stay unwritten (nodata). Band names, nodata, scales and
+    metadata are those of the mosaic.
+    """
+    from rasterio.enums import Resampling as R
+
+    from geonav.io.geotiff import GeoTiffWriter
+    from geonav.io.rasters import grid_of
+
+    with rasterio.open(vrt_path) as ds:
+        grid = grid_of(ds, path=vrt_path)
+        h, w = -(-grid.height // factor), -(-grid.width // factor)
+        coarse = RasterGrid(h, w, grid.transform @ Affine.scale(factor), grid.crs)
+        nodata = ds.nodata
+        covered = np.zeros((-(-h // block_px), -(-w // block_px)), dtype=bool)
+        step = block_px * factor
+        for win in windows:
+            if win.height and win.width:
+                covered[win.row_off // step:(win.row_off + win.height - 1) // step + 1,
+                        win.col_off // step:(win.col_off + win.width - 1) // step + 1] = True
+        tags = {k: v for k, v in ds.tags().items()}
+        tags["lrnav_overview_of"] = os.path.basename(vrt_path)
+        tags["lrnav_overview_factor"] = str(factor)
+        data_px = int(covered.sum()) * block_px * block_px
+        with GeoTiffWriter(out_path, coarse, count=ds.count, dtype=ds.dtypes[0], nodata=nodata,
+                           band_names=[d or "" for d in ds.descriptions], geotiff_tile_px=block_px, cog=True,
+                           tags=tags, scales=ds.scales, offsets=ds.offsets, compress="zstd", level=1,
+                           data_px=data_px, skip_empty=True) as out:
+            for bi, bj in np.argwhere(covered):
+                r0, c0 = int(bi) * block_px, int(bj) * block_px
+                bh, bw = min(block_px, h - r0), min(block_px, w - c0)
+                y0, x0 = r0 * factor, c0 * factor  # the last row/column of blocks: what is left of the mosaic
+                src = rasterio.windows.Window(x0, y0, min(bw * factor, grid.width - x0),
+                                              min(bh * factor, grid.height - y0))
+                data = ds.read(window=src, out_shape=(ds.count, bh, bw), resampling=R.average)
+                out.write(data, Window(r0, c0, bh, bw))
+    return out_path

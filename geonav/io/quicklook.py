@@ -155,14 +155,28 @@ def read_preview(source, *, max_side_px: int = 1500, bands: Sequence[int] | None
         data = ds.read(bands)
         masks = ds.read_masks(bands)
     else:
-        # read row strips, keep every step-th pixel: exact nearest sampling, bounded memory
+        # read row strips, keep every step-th pixel: exact nearest sampling, bounded memory; in a sparse
+        # file only the stretch of each row whose blocks hold data (the rest is nodata)
         from rasterio.windows import Window as RioWindow
-        data = np.empty((len(bands), len(rows), len(cols)), dtype=ds.dtypes[bands[0] - 1])
-        masks = np.empty((len(bands), len(rows), len(cols)), dtype=np.uint8)
+
+        from geonav.io.sparse import data_coverage
+        cov = data_coverage(ds)
+        data = np.zeros((len(bands), len(rows), len(cols)), dtype=ds.dtypes[bands[0] - 1])
+        masks = np.zeros((len(bands), len(rows), len(cols)), dtype=np.uint8)
         for i, r in enumerate(rows):
-            win = RioWindow(0, int(r), ds.width, 1)
-            data[:, i] = ds.read(bands, window=win)[:, 0, ::step]
-            masks[:, i] = ds.read_masks(bands, window=win)[:, 0, ::step]
+            j0, j1 = 0, len(cols)
+            if not cov.full:
+                have = np.flatnonzero(cov.present[int(r) // cov.block[0]])
+                if have.size == 0:
+                    continue
+                c0, c1 = int(have[0]) * cov.block[1], min(ds.width, (int(have[-1]) + 1) * cov.block[1])
+                j0, j1 = -(-c0 // step), -(-c1 // step)
+                if j1 <= j0:
+                    continue
+            x0 = int(cols[j0])
+            win = RioWindow(x0, int(r), int(cols[j1 - 1]) + 1 - x0, 1)
+            data[:, i, j0:j1] = ds.read(bands, window=win)[:, 0, ::step]
+            masks[:, i, j0:j1] = ds.read_masks(bands, window=win)[:, 0, ::step]
     valid = np.all(masks > 0, axis=0)
     if data.dtype.kind == "f":  # NaN is never data (as in read_window)
         valid &= np.isfinite(data).all(axis=0)

@@ -378,7 +378,11 @@ def sample_pixels(source: RasterSource, *, max_side_px: int = 1024,
                 data = ds.read(bands, out_shape=shape, resampling=rasterio.enums.Resampling.nearest)
                 masks = ds.read_masks(bands, out_shape=shape, resampling=rasterio.enums.Resampling.nearest)
             else:
-                data, masks = _sample_blocks(ds, bands, (bh, bw), (n_br, n_bc), n_blocks, max_side_px ** 2)
+                from geonav.io.sparse import data_coverage
+                cov = data_coverage(ds)
+                present = None if cov.full or cov.block != (bh, bw) else cov.present
+                data, masks = _sample_blocks(ds, bands, (bh, bw), (n_br, n_bc), n_blocks, max_side_px ** 2,
+                                             present=present)
     except RasterioIOError as exc:
         raise RasterReadError(f"{source.path}: read failed ({_first_line(exc)}); the file may be truncated") from None
     valid = _combine_masks(ds, source.bands, masks)
@@ -388,21 +392,30 @@ def sample_pixels(source: RasterSource, *, max_side_px: int = 1024,
 
 
 def _sample_blocks(ds, bands: list[int], block: tuple[int, int], n: tuple[int, int], n_blocks: int,
-                   keep_px: int) -> tuple[np.ndarray, np.ndarray]:
-    """About ``n_blocks`` whole storage blocks on an even lattice, thinned to ``keep_px`` pixels, side by side."""
+                   keep_px: int, *, present: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """About ``n_blocks`` whole storage blocks on an even lattice, thinned to ``keep_px`` pixels, side by side.
+
+    ``present`` (a sparse file's blocks that hold data, :func:`geonav.io.sparse.data_coverage`): the
+    blocks are drawn evenly from those instead (the others are nodata)."""
     (bh, bw), (n_br, n_bc) = block, n
-    g_r = int(np.clip(round(np.sqrt(n_blocks * n_br / n_bc)), 1, n_br))
-    g_c = int(np.clip(n_blocks // g_r, 1, n_bc))
-    rows = np.unique(np.linspace(0, n_br - 1, g_r).round().astype(int))
-    cols = np.unique(np.linspace(0, n_bc - 1, g_c).round().astype(int))
-    step = max(1, int(np.ceil(np.sqrt(len(rows) * len(cols) * bh * bw / keep_px))))
+    if present is not None:
+        have = np.argwhere(present)
+        if have.size == 0:
+            have = np.zeros((1, 2), dtype=int)
+        pick = have[np.unique(np.linspace(0, len(have) - 1, min(n_blocks, len(have))).round().astype(int))]
+        pairs = [(int(r), int(c)) for r, c in pick]
+    else:
+        g_r = int(np.clip(round(np.sqrt(n_blocks * n_br / n_bc)), 1, n_br))
+        g_c = int(np.clip(n_blocks // g_r, 1, n_bc))
+        rows = np.unique(np.linspace(0, n_br - 1, g_r).round().astype(int))
+        cols = np.unique(np.linspace(0, n_bc - 1, g_c).round().astype(int))
+        pairs = [(int(r), int(c)) for r in rows for c in cols]
+    step = max(1, int(np.ceil(np.sqrt(len(pairs) * bh * bw / keep_px))))
     data, masks = [], []
-    for r in rows:
-        for c in cols:
-            win = rasterio.windows.Window(int(c) * bw, int(r) * bh, min(bw, ds.width - int(c) * bw),
-                                          min(bh, ds.height - int(r) * bh))
-            data.append(ds.read(bands, window=win)[:, ::step, ::step].reshape(len(bands), 1, -1))
-            masks.append(ds.read_masks(bands, window=win)[:, ::step, ::step].reshape(len(bands), 1, -1))
+    for r, c in pairs:
+        win = rasterio.windows.Window(c * bw, r * bh, min(bw, ds.width - c * bw), min(bh, ds.height - r * bh))
+        data.append(ds.read(bands, window=win)[:, ::step, ::step].reshape(len(bands), 1, -1))
+        masks.append(ds.read_masks(bands, window=win)[:, ::step, ::step].reshape(len(bands), 1, -1))
     return np.concatenate(data, axis=2), np.concatenate(masks, axis=2)
 
 

@@ -1,9 +1,9 @@
 """Planning a batch: which tiles, on which mosaic grids, and which output pixels each tile owns (no Dask).
 
 Tiles that share a CRS, a pixel size and a pixel phase (their origins differ by whole pixels), a band
-count, a dtype and a nodata value form one **group**: one seamless mosaic, read through a GDAL VRT of
-all its tiles, so each tile's halo comes from its neighbours. A user's VRT is a group of its own, its
-tiles being its sources' rectangles.
+count, a dtype and a nodata value form one **group**: one seamless mosaic, each tile's halo read from
+its neighbours. A VRT with one source is a tile like a GeoTIFF; a VRT of several sources (e.g. from
+``gdalbuildvrt``) is a group of its own, its tiles being its sources' rectangles.
 
 Which output pixels a tile owns, on the group's output grid (see :mod:`geonav.core.blocks`): output
 pixel ``i`` is centred on input pixel ``s*i + c0`` (dense ``s = 1, c0 = 0``; fast ``s = 4, c0 = P//2``);
@@ -12,13 +12,23 @@ a tile covering input rows ``[r0, r1)`` owns the output rows whose centre lies i
 tiles of the mosaic reaching its edges. An edge that two tiles share exactly (a regular tiling) is then
 moved, for both, to the nearest multiple of the compute tile ``T`` (where both own at least ``2T``
 across it), so that no compute tile straddles a seam (it would be computed by both tiles): a tile's
-output then covers its footprint shifted by at most ``T/2`` output pixels at such seams. The tiles' outputs still partition the output grid, and every
-pixel is computed from the mosaic, so the mosaic is unchanged.
+output then covers its footprint shifted by at most ``T/2`` output pixels at such seams. The tiles'
+outputs still partition the output grid, and every pixel is computed from the mosaic, so the mosaic is
+unchanged.
 
 A group at another GSD than the model's is planned on its mosaic *resampled* to the model's GSD (the
 grid ``classify`` resamples the merged image to, :func:`geonav.core.gsd.grid_at_gsd`): each tile's
 footprint is scaled onto it, a shared edge rounding to the same row or column for both tiles, and the
 rules above apply there; the workers read the group's VRT through a warped VRT at that GSD.
+
+Scale (10^5 tiles): headers are read in threads without GDAL listing the folder on each open, or taken
+from the manifest for unchanged files (:mod:`geonav.io.headers`); tiles are grouped through a hash of
+their grid; the tiles under a window are found through a grid of cells (:class:`TileIndex`), not by
+scanning the group; a file's fingerprint is computed once, when first needed, and reused from the
+manifest while its size and modification time are unchanged. Each tile is read by its worker through
+a VRT of just the tiles under its halo (:meth:`TileGroup.sources_for`), which reads the same pixels as
+the VRT of the whole group (GDAL reads each window from the sources that overlap it), without parsing
+a 10^5-source file per tile.
 """
 from __future__ import annotations
 
@@ -29,19 +39,22 @@ import math
 import os
 import re
 from dataclasses import dataclass, field
+from typing import Callable
 
 from affine import Affine
+from pyproj import CRS
 
 from geonav.core.blocks import ModeGeometry, output_grid
-from geonav.errors import GeonavError, InputError, MissingCRS, RasterReadError
+from geonav.errors import InputError, MissingCRS, UnsupportedGeoreference
 from geonav.grid import RasterGrid, Window
-from geonav.io.manifest import file_fingerprint
-from geonav.io.rasters import open_raster
+from geonav.io.headers import HeaderError, RasterHeader, read_headers, stat_key
+from geonav.io.manifest import FingerprintCache
 from geonav.io.vrt import VrtSource, vrt_tiles, write_vrt
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BatchTile", "TileGroup", "UnreadableTile", "plan_groups", "write_group_mosaic", "safe_name"]
+__all__ = ["BatchTile", "TileGroup", "TileIndex", "UnreadableTile", "plan_groups", "write_group_mosaic",
+           "safe_name", "tile_order"]
 
 _PHASE_TOL = 1e-6
 
@@ -75,6 +88,45 @@ class BatchTile:
     native_window: Window | None = None
 
 
+class TileIndex:
+    """The tiles of a group by grid cell: which tiles a window overlaps, without scanning them all.
+
+    Cells are the size of the group's median tile, so a window meets a handful of cells; the tiles
+    returned keep the group's order (the order a VRT draws overlapping tiles in).
+    """
+
+    def __init__(self, windows: list[Window]) -> None:
+        hs = sorted(w.height for w in windows if w.height) or [1]
+        ws = sorted(w.width for w in windows if w.width) or [1]
+        self.ch, self.cw = max(1, hs[len(hs) // 2]), max(1, ws[len(ws) // 2])
+        self.windows = windows
+        self.cells: dict[tuple[int, int], list[int]] = {}
+        for i, w in enumerate(windows):
+            if not (w.height and w.width):
+                continue
+            for key in self._keys(w):
+                self.cells.setdefault(key, []).append(i)
+
+    def _keys(self, w: Window):
+        r0, r1 = w.row_off // self.ch, (w.row_off + w.height - 1) // self.ch
+        c0, c1 = w.col_off // self.cw, (w.col_off + w.width - 1) // self.cw
+        if (r1 - r0 + 1) * (c1 - c0 + 1) > 4 * len(self.windows) + 16:  # a window far larger than the group
+            yield from {k for k in self.cells}
+            return
+        for r in range(r0, r1 + 1):
+            for c in range(c0, c1 + 1):
+                yield (r, c)
+
+    def overlapping(self, w: Window) -> list[int]:
+        """Indexes of the tiles whose window overlaps ``w``, in group order."""
+        if not (w.height and w.width):
+            return []
+        found: set[int] = set()
+        for key in self._keys(w):
+            found.update(self.cells.get(key, ()))
+        return sorted(i for i in found if _overlaps(self.windows[i], w))
+
+
 @dataclass
 class TileGroup:
     """Tiles forming one seamless mosaic."""
@@ -89,14 +141,28 @@ class TileGroup:
     color_interp: tuple[str, ...]
     user_vrt: str | None = None
     mosaic_path: str = ""
-    fingerprints: dict[str, str] = field(default_factory=dict)
     #: a resampled group: the GSD (ground m) its mosaic is read at, and the tiles' own mosaic grid
     gsd_m: float | None = None
     native_grid: RasterGrid | None = None
+    #: fingerprints of the input files (shared by all groups of a plan)
+    fp_cache: FingerprintCache = field(default_factory=FingerprintCache)
+    #: tile name -> the files its pixels come from besides itself (a VRT tile's sources)
+    extra_files: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    _index: TileIndex | None = field(default=None, repr=False)
+    _native_index: TileIndex | None = field(default=None, repr=False)
+    _fps: dict[str, str] = field(default_factory=dict, repr=False)
+    _crs_wkt: str | None = field(default=None, repr=False)
+    _by_name: dict[str, int] | None = field(default=None, repr=False)
 
     @property
     def area_km2(self) -> float:
         return sum(t.area_km2 for t in self.tiles)
+
+    @property
+    def index(self) -> TileIndex:
+        if self._index is None:
+            self._index = TileIndex([t.window for t in self.tiles])
+        return self._index
 
     def describe(self) -> str:
         epsg = self.grid.crs.to_epsg()
@@ -106,18 +172,58 @@ class TileGroup:
         return (f"{self.label}: {len(self.tiles)} tile(s), {crs}, {self.grid.res[0]:g} m pixels{resampled}, "
                 f"{self.grid.height}x{self.grid.width} px mosaic, {self.area_km2:.3f} km²")
 
+    def tile(self, name: str) -> BatchTile:
+        if self._by_name is None:
+            self._by_name = {t.name: i for i, t in enumerate(self.tiles)}
+        return self.tiles[self._by_name[name]]
+
+    def fingerprint(self, name: str) -> str:
+        """The fingerprint of a tile's input: its file's (size, mtime, first and last MiB), and, for a VRT
+        tile, the size and modification time of the files it reads; a user VRT's ``__vrt__`` entry is the
+        VRT file's own."""
+        fp = self._fps.get(name)
+        if fp is not None:
+            return fp
+        if name == "__vrt__":
+            fp = self.fp_cache.get(self.user_vrt) if self.user_vrt else ""
+        else:
+            t = self.tile(name)
+            fp = self.fp_cache.get(t.source) if os.path.isfile(t.source) else "missing"
+            extra = self.extra_files.get(name)
+            if extra:
+                stats = ";".join(f"{os.path.basename(p)}:{stat_key(p)}" for p in extra)
+                fp = hashlib.sha256(f"{fp}|{stats}".encode()).hexdigest()
+        self._fps[name] = fp
+        return fp
+
+    def need_window(self, tile: BatchTile, geometry: ModeGeometry) -> Window:
+        """The mosaic pixels a tile's outputs are computed from (its output window's input, halo included)."""
+        ow = tile.out_window
+        need = geometry.input_window(ow) if ow.height and ow.width else tile.window
+        if self.native_grid is not None:  # a resampled pixel also reads its native neighbours
+            need = need.grow(2)
+        return need
+
     def inputs_key(self, tile: BatchTile, geometry: ModeGeometry) -> str:
         """Fingerprint of everything a tile's output depends on: the input tiles under its windows'
         halos, its place on the output grid (compute tiles are aligned on it) and the mode geometry."""
-        need = geometry.input_window(tile.out_window) if tile.out_window.height and tile.out_window.width else tile.window
-        if self.native_grid is not None:  # a resampled pixel also reads its native neighbours
-            need = need.grow(2)
-        deps = sorted((t.name, self.fingerprints.get(t.name, "")) for t in self.tiles
-                      if _overlaps(t.window, need))
+        need = self.need_window(tile, geometry)
+        deps = sorted((self.tiles[i].name, self.fingerprint(self.tiles[i].name)) for i in self.index.overlapping(need))
+        if self._crs_wkt is None:
+            self._crs_wkt = self.grid.crs.to_wkt()
         doc = {"deps": deps, "out_window": list(_w(tile.out_window)), "out_transform": list(self.out_grid.transform)[:6],
-               "out_shape": list(self.out_grid.shape), "crs": self.grid.crs.to_wkt(), "mosaic": self.user_vrt and
-               self.fingerprints.get("__vrt__", ""), "geometry": [geometry.mode, geometry.patch_px, geometry.tile_px]}
+               "out_shape": list(self.out_grid.shape), "crs": self._crs_wkt, "mosaic": self.user_vrt and
+               self.fingerprint("__vrt__"), "geometry": [geometry.mode, geometry.patch_px, geometry.tile_px]}
         return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+    def sources_for(self, tile: BatchTile, geometry: ModeGeometry) -> tuple[tuple[str, Window], ...] | None:
+        """``(file, window on the mosaic grid)`` of every tile under ``tile``'s halo, in mosaic order: a VRT
+        of just these reads the pixels the whole group's VRT gives there. None for a user's VRT and a
+        resampled group (their workers read the whole mosaic)."""
+        if self.user_vrt is not None or self.native_grid is not None:
+            return None
+        need = self.need_window(tile, geometry)
+        return tuple((os.path.abspath(self.tiles[i].source), self.tiles[i].window) for i in self.index.overlapping(need))
 
 
 @dataclass(frozen=True)
@@ -134,8 +240,9 @@ def _w(w: Window) -> tuple[int, int, int, int]:
 
 
 def _overlaps(a: Window, b: Window) -> bool:
-    i = a.intersection(b)
-    return i.height > 0 and i.width > 0
+    return (a.row_off < b.row_off + b.height and b.row_off < a.row_off + a.height
+            and a.col_off < b.col_off + b.width and b.col_off < a.col_off + a.width
+            and a.height > 0 and a.width > 0 and b.height > 0 and b.width > 0)
 
 
 def safe_name(path: str) -> str:
@@ -176,23 +283,55 @@ class _Info:
     nodata: float | None
     color_interp: tuple[str, ...]
     vrt_tiles: list[tuple[str, Window]] | None = None
+    extra_files: tuple[str, ...] = ()
 
 
-def _inspect(path: str) -> _Info:
-    with open_raster(path) as src:
-        ds = src.dataset
-        nodatas = {v for v in ds.nodatavals}
-        if len(nodatas) > 1:
-            raise InputError(f"{path}: bands have different nodata values {sorted(map(str, nodatas))}; give every "
-                             f"band the same one (gdal_edit.py -a_nodata V {path})")
-        nd = ds.nodatavals[0] if ds.count else None
-        ci = tuple(c.name.capitalize() if c is not None else "" for c in (ds.colorinterp or ()))
-        tiles = vrt_tiles(path) if path.lower().endswith(".vrt") else None
-        return _Info(path, src.grid, ds.count, ds.dtypes[0], nd, ci, tiles)
+class _Crs:
+    """One pyproj CRS per distinct WKT (parsing a CRS costs more than opening a small file)."""
+
+    def __init__(self) -> None:
+        self.by_wkt: dict[str, CRS] = {}
+
+    def get(self, wkt: str) -> CRS:
+        crs = self.by_wkt.get(wkt)
+        if crs is None:
+            crs = self.by_wkt[wkt] = CRS.from_user_input(wkt)
+        return crs
+
+
+def _info(h: RasterHeader, crs: _Crs) -> _Info:
+    """A header checked as :func:`geonav.io.rasters.grid_of` checks a raster (CRS, north-up)."""
+    p = h.path
+    if h.band_nodata > 1:
+        raise InputError(f"{p}: bands have different nodata values; give every band the same one "
+                         f"(gdal_edit.py -a_nodata V {p})")
+    if h.crs_wkt is None:
+        if h.gcps:
+            raise UnsupportedGeoreference(f"{p} is georeferenced only by {h.gcps} GCPs; warp it to a grid first: "
+                                          f"gdalwarp -r bilinear {os.path.basename(p)} warped.tif")
+        raise MissingCRS(f"{p} has no CRS; every tile of a batch needs one: fix the file, e.g. "
+                         f"gdal_edit.py -a_srs EPSG:xxxx {p}")
+    a, b, c, d, e, f = h.transform
+    if b != 0 or d != 0:
+        raise UnsupportedGeoreference(f"{p} is rotated or sheared; warp it north-up first: "
+                                      f"gdalwarp -r bilinear {os.path.basename(p)} north_up.tif")
+    grid = RasterGrid(h.height, h.width, Affine(a, b, c, d, e, f), crs.get(h.crs_wkt))
+    tiles = vrt_tiles(p) if h.is_mosaic else None
+    extra = h.source_files if h.vrt_sources == 1 else ()
+    return _Info(p, grid, h.count, h.dtype, h.nodata, h.color_interp, tiles, extra)
+
+
+def _grid_key(info: _Info) -> tuple:
+    """A hash key equal for tiles on one grid (CRS, pixel size, phase); near-equal floats are caught by
+    comparing with the groups' heads when a key is new (:func:`_same_grid_phase`)."""
+    t = info.grid.transform
+    ph_c = round((t.c / t.a) % 1.0, 5) % 1.0
+    ph_r = round((t.f / t.e) % 1.0, 5) % 1.0
+    return (id(info.grid.crs), float(f"{t.a:.9g}"), float(f"{t.e:.9g}"), ph_c, ph_r)
 
 
 def _same_grid_phase(a: RasterGrid, b: RasterGrid) -> bool:
-    if a.crs != b.crs:
+    if a.crs is not b.crs and a.crs != b.crs:
         return False
     ta, tb = a.transform, b.transform
     if abs(ta.a - tb.a) > _PHASE_TOL * abs(ta.a) or abs(ta.e - tb.e) > _PHASE_TOL * abs(ta.e):
@@ -206,7 +345,10 @@ def _nodata_key(v):
 
 
 def plan_groups(paths: list[str], geometry: ModeGeometry, *, fingerprints: bool = True,
-                gsd_m: float | None = None) -> tuple[list[TileGroup], list[UnreadableTile]]:
+                gsd_m: float | None = None, cached_header: Callable[[str], RasterHeader | None] | None = None,
+                fp_cache: FingerprintCache | None = None, progress: Callable[[int, int], None] | None = None,
+                headers_out: dict[str, RasterHeader] | None = None
+                ) -> tuple[list[TileGroup], list[UnreadableTile]]:
     """Group input rasters into seamless mosaics and assign each tile its output pixels.
 
     Parameters
@@ -216,12 +358,21 @@ def plan_groups(paths: list[str], geometry: ModeGeometry, *, fingerprints: bool 
     geometry : ModeGeometry
         The engine's mode, patch size and compute tile.
     fingerprints : bool
-        Also fingerprint every input file (for the manifest).
+        Kept for callers of earlier versions: fingerprints are computed when first asked for
+        (:meth:`TileGroup.fingerprint`), through ``fp_cache``.
     gsd_m : float, optional
         The model's GSD: a group whose ground GSD differs by more than 2 % is planned on its mosaic
         resampled to it (:func:`geonav.core.gsd.grid_at_gsd`: aligned with the mosaic's top-left
         corner), its tiles' windows scaled onto that grid (shared edges alike, so they still
         partition it); the workers read it through a warped VRT of the group's VRT.
+    cached_header : callable(path) -> RasterHeader or None, optional
+        Headers known from an earlier run (still valid); those files are not opened.
+    fp_cache : FingerprintCache, optional
+        Fingerprints known from an earlier run.
+    progress : callable(done, total), optional
+        Headers read.
+    headers_out : dict, optional
+        Filled with every header read or reused, by path (for the manifest).
 
     Returns
     -------
@@ -237,21 +388,17 @@ def plan_groups(paths: list[str], geometry: ModeGeometry, *, fingerprints: bool 
     InputError
         Inputs have different band counts, or a group's tiles disagree on dtype or nodata.
     """
+    fp_cache = fp_cache or FingerprintCache()
+    crs = _Crs()
     infos: list[_Info] = []
     unreadable_paths: list[tuple[str, str]] = []
-    for p in paths:
-        try:
-            infos.append(_inspect(p))
-        except RasterReadError as exc:
-            unreadable_paths.append((p, str(exc)))
-        except (InputError, GeonavError) as exc:
-            if not isinstance(exc, MissingCRS):
-                raise
-            raise MissingCRS(f"{p} has no CRS; every tile of a batch needs one: fix the file, e.g. "
-                             f"gdal_edit.py -a_srs EPSG:xxxx {p}") from None
-        except Exception as exc:  # noqa: BLE001 - GDAL errors of a damaged file: record it, go on
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            unreadable_paths.append((p, f"{p}: GDAL cannot read it ({first}); the file may be damaged"))
+    for h in read_headers(paths, cached=cached_header, progress=progress):
+        if isinstance(h, HeaderError):
+            unreadable_paths.append((h.path, h.message))
+            continue
+        if headers_out is not None:
+            headers_out[h.path] = h
+        infos.append(_info(h, crs))
     counts = {}
     for i in infos:
         counts.setdefault(i.count, i.path)
@@ -260,21 +407,28 @@ def plan_groups(paths: list[str], geometry: ModeGeometry, *, fingerprints: bool 
         raise InputError(f"inputs have different band counts: {pa} has {ca}, {pb} has {cb}; give tiles with the same "
                          f"bands (one batch per band layout)")
     raw_groups: list[list[_Info]] = []
+    by_key: dict[tuple, int] = {}
     for info in infos:
         if info.vrt_tiles is not None:
             raw_groups.append([info])
             continue
-        for g in raw_groups:
+        key = _grid_key(info)
+        gi = by_key.get(key)
+        if gi is None:  # a new key: the same grid as a group's head within the tolerance, or a new group
+            gi = next((k for k, g in enumerate(raw_groups)
+                       if g[0].vrt_tiles is None and _same_grid_phase(g[0].grid, info.grid)), None)
+            if gi is None:
+                raw_groups.append([])
+                gi = len(raw_groups) - 1
+            by_key[key] = gi
+        g = raw_groups[gi]
+        if g:
             head = g[0]
-            if head.vrt_tiles is None and _same_grid_phase(head.grid, info.grid):
-                if info.dtype != head.dtype or _nodata_key(info.nodata) != _nodata_key(head.nodata):
-                    raise InputError(f"{info.path} ({info.dtype}, nodata {info.nodata}) and {head.path} ({head.dtype}, "
-                                     f"nodata {head.nodata}) are on one grid but differ in type or nodata; give all tiles "
-                                     f"the same (gdal_translate -ot / gdal_edit.py -a_nodata)")
-                g.append(info)
-                break
-        else:
-            raw_groups.append([info])
+            if info.dtype != head.dtype or _nodata_key(info.nodata) != _nodata_key(head.nodata):
+                raise InputError(f"{info.path} ({info.dtype}, nodata {info.nodata}) and {head.path} ({head.dtype}, "
+                                 f"nodata {head.nodata}) are on one grid but differ in type or nodata; give all tiles "
+                                 f"the same (gdal_translate -ot / gdal_edit.py -a_nodata)")
+        g.append(info)
 
     all_names = _unique([safe_name(p) for p, _ in unreadable_paths] + [
         safe_name(src) for g in raw_groups for info in g
@@ -283,7 +437,7 @@ def plan_groups(paths: list[str], geometry: ModeGeometry, *, fingerprints: bool 
     unreadable = [UnreadableTile(next(names), p, e) for p, e in unreadable_paths]
     groups = []
     for gi, g in enumerate(raw_groups, 1):
-        groups.append(_group(f"g{gi}", g, geometry, names, fingerprints, gsd_m))
+        groups.append(_group(f"g{gi}", g, geometry, names, gsd_m, fp_cache))
     return groups, unreadable
 
 
@@ -306,10 +460,11 @@ def _resampled(grid: RasterGrid, placed: list[tuple[str, Window]], gsd_m: float 
     return new, out, grid
 
 
-def _group(label: str, infos: list[_Info], geometry: ModeGeometry, names, fingerprints: bool,
-           gsd_m: float | None = None) -> TileGroup:
+def _group(label: str, infos: list[_Info], geometry: ModeGeometry, names, gsd_m: float | None,
+           fp_cache: FingerprintCache) -> TileGroup:
     head = infos[0]
     t = head.grid.transform
+    extra: dict[int, tuple[str, ...]] = {}
     if head.vrt_tiles is not None:
         grid = head.grid
         base = os.path.dirname(head.path)
@@ -323,6 +478,7 @@ def _group(label: str, infos: list[_Info], geometry: ModeGeometry, names, finger
         origin = t @ (c0, r0)
         grid = RasterGrid(r1 - r0, c1 - c0, Affine(t.a, 0.0, origin[0], 0.0, t.e, origin[1]), head.grid.crs)
         placed = [(i.path, Window(r - r0, c - c0, i.grid.height, i.grid.width)) for i, r, c in zip(infos, rows, cols)]
+        extra = {k: i.extra_files for k, i in enumerate(infos) if i.extra_files}
     native_placed = placed
     grid, placed, native_grid = _resampled(grid, placed, gsd_m)
     out = output_grid(grid, geometry)
@@ -357,7 +513,8 @@ def _group(label: str, infos: list[_Info], geometry: ModeGeometry, names, finger
             return b
         return min(max((b + T // 2) // T * T, 0), out_n)
 
-    tiles, fps = [], {}
+    tiles = []
+    extra_files = {}
     for i, (src, w) in enumerate(placed):
         ra, rb, ca, cb = exact[i]
         ra = snap(ra, i, bottoms.get((w.row_off, w.col_off, w.width)), 0, out.height)
@@ -368,19 +525,34 @@ def _group(label: str, infos: list[_Info], geometry: ModeGeometry, names, finger
         name = next(names)
         tiles.append(BatchTile(name, src, w, ow, ow.height * ow.width * px_km2,
                                native_window=None if native_grid is None else native_placed[i][1]))
-        if fingerprints:
-            fps[name] = file_fingerprint(src) if os.path.isfile(src) else "missing"
-    if fingerprints and head.vrt_tiles is not None:
-        fps["__vrt__"] = file_fingerprint(head.path)
+        if i in extra:
+            extra_files[name] = extra[i]
     return TileGroup(label, grid, out, tiles, head.count, head.dtype, head.nodata, head.color_interp,
                      user_vrt=head.path if head.vrt_tiles is not None else None,
-                     mosaic_path=head.path if head.vrt_tiles is not None else "", fingerprints=fps,
-                     gsd_m=None if native_grid is None else float(gsd_m), native_grid=native_grid)
+                     mosaic_path=head.path if head.vrt_tiles is not None else "",
+                     gsd_m=None if native_grid is None else float(gsd_m), native_grid=native_grid,
+                     fp_cache=fp_cache, extra_files=extra_files)
+
+
+def tile_order(group: TileGroup) -> list[str]:
+    """The group's tile names in the order to run them: rows of tiles, alternately left to right and right
+    to left, so that each tile follows a neighbour (its halo's input blocks may still be cached)."""
+    if not group.tiles:
+        return []
+    idx = group.index
+    rows: dict[int, list[BatchTile]] = {}
+    for t in group.tiles:
+        rows.setdefault(t.window.row_off // idx.ch, []).append(t)
+    out = []
+    for k, r in enumerate(sorted(rows)):
+        band = sorted(rows[r], key=lambda t: (t.window.col_off, t.window.row_off), reverse=bool(k % 2))
+        out += [t.name for t in band]
+    return out
 
 
 def write_group_mosaic(group: TileGroup, path: str) -> str:
-    """Write the VRT the workers read a group's pixels from (a user's VRT is used as it is), on the
-    tiles' own grid (a resampled group is read through a warped VRT of it, ``gsd_m``)."""
+    """Write the VRT of a group's whole mosaic (a user's VRT is used as it is), on the tiles' own grid
+    (a resampled group is read through a warped VRT of it, ``gsd_m``)."""
     if group.user_vrt is not None:
         group.mosaic_path = group.user_vrt
         return group.user_vrt

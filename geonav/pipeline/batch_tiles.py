@@ -9,13 +9,20 @@ fingerprinted.
 Byte-identity with classifying the merged image: the tile's output pixels are computed in blocks whose
 compute tiles lie on the *group's* output tile grid (aligned at the mosaic's output pixel 0, as
 ``classify`` aligns them on its image), from the mosaic's pixels (halo from the neighbours), with the
-same engine, so every output pixel is the same computation on the same input.
+same engine, so every output pixel is the same computation on the same input. A job names the few
+tiles under its halo (``sources``): the worker reads them through a VRT of just those, on the group's
+grid, which gives the pixels the VRT of the whole group gives there.
+
+Failures come back as a one-line ``error`` and an ``error_kind``: ``memory`` (the worker ran out of
+memory: the tile is recorded as failed with that reason), ``output`` (an output could not be written:
+a full disk stops the batch), ``input`` (anything else about the tile).
 """
 from __future__ import annotations
 
 import logging
 import math
 import os
+import socket
 import threading
 import time
 import traceback
@@ -28,7 +35,7 @@ from geonav.grid import RasterGrid, Window
 
 log = logging.getLogger(__name__)
 
-__all__ = ["TileJob", "classify_tile", "cost_tile", "engine_for"]
+__all__ = ["TileJob", "classify_tile", "cost_tile", "engine_for", "warm_up", "use_engine", "client_engine"]
 
 _ENGINES: dict[tuple, object] = {}  # (model, mode, tile, device, precision) -> engine
 _VIEWS: dict[tuple, object] = {}    # (that key, normalisation) -> engine (sharing the network)
@@ -68,6 +75,14 @@ class TileJob:
     std: tuple[float, ...] | None = None
     #: read the mosaic resampled to this GSD (ground m; a warped VRT of it), or as it is (None)
     gsd_m: float | None = None
+    #: the tiles under this tile's halo, ``(file, window on mosaic_grid)`` in mosaic order: read through
+    #: a VRT of just those (None: read ``mosaic_path``, the whole group's VRT)
+    sources: tuple[tuple[str, Window], ...] | None = None
+    mosaic_grid: RasterGrid | None = None
+    count: int = 0
+    src_dtype: str = "uint8"
+    nodata: float | None = None
+    color_interp: tuple[str, ...] = ()
 
 
 def engine_for(job: TileJob):
@@ -95,6 +110,40 @@ def engine_for(job: TileJob):
             _VIEWS.clear()
         _VIEWS[(key, norm)] = engine
         return engine
+
+
+def client_engine(bundle, job: TileJob):
+    """An engine for ``job`` on a model already loaded (the client's), with the model's normalisation."""
+    from geonav.pipeline.classify import BlockEngine
+    key = (job.model_sha256, job.mode, job.tile_px, job.device, job.precision)
+    with _LOCK:
+        engine = _ENGINES.get(key)
+    if engine is None:
+        engine = BlockEngine(bundle, mode=job.mode, device=job.device, tile_px=job.tile_px, precision=job.precision)
+    return engine
+
+
+def use_engine(job: TileJob, engine) -> None:
+    """Let jobs like ``job`` run on an engine built already (the client's own, for tiles run in-process)."""
+    key = (job.model_sha256, job.mode, job.tile_px, job.device, job.precision)
+    with _LOCK:
+        _ENGINES[key] = engine
+
+
+def warm_up(job: TileJob) -> dict:
+    """Build a worker's engine for ``job`` (imports, model load) and run one compute tile of zeros
+    through it (the kernels' first-call set-up), before its first tile arrives."""
+    t0 = time.perf_counter()
+    import numpy as np
+
+    from geonav.pipeline.classify import BlockTask
+    engine = engine_for(job)
+    g = engine.geometry
+    win = Window(0, 0, g.tile_px, g.tile_px)
+    inw = g.input_window(win)
+    pixels = np.zeros((len(job.bands), inw.height, inw.width), dtype=np.float32)
+    engine.compute(BlockTask(0, win, win, inw, g), pixels, np.ones(pixels.shape[1:], dtype=bool))
+    return {"pid": os.getpid(), "host": socket.gethostname(), "seconds": round(time.perf_counter() - t0, 3)}
 
 
 def _model_engine(job: TileJob, key: tuple):
@@ -140,6 +189,35 @@ def _one_line(exc: BaseException) -> str:
     return text if isinstance(exc, GeonavError) else f"{type(exc).__name__}: {text}"
 
 
+_OOM = ("out of memory", "cannot allocate memory", "std::bad_alloc", "defaultcpuallocator", "not enough memory",
+        "failed to allocate", "unable to allocate")
+
+
+def _where() -> str:
+    try:
+        from distributed import get_worker
+        return f"worker {get_worker().address} (pid {os.getpid()} on {socket.gethostname()})"
+    except (ImportError, ValueError):
+        return f"this process (pid {os.getpid()})"
+
+
+def _failure(exc: BaseException, t0: float) -> dict:
+    """A failed tile's part of its record: one line, and what kind of failure it was."""
+    from geonav.io.outputs import is_write_failure
+    text = _one_line(exc)
+    if isinstance(exc, MemoryError) or any(k in text.lower() for k in _OOM):
+        kind = "memory"
+        detail = text if text and text != "MemoryError: " else "MemoryError"
+        text = (f"out of memory on {_where()} ({detail}); give the workers more memory (or a smaller `block_px`), "
+                f"then rerun with `retry_failed`")
+    elif is_write_failure(exc):
+        kind = "output"
+    else:
+        kind = "input"
+    return {"status": "failed", "error": text, "error_kind": kind, "seconds": round(time.perf_counter() - t0, 3),
+            "worker_pid": os.getpid(), "host": socket.gethostname()}
+
+
 def _peak_rss_mb() -> float:
     try:
         import resource
@@ -149,9 +227,8 @@ def _peak_rss_mb() -> float:
 
 
 def _output(path: str) -> dict:
-    from geonav.io.manifest import file_sha256
-    return {"file": os.path.join("tiles", os.path.basename(path)), "sha256": file_sha256(path),
-            "bytes": os.path.getsize(path)}
+    from geonav.io.manifest import output_record
+    return output_record(path)
 
 
 def classify_tile(job: TileJob) -> dict:
@@ -167,10 +244,11 @@ def classify_tile(job: TileJob) -> dict:
             stats = _classify_tile(job)
         return {"status": "ok", "seconds": round(time.perf_counter() - t0, 3), **stats,
                 "outputs": {"probs": _output(job.probs_path), "cost": _output(job.cost_path)},
-                "worker_pid": os.getpid(), "worker_peak_rss_mb": round(_peak_rss_mb(), 1)}
+                "worker_pid": os.getpid(), "host": socket.gethostname(),
+                "worker_peak_rss_mb": round(_peak_rss_mb(), 1)}
     except Exception as exc:  # noqa: BLE001 - reported per tile, the batch goes on
         log.debug("tile %s failed:\n%s", job.name, traceback.format_exc())
-        return {"status": "failed", "error": _one_line(exc), "seconds": round(time.perf_counter() - t0, 3)}
+        return _failure(exc, t0)
 
 
 def _classify_tile(job: TileJob) -> dict:
@@ -185,7 +263,7 @@ def _classify_tile(job: TileJob) -> dict:
     ow = job.out_window
     tile_grid = job.out_grid.window_grid(ow)
     done0, skipped0 = engine.tiles_computed, engine.tiles_skipped
-    with open_raster(job.mosaic_path, bands=job.bands, gsd_m=job.gsd_m) as src, \
+    with _mosaic(job) as mosaic_path, open_raster(mosaic_path, bands=job.bands, gsd_m=job.gsd_m) as src, \
             open_probs_writer(job.probs_path, tile_grid, engine, dtype=job.dtype, compress=job.compress,
                               level=job.level) as pw, \
             CostWriter(job.cost_path, tile_grid, job.profile, names, weights, compress=job.compress,
@@ -205,6 +283,18 @@ def _classify_tile(job: TileJob) -> dict:
             "cnn_tiles": engine.tiles_computed - done0, "cnn_tiles_skipped": engine.tiles_skipped - skipped0}
 
 
+def _mosaic(job: TileJob):
+    """A context manager yielding the path the job's pixels are read from: an in-memory VRT of the tiles
+    under its halo, or the group's VRT."""
+    import contextlib
+    if job.sources is None:
+        return contextlib.nullcontext(job.mosaic_path)
+    from geonav.io.vrt import VrtSource, vrt_in_memory
+    return vrt_in_memory(job.mosaic_grid, [VrtSource(p, w) for p, w in job.sources], count=job.count,
+                         dtype=job.src_dtype, nodata=job.nodata, mask_from_sources=job.nodata is None,
+                         color_interp=job.color_interp or None)
+
+
 def cost_tile(job: TileJob) -> dict:
     """Recompute one tile's cost COG from its probability COG with ``job.profile`` (no CNN)."""
     t0 = time.perf_counter()
@@ -214,10 +304,11 @@ def cost_tile(job: TileJob) -> dict:
             lo, hi = _cost_tile(job)
         return {"status": "ok", "seconds": round(time.perf_counter() - t0, 3), "cost_min": lo, "cost_max": hi,
                 "outputs": {"probs": _output(job.probs_path), "cost": _output(job.cost_path)},
-                "worker_pid": os.getpid(), "worker_peak_rss_mb": round(_peak_rss_mb(), 1)}
+                "worker_pid": os.getpid(), "host": socket.gethostname(),
+                "worker_peak_rss_mb": round(_peak_rss_mb(), 1)}
     except Exception as exc:  # noqa: BLE001
         log.debug("tile %s failed:\n%s", job.name, traceback.format_exc())
-        return {"status": "failed", "error": _one_line(exc), "seconds": round(time.perf_counter() - t0, 3)}
+        return _failure(exc, t0)
 
 
 def _cost_tile(job: TileJob) -> tuple[float | None, float | None]:

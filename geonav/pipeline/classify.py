@@ -243,6 +243,9 @@ class ClassifyResult:
     qml_path: str | None = None
     quicklook_path: str | None = None
     n_blocks: int = 0
+    #: blocks whose input holds no data at all (a sparse mosaic's never-written blocks): not read, not
+    #: computed, not written (they read as nodata)
+    empty_blocks: int = 0
     computed_blocks: int = 0
     cached_blocks: int = 0
     corrupt_blocks: int = 0
@@ -404,9 +407,12 @@ def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: s
 
 
 def open_probs_writer(path: str | os.PathLike, grid: RasterGrid, engine: BlockEngine, *, dtype: str = "float32",
-                      compress: str = "zstd", level: int | None = 1):
+                      compress: str = "zstd", level: int | None = 1, data_px: int | None = None):
     """The :class:`~geonav.io.geotiff.GeoTiffWriter` of a probability COG as ``classify`` writes it
-    (band descriptions = class names, ``lrnav_*`` tags; float32 NaN nodata or uint8 scaled 1/254)."""
+    (band descriptions = class names, ``lrnav_*`` tags; float32 NaN nodata or uint8 scaled 1/254).
+
+    Blocks of nodata are left unwritten (they read as nodata); ``data_px``: the pixels that will be
+    written at most (a sparse mosaic's temporaries are sized by its data, not its declared size)."""
     from geonav.io.geotiff import GeoTiffWriter
     bundle = engine.bundle
     names = tuple(bundle.class_names)
@@ -416,9 +422,11 @@ def open_probs_writer(path: str | os.PathLike, grid: RasterGrid, engine: BlockEn
     if dtype == "uint8":
         return GeoTiffWriter(path, grid, count=len(names), dtype="uint8", nodata=UINT8_NODATA,
                              band_names=names, geotiff_tile_px=512, cog=True, tags=tags, compress=compress,
-                             level=level, scales=[UINT8_SCALE] * len(names), offsets=[0.0] * len(names))
+                             level=level, scales=[UINT8_SCALE] * len(names), offsets=[0.0] * len(names),
+                             data_px=data_px, skip_empty=True)
     return GeoTiffWriter(path, grid, count=len(names), dtype="float32", nodata=float("nan"),
-                         band_names=names, geotiff_tile_px=512, cog=True, tags=tags, compress=compress, level=level)
+                         band_names=names, geotiff_tile_px=512, cog=True, tags=tags, compress=compress, level=level,
+                         data_px=data_px, skip_empty=True)
 
 
 def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_path: str | os.PathLike, *,
@@ -667,12 +675,16 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
         out_grid, tasks = plan_tasks(src.grid, engine.geometry, block_px=block_px,
                                      image_path=src.path, bands=src.bands)
         area_km2 = out_grid.pixel_area_m2() * out_grid.height * out_grid.width / 1e6
+        n_all = len(tasks)
+        tasks = _blocks_with_data(src, tasks)
+        data_px = sum(t.window.height * t.window.width for t in tasks)
         names = tuple(bundle.class_names)
-        pw = open_probs_writer(probs_path, out_grid, engine, dtype=dtype, compress=compress, level=level)
+        pw = open_probs_writer(probs_path, out_grid, engine, dtype=dtype, compress=compress, level=level,
+                               data_px=data_px)
         cw = None
         if weights is not None:
             cw = CostWriter(cost_path, out_grid, cost_profile, names, weights, compress=compress, level=level,
-                            extra_tags={"lrnav_precision": engine.precision.name})
+                            extra_tags={"lrnav_precision": engine.precision.name}, data_px=data_px)
 
         def write(task: BlockTask, probs: np.ndarray) -> None:
             stored = quantize_probability(probs) if dtype == "uint8" else probs
@@ -688,7 +700,8 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
             if stats["valid_px"] == 0:  # raised inside the writers' block: no all-nodata file is left behind
                 raise _nothing_valid(engine, f"{src.path}", src.dataset.nodata)
     result = ClassifyResult(probs_path=probs_path, grid=out_grid, class_names=names, mode=mode,
-                            n_blocks=len(tasks), computed_blocks=engine.blocks_computed - computed0,
+                            n_blocks=len(tasks), empty_blocks=n_all - len(tasks),
+                            computed_blocks=engine.blocks_computed - computed0,
                             cached_blocks=len(tasks) - (engine.blocks_computed - computed0),
                             corrupt_blocks=cache.stats.corrupt if cache else 0, area_km2=area_km2,
                             timings=stats, precision=engine.precision.name,
@@ -700,6 +713,18 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
     log.info("classified %.3f km2 in %.1f s (%d blocks, %d from cache)", area_km2, result.seconds,
              result.n_blocks, result.cached_blocks)
     return result
+
+
+def _blocks_with_data(src, tasks: list[BlockTask]) -> list[BlockTask]:
+    """The tasks whose input window holds data: a sparse mosaic's blocks that were never written (see
+    :mod:`geonav.io.sparse`) are not read, computed or written, their output is nodata as it would be."""
+    from geonav.io.sparse import data_coverage
+    cov = data_coverage(src.dataset)
+    if cov.full:
+        return tasks
+    kept = [t for t in tasks if cov.any_in(t.in_window)]
+    log.info("%s: %d of %d blocks hold no data (a sparse file): skipped", src.path, len(tasks) - len(kept), len(tasks))
+    return kept
 
 
 def _block_loop_cache_mb(dataset, tasks: list[BlockTask], out_grid: RasterGrid, n_classes: int, dtype: str, *,

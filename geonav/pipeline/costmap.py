@@ -132,14 +132,19 @@ def _recompute(probs_path, cost_path, profile, *, block_px, quicklook, compress,
         grid = src.grid
         area = grid.pixel_area_m2() * grid.height * grid.width / 1e6
         bands = list(range(1, ds.count + 1))
-        with CostWriter(cost_path, grid, profile, names, weights, compress=compress, level=level) as cw:
+        from geonav.io.sparse import data_coverage
+        cov = data_coverage(ds)  # a sparse probability file's never-written blocks are nodata: skipped
+        windows = [w for w, _ in plan_blocks(grid.height, grid.width, block_px=block_px) if cov.any_in(w)]
+        total_px = max(1, sum(w.height * w.width for w in windows))
+        with CostWriter(cost_path, grid, profile, names, weights, compress=compress, level=level,
+                        data_px=total_px) as cw:
             done = 0
-            for window, _ in plan_blocks(grid.height, grid.width, block_px=block_px):
+            for window in windows:
                 stored = read_pixels(ds, window, bands=bands)
                 cw.write(dequantize_probability(stored) if dtype == "uint8" else stored, window)
                 done += window.height * window.width
                 if progress is not None:
-                    progress(area * done / (grid.height * grid.width), area)
+                    progress(area * done / total_px, area)
     rng, qml, png = cw.write_extras(quicklook=quicklook)
     return CostResult(cw.path, grid, names, tuple(float(w) for w in weights), rng, qml, png,
                       time.perf_counter() - t0)

@@ -136,8 +136,18 @@ def rasterize_labels(image_path: str | os.PathLike, out_path: str | os.PathLike,
         pixels = np.zeros(k + 2, dtype=np.int64)  # classes, unlabelled, overspecified
         n_valid = 0
         windows = [w for w, _ in plan_blocks(grid.height, grid.width, block_px=block_px)]
+        # a sparse file's never-written blocks are nodata: not read, not burned, not written (they read
+        # as nodata in the masks too); its temporaries are sized by its data
+        from geonav.io.sparse import data_coverage
+        cov = data_coverage(src.dataset)
+        if not cov.full:
+            n_all = len(windows)
+            windows = [w for w in windows if cov.any_in(w)]
+            log.info("%s: %d of %d blocks hold no data (a sparse file): skipped", image_path, n_all - len(windows),
+                     n_all)
         tags = {"LRNAV_SOURCE_IMAGE": os.path.basename(image_path), "LRNAV_ALL_TOUCHED": str(bool(all_touched))}
-        with MaskWriter(out_path, grid, label_set.class_names, tags=tags) as writer:
+        with MaskWriter(out_path, grid, label_set.class_names, tags=tags,
+                        data_px=sum(w.height * w.width for w in windows)) as writer:
             for i, win in enumerate(windows):
                 sub_grid = grid.window_grid(win)
                 _, valid = src.read(win, boundless=False)

@@ -1,0 +1,227 @@
+"""Raster headers of many files, read fast: what batch planning needs of each of 10^5 tiles.
+
+A header is a file's size, geotransform, CRS (as WKT), band count, data type, nodata value, colour
+interpretation and, for a VRT, how many sources its first band has (one: the VRT is a *tile*, like a
+GeoTIFF; more: a *mosaic*). Three things made reading them slow at country scale, and are avoided here:
+
+* GDAL lists the whole folder on every open to find sidecar files (``.aux.xml``, ``.ovr``, ``.msk``):
+  with 100 000 tiles in one folder each open read 100 000 names, so planning was quadratic.
+  ``GDAL_DISABLE_READDIR_ON_OPEN=TRUE`` makes GDAL probe the few sidecar names it needs one by one
+  instead (the same sidecars are found);
+* opens run in a few threads (GDAL releases the GIL while it opens a file);
+* headers are cached by file identity (path, size, modification time): a rerun takes an unchanged
+  file's header from the manifest instead of opening it (:func:`stat_key`).
+
+Nothing here builds a ``pyproj.CRS`` per file: files that share a WKT share one CRS, parsed once by
+the caller.
+"""
+from __future__ import annotations
+
+import math
+import os
+import xml.etree.ElementTree as ET
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Callable, Iterable, Sequence
+
+__all__ = ["RasterHeader", "HeaderError", "read_headers", "stat_key", "GDAL_FAST_OPEN"]
+
+#: GDAL settings while opening many files (see the module docstring)
+GDAL_FAST_OPEN = {"GDAL_DISABLE_READDIR_ON_OPEN": "TRUE"}
+
+
+@dataclass(frozen=True)
+class RasterHeader:
+    """What one raster file's header says (plain values; see :meth:`to_record`).
+
+    Attributes
+    ----------
+    path : str
+        Absolute path.
+    height, width : int
+    transform : tuple of 6 float
+        ``(a, b, c, d, e, f)`` of the affine geotransform.
+    crs_wkt : str or None
+    count : int
+    dtype : str
+        numpy name of band 1's type.
+    nodata : float or None
+        Band 1's nodata value (NaN allowed).
+    band_nodata : int
+        How many distinct nodata values the bands have (more than 1 is refused by the planner).
+    color_interp : tuple of str
+    gcps : int
+        Number of GCPs (a GCP-only raster is refused by the planner).
+    vrt_sources : int
+        A VRT's number of sources in band 1 (0 for any other format).
+    source_files : tuple of str
+        Files a VRT reads (absolute; for its fingerprint).
+    stat : tuple of int
+        ``(size, mtime_ns)`` of the file when it was read.
+    """
+
+    path: str
+    height: int
+    width: int
+    transform: tuple[float, float, float, float, float, float]
+    crs_wkt: str | None
+    count: int
+    dtype: str
+    nodata: float | None
+    band_nodata: int
+    color_interp: tuple[str, ...]
+    gcps: int
+    vrt_sources: int
+    source_files: tuple[str, ...]
+    stat: tuple[int, int]
+
+    @property
+    def is_mosaic(self) -> bool:
+        """A VRT with more than one source: a mosaic of tiles, not one tile."""
+        return self.vrt_sources > 1
+
+    def to_record(self) -> dict:
+        """A JSON-able dict (the CRS is left out: the caller stores it once per distinct WKT)."""
+        return {"h": self.height, "w": self.width, "t": list(self.transform), "n": self.count, "dt": self.dtype,
+                "nd": _nodata_out(self.nodata), "nnd": self.band_nodata, "ci": list(self.color_interp),
+                "gcps": self.gcps, "vs": self.vrt_sources, "sf": list(self.source_files), "st": list(self.stat)}
+
+    @classmethod
+    def from_record(cls, path: str, rec: dict, crs_wkt: str | None) -> "RasterHeader":
+        """The header :meth:`to_record` stored (raises ``KeyError``/``TypeError``/``ValueError`` when damaged)."""
+        t = tuple(float(v) for v in rec["t"])
+        if len(t) != 6:
+            raise ValueError("transform")
+        return cls(path, int(rec["h"]), int(rec["w"]), t, crs_wkt, int(rec["n"]), str(rec["dt"]),
+                   _nodata_in(rec["nd"]), int(rec["nnd"]), tuple(str(c) for c in rec["ci"]), int(rec["gcps"]),
+                   int(rec["vs"]), tuple(str(s) for s in rec["sf"]), (int(rec["st"][0]), int(rec["st"][1])))
+
+
+@dataclass(frozen=True)
+class HeaderError:
+    """A file GDAL cannot open (``message`` is one line naming it)."""
+
+    path: str
+    message: str
+
+
+def _nodata_out(v):
+    if v is None:
+        return None
+    return "nan" if math.isnan(v) else float(v)
+
+
+def _nodata_in(v):
+    if v is None:
+        return None
+    return float("nan") if v == "nan" else float(v)
+
+
+def stat_key(path: str) -> tuple[int, int] | None:
+    """``(size, mtime_ns)`` of a file, or None when it cannot be stat'ed."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (int(st.st_size), int(st.st_mtime_ns))
+
+
+def _vrt_sources(path: str) -> int:
+    """Number of sources of a VRT's first band (0 when it cannot be parsed: GDAL decides later)."""
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError):
+        return 0
+    band = root.find("VRTRasterBand")
+    if band is None:
+        return 0
+    return sum(1 for e in band if e.tag.endswith("Source"))
+
+
+def _read_one(path: str) -> RasterHeader | HeaderError:
+    import warnings
+
+    import rasterio
+    from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+
+    st = stat_key(path)
+    if st is None:
+        return HeaderError(path, f"{path}: no such file; check the path")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            with rasterio.open(path) as ds:
+                crs = ds.crs.to_wkt() if ds.crs is not None else None
+                nodatas = {("nan" if v is not None and math.isnan(v) else v) for v in ds.nodatavals}
+                nd = ds.nodatavals[0] if ds.count else None
+                ci = tuple(c.name.capitalize() if c is not None else "" for c in (ds.colorinterp or ()))
+                is_vrt = ds.driver == "VRT"
+                files = tuple(os.path.abspath(f) for f in ds.files[1:]) if is_vrt else ()
+                gcps = len(ds.gcps[0]) if not crs or ds.transform.is_identity else 0
+                t = ds.transform
+                head = RasterHeader(path, ds.height, ds.width, (t.a, t.b, t.c, t.d, t.e, t.f), crs, ds.count,
+                                    ds.dtypes[0] if ds.count else "uint8", None if nd is None else float(nd),
+                                    len(nodatas), ci, gcps, _vrt_sources(path) if is_vrt else 0, files, st)
+    except RasterioIOError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return HeaderError(path, f"{path}: GDAL cannot open it as a raster ({first}); the file may be damaged "
+                                 f"(gdalinfo {path})")
+    except Exception as exc:  # noqa: BLE001 - GDAL errors of a damaged file: that file fails, the others go on
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return HeaderError(path, f"{path}: GDAL cannot read it ({first}); the file may be damaged")
+    return head
+
+
+def read_headers(paths: Sequence[str], *, cached: Callable[[str], RasterHeader | None] | None = None,
+                 threads: int | None = None, progress: Callable[[int, int], None] | None = None
+                 ) -> list[RasterHeader | HeaderError]:
+    """The header of every file, in order (a :class:`HeaderError` for a file GDAL cannot open).
+
+    Parameters
+    ----------
+    paths : sequence of str
+        Absolute file paths.
+    cached : callable(path) -> RasterHeader or None, optional
+        A header known from an earlier run (the caller checks it is still valid, e.g. by
+        :func:`stat_key`); such files are not opened.
+    threads : int, optional
+        Opening threads (default: up to 4, at most the cores).
+    progress : callable(done, total), optional
+    """
+    import rasterio
+
+    out: list[RasterHeader | HeaderError | None] = [None] * len(paths)
+    todo = []
+    for i, p in enumerate(paths):
+        h = cached(p) if cached is not None else None
+        if h is not None:
+            out[i] = h
+        else:
+            todo.append(i)
+    if todo:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        n = threads or max(1, min(4, cores))
+        chunk = 256
+        batches = [todo[k:k + chunk] for k in range(0, len(todo), chunk)]
+
+        def run(batch: list[int]) -> list[tuple[int, RasterHeader | HeaderError]]:
+            with rasterio.Env(**GDAL_FAST_OPEN):
+                return [(i, _read_one(paths[i])) for i in batch]
+
+        done = len(paths) - len(todo)
+        if n == 1 or len(batches) == 1:
+            results: Iterable = map(run, batches)
+        else:
+            pool = ThreadPoolExecutor(n, "lrnav-headers")
+            results = pool.map(run, batches)
+        try:
+            for res in results:
+                for i, h in res:
+                    out[i] = h
+                done += len(res)
+                if progress is not None:
+                    progress(done, len(paths))
+        finally:
+            if not (n == 1 or len(batches) == 1):
+                pool.shutdown(wait=True)
+    return out  # type: ignore[return-value]

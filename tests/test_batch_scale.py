@@ -1,0 +1,362 @@
+"""Batch plans that scale to 10^5 tiles, checked by what they do rather than how long they take.
+
+* headers read fast equal what rasterio reads of each file (GeoTIFF, VRT tile, VRT mosaic, no CRS, damaged);
+* the tiles under a window (:class:`TileIndex`) are those a scan of every tile finds (random irregular
+  tilings), and keying every tile of a large plan costs a bounded number of window tests per tile (the
+  planner is no longer quadratic);
+* a grid of one-source VRT tiles is one group and gives the bytes GeoTIFF tiles give;
+* a rerun opens no unchanged input and fingerprints none, redoing only a changed tile and the neighbours
+  whose halo it is under (against a brute-force halo test);
+* the manifest is appended to, never rewritten; a line cut short by a kill is cut off;
+* outputs copied without their modification times are checked by SHA-256 (a changed byte is redone);
+* tiles.gpkg: one footprint per tile (its bounds, as rasterio reads them) with status, seconds, error;
+  mixed CRSs in EPSG:4326 with ``src_srs``;
+* ``--overview-cog``: a valid COG of the mosaic at 1/f, listed as the VRTs' overview, equal to the mean of
+  the full-resolution pixels under each coarse pixel;
+* bad input: an output folder that is a file, a list naming a missing file (one line, exit 1, nothing written).
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+from affine import Affine
+from rasterio.windows import Window as RioWindow
+
+from classify_helpers import write_calibrated_model
+from conftest import MA_IMAGE, NB1
+from test_batch import PROFILE, cut_tiles, read_bits, tile_hashes
+
+from geonav.core.blocks import ModeGeometry
+from geonav.grid import Window
+from geonav.pipeline.batch import run_batch
+
+
+def _grid_tiles(folder: Path, rows: int, cols: int, *, as_vrt: bool = False) -> tuple[str, list[str]]:
+    """A 3-band crop of the real tile cut into ``rows x cols`` tiles: GeoTIFFs, or one-source VRTs of windows
+    of the merged GeoTIFF. Returns (merged, tiles)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with rasterio.open(MA_IMAGE) as src:
+        win = RioWindow(100, 100, 480, 420)
+        data, t, prof = src.read(window=win), src.window_transform(win), src.profile
+    prof.update(height=data.shape[1], width=data.shape[2], transform=t, tiled=False, nodata=255)
+    for k in ("blockxsize", "blockysize", "compress"):
+        prof.pop(k, None)
+    merged = folder / "merged.tif"
+    with rasterio.open(merged, "w", **prof) as dst:
+        dst.write(data)
+    h, w = data.shape[1:]
+    out = []
+    for i in range(rows):
+        for j in range(cols):
+            r0, r1, c0, c1 = i * h // rows, (i + 1) * h // rows, j * w // cols, (j + 1) * w // cols
+            tw = RioWindow(c0, r0, c1 - c0, r1 - r0)
+            if as_vrt:
+                p = folder / f"t{i}{j}.vrt"
+                with rasterio.open(merged) as src:
+                    crs = src.crs.to_wkt()
+                tt = rasterio.windows.transform(tw, t)
+                bands = "".join(
+                    f'<VRTRasterBand dataType="Byte" band="{b}"><NoDataValue>255</NoDataValue><SimpleSource>'
+                    f'<SourceFilename relativeToVRT="1">merged.tif</SourceFilename><SourceBand>{b}</SourceBand>'
+                    f'<SrcRect xOff="{c0}" yOff="{r0}" xSize="{c1 - c0}" ySize="{r1 - r0}"/>'
+                    f'<DstRect xOff="0" yOff="0" xSize="{c1 - c0}" ySize="{r1 - r0}"/></SimpleSource></VRTRasterBand>'
+                    for b in (1, 2, 3))
+                from xml.sax.saxutils import escape
+                p.write_text(f'<VRTDataset rasterXSize="{c1 - c0}" rasterYSize="{r1 - r0}"><SRS>{escape(crs)}</SRS>'
+                             f"<GeoTransform>{tt.c!r}, {tt.a!r}, 0.0, {tt.f!r}, 0.0, {tt.e!r}</GeoTransform>"
+                             f"{bands}</VRTDataset>")
+            else:
+                p = folder / f"t{i}{j}.tif"
+                with rasterio.open(p, "w", **dict(prof, height=r1 - r0, width=c1 - c0,
+                                                  transform=rasterio.windows.transform(tw, t))) as dst:
+                    dst.write(data[:, r0:r1, c0:c1])
+            out.append(str(p))
+    return str(merged), out
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    return str(write_calibrated_model(tmp_path_factory.mktemp("scale") / "model.lrnav"))
+
+
+# --- headers and the tile index ----------------------------------------------------------------------
+def test_fast_headers_are_what_rasterio_reads(tmp_path, make_geotiff):
+    from geonav.io.headers import HeaderError, read_headers
+    merged, tiles = _grid_tiles(tmp_path / "g", 1, 2)
+    _, vrts = _grid_tiles(tmp_path / "v", 1, 2, as_vrt=True)
+    nocrs = str(make_geotiff(np.full((3, 40, 40), 7, np.uint8), crs=None, name="nocrs.tif"))
+    bad = tmp_path / "bad.tif"
+    bad.write_bytes(b"II*\x00" + os.urandom(500))
+    from geonav.io.vrt import VrtSource, write_vrt
+    from geonav.io.rasters import open_raster
+    with open_raster(merged) as src:
+        grid = src.grid
+    mosaic = write_vrt(tmp_path / "m.vrt", grid, [VrtSource(tiles[0], Window(0, 0, 420, 240)),
+                                                  VrtSource(tiles[1], Window(0, 240, 420, 240))], count=3,
+                       dtype="uint8", nodata=255)
+    paths = [tiles[0], vrts[0], mosaic, nocrs, str(bad)]
+    heads = read_headers(paths, threads=2)
+    for p, h in zip(paths[:4], heads[:4]):
+        with rasterio.open(p) as ds:
+            t = ds.transform
+            assert (h.height, h.width, h.count, h.dtype) == (ds.height, ds.width, ds.count, ds.dtypes[0])
+            assert h.transform == (t.a, t.b, t.c, t.d, t.e, t.f)
+            assert h.crs_wkt == (ds.crs.to_wkt() if ds.crs else None)
+            assert h.nodata == ds.nodata and h.stat == (os.stat(p).st_size, os.stat(p).st_mtime_ns)
+    assert (heads[0].vrt_sources, heads[1].vrt_sources, heads[2].vrt_sources) == (0, 1, 2)
+    assert heads[1].source_files == (str(tmp_path / "v" / "merged.tif"),) and heads[2].is_mosaic
+    assert isinstance(heads[4], HeaderError) and "bad.tif" in heads[4].message
+
+
+def test_the_tiles_under_a_window_are_those_a_scan_finds():
+    from geonav.pipeline.batch_plan import TileIndex, _overlaps
+    rng = np.random.default_rng(0)
+    for trial in range(5):  # irregular: random sizes, overlaps, gaps, a few empty windows
+        wins = [Window(int(rng.integers(0, 2000)), int(rng.integers(0, 2000)), int(rng.integers(0, 300)),
+                       int(rng.integers(0, 300))) for _ in range(400)]
+        idx = TileIndex(wins)
+        for _ in range(200):
+            q = Window(int(rng.integers(-100, 2100)), int(rng.integers(-100, 2100)), int(rng.integers(0, 700)),
+                       int(rng.integers(0, 700)))
+            assert idx.overlapping(q) == [i for i, w in enumerate(wins) if _overlaps(w, q)]
+
+
+def test_keying_every_tile_of_a_large_plan_tests_a_bounded_number_of_windows_per_tile(tmp_path, monkeypatch):
+    """2500 VRT tiles of one grid: one group; the dependencies of every tile are found with a few window
+    tests each (the previous planner tested every pair: 6 250 000 tests)."""
+    import geonav.pipeline.batch_plan as bp
+    from geonav.io.manifest import expand_inputs
+    folder = tmp_path / "many"
+    folder.mkdir()
+    with rasterio.open(MA_IMAGE) as src:
+        crs, t0 = src.crs.to_wkt(), src.transform
+    base = folder / "base.tif"
+    with rasterio.open(base, "w", driver="GTiff", height=64, width=64, count=3, dtype="uint8", crs=crs, transform=t0,
+                       nodata=255) as dst:
+        dst.write(np.full((3, 64, 64), 100, np.uint8))
+    from xml.sax.saxutils import escape
+    lines = []
+    for i in range(50):
+        for j in range(50):
+            x0, y0 = t0.c + j * 64 * t0.a, t0.f + i * 64 * t0.e
+            bands = "".join(f'<VRTRasterBand dataType="Byte" band="{b}"><NoDataValue>255</NoDataValue><SimpleSource>'
+                            f'<SourceFilename relativeToVRT="1">base.tif</SourceFilename><SourceBand>{b}</SourceBand>'
+                            f'<SrcRect xOff="0" yOff="0" xSize="64" ySize="64"/><DstRect xOff="0" yOff="0" xSize="64" '
+                            f'ySize="64"/></SimpleSource></VRTRasterBand>' for b in (1, 2, 3))
+            (folder / f"r{i:02d}c{j:02d}.vrt").write_text(
+                f'<VRTDataset rasterXSize="64" rasterYSize="64"><SRS>{escape(crs)}</SRS><GeoTransform>{x0!r}, '
+                f'{t0.a!r}, 0.0, {y0!r}, 0.0, {t0.e!r}</GeoTransform>{bands}</VRTDataset>')
+            lines.append(f"r{i:02d}c{j:02d}.vrt")
+    (folder / "list.txt").write_text("\n".join(lines) + "\n")
+    paths = expand_inputs([f"@{folder / 'list.txt'}"])
+    geometry = ModeGeometry("fast", 29, 64)
+    groups, bad = bp.plan_groups(paths, geometry)
+    assert len(groups) == 1 and not bad and len(groups[0].tiles) == 2500
+    g = groups[0]
+    assert g.grid.shape == (3200, 3200) and g.tiles[51].window == Window(64, 64, 64, 64)
+    calls = [0]
+    real = bp._overlaps
+
+    def counted(a, b):
+        calls[0] += 1
+        return real(a, b)
+    monkeypatch.setattr(bp, "_overlaps", counted)
+    keys = {t.name: g.inputs_key(t, geometry) for t in g.tiles}
+    assert len(set(keys.values())) == 2500 and calls[0] <= 25 * 2500
+    # each tile's dependencies: exactly the tiles under its halo (a brute-force scan as the oracle)
+    t = g.tiles[51]
+    need = g.need_window(t, geometry)
+    assert [g.tiles[i].name for i in g.index.overlapping(need)] == [u.name for u in g.tiles if real(u.window, need)]
+    assert len(g.sources_for(t, geometry)) == 9
+
+
+def test_a_grid_of_one_source_vrt_tiles_is_one_group_with_the_bytes_of_geotiff_tiles(model, tmp_path):
+    _, tifs = _grid_tiles(tmp_path / "tif", 2, 3)
+    _, vrts = _grid_tiles(tmp_path / "vrt", 2, 3, as_vrt=True)
+    outs = {}
+    for kind, tiles in (("tif", tifs), ("vrt", vrts)):
+        res = run_batch(model, tiles, tmp_path / f"out_{kind}", profile=PROFILE, mode="fast", dtype="uint8",
+                        precision="fp32", in_process=True)
+        assert res.ok and len(res.done) == 6 and len(res.groups) == 1, res.groups
+        outs[kind] = tmp_path / f"out_{kind}"
+    for name in ("probs.vrt", "cost.vrt"):
+        a, ta, _ = read_bits(outs["tif"] / name)
+        b, tb, _ = read_bits(outs["vrt"] / name)
+        assert ta == tb
+        np.testing.assert_array_equal(a, b)
+
+
+# --- resume ----------------------------------------------------------------------------------------------
+def test_a_rerun_opens_no_unchanged_input_and_redoes_a_changed_tile_and_the_tiles_whose_halo_it_is_under(
+        model, tmp_path, monkeypatch):
+    import geonav.io.headers as headers
+    from geonav.io.manifest import FingerprintCache
+    _, tiles = _grid_tiles(tmp_path / "in", 3, 3)
+    d = tmp_path / "out"
+    res = run_batch(model, tiles, d, profile=PROFILE, mode="fast", dtype="uint8", precision="fp32", in_process=True)
+    assert res.ok and len(res.done) == 9
+    opened, hashed = [], [0]
+    real_read, real_get = headers._read_one, FingerprintCache.get
+
+    def read(path):
+        opened.append(path)
+        return real_read(path)
+
+    def get(self, path, stat=None):
+        before = self.computed
+        out = real_get(self, path, stat)
+        hashed[0] += self.computed - before
+        return out
+    monkeypatch.setattr(headers, "_read_one", read)
+    monkeypatch.setattr(FingerprintCache, "get", get)
+    res = run_batch(model, tiles, d, profile=PROFILE, mode="fast", dtype="uint8", precision="fp32", in_process=True)
+    assert res.ok and len(res.skipped) == 9 and not res.done
+    assert opened == [] and hashed[0] == 0  # nothing opened, nothing fingerprinted
+    # the centre tile changes (same size, other pixels): it and the tiles whose halo reaches into it are redone
+    centre = tiles[4]
+    with rasterio.open(centre, "r+") as ds:
+        a = ds.read()
+        ds.write(np.ascontiguousarray(a[:, ::-1, ::-1]))
+    time.sleep(0.01)
+    os.utime(centre)
+    res = run_batch(model, tiles, d, profile=PROFILE, mode="fast", dtype="uint8", precision="fp32", in_process=True)
+    assert opened == [centre]
+    from geonav.pipeline.batch_plan import plan_groups
+    g = plan_groups(tiles, ModeGeometry("fast", 29, 64))[0][0]
+    cw = g.tiles[4].window
+    halo_over = sorted(t.name for t in g.tiles if g.need_window(t, ModeGeometry("fast", 29, 64)).intersection(cw).height
+                       and g.need_window(t, ModeGeometry("fast", 29, 64)).intersection(cw).width)
+    assert sorted(res.done) == halo_over and "t11" in halo_over and len(halo_over) < 9
+
+
+def test_the_manifest_is_appended_never_rewritten_and_a_line_cut_short_is_cut_off(model, tmp_path):
+    from geonav.io.manifest import read_manifest
+    _, tiles = _grid_tiles(tmp_path / "in", 1, 2)
+    d = tmp_path / "out"
+    run_batch(model, tiles, d, profile=PROFILE, mode="fast", dtype="uint8", precision="fp32", in_process=True)
+    first = (d / "manifest.jsonl").read_bytes()
+    run_batch(model, tiles, d, profile=PROFILE, mode="fast", dtype="uint8", precision="fp32", in_process=True)
+    second = (d / "manifest.jsonl").read_bytes()
+    assert second.startswith(first) and len(second) > len(first)
+    with open(d / "manifest.jsonl", "ab") as f:  # a kill in the middle of writing a record
+        f.write(b'{"kind": "tile", "name": "t00", "sta')
+    header, recs = read_manifest(d / "manifest.jsonl")  # read: the cut line is ignored
+    assert recs["t00"]["status"] == "ok"
+    res = run_batch(model, tiles, d, profile=PROFILE, mode="fast", dtype="uint8", precision="fp32", in_process=True)
+    assert res.ok and len(res.skipped) == 2
+    third = (d / "manifest.jsonl").read_bytes()
+    assert third.startswith(second) and b'"sta\n' not in third and b'"sta{' not in third
+    assert all(json.loads(x) for x in third.splitlines())
+
+
+def test_outputs_copied_without_their_times_are_checked_by_sha256(model, tmp_path):
+    _, tiles = _grid_tiles(tmp_path / "in", 1, 2)
+    d = tmp_path / "out"
+    run_batch(model, tiles, d, profile=PROFILE, mode="fast", dtype="uint8", precision="fp32", in_process=True)
+    c = tmp_path / "copy"
+    shutil.copytree(d, c, copy_function=shutil.copyfile)  # new modification times
+    res = run_batch(model, tiles, c, profile=PROFILE, mode="fast", dtype="uint8", precision="fp32", in_process=True)
+    assert sorted(res.skipped) == ["t00", "t01"] and not res.done
+    p = c / "tiles" / "t01.cost.tif"  # one byte changed, same size, another time: not the recorded file
+    blob = bytearray(p.read_bytes())
+    blob[len(blob) // 2] ^= 0xFF
+    p.write_bytes(bytes(blob))
+    res = run_batch(model, tiles, c, profile=PROFILE, mode="fast", dtype="uint8", precision="fp32", in_process=True)
+    assert res.cost_only == ["t01"] and sorted(res.skipped) == ["t00"]
+    assert tile_hashes(c) == tile_hashes(d)
+
+
+# --- outputs a country needs --------------------------------------------------------------------------
+def test_tiles_gpkg_indexes_every_tile_with_its_footprint_status_seconds_and_error(model, tmp_path, run_cli):
+    import pyogrio
+    _, tiles = _grid_tiles(tmp_path / "in", 1, 2)
+    bad = tmp_path / "in" / "broken.tif"
+    bad.write_bytes(b"II*\x00" + os.urandom(3000))
+    other = tmp_path / "in" / "other.tif"  # another area, another CRS: its own group
+    with rasterio.open(NB1) as nb:
+        prof = nb.profile
+        prof.update(height=200, width=200, transform=nb.window_transform(RioWindow(0, 0, 200, 200)))
+        with rasterio.open(other, "w", **prof) as dst:
+            dst.write(nb.read(window=RioWindow(0, 0, 200, 200)))
+    d = tmp_path / "out"
+    code, out, err = run_cli("batch", model, *tiles, bad, other, "-o", d, "--mode", "fast", "--precision", "fp32")
+    assert code == 1 and "failed: broken:" in err, out + err
+    df = pyogrio.read_dataframe(d / "tiles.gpkg")
+    info = pyogrio.read_info(d / "tiles.gpkg")
+    assert info["crs"] == "EPSG:4326" and "src_srs" in df.columns  # two CRSs: footprints in lon/lat
+    rows = {r["name"]: r for _, r in df.iterrows()}
+    assert {n: r["status"] for n, r in rows.items()} == {"t00": "ok", "t01": "ok", "other": "ok", "broken": "failed"}
+    assert rows["broken"].geometry is None or rows["broken"].geometry.is_empty
+    assert "GDAL cannot" in rows["broken"]["error"] and np.isnan(rows["broken"]["seconds"])
+    assert rows["t00"]["seconds"] > 0 and rows["t00"]["probs"] == "tiles/t00.probs.tif"
+    assert rows["other"]["src_srs"] == "EPSG:2953" and rows["t00"]["src_srs"] == "EPSG:26986"
+    from pyproj import Transformer
+    for name in ("t00", "other"):  # the footprint is the tile's bounds (reprojected)
+        with rasterio.open(rows[name]["location"]) as ds:
+            b = ds.bounds
+            tr = Transformer.from_crs(ds.crs.to_wkt(), "EPSG:4326", always_xy=True)
+        x, y = tr.transform([b.left, b.right, b.left, b.right], [b.bottom, b.bottom, b.top, b.top])
+        gx0, gy0, gx1, gy1 = rows[name].geometry.bounds
+        assert (gx0, gy0, gx1, gy1) == pytest.approx((min(x), min(y), max(x), max(y)), abs=1e-7)
+    # one CRS: footprints in it, exactly the bounds
+    d2 = tmp_path / "out2"
+    run_batch(model, tiles, d2, profile=PROFILE, mode="fast", precision="fp32", in_process=True)
+    df2 = pyogrio.read_dataframe(d2 / "tiles.gpkg")
+    assert pyogrio.read_info(d2 / "tiles.gpkg")["crs"] == "EPSG:26986" and "src_srs" not in df2.columns
+    for _, r in df2.iterrows():
+        with rasterio.open(r["location"]) as ds:
+            assert r.geometry.bounds == pytest.approx(tuple(ds.bounds), abs=1e-6)
+
+
+def test_overview_cog_is_a_valid_cog_listed_by_the_vrts_and_the_mean_of_the_pixels_under_it(model, tmp_path, run_cli):
+    from rio_cogeo.cogeo import cog_validate
+    merged, tiles = _grid_tiles(tmp_path / "in", 2, 2)
+    d = tmp_path / "out"
+    code, out, err = run_cli("batch", model, *tiles, "-o", d, "--overview-cog", "--precision", "fp32")
+    assert code == 0, out + err
+    for kind in ("probs", "cost"):
+        ovr = d / f"{kind}.overview.tif"
+        valid, errors, _ = cog_validate(str(ovr))
+        assert valid, errors
+        with rasterio.open(d / f"{kind}.vrt") as v, rasterio.open(ovr) as o:
+            f = int(o.tags()["lrnav_overview_factor"])
+            assert v.overviews(1) == [f] and o.crs == v.crs and o.descriptions == v.descriptions
+            assert o.transform == v.transform * Affine.scale(f)
+            full = v.read().astype(np.float64)
+            coarse = o.read().astype(np.float64)
+        k, h, w = full.shape
+        H, W = h // f, w // f  # whole coarse cells
+        blocks = full[:, :H * f, :W * f].reshape(k, H, f, W, f)
+        whole = np.isfinite(blocks).all(axis=(2, 4))
+        mean = blocks.mean(axis=(2, 4))
+        assert whole.sum() > 100
+        np.testing.assert_allclose(coarse[:, :H, :W][whole], mean[whole], rtol=1e-5, atol=1e-5)
+    # without the option again: the overviews go, and the VRTs no longer list them
+    code, out, err = run_cli("batch", model, *tiles, "-o", d, "--precision", "fp32")
+    assert code == 0 and not (d / "probs.overview.tif").exists()
+    with rasterio.open(d / "probs.vrt") as v:
+        assert v.overviews(1) == []
+
+
+# --- bad input ------------------------------------------------------------------------------------------
+def test_an_output_folder_that_is_a_file_and_a_list_naming_a_missing_file_are_one_line(model, tmp_path, run_cli):
+    _, tiles = _grid_tiles(tmp_path / "in", 1, 2)
+    f = tmp_path / "out.txt"
+    f.write_text("keep me")
+    code, _, err = run_cli("batch", model, *tiles, "-o", f)
+    assert code == 1 and len(err.strip().splitlines()) == 1 and "is a file" in err and "-o" in err, err
+    assert f.read_text() == "keep me"
+    lst = tmp_path / "list.txt"
+    lst.write_text(f"{tiles[0]}\n# a comment\nmissing/tile.tif\n")
+    d = tmp_path / "out"
+    code, _, err = run_cli("batch", model, f"@{lst}", "-o", d)
+    lines = err.strip().splitlines()
+    assert code == 1 and len(lines) == 1, err
+    assert f"{lst} line 3: missing/tile.tif: no such file" in lines[0] and not d.exists()
