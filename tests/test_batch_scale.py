@@ -126,6 +126,11 @@ def test_the_tiles_under_a_window_are_those_a_scan_finds():
             q = Window(int(rng.integers(-100, 2100)), int(rng.integers(-100, 2100)), int(rng.integers(0, 700)),
                        int(rng.integers(0, 700)))
             assert idx.overlapping(q) == [i for i, w in enumerate(wins) if _overlaps(w, q)]
+    # a few small tiles beside one far larger one, listed first (its cells outnumber the tiles): still found
+    wins = [Window(0, 5000, 2703, 3546)] + [Window(0, 236 * k, 901, 236) for k in range(5)]
+    idx = TileIndex(wins)
+    for q in (Window(-50, 4950, 2803, 3646), Window(0, 5000, 10, 10), Window(0, 0, 901, 1180), Window(0, 0, 3000, 9000)):
+        assert idx.overlapping(q) == [i for i, w in enumerate(wins) if _overlaps(w, q)]
 
 
 def test_keying_every_tile_of_a_large_plan_tests_a_bounded_number_of_windows_per_tile(tmp_path, monkeypatch):

@@ -101,28 +101,34 @@ class TileIndex:
         self.ch, self.cw = max(1, hs[len(hs) // 2]), max(1, ws[len(ws) // 2])
         self.windows = windows
         self.cells: dict[tuple[int, int], list[int]] = {}
+        self.large: list[int] = []  # tiles far larger than the median tile: checked by every query
         for i, w in enumerate(windows):
             if not (w.height and w.width):
                 continue
-            for key in self._keys(w):
+            keys = self._keys(w)
+            if keys is None:
+                self.large.append(i)
+                continue
+            for key in keys:
                 self.cells.setdefault(key, []).append(i)
 
     def _keys(self, w: Window):
+        """The cells ``w`` meets, or None when they are too many (a window far larger than the median tile)."""
         r0, r1 = w.row_off // self.ch, (w.row_off + w.height - 1) // self.ch
         c0, c1 = w.col_off // self.cw, (w.col_off + w.width - 1) // self.cw
-        if (r1 - r0 + 1) * (c1 - c0 + 1) > 4 * len(self.windows) + 16:  # a window far larger than the group
-            yield from {k for k in self.cells}
-            return
-        for r in range(r0, r1 + 1):
-            for c in range(c0, c1 + 1):
-                yield (r, c)
+        if (r1 - r0 + 1) * (c1 - c0 + 1) > 4 * len(self.windows) + 16:
+            return None
+        return [(r, c) for r in range(r0, r1 + 1) for c in range(c0, c1 + 1)]
 
     def overlapping(self, w: Window) -> list[int]:
         """Indexes of the tiles whose window overlaps ``w``, in group order."""
         if not (w.height and w.width):
             return []
-        found: set[int] = set()
-        for key in self._keys(w):
+        keys = self._keys(w)
+        if keys is None:  # a window far larger than the median tile: a scan is cheaper than its cells
+            return [i for i, t in enumerate(self.windows) if t.height and t.width and _overlaps(t, w)]
+        found: set[int] = set(self.large)
+        for key in keys:
             found.update(self.cells.get(key, ()))
         return sorted(i for i in found if _overlaps(self.windows[i], w))
 

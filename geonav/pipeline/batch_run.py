@@ -123,16 +123,27 @@ class ClusterStart:
         self._closing = True
         if self._thread.is_alive():
             self._thread.join(timeout=max(5.0, self.connect_timeout + 5))
+        # closing a client whose scheduler is gone cancels its reconnection loop, which distributed logs
+        # as an ERROR with a traceback; the run reports the loss itself, in one line
+        quiet = [logging.getLogger(n) for n in ("distributed", "distributed.client", "distributed.core")]
+        levels = [q.level for q in quiet]
+        if not log.isEnabledFor(logging.DEBUG):
+            for q in quiet:
+                q.setLevel(logging.CRITICAL)
         try:
-            if self.client is not None:
-                self.client.close(timeout=10)
-        except Exception:  # noqa: BLE001 - a lost scheduler cannot be closed politely
-            pass
-        try:
-            if self.cluster is not None:
-                self.cluster.close(timeout=10)
-        except Exception:  # noqa: BLE001
-            pass
+            try:
+                if self.client is not None:
+                    self.client.close(timeout=10)
+            except BaseException:  # noqa: BLE001 - a lost scheduler cannot be closed politely
+                pass
+            try:
+                if self.cluster is not None:
+                    self.cluster.close(timeout=10)
+            except BaseException:  # noqa: BLE001
+                pass
+        finally:
+            for q, lv in zip(quiet, levels):
+                q.setLevel(lv)
 
 
 def _open(scheduler, tls, w, t, tt, dashboard, *, connect_timeout: float):
