@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from geonav.config import CostProfile
-from geonav.core.blocks import ModeGeometry
 from geonav.errors import InputError, OutputError
 from geonav.io.headers import RasterHeader, stat_key
 from geonav.io.manifest import (FingerprintCache, ManifestWriter, expand_inputs, file_sha256, output_matches,
@@ -225,7 +224,8 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     paths = expand_inputs(inputs)
     t_load = time.perf_counter()
     from geonav.ml.bundle import load_model
-    from geonav.ml.dense import bundle_fingerprint, default_tile_px
+    from geonav.ml.dense import bundle_fingerprint
+    from geonav.pipeline.classify import model_geometry
     from geonav.ml.device import resolve_device
     from geonav.ml.precision import resolve_precision
     bundle = load_model(model_path)
@@ -248,8 +248,9 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
                                else (None, {}))
         if tile_px is None:  # a resumed batch keeps the tile it was started with (the default may have changed)
             old_tile = old_header.get("tile_px") if old_header is not None else None
-            tile_px = int(old_tile) if isinstance(old_tile, int) else default_tile_px(mode, precision)
-        geometry = ModeGeometry(mode, bundle.patch_px, tile_px)
+            tile_px = int(old_tile) if isinstance(old_tile, int) else None
+        geometry = model_geometry(bundle, mode, tile_px, precision)
+        tile_px = geometry.tile_px
         header = {"kind": "batch", "version": 1, "model": model_fp, "model_file": os.path.basename(model_path),
                   "mode": mode, "dtype": dtype, "tile_px": tile_px, "device": device, "precision": precision}
         if old_header is not None:
