@@ -77,6 +77,13 @@ class ClusterStart:
         self._thread = threading.Thread(target=self._run, name="lrnav-cluster", daemon=True)
 
     def start(self) -> "ClusterStart":
+        # distributed logs its start-up (scheduler address, workers registered) at INFO: not for the user
+        # (the run prints the cluster in its summary); LocalCluster's silence_logs does not cover a
+        # cluster started in a thread. Restored by close(); -vv (DEBUG) shows it all.
+        self._dask_log = logging.getLogger("distributed")
+        self._dask_level = self._dask_log.level
+        if not log.isEnabledFor(logging.DEBUG):
+            self._dask_log.setLevel(logging.ERROR)
         self._thread.start()
         return self
 
@@ -144,6 +151,8 @@ class ClusterStart:
         finally:
             for q, lv in zip(quiet, levels):
                 q.setLevel(lv)
+            if getattr(self, "_dask_log", None) is not None:
+                self._dask_log.setLevel(self._dask_level)
 
 
 def _open(scheduler, tls, w, t, tt, dashboard, *, connect_timeout: float):
