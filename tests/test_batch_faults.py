@@ -176,7 +176,7 @@ def test_a_lost_scheduler_is_one_line_and_the_rerun_resumes_from_the_manifest(wo
     lines = err.strip().splitlines()
     assert proc.returncode == 1, out + err
     assert lines[-1].startswith("error: lost the Dask scheduler " + addr) and "rerun the same command" in lines[-1]
-    assert "Traceback" not in err
+    assert "Traceback" not in err, err
     done = [n for n, r in _newest(d).items() if r["status"] == "ok"]
     assert 1 <= len(done) < 6
     assert [r for r in _manifest(d) if r["kind"] == "run"][-1]["status"] == "stopped"
@@ -284,7 +284,7 @@ def test_a_full_disk_stops_the_run_keeps_the_finished_tiles_and_a_rerun_finishes
         assert proc.returncode == 1, out + err
         assert len(errors) == 1 and err.strip().splitlines()[-1] == errors[0], err
         assert str(d) in errors[0] and "disk is full" in errors[0] and "rerun the same command" in errors[0]
-        assert "Traceback" not in err
+        assert "Traceback" not in err, err
         recs = _newest(d)  # whole lines only
         assert recs and all(r["status"] == "ok" for r in recs.values()), recs  # a write failure is not a failed tile
         for r in recs.values():  # every recorded tile is there, as recorded

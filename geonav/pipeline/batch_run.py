@@ -80,6 +80,8 @@ class ClusterStart:
         # distributed logs its start-up (scheduler address, workers registered) at INFO: not for the user
         # (the run prints the cluster in its summary); LocalCluster's silence_logs does not cover a
         # cluster started in a thread. Restored by close(); -vv (DEBUG) shows it all.
+        # (importing distributed applies its own logging configuration first: import it, then quieten it)
+        import distributed  # noqa: F401
         self._dask_log = logging.getLogger("distributed")
         self._dask_level = self._dask_log.level
         if not log.isEnabledFor(logging.DEBUG):
@@ -198,7 +200,11 @@ def _open(scheduler, tls, w, t, tt, dashboard, *, connect_timeout: float):
                            # no dashboard: Dask's small HTTP routes (health) on a free 127.0.0.1 port
                            scheduler_kwargs=None if dashboard else {"dashboard": False,
                                                                      "dashboard_address": "127.0.0.1:0"},
-                           silence_logs=logging.ERROR, env=env)
+                           # the workers' own log lines (a heartbeat that fails while the cluster closes on a
+                           # busy machine logs a traceback) are not for the user: a tile's error comes back
+                           # with its result, a dead worker is counted; -vv shows them
+                           silence_logs=logging.DEBUG if log.isEnabledFor(logging.DEBUG) else logging.CRITICAL,
+                           env=env)
     try:
         client = Client(cluster)
     except BaseException:
