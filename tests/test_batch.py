@@ -270,13 +270,14 @@ def test_kill_then_rerun_gives_identical_outputs(data, batches, cluster, tmp_pat
            "--mode", "fast", "--dtype", "uint8", "--scheduler", cluster, "--precision", "fp32"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO)
     man = d / "manifest.jsonl"
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 900  # a bound on the wait, not a timing: a busy machine starts slowly
     while time.monotonic() < deadline and proc.poll() is None:  # kill once the first tile is recorded
         if man.exists() and '"kind": "tile"' in man.read_text():
             break
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait(10)
+    assert man.exists(), "the batch recorded no tile before it was killed"
     n_before = len([x for x in man.read_text().splitlines() if '"tile"' in x])
     res = run_batch(model, [str(root / "in" / "tiles")], d, profile=PROFILE, mode="fast", dtype="uint8",
                     scheduler=cluster)
