@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import click
 
-from geonav_cli.options import (echo_precision, format_resolution, no_resample_option, precision_option, progress,
-                                rescale_option)
+from geonav_cli.options import (echo_precision, echo_pricing, format_resolution, no_resample_option, precision_option,
+                                progress, rescale_option)
 
 
 @click.command(name="classify")
@@ -32,11 +32,14 @@ from geonav_cli.options import (echo_precision, format_resolution, no_resample_o
 @click.option("--compress", type=click.Choice(["zstd", "deflate"]), default="zstd", show_default=True,
               help="GeoTIFF compression (with predictor); deflate for readers with GDAL older than 2.3.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the cost quicklook PNG.")
+@click.option("--risk", type=float, default=None, metavar="LAMBDA",
+              help="Risk-averse cost (with --cost): expected cost + LAMBDA standard deviations of the cost "
+                   "(default: the profile's [cost] risk, 0).")
 @rescale_option()
 @no_resample_option()
 @precision_option()
 def command(model, image, output, cost_path, profile, mode, block_px, dtype, cache_dir, cache_limit_gb,
-            device, threads, raster_crs, compress, no_quicklook, rescale, no_resample, precision):
+            device, threads, raster_crs, compress, no_quicklook, risk, rescale, no_resample, precision):
     """Classify IMAGE with MODEL into a probability GeoTIFF (and a cost GeoTIFF).
 
     \b
@@ -70,7 +73,7 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
                                  cache_limit_bytes=int(cache_limit_gb * 1024 ** 3), device=device,
                                  crs=raster_crs, quicklook=not no_quicklook, progress=cb,
                                  compress=compress, level=1 if compress == "zstd" else 6, precision=precision,
-                                 rescale=rescale, resample=not no_resample)
+                                 rescale=rescale, resample=not no_resample, risk=risk)
     except ConfigError as exc:  # name the profile file in weight errors
         if profile and not str(exc).startswith(str(profile)):
             raise ConfigError(f"{profile}: {exc}", param=exc.param) from None
@@ -85,6 +88,7 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
         lo, hi = res.cost_range
         click.echo(f"wrote {res.cost_path}: cost per metre {lo:.4g}..{hi:.4g}, style {res.qml_path}"
                    + (f", quicklook {res.quicklook_path}" if res.quicklook_path else ""))
+        echo_pricing(res.risk, res.hazards, res.hazard_px, res.grid)
     click.echo(f"{res.area_km2:.4f} km² in {res.seconds:.1f} s ({rate:.3g} km²/s); blocks: {res.n_blocks}, "
                f"computed {res.computed_blocks}, from cache {res.cached_blocks}"
                + (f", corrupt cache entries recomputed {res.corrupt_blocks}" if res.corrupt_blocks else ""))

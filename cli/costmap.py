@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from geonav_cli.options import progress
+from geonav_cli.options import echo_pricing, progress
 
 
 @click.command(name="costmap")
@@ -16,7 +16,10 @@ from geonav_cli.options import progress
 @click.option("--compress", type=click.Choice(["zstd", "deflate"]), default="zstd", show_default=True,
               help="GeoTIFF compression (with predictor); deflate for readers with GDAL older than 2.3.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the quicklook PNG.")
-def command(probs, profile, output, block_px, compress, no_quicklook):
+@click.option("--risk", type=float, default=None, metavar="LAMBDA",
+              help="Risk-averse cost: expected cost + LAMBDA standard deviations of the cost (default: the "
+                   "profile's [cost] risk, 0).")
+def command(probs, profile, output, block_px, compress, no_quicklook, risk):
     """Recompute the cost of PROBS (written by 'lrnav-geo classify') with a mission profile.
 
     \b
@@ -33,7 +36,7 @@ def command(probs, profile, output, block_px, compress, no_quicklook):
     try:
         with progress("cost", unit="km²") as cb:
             res = recompute_cost(probs, output, profile, block_px=block_px, quicklook=not no_quicklook,
-                                 compress=compress, level=1 if compress == "zstd" else 6, progress=cb)
+                                 compress=compress, level=1 if compress == "zstd" else 6, progress=cb, risk=risk)
     except ConfigError as exc:  # name the profile file in weight errors
         if profile and not str(exc).startswith(str(profile)):
             raise ConfigError(f"{profile}: {exc}", param=exc.param) from None
@@ -42,3 +45,4 @@ def command(probs, profile, output, block_px, compress, no_quicklook):
     click.echo(f"wrote {res.cost_path}: cost per metre {lo:.4g}..{hi:.4g} from classes "
                f"{', '.join(f'{n}={w:g}' for n, w in zip(res.class_names, res.weights))}, style {res.qml_path}"
                + (f", quicklook {res.quicklook_path}" if res.quicklook_path else ""))
+    echo_pricing(res.risk, res.hazards, res.hazard_px, res.grid)

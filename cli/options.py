@@ -191,6 +191,19 @@ def _finite(v: float):
     return v if v == v and abs(v) != float("inf") else None
 
 
+def echo_pricing(risk: float, hazards: dict, hazard_px: int, grid) -> None:
+    """One line on a cost raster's risk λ and hazard pixels (nothing for a plain expected cost)."""
+    parts = []
+    if risk > 0:
+        parts.append(f"risk-averse: expected cost + {risk:g} standard deviation{'' if risk == 1 else 's'} of the cost")
+    if hazards:
+        area = hazard_px * grid.pixel_area_m2()
+        limits = ", ".join(f"{n} p >= {v:g}" for n, v in hazards.items())
+        parts.append(f"{hazard_px:,} pixels ({area:,.0f} m²) impassable as hazards ({limits})")
+    if parts:
+        click.echo("; ".join(parts))
+
+
 def echo_table(headers: Sequence[str], rows: Sequence[Sequence], *, title: str | None = None) -> None:
     """Print a plain aligned table to stdout."""
     cells = [[str(h) for h in headers]] + [[_fmt(v) for v in r] for r in rows]

@@ -52,8 +52,18 @@ from geonav_cli.options import (echo_precision, echo_table, no_resample_option, 
 @click.option("--allow-low-cost", is_flag=True,
               help="Accept a cost raster whose values all lie in 0..1 below the profile's c_min (refused by "
                    "default: it looks like a probability raster).")
+@click.option("--probs", type=click.Path(dir_okay=False), default=None,
+              help="The probability GeoTIFF COST was made from, for the risk report (default: the one COST "
+                   "records, written by classify).")
+@click.option("--risk", type=float, default=None, metavar="LAMBDA",
+              help="Risk-averse cost: expected cost + LAMBDA standard deviations (default: the profile's risk; "
+                   "with COST: re-priced from the probabilities behind it).")
+@click.option("--risk-points", type=int, default=0, show_default=True, metavar="N",
+              help="Also write the N riskiest spots of the route (highest hazard probability, >= 20 m apart) "
+                   "to OUTPUT_risk.geojson with a QGIS style.")
 def command(cost, model, image, mode, block_px, cache_dir, coverage, device, precision, rescale, no_resample, start, via, goal, crs, points,
-            order_field, exclude, safety, zones_crs, margin_m, profile, connectivity, output, gpkg, allow_low_cost):
+            order_field, exclude, safety, zones_crs, margin_m, profile, connectivity, output, gpkg, allow_low_cost,
+            probs, risk, risk_points):
     """Plan the least-cost route on COST (cost per metre) through the waypoints.
 
     \b
@@ -65,9 +75,11 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, pre
     With --model/--image the image is classified only where the search needs it; the route and its
     cost are exactly those of classify --cost on the whole image followed by route.
 
-    Nodata, inf/NaN pixels and exclusion zones are never entered. The route is exact (the least cost
-    under the step-length x mean-cost metric). One LineString per leg plus the whole route, with
-    length_m, cost, time_s, energy_kj and the shares over low-confidence and high-cost ground.
+    Nodata, inf/NaN pixels (hazards among them) and exclusion zones are never entered. The route is
+    exact (the least cost under the step-length x mean-cost metric). One LineString per leg plus the
+    whole route, with length_m, cost, time_s, energy_kj, the shares over low-confidence and high-cost
+    ground, and a risk report (expected metres per class, hazard probabilities met) when the
+    probabilities behind the cost are at hand.
     """
     from geonav.pipeline.outputs import refuse_overwrite
     from geonav.pipeline.route import parse_xy, route_on_raster
@@ -81,10 +93,14 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, pre
         raise click.UsageError("give a cost raster COST, or --model MODEL --image IMAGE")
     if not lazy and (cache_dir or coverage or rescale is not None or no_resample):
         raise click.UsageError("--cache, --coverage, --rescale and --no-resample work with --model/--image only")
-    refuse_overwrite({"output": output, "gpkg": gpkg, "coverage": coverage},
+    if lazy and probs:
+        raise click.UsageError("--probs goes with a cost raster COST; --model/--image classify their own")
+    from geonav.pipeline.route import risk_points_path
+    points_out = risk_points_path(output) if risk_points and risk_points > 0 else None
+    refuse_overwrite({"output": output, "gpkg": gpkg, "coverage": coverage, "risk_points": points_out},
                      {"the cost raster": cost, "the model": model, "the image": image, "the points file": points,
                       "an exclusion zone file": list(exclude), "a safety zone file": list(safety),
-                      "the profile": profile})
+                      "the profile": profile, "the probabilities": probs}, styled=("risk_points",))
 
     s = parse_xy(start, "start") if start is not None else None
     g = parse_xy(goal, "goal") if goal is not None else None
@@ -99,8 +115,8 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, pre
                                        cache_dir=cache_dir, device=device, precision=precision,
                                        out=output, gpkg=gpkg,
                                        coverage=coverage, progress=cb, rescale=rescale,
-                                       resample=not no_resample)
-        extra = [p for p in (summary.gpkg_path, summary.coverage_path) if p]
+                                       resample=not no_resample, risk=risk, risk_points=risk_points)
+        extra = [p for p in (summary.gpkg_path, summary.coverage_path, summary.risk_points_path) if p]
         render_route(summary, title=f"wrote {summary.out_path}" + "".join(f" and {p}" for p in extra))
         echo_precision(summary.precision, summary.precision_reason, precision)
         rep = summary.report()
@@ -113,8 +129,10 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, pre
         summary = route_on_raster(cost, start=s, goal=g, via=v, crs=crs, points=points, order_field=order_field,
                                   exclude=exclude, safety=safety, zones_crs=zones_crs, margin_m=margin_m,
                                   profile=profile, connectivity=int(connectivity), out=output, gpkg=gpkg,
-                                  allow_low_cost=allow_low_cost, progress=cb)
-    render_route(summary, title=f"wrote {summary.out_path}" + (f" and {summary.gpkg_path}" if summary.gpkg_path else ""))
+                                  allow_low_cost=allow_low_cost, progress=cb, probs=probs, risk=risk,
+                                  risk_points=risk_points)
+    extra = [p for p in (summary.gpkg_path, summary.risk_points_path) if p]
+    render_route(summary, title=f"wrote {summary.out_path}" + "".join(f" and {p}" for p in extra))
 
 
 def render_route(summary, *, title: str) -> None:
@@ -131,3 +149,30 @@ def render_route(summary, *, title: str) -> None:
     verdict = "suffices" if r.battery_ok else "DOES NOT suffice"
     click.echo(f"battery: {r.total('energy_kj'):.1f} kJ needed of {r.usable_kj:.1f} kJ usable "
                f"({r.battery_kj:.0f} kJ minus reserve): {verdict}")
+    render_risk(summary)
+
+
+def render_risk(summary) -> None:
+    """The risk table: expected metres per class, hazard probabilities met, per leg and in all."""
+    rep = getattr(summary, "risk", None)
+    if rep is None:
+        note = getattr(summary, "risk_note", "")
+        if note:
+            click.echo(f"no risk report: {note} (pass --probs PROBS.tif)")
+        return
+    classes = list(rep.route.expected_m)
+    hz = rep.hazard_classes
+    headers = ["leg"] + [f"{c}_m" for c in classes] + (["hazard_p_max", "m_p>=0.1", "m_p>=0.25", "m_p>=0.5"] if hz else []) \
+        + ["low_conf"]
+    rows = []
+    for lr in list(rep.legs) + [rep.route]:
+        row = ["all" if lr.leg == 0 else lr.leg] + [f"{lr.expected_m[c]:.1f}" for c in classes]
+        if hz:
+            row += [f"{lr.hazard_p_max:.3f}"] + [f"{lr.hazard_m[t]:.1f}" for t in (0.1, 0.25, 0.5)]
+        rows.append(row + [f"{lr.share_low_confidence:.1%}"])
+    title = ("risk: expected metres on each class" + (f"; hazard probability = that of {', '.join(hz)}" if hz else
+                                                        "; no hazard classes (none in the profile, no positive weight)"))
+    echo_table(headers, rows, title=title)
+    for p in rep.points:
+        click.echo(f"  risk point {p.rank}: {p.class_name} p = {p.probability:.2f} at {p.along_m:.0f} m along the "
+                   f"route (leg {p.leg})")

@@ -50,6 +50,7 @@ _API: dict[str, str] = {
     "Route": "geonav.core.route",
     "route_on_array": "geonav.pipeline.route",
     "route_on_raster": "geonav.pipeline.route",
+    "route_risk": "geonav.core.risk",
     "write_route": "geonav.io.geojson",
     # errors
     "GeonavError": "geonav.errors",
@@ -74,6 +75,7 @@ def __dir__() -> list[str]:
 if TYPE_CHECKING:  # static analysers and IDEs see the real objects
     from geonav.core.cost import Probabilities, cost_from_probabilities
     from geonav.core.masks import burn_labels
+    from geonav.core.risk import route_risk
     from geonav.core.route import Route
     from geonav.errors import GeonavError
     from geonav.grid import RasterGrid, Window

@@ -9,11 +9,14 @@ Example ``mission.toml``::
     [cost]
     c_unknown = 30.0
     c_min = 1.0
+    risk = 0.0               # λ: cost + λ·σ[cost] (risk-averse; 0 = the expected cost)
     [cost.weights]
     building = 30.0
     road = -30.0
     grass = -20.0
     debris = 20.0
+    [cost.hazards]           # impassable where the class's probability is >= its limit
+    building = 0.35
 
     [mobility]
     # piecewise-linear tables over cost per metre
@@ -37,7 +40,8 @@ import numpy as np
 
 from geonav.errors import ConfigError
 
-__all__ = ["CostProfile", "MobilityProfile", "MissionProfile", "THESIS_URBAN_WEIGHTS", "THESIS_FEN_WEIGHTS"]
+__all__ = ["CostProfile", "MobilityProfile", "MissionProfile", "THESIS_URBAN_WEIGHTS", "THESIS_FEN_WEIGHTS",
+           "check_risk"]
 
 #: The thesis's urban weights (cost per metre contributions).
 THESIS_URBAN_WEIGHTS = {"building": 30.0, "road": -30.0, "grass": -20.0, "debris": 20.0}
@@ -47,11 +51,17 @@ THESIS_FEN_WEIGHTS = {"water": 30.0, "track": -30.0, "trees": 20.0}
 
 @dataclass(frozen=True)
 class CostProfile:
-    """Cost = max(sum_k p_k * w_k + c_unknown, c_min), per metre."""
+    """Cost = max(E[c] + risk * sd[c] + c_unknown, c_min) per metre, E[c] = sum_k p_k * w_k; impassable
+    where a hazard class's probability is at or above its limit (see :mod:`geonav.core.cost`).
+
+    ``risk`` (λ >= 0, default 0: today's expected cost) and ``hazards`` (class name -> probability limit
+    in (0, 1], default none) are optional."""
 
     weights: Mapping[str, float]
     c_unknown: float = 30.0
     c_min: float = 1.0
+    risk: float = 0.0
+    hazards: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.weights:
@@ -65,7 +75,17 @@ class CostProfile:
             raise ConfigError(f"profile c_min = {self.c_min!r}; it must be > 0 (A* needs a positive cost floor)")
         if not math.isfinite(self.c_unknown):
             raise ConfigError(f"profile c_unknown = {self.c_unknown!r}; use a finite number")
+        check_risk(self.risk, what="profile [cost] risk")
+        if not isinstance(self.hazards, Mapping):
+            raise ConfigError(f"profile [cost.hazards] must be a table of class = probability limit, got "
+                              f"{self.hazards!r}; e.g. building = 0.35")
+        for k, v in self.hazards.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v <= 1):
+                raise ConfigError(f"profile [cost.hazards] limit for class {k!r} is {v!r}; use a probability "
+                                  "in (0, 1], e.g. 0.35 (pixels at or above it are impassable)")
         object.__setattr__(self, "weights", dict(self.weights))
+        object.__setattr__(self, "hazards", {str(k): float(v) for k, v in self.hazards.items()})
+        object.__setattr__(self, "risk", float(self.risk))
 
     def weights_for(self, class_names: list[str] | tuple[str, ...], *, source: str = "the model") -> np.ndarray:
         """Weights in the order of ``class_names``; refuse missing or unknown classes."""
@@ -77,6 +97,31 @@ class CostProfile:
             raise ConfigError(f"profile weights name class(es) {unknown} that {source} does not have "
                               f"(it has {list(class_names)}); remove or rename them")
         return np.array([self.weights[c] for c in class_names], dtype=np.float32)
+
+    def hazard_limits_for(self, class_names: list[str] | tuple[str, ...], *, source: str = "the model") -> np.ndarray:
+        """Probability limit per class in the order of ``class_names`` (``inf``: not a hazard); refuse a
+        hazard class that ``class_names`` lacks."""
+        unknown = [c for c in self.hazards if c not in class_names]
+        if unknown:
+            raise ConfigError(f"profile [cost.hazards] names class(es) {unknown} that {source} does not have "
+                              f"(it has {list(class_names)}); remove or rename them", param="hazards")
+        return np.array([self.hazards.get(c, math.inf) for c in class_names], dtype=np.float64)
+
+    def with_risk(self, risk: float | None) -> "CostProfile":
+        """This profile with another risk λ (None: unchanged)."""
+        if risk is None:
+            return self
+        check_risk(risk, what="`risk`", error=ConfigError)
+        return CostProfile(self.weights, self.c_unknown, self.c_min, float(risk), dict(self.hazards))
+
+
+def check_risk(risk, *, what: str = "`risk`", error=None) -> float:
+    """Refuse a risk λ that is not a finite number >= 0 (``error``: the exception class, default ConfigError)."""
+    err = error or ConfigError
+    if isinstance(risk, bool) or not isinstance(risk, (int, float)) or not math.isfinite(risk) or risk < 0:
+        raise err(f"{what} = {risk!r}; use a number >= 0 (0: the expected cost; 1: add one standard deviation "
+                  "of the cost)", param="risk")
+    return float(risk)
 
 
 @dataclass(frozen=True)
@@ -144,15 +189,16 @@ class MissionProfile:
             if not isinstance(data.get(key, {}), Mapping):
                 raise ConfigError(f"{source}: {key} must be a table ([{key}]), got {data[key]!r}; see docs/profiles.md")
         cost = dict(data.get("cost", {}))
-        _reject_unknown(cost, {"weights", "c_unknown", "c_min"}, source, "[cost]")
+        _reject_unknown(cost, {"weights", "c_unknown", "c_min", "risk", "hazards"}, source, "[cost]")
         mob = dict(data.get("mobility", {}))
         _reject_unknown(mob, {f.name for f in fields(MobilityProfile)}, source, "[mobility]")
         try:
             for k, v in cost.items():
-                if k != "weights" and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                if k not in ("weights", "hazards") and (isinstance(v, bool) or not isinstance(v, (int, float))):
                     raise ConfigError(f"profile [cost] {k} = {v!r}; use a number")
             cp = CostProfile(weights=cost.get("weights", dict(THESIS_URBAN_WEIGHTS)),
-                             **{k: float(v) for k, v in cost.items() if k != "weights"})
+                             hazards=cost.get("hazards", {}),
+                             **{k: float(v) for k, v in cost.items() if k not in ("weights", "hazards")})
             mp = MobilityProfile(**mob)
         except ConfigError as exc:
             raise ConfigError(f"{source}: {exc}") from None
@@ -161,7 +207,8 @@ class MissionProfile:
         return cls(cost=cp, mobility=mp, source=source)
 
     def with_weights(self, weights: Mapping[str, float]) -> "MissionProfile":
-        return MissionProfile(cost=CostProfile(weights, self.cost.c_unknown, self.cost.c_min),
+        return MissionProfile(cost=CostProfile(weights, self.cost.c_unknown, self.cost.c_min, self.cost.risk,
+                                               dict(self.cost.hazards)),
                               mobility=self.mobility, source=self.source)
 
 

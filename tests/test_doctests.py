@@ -11,7 +11,8 @@ import geonav
 
 #: every module holding a public name, plus the helpers whose examples the docs point to
 MODULES = sorted(set(geonav._API.values()) | {"geonav", "geonav.errors", "geonav.core.blocks", "geonav.io.samples",
-                                               "geonav.ml.device", "geonav.core.cost"})
+                                               "geonav.ml.device", "geonav.core.cost",
+                                               "geonav.core.lazy", "geonav.core.risk"})
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -14,6 +14,18 @@ extreme values, or ``[0, 1]``),
 then ``max(c_min, ·)``, lowered by a float32 rounding margin. Zones only multiply costs by factors
 ``>= 1`` or make them impassable, so the floor stays below every zoned cost too.
 
+**Hazards and risk** (:mod:`geonav.core.cost`). A hazard pixel (``p_h >= limit_h``) is impassable, so
+only pixels with ``p_h < limit_h`` need the floor: ``hi_h`` becomes ``min(hi_h, limit_h)``. With a
+risk ``λ > 0`` the cost is ``E[c] + λ σ[c]``. Both ``σ`` are concave in ``p``: Method B's
+``σ² = Σ p_k w_k² − E²`` on the simplex and Method A's ``σ² = Σ w_k² p_k (1 − p_k)`` are concave
+quadratics, and the square root of a non-negative concave function is concave. So ``E + λ σ`` is concave
+and its minimum over the polytope of allowed probabilities is at one of its **vertices**: for exclusive
+classes those of ``{Σ p = 1, lo <= p <= hi}`` (``K − 1`` coordinates at a bound, the last one fixed by the
+sum: at most ``K · 2^(K−1)``), for independent ones the ``2^K`` corners of the box. The floor is the
+least vertex cost (for up to 12 classes; beyond, or when the risk's formula does not match the bounds,
+the λ = 0 floor, still a lower bound since ``σ >= 0``), lowered by a rounding margin for float32's
+``sqrt`` as well.
+
 **Why the result is exact.** :func:`route_lazily` searches the *optimistic* grid (classified blocks at
 their real cost, the rest at ``f``) with the ordinary exact router (:func:`geonav.core.route.plan_route`).
 If the optimal optimistic route uses classified pixels only, its real cost equals its optimistic cost,
@@ -88,7 +100,8 @@ def probability_range(table: np.ndarray | None, n_classes: int, *, exclusive: bo
 
 
 def cost_floor(weights: Sequence[float], c_unknown: float, c_min: float, *, exclusive: bool,
-               p_lo: Sequence[float] | None = None, p_hi: Sequence[float] | None = None) -> float:
+               p_lo: Sequence[float] | None = None, p_hi: Sequence[float] | None = None, risk: float = 0.0,
+               method: str | None = None, hazard_limits: Sequence[float] | None = None) -> float:
     """The tightest cost per metre no classified pixel can undercut (see the module docstring).
 
     Parameters
@@ -101,6 +114,12 @@ def cost_floor(weights: Sequence[float], c_unknown: float, c_min: float, *, excl
         Probabilities sum to 1 (Method B with an exclusive calibration).
     p_lo, p_hi : sequence of float, shape (K,), optional
         Bounds on each probability (:func:`probability_range`); default ``[0, 1]``.
+    risk : float
+        The risk λ >= 0 of the cost (:mod:`geonav.core.cost`).
+    method : {"A", "B"}, optional
+        Which σ the cost uses when ``risk > 0`` (B: exclusive classes, A: independent presence).
+    hazard_limits : sequence of float, shape (K,), optional
+        Hazard probability limits (``inf``: not a hazard); pixels at or above are impassable.
 
     Returns
     -------
@@ -113,6 +132,12 @@ def cost_floor(weights: Sequence[float], c_unknown: float, c_min: float, *, excl
     4.99...
     >>> cost_floor([30.0, -30.0, -20.0, 20.0], 30.0, 1.0, exclusive=False)  # Method A: 30 - 30 - 20
     1.0
+    >>> lo, hi = [0.01, 0.02], [0.98, 0.99]                        # a calibration's extreme probabilities
+    >>> round(cost_floor([30.0, -25.0], 30.0, 1.0, exclusive=True, p_lo=lo, p_hi=hi), 2)
+    5.55
+    >>> # λ = 1: 11.02 at the vertex p = (0.01, 0.99) (σ = 5.47), less float32's margin for the sqrt
+    >>> round(cost_floor([30.0, -25.0], 30.0, 1.0, exclusive=True, p_lo=lo, p_hi=hi, risk=1.0, method="B"), 2)
+    10.9
     """
     w = np.asarray(weights, dtype=np.float64)
     K = w.size
@@ -122,6 +147,14 @@ def cost_floor(weights: Sequence[float], c_unknown: float, c_min: float, *, excl
         raise InputError(f"probability bounds {lo.tolist()} .. {hi.tolist()} do not fit {K} classes")
     if not (math.isfinite(c_min) and c_min > 0 and math.isfinite(c_unknown) and np.all(np.isfinite(w))):
         raise InputError(f"cost floor needs finite weights, c_unknown and c_min > 0 (got c_min = {c_min!r})")
+    if not (math.isfinite(risk) and risk >= 0):
+        raise InputError(f"cost floor needs a risk >= 0, got {risk!r}")
+    if hazard_limits is not None:
+        lim = np.asarray(hazard_limits, dtype=np.float64)
+        if lim.shape != (K,):
+            raise InputError(f"{lim.size} hazard limits for {K} classes")
+        # a passable pixel has p_h < limit_h; a bound below lo_h means every pixel is a hazard: keep lo_h
+        hi = np.maximum(np.minimum(hi, lim), lo)
     if exclusive:
         p = lo.copy()
         rest = max(0.0, 1.0 - p.sum())
@@ -129,17 +162,62 @@ def cost_floor(weights: Sequence[float], c_unknown: float, c_min: float, *, excl
             give = min(rest, hi[k] - p[k])
             p[k] += give
             rest -= give
-        if rest > 1e-12:  # the bounds cannot sum to 1: fall back to the box (still a lower bound)
+        feasible = rest <= 1e-12
+        if not feasible:  # the bounds cannot sum to 1: fall back to the box (still a lower bound)
             p = np.where(w < 0, hi, lo)
         linear = float(c_unknown + np.dot(w, p))
     else:
+        feasible = True
         linear = float(c_unknown + np.sum(np.minimum(w * lo, w * hi)))
     # float32 accumulation in cost_from_probability: stay clear of its rounding
     linear -= 1e-5 * (abs(c_unknown) + float(np.abs(w).sum())) + 1e-6
+    if risk > 0 and feasible and method in ("A", "B") and K <= 12 and (method == "B") == bool(exclusive):
+        P = _simplex_box_vertices(lo, hi) if exclusive else _box_vertices(lo, hi)
+        if P.shape[0]:
+            mean = P @ w
+            if method == "B":
+                var = np.maximum(P @ (w * w) - mean * mean, 0.0)
+            else:
+                var = (P * (1.0 - P)) @ (w * w)
+            risky = float(c_unknown + np.min(mean + risk * np.sqrt(var)))
+            # float32's E and σ (cost_sd): E errs by at most (K + 1)·eps·Σ|w|, σ² by 2·spread·δE plus
+            # (K + 3)·eps·spread², and sqrt turns an error δ of σ² into at most sqrt(δ); twice that, to be safe
+            eps = float(np.finfo(np.float32).eps)
+            spread = float(w.max() - w.min())
+            d_mean = (K + 1) * eps * float(np.abs(w).sum())
+            d_var = 2 * spread * d_mean + (K + 3) * eps * spread * spread
+            risky -= (1e-5 * (abs(c_unknown) + float(np.abs(w).sum())) + 1e-6
+                      + risk * (2 * math.sqrt(d_var) + 4 * eps * spread) + 1e-6)
+            linear = max(linear, risky)
     f32 = np.float32(max(float(np.float32(c_min)), linear))
     if float(f32) > max(float(np.float32(c_min)), linear):
         f32 = np.nextafter(f32, np.float32(-np.inf))
     return float(f32)
+
+
+def _box_vertices(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The ``2^K`` corners of the box ``lo <= p <= hi``, shape (2^K, K)."""
+    K = lo.size
+    bits = ((np.arange(2 ** K)[:, None] >> np.arange(K)) & 1).astype(bool)
+    return np.where(bits, hi, lo)
+
+
+def _simplex_box_vertices(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Vertices of ``{Σ p = 1, lo <= p <= hi}`` (and maybe a few more of its points), shape (n, K):
+    every point with ``K − 1`` coordinates at a bound and the last one, fixed by the sum, within its bounds."""
+    K = lo.size
+    if K == 1:
+        return np.ones((1, 1)) if lo[0] <= 1 + 1e-12 and hi[0] >= 1 - 1e-12 else np.zeros((0, 1))
+    bits = ((np.arange(2 ** (K - 1))[:, None] >> np.arange(K - 1)) & 1).astype(bool)
+    out = []
+    for j in range(K):
+        others = np.array([i for i in range(K) if i != j])
+        P = np.empty((bits.shape[0], K))
+        P[:, others] = np.where(bits, hi[others], lo[others])
+        P[:, j] = 1.0 - P[:, others].sum(axis=1)
+        ok = (P[:, j] >= lo[j] - 1e-12) & (P[:, j] <= hi[j] + 1e-12)
+        out.append(P[ok])
+    return np.concatenate(out)
 
 
 @dataclass

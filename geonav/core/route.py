@@ -73,12 +73,14 @@ class Leg:
     window: Window | None = None
     expanded: int = 0
     windows_grown: int = 0
+    #: the risk report's properties (:class:`geonav.core.risk.LegRisk`), when there is one
+    risk: dict | None = None
 
     def properties(self) -> dict:
         return {"leg": self.index, "name": f"leg {self.index}", "length_m": round(self.length_m, 3), "cost": round(self.cost, 3),
                 "time_s": round(self.time_s, 2), "energy_kj": round(self.energy_kj, 3),
                 "share_low_confidence": round(self.share_low_confidence, 4),
-                "share_high_cost": round(self.share_high_cost, 4)}
+                "share_high_cost": round(self.share_high_cost, 4), **(self.risk or {})}
 
 
 @dataclass(frozen=True)
@@ -97,6 +99,8 @@ class Route:
     battery_kj: float = math.inf
     usable_kj: float = math.inf
     meta: dict = field(default_factory=dict)
+    #: the whole route's risk report properties (:class:`geonav.core.risk.LegRisk`), when there is one
+    risk: dict | None = None
 
     @property
     def rows(self) -> np.ndarray:
@@ -122,7 +126,7 @@ class Route:
                 "time_s": round(self.total("time_s"), 2), "energy_kj": round(self.total("energy_kj"), 3),
                 "share_low_confidence": round(self.share("share_low_confidence"), 4),
                 "share_high_cost": round(self.share("share_high_cost"), 4),
-                "battery_usable_kj": round(self.usable_kj, 1), "battery_ok": bool(self.battery_ok)}
+                "battery_usable_kj": round(self.usable_kj, 1), "battery_ok": bool(self.battery_ok), **(self.risk or {})}
 
 
 def measure_path(cost: np.ndarray, rows: np.ndarray, cols: np.ndarray, *, dx_m: np.ndarray, dy_m: np.ndarray,

@@ -3,8 +3,10 @@
 The FeatureCollection holds one ``LineString`` per leg (``"leg": 1, 2, ...``, ``"name": "leg 1"``) and one for the
 whole route (``"leg": 0``, ``"name": "route"``), vertices at pixel centres. Properties: ``length_m``, ``cost``, ``time_s``,
 ``energy_kj``, ``leg``, ``share_low_confidence``, ``share_high_cost`` (+ battery fields on the whole
-route). A foreign member ``"lrnav"`` records the cost raster, its CRS, the connectivity and profile.
-Both files are written atomically.
+route), and the risk report's when there is one (``expected_m_<class>``, ``hazard_p_max``,
+``hazard_m_p10/p25/p50``, ``hazard_classes``: :mod:`geonav.core.risk`). A foreign member ``"lrnav"``
+records the cost raster, its CRS, the connectivity and profile. Both files are written atomically; so
+is the optional risk-points layer (:func:`write_risk_points`).
 """
 from __future__ import annotations
 
@@ -23,7 +25,8 @@ from geonav.io.atomic import atomic_path
 
 log = logging.getLogger(__name__)
 
-__all__ = ["route_feature_collection", "write_route", "read_route", "RouteFile"]
+__all__ = ["route_feature_collection", "write_route", "read_route", "RouteFile", "write_risk_points",
+           "risk_points_path"]
 
 _WGS84 = CRS.from_epsg(4326)
 
@@ -106,6 +109,38 @@ def write_route(path: str | os.PathLike, route: Route, grid: RasterGrid, *, meta
         with atomic_path(gpkg) as tmp:
             gdf.to_file(tmp, driver="GPKG", layer="route")
     return fc
+
+
+def risk_points_path(route_path: str | os.PathLike) -> str:
+    """Where a route's risk points go: ``route.geojson`` -> ``route_risk.geojson`` (its ``.qml`` beside it)."""
+    stem, _ = os.path.splitext(os.fspath(route_path))
+    return stem + "_risk.geojson"
+
+
+def write_risk_points(path: str | os.PathLike, points, grid: RasterGrid, *, meta: dict | None = None) -> tuple[str, str]:
+    """Write a route's risk points (:class:`geonav.core.risk.RiskPoint`) as RFC 7946 GeoJSON Points
+    (EPSG:4326 lon/lat, the pixel centres) with ``rank``, ``hazard_p``, ``class``, ``leg``, ``along_m``,
+    and a QGIS style beside it (``.qml``: circles graduated on ``hazard_p``, labelled). Atomic.
+
+    Returns ``(geojson path, qml path)``.
+    """
+    from geonav.io.qml import write_risk_points_qml
+    to_ll = Transformer.from_crs(grid.crs, _WGS84, always_xy=True)
+    feats = []
+    for p in points:
+        x, y = grid.xy(p.row, p.col)
+        lon, lat = to_ll.transform(x, y)
+        feats.append({"type": "Feature", "geometry": {"type": "Point", "coordinates": [round(float(lon), 9),
+                                                                                       round(float(lat), 9)]},
+                      "properties": p.properties()})
+    fc: dict[str, Any] = {"type": "FeatureCollection", "features": feats}
+    if meta:
+        fc["lrnav"] = meta
+    path = os.fspath(path)
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(fc, f, indent=1)
+    return path, write_risk_points_qml(path)
 
 
 class RouteFile:

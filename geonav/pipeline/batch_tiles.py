@@ -189,7 +189,8 @@ def _classify_tile(job: TileJob) -> dict:
             open_probs_writer(job.probs_path, tile_grid, engine, dtype=job.dtype, compress=job.compress,
                               level=job.level) as pw, \
             CostWriter(job.cost_path, tile_grid, job.profile, names, weights, compress=job.compress,
-                       level=job.level, extra_tags={"lrnav_precision": engine.precision.name}) as cw:
+                       level=job.level, extra_tags={"lrnav_precision": engine.precision.name},
+                       method=engine.bundle.method, probs_path=job.probs_path) as cw:
         for i, (win, padded) in enumerate(_blocks(ow, job.block_px, g.tile_px)):
             task = BlockTask(i, win, padded, g.input_window(padded), g, src.path, src.bands)
             pixels, valid = task.read(src.dataset)
@@ -231,8 +232,10 @@ def _cost_tile(job: TileJob) -> tuple[float | None, float | None]:
         weights = job.profile.weights_for(names, source=f"{job.probs_path} (classes {', '.join(names)})")
         uint8 = ds.dtypes[0] == "uint8"
         extra = {k: v for k, v in ds.tags().items() if k == "lrnav_precision"}
+        from geonav.pipeline.costmap import probs_method
+        method = probs_method(ds.tags(), job.probs_path, risk=job.profile.risk)
         with CostWriter(job.cost_path, src.grid, job.profile, names, weights, compress=job.compress,
-                        level=job.level, extra_tags=extra) as cw:
+                        level=job.level, extra_tags=extra, method=method, probs_path=job.probs_path) as cw:
             for window, _ in plan_blocks(src.grid.height, src.grid.width, block_px=job.block_px):
                 stored = read_pixels(ds, window, bands=list(range(1, ds.count + 1)))
                 cw.write(dequantize_probability(stored) if uint8 else stored, window)

@@ -253,6 +253,10 @@ class ClassifyResult:
     notes: tuple[str, ...] = ()
     precision: str = "fp32"
     precision_reason: str = ""
+    #: risk λ and hazard limits of the cost raster, and its pixels made impassable by a hazard limit
+    risk: float = 0.0
+    hazards: dict = field(default_factory=dict)
+    hazard_px: int = 0
 
 
 @dataclass(frozen=True)
@@ -430,7 +434,8 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
                    crs: str | None = None, tile_px: int | None = None, quicklook: bool = True,
                    compress: str = "zstd", level: int | None = 1, precision: str = "fp32",
                    progress: Progress | None = None, engine: BlockEngine | None = None,
-                   rescale: str | float | None = None, resample: bool = True) -> ClassifyResult:
+                   rescale: str | float | None = None, resample: bool = True,
+                   risk: float | None = None) -> ClassifyResult:
     """Write the probability GeoTIFF (and optionally the cost GeoTIFF) of an image.
 
     Parameters
@@ -475,6 +480,9 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
         Resample an image whose GSD differs from the model's to the model's GSD (default), or refuse it.
         The output is then on the resampled grid: same CRS and top-left corner as the image, pixels of
         the model's GSD.
+    risk : float, optional
+        Risk λ >= 0 of the cost instead of the profile's ``risk`` (see :mod:`geonav.core.cost`); the cost
+        raster records it, its hazard limits and the probability GeoTIFF (``lrnav_probs``).
 
     Returns
     -------
@@ -513,7 +521,7 @@ def classify_image(bundle: ModelBundle, image_path: str | os.PathLike, probs_pat
                          cost_path=cost_path, cost_profile=cost_profile, cache_dir=cache_dir,
                          cache_limit_bytes=cache_limit_bytes, device=device, crs=crs, tile_px=tile_px,
                          quicklook=quicklook, compress=compress, level=level, precision=precision,
-                         progress=progress, engine=engine, rescale=rescale, resample=resample)
+                         progress=progress, engine=engine, rescale=rescale, resample=resample, risk=risk)
 
 
 def classify_array(model: ModelBundle, pixels: np.ndarray, valid: np.ndarray | None = None, mode: str = "dense", *,
@@ -641,12 +649,12 @@ def classify_array(model: ModelBundle, pixels: np.ndarray, valid: np.ndarray | N
     if stats["valid_px"] == 0:
         raise InputError(f"no pixel of the {h}x{w} image has a whole {model.patch_px}x{model.patch_px} window "
                          f"of valid pixels, so nothing was classified; check `valid`", param="valid")
-    return Probabilities(out, tuple(model.class_names))
+    return Probabilities(out, tuple(model.class_names), method=model.method)
 
 
 def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_path, cost_profile, cache_dir,
               cache_limit_bytes, device, crs, tile_px, quicklook, compress, level, precision, progress,
-              engine, rescale, resample) -> ClassifyResult:
+              engine, rescale, resample, risk=None) -> ClassifyResult:
     from geonav.io.costfile import CostWriter
 
     t_start = time.perf_counter()
@@ -655,6 +663,12 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
     if cost_path is not None:
         from geonav.pipeline.costmap import as_cost_profile
         cost_profile = as_cost_profile(cost_profile)
+        from geonav.core.cost import Pricing  # refuse a bad risk or hazard class before any work
+        Pricing.of(cost_profile, bundle.class_names, method=bundle.method, risk=risk,
+                   source=f"the model ({', '.join(bundle.class_names)})")
+    elif risk is not None:
+        raise InputError(f"`risk` {risk:g} prices a cost raster, but none is written; add `cost_path`",
+                         param="risk")
     weights = (cost_profile.weights_for(bundle.class_names, source=f"the model ({', '.join(bundle.class_names)})")
                if cost_path is not None else None)
     probs_path = os.fspath(probs_path)
@@ -672,7 +686,8 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
         cw = None
         if weights is not None:
             cw = CostWriter(cost_path, out_grid, cost_profile, names, weights, compress=compress, level=level,
-                            extra_tags={"lrnav_precision": engine.precision.name})
+                            extra_tags={"lrnav_precision": engine.precision.name}, method=bundle.method,
+                            risk=risk, probs_path=probs_path)
 
         def write(task: BlockTask, probs: np.ndarray) -> None:
             stored = quantize_probability(probs) if dtype == "uint8" else probs
@@ -696,6 +711,7 @@ def _classify(bundle, image_path, probs_path, *, mode, block_px, dtype, cost_pat
     if cw is not None:
         result.cost_path = cw.path
         result.cost_range, result.qml_path, result.quicklook_path = cw.write_extras(quicklook=quicklook)
+        result.risk, result.hazards, result.hazard_px = cw.pricing.risk, cw.pricing.hazards, cw.hazard_px
     result.seconds = time.perf_counter() - t_start
     log.info("classified %.3f km2 in %.1f s (%d blocks, %d from cache)", area_km2, result.seconds,
              result.n_blocks, result.cached_blocks)

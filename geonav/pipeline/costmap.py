@@ -12,12 +12,12 @@ from __future__ import annotations
 import logging
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 from geonav.config import CostProfile, MissionProfile
 from geonav.core.blocks import plan_blocks
-from geonav.core.cost import UINT8_NODATA, UINT8_SCALE, dequantize_probability
+from geonav.core.cost import UINT8_NODATA, UINT8_SCALE, Pricing, dequantize_probability
 from geonav.errors import ClassNameError, InputError
 from geonav.grid import RasterGrid
 from geonav.io.costfile import CostWriter
@@ -26,7 +26,7 @@ from geonav.io.rasters import open_raster, read_pixels
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CostResult", "recompute_cost", "as_cost_profile"]
+__all__ = ["CostResult", "recompute_cost", "as_cost_profile", "probs_method"]
 
 
 @dataclass
@@ -39,12 +39,15 @@ class CostResult:
     qml_path: str
     quicklook_path: str | None
     seconds: float
+    risk: float = 0.0
+    hazards: dict = field(default_factory=dict)
+    hazard_px: int = 0
 
 
 def recompute_cost(probs_path: str | os.PathLike, cost_path: str | os.PathLike,
                    profile: CostProfile | MissionProfile | str | os.PathLike | None, *,
                    block_px: int = 512, quicklook: bool = True, compress: str = "zstd", level: int | None = 1,
-                   progress: Callable[[float, float], None] | None = None) -> CostResult:
+                   progress: Callable[[float, float], None] | None = None, risk: float | None = None) -> CostResult:
     """Recompute the cost raster of a probability GeoTIFF with a (new) mission profile.
 
     Parameters
@@ -63,6 +66,9 @@ def recompute_cost(probs_path: str | os.PathLike, cost_path: str | os.PathLike,
         Output compression (see :func:`geonav.pipeline.classify.classify_image`).
     progress : callable(done, total), optional
         Area in km² done and total.
+    risk : float, optional
+        Risk λ >= 0 instead of the profile's ``risk``. λ > 0 needs the file's ``lrnav_method`` tag (A or
+        B, written by ``classify``): it says which σ applies (see :mod:`geonav.core.cost`).
 
     Returns
     -------
@@ -73,7 +79,7 @@ def recompute_cost(probs_path: str | os.PathLike, cost_path: str | os.PathLike,
     ClassNameError
         The file's bands carry no class names.
     ConfigError
-        Profile weights missing or unknown for the file's classes.
+        Profile weights missing or unknown for the file's classes, a hazard class the file lacks, λ < 0.
     InputError, RasterReadError
         Not a readable probability raster.
 
@@ -99,7 +105,7 @@ def recompute_cost(probs_path: str | os.PathLike, cost_path: str | os.PathLike,
 
     with bounded_gdal_cache():
         return _recompute(probs_path, cost_path, profile, block_px=block_px, quicklook=quicklook,
-                          compress=compress, level=level, progress=progress)
+                          compress=compress, level=level, progress=progress, risk=risk)
 
 
 def as_cost_profile(profile: CostProfile | MissionProfile | str | os.PathLike | None) -> CostProfile:
@@ -111,7 +117,7 @@ def as_cost_profile(profile: CostProfile | MissionProfile | str | os.PathLike | 
     return load_profile(profile).cost
 
 
-def _recompute(probs_path, cost_path, profile, *, block_px, quicklook, compress, level, progress) -> CostResult:
+def _recompute(probs_path, cost_path, profile, *, block_px, quicklook, compress, level, progress, risk=None) -> CostResult:
     t0 = time.perf_counter()
     profile = as_cost_profile(profile)
     probs_path = os.fspath(probs_path)
@@ -128,11 +134,15 @@ def _recompute(probs_path, cost_path, profile, *, block_px, quicklook, compress,
                                  f"use a probability GeoTIFF written by 'lrnav-geo classify'")
         elif dtype != "float32":
             raise InputError(f"{probs_path} has {dtype} bands; expected float32 or uint8 probabilities from 'lrnav-geo classify'")
-        weights = profile.weights_for(names, source=f"{probs_path} (classes {', '.join(names)})")
+        source = f"{probs_path} (classes {', '.join(names)})"
+        weights = profile.weights_for(names, source=source)
+        method = probs_method(ds.tags(), probs_path, risk=profile.with_risk(risk).risk)
+        Pricing.of(profile, names, method=method, risk=risk, source=source)  # hazards and λ checked before writing
         grid = src.grid
         area = grid.pixel_area_m2() * grid.height * grid.width / 1e6
         bands = list(range(1, ds.count + 1))
-        with CostWriter(cost_path, grid, profile, names, weights, compress=compress, level=level) as cw:
+        with CostWriter(cost_path, grid, profile, names, weights, compress=compress, level=level, method=method,
+                        risk=risk, probs_path=probs_path) as cw:
             done = 0
             for window, _ in plan_blocks(grid.height, grid.width, block_px=block_px):
                 stored = read_pixels(ds, window, bands=bands)
@@ -142,4 +152,18 @@ def _recompute(probs_path, cost_path, profile, *, block_px, quicklook, compress,
                     progress(area * done / (grid.height * grid.width), area)
     rng, qml, png = cw.write_extras(quicklook=quicklook)
     return CostResult(cw.path, grid, names, tuple(float(w) for w in weights), rng, qml, png,
-                      time.perf_counter() - t0)
+                      time.perf_counter() - t0, cw.pricing.risk, cw.pricing.hazards, cw.hazard_px)
+
+
+def probs_method(tags: dict, probs_path: str, *, risk: float) -> str | None:
+    """The method (A / B) a probability GeoTIFF records (``lrnav_method``); refuse a risk-averse cost
+    (``risk`` > 0) of a file that does not record it."""
+    method = tags.get("lrnav_method")
+    if method is not None and str(method).upper() in ("A", "B"):
+        return str(method).upper()
+    if risk > 0:
+        raise InputError(f"{probs_path} does not record its model's method (tag lrnav_method: A or B), which a "
+                         f"risk-averse cost (`risk` {risk:g}) needs to tell exclusive classes (B) from independent "
+                         f"ones (A); classify again with 'lrnav-geo classify', or add the tag "
+                         f"(gdal_edit.py -mo lrnav_method=B {os.path.basename(probs_path)})", param="risk")
+    return None

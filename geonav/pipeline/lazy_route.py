@@ -3,7 +3,7 @@
 Chains :func:`geonav.pipeline.classify.open_image_for` (the image fits the model),
 :class:`geonav.pipeline.classify.BlockEngine` (the CNN on one processing block, halo included) with the
 block cache of ``classify`` (the same keys, :func:`geonav.pipeline.classify.task_cache_key`, so blocks
-are shared both ways), :func:`geonav.core.cost.cost_from_probability`, the zones of ``route``
+are shared both ways), :class:`geonav.core.cost.Pricing` (risk and hazards included), the zones of ``route``
 (:func:`geonav.pipeline.route.zoned_patch`) and :func:`geonav.core.lazy.route_lazily` (exact: the same
 route and cost as classifying the whole image with a cost output followed by ``route``; see
 :mod:`geonav.core.lazy`). Optionally writes a coverage GeoTIFF (one pixel per processing block: 0 not
@@ -23,7 +23,6 @@ from affine import Affine
 from pyproj import CRS
 
 from geonav.config import MissionProfile
-from geonav.core.cost import cost_from_probability
 from geonav.core.lazy import LazyCost, LazyStats, cost_floor, probability_range, route_lazily
 from geonav.errors import InputError
 from geonav.grid import RasterGrid, Window
@@ -66,6 +65,10 @@ class LazyRouteSummary:
     gpkg_path: str | None = None
     coverage_path: str | None = None
     quicklook_path: str | None = None
+    #: the risk report (:class:`geonav.core.risk.RouteRisk`) from the classified blocks' probabilities
+    risk: object | None = None
+    risk_points_path: str | None = None
+    risk_note: str = ""
 
     def report(self) -> dict:
         """The figures recorded in the GeoJSON (``lrnav.lazy``) and printed by the CLI."""
@@ -77,18 +80,21 @@ class LazyRouteSummary:
                 "search_s": round(s.search_s, 2)}
 
 
-def model_cost_floor(bundle, weights: np.ndarray, c_unknown: float, c_min: float) -> float:
+def model_cost_floor(bundle, weights: np.ndarray, c_unknown: float, c_min: float, *, risk: float = 0.0,
+                     hazard_limits: np.ndarray | None = None) -> float:
     """The tightest cost per metre the model and profile allow for a pixel not classified yet.
 
     Exclusive calibrations (Method B) give probabilities that sum to 1; the calibration tables' extreme
     values bound each probability (:func:`geonav.core.lazy.probability_range`). An uncalibrated model
-    (or one without tables) is bounded by ``[0, 1]`` per class, independently.
+    (or one without tables) is bounded by ``[0, 1]`` per class, independently. A risk λ > 0 and hazard
+    limits tighten it (:func:`geonav.core.lazy.cost_floor`).
     """
     cal = bundle.calibration
     table = getattr(cal, "table", None) if cal is not None else None
     exclusive = bool(getattr(cal, "exclusive", False)) if table is not None else False
     lo, hi = probability_range(table, bundle.n_classes, exclusive=exclusive)
-    return cost_floor(weights, c_unknown, c_min, exclusive=exclusive, p_lo=lo, p_hi=hi)
+    return cost_floor(weights, c_unknown, c_min, exclusive=exclusive, p_lo=lo, p_hi=hi, risk=risk,
+                      method=bundle.method, hazard_limits=hazard_limits)
 
 
 def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float, float] | None = None,
@@ -104,7 +110,8 @@ def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float
                      out: str | os.PathLike | None = None, gpkg: str | os.PathLike | None = None,
                      coverage: str | os.PathLike | None = None, max_full_px: int = 16_000_000,
                      progress: Callable[[float, float], None] | None = None, engine=None,
-                     rescale: str | float | None = None, resample: bool = True) -> LazyRouteSummary:
+                     rescale: str | float | None = None, resample: bool = True, risk: float | None = None,
+                     risk_points: int = 0) -> LazyRouteSummary:
     """Least-cost route through waypoints, classifying only the blocks of ``image_path`` it needs.
 
     Exact: the same route and cost as :func:`geonav.pipeline.classify.classify_image` with a cost raster
@@ -141,6 +148,14 @@ def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float
         As :func:`geonav.pipeline.classify.classify_image`: the image is checked and normalised by
         :func:`geonav.pipeline.classify.prepare_input` (value range, ``rescale``, a per-image model's
         statistics, the model's GSD), so the route is the one on ``classify``'s cost raster.
+    risk : float, optional
+        Risk λ >= 0 of the cost instead of the profile's ``risk`` (the same route as ``classify`` with
+        this ``risk`` followed by ``route``).
+    risk_points : int
+        Also write the ``risk_points`` riskiest spots of the route (``<out>_risk.geojson`` + ``.qml``).
+
+    Every route carries a risk report (:mod:`geonav.core.risk`) from the probabilities of the blocks
+    it classified.
 
     Returns
     -------
@@ -164,17 +179,21 @@ def route_from_image(model, image_path: str | os.PathLike, *, start: tuple[float
                       margin_m=margin_m, profile=profile, connectivity=connectivity, mode=mode, block_px=block_px,
                       cache_dir=cache_dir, cache_limit_bytes=cache_limit_bytes, device=device,
                       image_crs=image_crs, tile_px=tile_px, precision=precision, out=out, gpkg=gpkg, coverage=coverage,
-                      max_full_px=max_full_px, progress=progress, engine=engine, rescale=rescale, resample=resample)
+                      max_full_px=max_full_px, progress=progress, engine=engine, rescale=rescale, resample=resample,
+                      risk=risk, risk_points=risk_points)
 
 
 def _route(model, image_path, *, start, goal, via, crs, points, order_field, exclude, safety, zones_crs, margin_m,
            profile, connectivity, mode, block_px, cache_dir, cache_limit_bytes, device, image_crs, tile_px, precision, out,
-           gpkg, coverage, max_full_px, progress, engine, rescale, resample) -> LazyRouteSummary:
+           gpkg, coverage, max_full_px, progress, engine, rescale, resample, risk=None, risk_points=0) -> LazyRouteSummary:
     import math
 
-    from geonav.io.geojson import write_route
+    from geonav.core.cost import Pricing
+    from geonav.io.geojson import risk_points_path, write_risk_points, write_route
     from geonav.pipeline.classify import BlockEngine, open_image_for, plan_tasks, prepare_input, task_cache_key
-    from geonav.pipeline.route import _crs_name, _zones, to_cells, waypoints_from, zoned_patch
+    from geonav.pipeline.risk import BlockProbs, report_risk
+    from geonav.pipeline.route import (_check_risk_points, _crs_name, _zones, hazard_hint, to_cells, waypoints_from,
+                                       warn_margin, zoned_patch)
 
     t_start = time.perf_counter()
     prof = profile if isinstance(profile, MissionProfile) else load_profile(profile)
@@ -194,7 +213,10 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
         model_name, bundle = "the model", model
     image_path = os.fspath(image_path)
     names_k = tuple(bundle.class_names)
-    weights = prof.cost.weights_for(names_k, source=f"{model_name} (classes {', '.join(names_k)})")
+    _check_risk_points(risk_points, out)
+    source = f"{model_name} (classes {', '.join(names_k)})"
+    weights = prof.cost.weights_for(names_k, source=source)
+    pricing = Pricing.of(prof.cost, names_k, method=bundle.method, risk=risk, source=source)
     xy, pts_crs, names = waypoints_from(start=start, goal=goal, via=via, crs=crs, points=points,
                                         order_field=order_field, zones_crs=zones_crs)
     if engine is None or engine.bundle is not bundle or engine.geometry.mode != mode:
@@ -204,7 +226,7 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
     engine.normalise_as(plan.mean, plan.std)  # (prepare_input has logged its notes)
     cache = BlockCache(cache_dir, limit_bytes=cache_limit_bytes) if cache_dir is not None else None
     c_u, c_min = prof.cost.c_unknown, prof.cost.c_min
-    floor = model_cost_floor(bundle, weights, c_u, c_min)
+    floor = model_cost_floor(bundle, weights, c_u, c_min, risk=pricing.risk, hazard_limits=pricing.hazard_limits)
     T = engine.geometry.tile_px
     bs = -(-int(block_px) // T) * T
     stats = LazyStats()
@@ -213,6 +235,7 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
         grid, tasks = plan_tasks(src.grid, engine.geometry, block_px=bs, image_path=src.path, bands=src.bands)
         nbw = -(-grid.width // bs)
         status = np.zeros((-(-grid.height // bs), nbw), dtype=np.uint8)
+        block_probs = BlockProbs(bs, bundle.n_classes)  # the classified blocks' probabilities: the risk report
         shape_of = lambda t: (bundle.n_classes, t.window.height, t.window.width)  # noqa: E731
 
         def read(task):
@@ -241,7 +264,9 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
                 bi, bj = t.window.row_off // bs, t.window.col_off // bs
                 status[bi, bj] = FROM_CACHE if read_back[i][3] is not None else CLASSIFIED
                 counts[int(status[bi, bj])] += 1
-                cost = cost_from_probability(probs_of.pop(i), weights, c_u, c_min)
+                probs = probs_of.pop(i)
+                block_probs.put(t.window, probs)
+                cost = pricing.cost(probs)
                 out_costs.append(np.where(np.isnan(cost), np.float32(np.inf), cost))
             return out_costs
 
@@ -257,14 +282,18 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
             return make_patch(lazy.cost[win.slices], win)
 
         t0 = time.perf_counter()
-        cells = to_cells(xy, pts_crs, grid, names, image_path, load_point, what="the image")
-        stats.classify_s += time.perf_counter() - t0
-        route = route_lazily(grid, cells, lazy, make_patch=make_patch, names=names, connectivity=connectivity,
-                             mobility=prof.mobility, c_unknown=c_u, max_full_px=max_full_px, progress=progress,
-                             stats=stats)
+        with hazard_hint(pricing.hazards):
+            cells = to_cells(xy, pts_crs, grid, names, image_path, load_point, what="the image")
+            stats.classify_s += time.perf_counter() - t0
+            warn_margin(margin_m, grid, excl, cells)
+            route = route_lazily(grid, cells, lazy, make_patch=make_patch, names=names, connectivity=connectivity,
+                                 mobility=prof.mobility, c_unknown=c_u, max_full_px=max_full_px, progress=progress,
+                                 stats=stats)
         if lazy.violations:
             raise InputError(f"{model_name}: {lazy.violations} classified pixel(s) cost less than the assumed floor "
                              f"{floor:g} per metre, so the route may not be the least-cost one; this is a bug, please report it")
+        route, risk_report = report_risk(route, block_probs, names_k, grid, hazards=pricing.hazards,
+                                         weights=dict(zip(names_k, pricing.weights.tolist())), points=risk_points)
         stats.seconds = time.perf_counter() - t_start
         share = lazy.coverage()
         summary_kw = dict(route=route, grid=grid, waypoint_names=tuple(names), stats=stats, classified_share=share,
@@ -279,13 +308,21 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
             "connectivity": connectivity, "profile": prof.source, "waypoints": names,
             "exclude": [os.path.basename(os.fspath(p)) for p in exclude],
             "safety": [os.path.basename(os.fspath(p)) for p in safety], "margin_m": margin_m}
+    if pricing.risk > 0 or pricing.hazards:
+        meta["risk"] = pricing.risk
+        meta["hazards"] = pricing.hazards
+    meta["risk_report"] = {"probs": "classified blocks", "hazard_classes": list(risk_report.hazard_classes)}
+    pts_path = risk_points_path(out) if (out is not None and risk_points) else None
     summary = LazyRouteSummary(**summary_kw, precision=engine.precision.name,
                                precision_reason=getattr(engine.precision, "reason", ""), out_path=os.fspath(out) if out else None,
                                gpkg_path=os.fspath(gpkg) if gpkg else None, coverage_path=cov_path,
-                               quicklook_path=png_path)
+                               quicklook_path=png_path, risk=risk_report, risk_points_path=pts_path)
     meta["lazy"] = summary.report()
     if out is not None:
         write_route(out, route, grid, meta=meta, gpkg=gpkg)
+        if pts_path is not None:
+            write_risk_points(pts_path, risk_report.points, grid,
+                              meta={"route": os.path.basename(os.fspath(out)), **meta["risk_report"]})
     log.info("route from %s: %.1f %% of the image classified (%d blocks now, %d from the cache) in %.1f s",
              image_path, 100 * share, counts[CLASSIFIED], counts[FROM_CACHE], stats.seconds)
     return summary

@@ -19,14 +19,18 @@ from typing import Callable, Sequence
 import numpy as np
 from pyproj import CRS, Transformer
 
-from geonav.config import MissionProfile
+import contextlib
+
+from geonav.config import MissionProfile, check_risk
+from geonav.io.costfile import pricing_of_tags
 from geonav.io.profiles import load_profile
 from geonav.core.blocks import read_array_window
 from geonav.core.route import CostPatch, Leg, Route, measure_path, plan_route
-from geonav.errors import ExtentError, InputError
+from geonav.errors import ExtentError, InputError, NoRouteError
 from geonav.grid import RasterGrid, Window
-from geonav.io.geojson import read_route, write_route
+from geonav.io.geojson import read_route, risk_points_path, write_risk_points, write_route
 from geonav.io.rasters import open_raster, read_window
+from geonav.pipeline.risk import ProbsRaster, check_behind, find_probs, read_cells, report_risk
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +50,11 @@ class RouteSummary:
     out_path: str | None = None
     gpkg_path: str | None = None
     read_px: int = 0
+    #: the risk report (:class:`geonav.core.risk.RouteRisk`), or None with ``risk_note`` saying why
+    risk: object | None = None
+    risk_note: str = ""
+    risk_points_path: str | None = None
+    probs_path: str | None = None
 
 
 def parse_xy(text: str, param: str) -> tuple[float, float]:
@@ -124,8 +133,14 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
                     profile: str | os.PathLike | MissionProfile | None = None, connectivity: int = 8,
                     out: str | os.PathLike | None = None, gpkg: str | os.PathLike | None = None,
                     max_full_px: int = 16_000_000, allow_low_cost: bool = False,
-                    progress: ProgressFn | None = None) -> RouteSummary:
+                    progress: ProgressFn | None = None, probs: str | os.PathLike | None = None,
+                    risk: float | None = None, risk_points: int = 0) -> RouteSummary:
     """Plan the least-cost route through waypoints on a cost GeoTIFF and write it as GeoJSON.
+
+    With the probabilities behind the cost raster (``probs``, or the probability GeoTIFF its
+    ``lrnav_probs`` tag names, which ``classify --cost`` and ``costmap`` record) every leg and the
+    route carry a risk report (:mod:`geonav.core.risk`); without them the route is planned as always
+    and ``risk_note`` says why there is none.
 
     Parameters
     ----------
@@ -153,6 +168,15 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
     allow_low_cost : bool
         Accept a cost raster whose values all lie in [0, 1] with some below ``c_min`` (by default refused:
         it looks like a probability raster).
+    probs : path-like, optional
+        The probability GeoTIFF the cost raster was made from (default: the one it records).
+    risk : float, optional
+        Re-price with this risk λ >= 0: the costs come from the probabilities behind the cost raster,
+        priced with its recorded weights, ``c_unknown``, ``c_min`` and hazard limits and this λ (the
+        route ``costmap`` with ``risk`` would give, without writing a cost raster).
+    risk_points : int
+        Also write the ``risk_points`` riskiest spots of the route (``<out>_risk.geojson`` and its QGIS
+        ``.qml``; needs ``out`` and the probabilities).
 
     Returns
     -------
@@ -162,7 +186,8 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
     ------
     InputError
         Bad points (outside the raster, on impassable ground, in an exclusion zone, outside the safety
-        zones), bad options. The message names the point and the reason.
+        zones), bad options; ``risk`` or ``risk_points`` with a cost raster that has no probabilities
+        behind it. The message names the point and the reason.
     NoRouteError
         ``goal unreachable: blocked by ...``.
     RasterReadError, VectorReadError, MissingCRS, ConfigError
@@ -188,35 +213,87 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
         raise InputError(f"`connectivity` {connectivity!r}; use 8 or 16")
     if not (margin_m >= 0 and math.isfinite(margin_m)):
         raise InputError(f"`margin_m` {margin_m:g} must be a distance >= 0 in metres, e.g. `margin_m` 20")
+    if risk is not None:
+        check_risk(risk, error=InputError)
+    _check_risk_points(risk_points, out)
     cost_path = os.fspath(cost_path)
     xy, pts_crs, names = waypoints_from(start=start, goal=goal, via=via, crs=crs, points=points,
                                         order_field=order_field, zones_crs=zones_crs)
     _warm_up_search()  # not joined: the first search waits on numba's compiler lock if it must
-    with open_raster(cost_path, bands=[1]) as src:
+    with open_raster(cost_path, bands=[1]) as src, contextlib.ExitStack() as stack:
         _check_cost_raster(src.dataset, cost_path, c_min=prof.cost.c_min, allow_low_cost=allow_low_cost)
         grid = src.grid
+        tags = src.dataset.tags()
+        recorded = pricing_of_tags(tags)
+        probs_path, how = find_probs(cost_path, tags, probs)
+        if probs_path is None and (risk is not None or risk_points):
+            which = "`risk`" if risk is not None else "`risk_points`"
+            raise InputError(f"{which} needs the probabilities behind {cost_path}, but {how}; pass `probs` PROBS.tif "
+                             "(the probability GeoTIFF classify wrote), or plan with `risk` from imagery (model and image)",
+                             param="risk" if risk is not None else "risk_points")
+        sampler = stack.enter_context(ProbsRaster(probs_path, grid, what=cost_path)) if probs_path else None
+        pricing = None
+        if risk is not None:
+            if recorded is None:
+                raise InputError(f"{cost_path} does not record the profile it was priced with (lrnav_weights, ...), so "
+                                 f"`risk` cannot re-price it; make it with 'lrnav-geo costmap PROBS `risk` ...'",
+                                 param="risk")
+            pricing = pricing_of_tags(tags, risk=risk, method=_method_for(sampler, risk))
         excl = _zones(exclude, grid, "exclusion", zones_crs)
         safe = _zones(safety, grid, "safety", zones_crs)
         read_px = [0]
 
         def load(win: Window) -> CostPatch:
             read_px[0] += win.height * win.width
+            if pricing is not None:  # re-priced from the probabilities behind the cost raster
+                return _patch(lambda w: sampler.window_cost(pricing, w), grid, cost_path, win, excl, safe, margin_m)
             return _patch(lambda w, out=None: read_window(src.dataset, w, bands=[1], out=out), grid, cost_path,
                           win, excl, safe, margin_m, into_buffer=src.dataset.dtypes[0] == "float32")
 
-        cells = to_cells(xy, pts_crs, grid, names, cost_path, load)
-        c_floor = _cost_floor(src.dataset, prof.cost.c_min)
-        route = plan_route(grid, cells, load, names=names, connectivity=connectivity, c_floor=c_floor,
-                           mobility=prof.mobility, c_unknown=prof.cost.c_unknown, max_full_px=max_full_px,
-                           progress=progress)
+        hazards_on = (pricing or recorded).hazards if (pricing or recorded) is not None else {}
+        with hazard_hint(hazards_on):
+            cells = to_cells(xy, pts_crs, grid, names, cost_path, load)
+            warn_margin(margin_m, grid, excl, cells)
+            c_floor = _cost_floor(src.dataset, prof.cost.c_min) if pricing is None else pricing_floor(pricing)
+            route = plan_route(grid, cells, load, names=names, connectivity=connectivity, c_floor=c_floor,
+                               mobility=prof.mobility, c_unknown=prof.cost.c_unknown, max_full_px=max_full_px,
+                               progress=progress)
+        report, note = None, ("" if sampler is not None else how)
+        if sampler is not None:
+            base = recorded if recorded is not None else pricing
+            why = None
+            if base is not None:
+                why = check_behind(sampler, sampler.class_names, base,
+                                   lambda r, c: read_cells(src.dataset, [1], grid, r, c)[0], route,
+                                   probs_path=probs_path, cost_path=cost_path)
+            if why is not None and (how == "given" or risk is not None or risk_points):
+                raise InputError(why + "; pass the right `probs`", param="probs")
+            if why is not None:
+                log.warning("no risk report: %s", why)
+                note = why
+            else:
+                used = pricing or recorded
+                weights = dict(zip(used.class_names, used.weights.tolist())) if used is not None else dict(prof.cost.weights)
+                hazards = used.hazards if used is not None else dict(prof.cost.hazards)
+                route, report = report_risk(route, sampler, sampler.class_names, grid, hazards=hazards,
+                                            weights=weights, points=risk_points)
     meta = {"cost_raster": os.path.basename(cost_path), "raster_crs": _crs_name(grid.crs),
             "connectivity": connectivity, "profile": prof.source, "waypoints": names,
             "exclude": [os.path.basename(os.fspath(p)) for p in exclude],
             "safety": [os.path.basename(os.fspath(p)) for p in safety], "margin_m": margin_m}
+    if pricing is not None:
+        meta["risk"] = pricing.risk
+        meta["hazards"] = pricing.hazards
+    if report is not None:
+        meta["risk_report"] = {"probs": os.path.basename(probs_path), "hazard_classes": list(report.hazard_classes)}
+    pts_path = None
     if out is not None:
         write_route(out, route, grid, meta=meta, gpkg=gpkg)
+        if risk_points and report is not None:
+            pts_path, _ = write_risk_points(risk_points_path(out), report.points, grid,
+                                            meta={"route": os.path.basename(os.fspath(out)), **meta["risk_report"]})
     return RouteSummary(route, grid, tuple(names), os.fspath(out) if out else None,
-                        os.fspath(gpkg) if gpkg else None, read_px[0])
+                        os.fspath(gpkg) if gpkg else None, read_px[0], report, note, pts_path, probs_path)
 
 
 def route_on_array(cost: np.ndarray, grid: RasterGrid, waypoints: Sequence[tuple[float, float]], *,
@@ -304,6 +381,7 @@ def route_on_array(cost: np.ndarray, grid: RasterGrid, waypoints: Sequence[tuple
                       margin_m)
 
     cells = to_cells(xy, pts_crs, grid, names, "the cost array", load)
+    warn_margin(margin_m, grid, excl, cells)
     finite = data[0][np.isfinite(data[0]) & (data[0] > 0)]
     c_floor = float(min(prof.cost.c_min, finite.min())) if finite.size else float(prof.cost.c_min)
     return plan_route(grid, cells, load, names=names, connectivity=connectivity, c_floor=c_floor,
@@ -366,6 +444,67 @@ def estimate_route(route_path: str | os.PathLike, cost_path: str | os.PathLike, 
 
 
 # --- helpers -------------------------------------------------------------------------------------
+def _check_risk_points(risk_points, out) -> None:
+    if isinstance(risk_points, bool) or not isinstance(risk_points, (int, np.integer)) or risk_points < 0:
+        raise InputError(f"`risk_points` {risk_points!r} must be a whole number >= 0 (how many spots to write)",
+                         param="risk_points")
+    if risk_points and out is None:
+        raise InputError("`risk_points` writes a layer beside the route file; give `output`", param="risk_points")
+
+
+def _method_for(sampler, risk: float) -> str | None:
+    """The method (A / B) the probabilities record, needed to re-price with ``risk`` > 0."""
+    from geonav.pipeline.costmap import probs_method
+    return probs_method(sampler.dataset.tags(), sampler.path, risk=risk)
+
+
+def pricing_floor(pricing) -> float:
+    """Lower bound of a pricing's costs for probabilities in [0, 1] (no calibration tables known): the
+    floor of :func:`geonav.core.lazy.cost_floor` for independent bounds, with its risk and hazards."""
+    from geonav.core.lazy import cost_floor
+    return cost_floor(pricing.weights, pricing.c_unknown, pricing.c_min, exclusive=False, risk=pricing.risk,
+                      method=pricing.method, hazard_limits=pricing.hazard_limits)
+
+
+@contextlib.contextmanager
+def hazard_hint(hazards: dict):
+    """Add to "impassable ground" refusals that hazard pixels are impassable ground too."""
+    try:
+        yield
+    except (InputError, NoRouteError) as exc:
+        msg = str(exc)
+        if not hazards or "impassable" not in msg:
+            raise
+        limits = ", ".join(f"{n} p >= {v:g}" for n, v in hazards.items())
+        raise type(exc)(f"{msg} (hazard pixels, {limits}, are impassable ground too; raise the limit in the "
+                        "profile's [cost.hazards] if that is too strict)", param=getattr(exc, "param", None)) from None
+
+
+def warn_margin(margin_m: float, grid: RasterGrid, excl, cells) -> None:
+    """Warn (once, naming the value) when the soft margin exceeds the raster's extent or the distance
+    from the exclusion zones to the farthest waypoint: the margin then raises the cost of nearly every
+    pixel on the way (up to x2), most likely a unit slip (100000 for 100 m)."""
+    if not margin_m > 0 or excl is None or len(excl) == 0:
+        return
+    import shapely
+    dx, dy = grid.step_lengths_m()
+    extent_m = math.hypot(grid.width * float(np.mean(dx)), grid.height * float(np.mean(dy)))
+    m_per_unit = float(np.mean(dx)) / abs(grid.res[0])
+    x, y = grid.xy(np.array([c[0] for c in cells]), np.array([c[1] for c in cells]))
+    zone = shapely.union_all(np.asarray(excl, dtype=object))
+    far_m = float(np.max(shapely.distance(zone, shapely.points(np.asarray(x), np.asarray(y))))) * m_per_unit
+    limits = [("the raster's extent", extent_m), ("the distance from the exclusion zones to the farthest waypoint", far_m)]
+    over = [(what, v) for what, v in limits if margin_m > v]
+    if over:
+        what = " and ".join(f"{w} ({_fmt_m(v)})" for w, v in over)
+        log.warning("`margin_m` %g m exceeds %s: the soft margin raises the cost of nearly every pixel on the "
+                    "way (up to x2); is it in metres? (e.g. `margin_m` 20)", margin_m, what)
+
+
+def _fmt_m(v: float) -> str:
+    return f"{v / 1000:.1f} km" if v >= 1000 else f"{v:.0f} m"
+
+
 def _warm_up_search():
     """Load the search's compiled kernels in a thread while the cost raster is opened and read."""
     import threading
@@ -503,16 +642,15 @@ def _cost_floor(dataset, c_min: float) -> float:
     """Lower bound of the raster's costs outside a read window.
 
     The profile's cost floor ``c_min``, or, for a cost raster written while classifying (``cost_path``) or by
-    ``costmap`` (which record their weights, ``c_unknown`` and ``c_min``), the tightest bound those allow
-    (:func:`geonav.core.lazy.cost_floor` for probabilities in [0, 1]: ``c_unknown + Σ min(0, w_k)``);
-    lowered to the raster's recorded minimum (``STATISTICS_MINIMUM``) if that is lower."""
+    ``costmap`` (which record their weights, ``c_unknown``, ``c_min``, risk and hazards), the tightest bound
+    those allow (:func:`pricing_floor`: ``c_unknown + Σ min(0, w_k)`` for probabilities in [0, 1] and no
+    risk); lowered to the raster's recorded minimum (``STATISTICS_MINIMUM``) if that is lower."""
     floor = float(c_min)
     tags = dataset.tags()
     try:
-        if "lrnav_weights" in tags:
-            from geonav.core.lazy import cost_floor
-            w = [float(kv.split("=", 1)[1]) for kv in tags["lrnav_weights"].split(",") if "=" in kv]
-            floor = cost_floor(w, float(tags["lrnav_c_unknown"]), float(tags["lrnav_c_min"]), exclusive=False)
+        recorded = pricing_of_tags(tags)
+        if recorded is not None:
+            floor = pricing_floor(recorded)
     except (ValueError, TypeError, KeyError, InputError):
         floor = float(c_min)
     try:
