@@ -13,7 +13,10 @@ figures follow the defaults as they change. The target areas are others of ``../
 * ``atlanta``: SpaceNet Atlanta (0.5 m RGBA, UTM 16N; ``classify`` resamples it to the model's 1 m),
   64 building polygons;
 * ``nairobi_0``, ``kampala_0``, ``tanzania_0``: openaerialmap mosaics (0.3 m Web Mercator, resampled the
-  same way); their OSM labels miss some buildings, so "hazard pixels crossed" undercounts there.
+  same way); their OSM labels miss some buildings, so "hazard pixels crossed" undercounts there;
+* ``ma_test`` (a reference, not unseen ground): the bottom half of the training tile, the dataset's
+  test split (``--split halves``) — never trained on, but used to stop training early. It shows what
+  the settings do where the model knows the kind of ground.
 
 On each target: classify once (``classify_image``, float32), burn the true buildings on the output
 grid (pixel centres), draw ``--pairs`` start/goal pairs (seeded) on valid ground that is truly not a
@@ -55,6 +58,7 @@ TARGETS = {
                 DATA / "spacenet-atlanta" / "SN4_AOI_6_Atlanta_732701_3729639_buildings.geojson", "building", "yes"),
     **{n: (DATA / "openaerialmap-buildings" / f"{n}.tif", DATA / "openaerialmap-buildings" / f"{n}_buildings.gpkg",
            "class", "1") for n in ("nairobi_0", "kampala_0", "tanzania_0", "nairobi_1", "tanzania_1")},
+    "ma_test": (SOURCE[0], SOURCE[1], "class", "1"),
 }
 WEIGHTS = {"building": 30.0, "other": -25.0}
 C_UNKNOWN, C_MIN = 30.0, 1.0
@@ -82,6 +86,17 @@ def prepare_target(name: str, model_path: Path, work: Path):
     from geonav.pipeline.classify import classify_image
 
     img, labels, field, value = TARGETS[name]
+    if name == "ma_test":                       # the bottom half of the training tile (the test split)
+        import rasterio
+        from rasterio.windows import Window as RioWindow
+        with rasterio.open(img) as ds:
+            win = RioWindow(0, ds.height // 2, ds.width, ds.height - ds.height // 2)
+            prof = ds.profile
+            prof.update(height=win.height, width=win.width, transform=ds.window_transform(win))
+            data = ds.read(window=win)
+        img = work / "ma_test.tif"
+        with rasterio.open(img, "w", **prof) as dst:
+            dst.write(data)
     bundle = load_model(model_path)
     probs_path = work / f"{name}_probs.tif"
     res = classify_image(bundle, img, probs_path, device="cpu", precision="fp32", quicklook=False)

@@ -288,3 +288,47 @@ def test_recost_window_of_a_per_image_model_equals_classify_array(scene):
                         block_px=128, device="cpu", norm=band_stats(pixels, valid))
     ref = want.values if hasattr(want, "values") else np.asarray(want)
     np.testing.assert_array_equal(got.probs, ref[:, 100:220, 150:350])
+
+
+def test_lazy_route_with_risk_and_hazards_equals_classify_then_route(scene, tmp_path):
+    """Issue 24: with a risk λ and a hazard limit on, the lazy route (its floor accounts for both) is still
+    exactly classify --cost then route, and both carry the same risk report."""
+    from geonav.pipeline.classify import classify_image
+    from geonav.pipeline.lazy_route import route_from_image
+    from geonav.pipeline.route import route_on_raster
+
+    with rasterio.open(scene["dir"] / "probs.tif") as ds:
+        b = ds.read(1)
+    limit = round(max(float(b[30, 30]), float(b[350, 480]), float(np.nanquantile(b, 0.85))) + 0.01, 3)
+    prof = tmp_path / "risk.toml"
+    prof.write_text("[cost]\nc_unknown = 30.0\nc_min = 1.0\nrisk = 1.5\n[cost.weights]\nbuilding = 30.0\n"
+                    f"other = -25.0\n[cost.hazards]\nbuilding = {limit}\n")
+    classify_image(scene["bundle"], scene["img"], tmp_path / "p.tif", cost_path=tmp_path / "c.tif", cost_profile=prof,
+                   engine=scene["engine"], cache_dir=scene["cache"], block_px=128, quicklook=False)
+    with rasterio.open(tmp_path / "c.tif") as ds:
+        c = ds.read(1)
+    assert np.isposinf(c).sum() == int((b >= np.float32(limit)).sum()) > 0
+    kw = dict(profile=prof, start=scene["ll"](30, 30), via=[scene["ll"](200, 60)], goal=scene["ll"](350, 480),
+              connectivity=16)
+    ref = route_on_raster(tmp_path / "c.tif", **kw)
+    lazy = route_from_image(scene["bundle"], scene["img"], engine=scene["engine"], **kw)
+    _pair(scene, ref, lazy)
+    assert lazy.floor > 5.0                # the risk term raised the floor above λ = 0's (5 at most)
+    assert ref.risk is not None and lazy.risk is not None
+    assert lazy.risk.legs == ref.risk.legs and lazy.risk.route == ref.risk.route
+    assert ref.risk.route.hazard_p_max < limit
+
+
+def test_cli_route_from_imagery_refuses_an_unknown_hazard_class(scene, tmp_path, run_cli):
+    from geonav.ml.bundle import save_model
+
+    model = tmp_path / "m.lrnav"
+    save_model(model, scene["bundle"])
+    prof = tmp_path / "p.toml"
+    prof.write_text("[cost]\n[cost.weights]\nbuilding = 30\nother = -25\n[cost.hazards]\nwater = 0.3\n")
+    s, g = scene["ll"](30, 30), scene["ll"](350, 480)
+    out = tmp_path / "r.geojson"
+    code, _, err = run_cli("route", "--model", model, "--image", scene["img"], "--profile", prof,
+                           "--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}", "--risk", "1", "-o", out)
+    assert code == 1 and "[cost.hazards] names class(es) ['water']" in err and err.count("\n") == 1
+    assert not out.exists()

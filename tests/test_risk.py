@@ -500,3 +500,38 @@ def test_cli_margin_far_beyond_the_raster_warns_once_naming_the_value(ma_risk, t
     with caplog.at_level("WARNING", logger="geonav"):
         code, _, err = run_cli(*base, "-o", tmp_path / "b.geojson", "--margin-m", "5")
     assert code == 0 and shown() == []
+
+
+def test_cli_classify_risk_and_hazards_write_inf_where_the_limit_is_reached(model, small_image, tmp_path, run_cli):
+    img = small_image(80, 90)
+    prof = tmp_path / "p.toml"
+    prof.write_text("[cost]\nc_unknown = 30\nc_min = 1\n[cost.weights]\nbuilding = 30\nroad = -30\ngrass = -20\n"
+                    "debris = 20\n[cost.hazards]\nbuilding = 0.6\n")
+    code, stdout, err = run_cli("classify", model, img, "-o", tmp_path / "p.tif", "--cost", tmp_path / "c.tif",
+                                "--profile", prof, "--risk", "0.5")
+    assert code == 0, err
+    assert "risk-averse: expected cost + 0.5 standard deviations of the cost" in stdout
+    assert "impassable as hazards (building p >= 0.6)" in stdout
+    with rasterio.open(tmp_path / "p.tif") as p, rasterio.open(tmp_path / "c.tif") as c:
+        probs, cost, tags = p.read(), c.read(1), c.tags()
+    assert (tags["lrnav_risk"], tags["lrnav_hazards"], tags["lrnav_probs"]) == ("0.5", "building=0.6", "p.tif")
+    hazard = probs[0] >= np.float32(0.6)
+    assert hazard.any() and np.array_equal(np.isposinf(cost), hazard)
+    want = cost_from_probability(probs, np.array([30, -30, -20, 20], np.float32), 30.0, 1.0, risk=0.5, method="B",
+                                 hazard_limits=[0.6, np.inf, np.inf, np.inf])
+    assert cost.tobytes() == want.tobytes()           # costmap's arithmetic, byte for byte
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--risk", "-1"], "--risk = -1.0"),
+    (["--profile", "HAZ"], "names class(es) ['water']"),
+])
+def test_cli_classify_bad_risk_or_unknown_hazard_writes_nothing(model, small_image, tmp_path, run_cli, extra, message):
+    img = small_image(80, 90)
+    haz = tmp_path / "haz.toml"
+    haz.write_text("[cost]\n[cost.weights]\nbuilding = 30\nroad = -30\ngrass = -20\ndebris = 20\n"
+                   "[cost.hazards]\nwater = 0.3\n")
+    args = [str(haz) if a == "HAZ" else a for a in extra]
+    code, _, err = run_cli("classify", model, img, "-o", tmp_path / "p.tif", "--cost", tmp_path / "c.tif", *args)
+    assert code == 1 and message in err and err.count("\n") == 1
+    assert not (tmp_path / "p.tif").exists() and not (tmp_path / "c.tif").exists()

@@ -195,10 +195,15 @@ def write_demo_figure(path: str, image: str | os.PathLike, cost_path: str, summa
     both = np.concatenate([rgb, gap, cost_rgb[:, :h, :w]], axis=2)
     over = np.zeros(both.shape[1:], bool)
     over[:, w + 8:] = excl[:h, :w]
+    hazard = np.zeros(both.shape[1:], bool)   # +inf: a hazard class at or above its limit (the profile's [cost.hazards])
+    hazard[:, w + 8:] = np.isposinf(cost)[:h, :w]
     wps = [(lg.rows[0] / step, lg.cols[0] / step) for lg in summary.route.legs]
     wps.append((summary.route.legs[-1].rows[-1] / step, summary.route.legs[-1].cols[-1] / step))
     pts = wps + [(r, c + w + 8) for r, c in wps]
-    save_quicklook(path, both, [(over, (255, 60, 60), 0.45)],
+    layers = [(over, (255, 60, 60), 0.45)] + ([(hazard, (150, 20, 160), 0.6)] if hazard.any() else [])
+    legend = [("route", (255, 40, 40)), ("exclusion zone", (255, 60, 60))] + (
+        [("hazard (impassable)", (150, 20, 160))] if hazard.any() else [])
+    save_quicklook(path, both, layers,
                    lines=[(rows, cols, (255, 40, 40), 3), (rows, cols + w + 8, (255, 40, 40), 3)],
-                   points=pts, legend=[("route", (255, 40, 40)), ("exclusion zone", (255, 60, 60))],
+                   points=pts, legend=legend,
                    title="lrnav-geo demo: orthophoto | cost per metre (dark = cheap) with route and exclusion zone")

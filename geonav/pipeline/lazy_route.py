@@ -24,7 +24,7 @@ from pyproj import CRS
 
 from geonav.config import MissionProfile
 from geonav.core.lazy import LazyCost, LazyStats, cost_floor, probability_range, route_lazily
-from geonav.errors import InputError
+from geonav.errors import ConfigError, InputError
 from geonav.grid import RasterGrid, Window
 from geonav.io.profiles import load_profile
 from geonav.pipeline.cache import DEFAULT_CACHE_LIMIT_BYTES, BlockCache
@@ -216,7 +216,12 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
     _check_risk_points(risk_points, out)
     source = f"{model_name} (classes {', '.join(names_k)})"
     weights = prof.cost.weights_for(names_k, source=source)
-    pricing = Pricing.of(prof.cost, names_k, method=bundle.method, risk=risk, source=source)
+    try:
+        pricing = Pricing.of(prof.cost, names_k, method=bundle.method, risk=risk, source=source)
+    except ConfigError as exc:  # name the profile file
+        if str(exc).startswith(str(prof.source)):
+            raise
+        raise ConfigError(f"{prof.source}: {exc}", param=exc.param) from None
     xy, pts_crs, names = waypoints_from(start=start, goal=goal, via=via, crs=crs, points=points,
                                         order_field=order_field, zones_crs=zones_crs)
     if engine is None or engine.bundle is not bundle or engine.geometry.mode != mode:

@@ -1,12 +1,12 @@
 """The risk report of a planned route: the probabilities behind its cost, the report, the risk points.
 
-A cost raster written by ``classify --cost`` or ``costmap`` names the probability GeoTIFF it was made
+A cost raster written while classifying (``cost_path``) or by ``costmap`` names the probability GeoTIFF it was made
 from (tag ``lrnav_probs``, relative to its folder); ``route`` reads that file (or the one given as
 ``probs``) at the route's pixels only (:class:`ProbsRaster`, tiles of 256 pixels, bounded memory), checks
 that it still prices to the cost raster's own values along the route, and reports with
-:func:`geonav.core.risk.route_risk`. ``route --model`` keeps the probabilities of the blocks it
+:func:`geonav.core.risk.route_risk`. A route from imagery keeps the probabilities of the blocks it
 classified and reports from them (:class:`BlockProbs`). The same reader re-prices a cost raster with
-another risk λ (``route COST --risk``): windows of the probabilities priced with the cost raster's
+another risk λ (``route_on_raster`` with ``risk``): windows of the probabilities priced with the cost raster's
 recorded weights, ``c_unknown``, ``c_min`` and hazards, and the new λ.
 """
 from __future__ import annotations

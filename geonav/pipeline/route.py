@@ -138,7 +138,7 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
     """Plan the least-cost route through waypoints on a cost GeoTIFF and write it as GeoJSON.
 
     With the probabilities behind the cost raster (``probs``, or the probability GeoTIFF its
-    ``lrnav_probs`` tag names, which ``classify --cost`` and ``costmap`` record) every leg and the
+    ``lrnav_probs`` tag names, which classify with ``cost_path`` and ``costmap`` record) every leg and the
     route carry a risk report (:mod:`geonav.core.risk`); without them the route is planned as always
     and ``risk_note`` says why there is none.
 
@@ -224,14 +224,26 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
         _check_cost_raster(src.dataset, cost_path, c_min=prof.cost.c_min, allow_low_cost=allow_low_cost)
         grid = src.grid
         tags = src.dataset.tags()
-        recorded = pricing_of_tags(tags)
+        try:
+            recorded = pricing_of_tags(tags)
+        except InputError as exc:  # hand-edited tags: route as before, without their pricing
+            log.warning("%s: %s", cost_path, exc)
+            recorded = None
         probs_path, how = find_probs(cost_path, tags, probs)
         if probs_path is None and (risk is not None or risk_points):
             which = "`risk`" if risk is not None else "`risk_points`"
             raise InputError(f"{which} needs the probabilities behind {cost_path}, but {how}; pass `probs` PROBS.tif "
                              "(the probability GeoTIFF classify wrote), or plan with `risk` from imagery (model and image)",
                              param="risk" if risk is not None else "risk_points")
-        sampler = stack.enter_context(ProbsRaster(probs_path, grid, what=cost_path)) if probs_path else None
+        sampler = None
+        if probs_path is not None:
+            try:
+                sampler = stack.enter_context(ProbsRaster(probs_path, grid, what=cost_path))
+            except InputError as exc:  # a recorded file that no longer fits: plan without a report
+                if how == "given" or risk is not None or risk_points:
+                    raise
+                log.warning("no risk report: %s", exc)
+                probs_path, how = None, str(exc)
         pricing = None
         if risk is not None:
             if recorded is None:
@@ -273,8 +285,11 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
                 note = why
             else:
                 used = pricing or recorded
-                weights = dict(zip(used.class_names, used.weights.tolist())) if used is not None else dict(prof.cost.weights)
-                hazards = used.hazards if used is not None else dict(prof.cost.hazards)
+                if used is not None:
+                    weights, hazards = dict(zip(used.class_names, used.weights.tolist())), used.hazards
+                else:  # a cost raster that records no pricing: the profile's classes, where the file has them
+                    weights = {k: v for k, v in prof.cost.weights.items() if k in sampler.class_names}
+                    hazards = {k: v for k, v in prof.cost.hazards.items() if k in sampler.class_names}
                 route, report = report_risk(route, sampler, sampler.class_names, grid, hazards=hazards,
                                             weights=weights, points=risk_points)
     meta = {"cost_raster": os.path.basename(cost_path), "raster_crs": _crs_name(grid.crs),

@@ -456,6 +456,9 @@ def simulate_mission(model: str | os.PathLike, image: str | os.PathLike, truth: 
     bundle = load_model(model)
     prof = profile if isinstance(profile, MissionProfile) else load_profile(profile)
     weights = prof.cost.weights_for(bundle.class_names, source=os.fspath(model))
+    if prof.cost.risk > 0 or prof.cost.hazards:
+        log.warning("%s: simulate prices the expected cost; the profile's [cost] risk and [cost.hazards] are not "
+                    "applied to the simulated robot's map", prof.source)
     # value range, a per-image model's statistics and the model's GSD as classify decides them
     plan = prepare_input(bundle, image, crs=raster_crs)
     with open_image_for(bundle, image, crs=raster_crs, gsd_m=plan.gsd_m) as src:
