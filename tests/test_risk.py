@@ -387,8 +387,13 @@ def test_cli_route_prints_the_risk_table_and_writes_risk_points(ma_risk, tmp_pat
     s, g = ll(10, 5), ll(140, 195)
     out = tmp_path / "r.geojson"
     code, stdout, err = run_cli("route", d / "cost.tif", "--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}",
-                                "-o", out, "--risk-points", 3)
+                                "-o", out, "--risk-points", 3, "--gpkg", tmp_path / "r.gpkg")
     assert code == 0, err
+    import geopandas as gpd
+    gdf = gpd.read_file(tmp_path / "r.gpkg")
+    fc = json.loads(out.read_text())
+    assert list(gdf["expected_m_building"]) == [f["properties"]["expected_m_building"] for f in fc["features"]]
+    assert list(gdf["hazard_p_max"]) == [f["properties"]["hazard_p_max"] for f in fc["features"]]
     assert "risk: expected metres on each class; hazard probability = that of building" in stdout
     assert "building_m" in stdout and "m_p>=0.25" in stdout and "risk point 1: building p =" in stdout
     assert (tmp_path / "r_risk.geojson").exists() and (tmp_path / "r_risk.qml").exists()

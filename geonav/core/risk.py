@@ -75,9 +75,10 @@ class LegRisk:
         """The GeoJSON properties this report adds to its leg's (or the route's) feature."""
         d: dict = {f"expected_m_{n}": round(float(v), 2) for n, v in self.expected_m.items()}
         d["hazard_classes"] = ",".join(self.hazard_classes)
-        d["hazard_p_max"] = None if self.hazard_p_max is None else round(float(self.hazard_p_max), 4)
-        for t in HAZARD_THRESHOLDS:
-            d[_m_key(t)] = None if self.hazard_m is None else round(float(self.hazard_m[t]), 2)
+        if self.hazard_p_max is not None:  # no hazard classes: no hazard figures (not nulls: GeoPackage columns)
+            d["hazard_p_max"] = round(float(self.hazard_p_max), 4)
+            for t in HAZARD_THRESHOLDS:
+                d[_m_key(t)] = round(float(self.hazard_m[t]), 2)
         return d
 
 

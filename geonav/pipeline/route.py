@@ -233,7 +233,7 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
         if probs_path is None and (risk is not None or risk_points):
             which = "`risk`" if risk is not None else "`risk_points`"
             raise InputError(f"{which} needs the probabilities behind {cost_path}, but {how}; pass `probs` PROBS.tif "
-                             "(the probability GeoTIFF classify wrote), or plan with `risk` from imagery (model and image)",
+                             "(the probability GeoTIFF classify wrote), or plan from imagery (`model` and `image`)",
                              param="risk" if risk is not None else "risk_points")
         sampler = None
         if probs_path is not None:
