@@ -2,20 +2,24 @@
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_risk.py [--model MODEL.lrnav] [--targets atlanta] [--pairs 20]
-        [--lambdas 0,0.5,1,2] [--limits none,0.9,0.8,0.7,0.5,0.35,0.2] [--seed 0] [--json out.json]
+    .venv/bin/python benchmarks/bench_risk.py [--model MODEL.lrnav | --train chips|patches] [--targets atlanta]
+        [--pairs 20] [--lambdas 0,0.5,1,2] [--limits none,0.9,0.8,0.7,0.5,0.35,0.2] [--seed 0]
+        [--save-model M.lrnav] [--json out.json]
 
 Without ``--model`` the model is trained first with the **current defaults** of ``lrnav-geo dataset``
-and ``lrnav-geo train`` (the commands of README "Train, evaluate, calibrate": Method B, buildings vs
-``other``, 30 000 patterns, halves, seed 0) on ``../shared/data/massachusetts-buildings`` — so the
-figures follow the defaults as they change. The target areas are others of ``../shared/data``:
+and ``lrnav-geo train`` (the commands of README "Training sets" / "Train, evaluate, calibrate": a chips
+set of 128 px chips, buildings vs ``other``, and the network ``train`` picks for it — the context
+network, with ``train``'s own epochs and early stop (no ``--time-budget``: a wall-clock budget would
+train less on a loaded machine); ``--train patches``: the reference CNN on a Method B patch set of
+30 000 patterns, halves, seed 0) on ``../shared/data/massachusetts-buildings`` — so the figures follow
+the defaults as they change. The target areas are others of ``../shared/data``:
 
 * ``atlanta``: SpaceNet Atlanta (0.5 m RGBA, UTM 16N; ``classify`` resamples it to the model's 1 m),
   64 building polygons;
 * ``nairobi_0``, ``kampala_0``, ``tanzania_0``: openaerialmap mosaics (0.3 m Web Mercator, resampled the
   same way); their OSM labels miss some buildings, so "hazard pixels crossed" undercounts there;
 * ``ma_test`` (a reference, not unseen ground): the bottom half of the training tile, the dataset's
-  test split (``--split halves``) — never trained on, but used to stop training early. It shows what
+  test split (``--split halves``, the default of both kinds of set) — never trained on. It shows what
   the settings do where the model knows the kind of ground.
 
 On each target: classify once (``classify_image``, float32), burn the true buildings on the output
@@ -64,16 +68,30 @@ WEIGHTS = {"building": 30.0, "other": -25.0}
 C_UNKNOWN, C_MIN = 30.0, 1.0
 
 
-def train_default_model(work: Path, threads: int) -> Path:
-    """Train with the current defaults of ``lrnav-geo dataset`` / ``train`` (README's commands)."""
+def train_default_model(work: Path, threads: int, *, kind: str = "chips", budget_min: float | None = None) -> Path:
+    """Train with the current defaults of ``lrnav-geo dataset`` / ``train`` (README's commands).
+
+    ``kind`` "chips": a chips set and the network ``train`` picks for it (the context network), with
+    ``--time-budget budget_min`` if given; "patches": the reference CNN's
+    patch set (Method B, 30 000 patterns, halves) and ``train``'s defaults.
+    """
     exe = str(ROOT / ".venv" / "bin" / "lrnav-geo")
     img, labels = SOURCE
-    npz, model = work / "ma_b.npz", work / "ma_b.lrnav"
-    subprocess.run([exe, "--progress", "none", "dataset", str(img), str(labels), "--class-field", "class", "--classes",
-                    "1=building", "--method", "B", "--background", "other", "--count", "30000", "--split", "halves",
-                    "--seed", "0", "-o", str(npz), "--no-quicklook"], check=True, stdout=subprocess.DEVNULL)
-    subprocess.run([exe, "--progress", "none", "train", str(npz), "-o", str(model), "--seed", "0", "--threads",
-                    str(threads)], check=True, stdout=subprocess.DEVNULL)
+    if kind == "chips":
+        data, model = work / "ma.lrchips", work / "ma.lrnav"
+        subprocess.run([exe, "--progress", "none", "dataset", str(img), str(labels), "--class-field", "class",
+                        "--classes", "1=building", "--background", "other", "--chip-px", "128", "-o", str(data),
+                        "--no-quicklook"], check=True, stdout=subprocess.DEVNULL)
+        extra = [] if budget_min is None else ["--time-budget", f"{budget_min:g}"]
+    else:
+        data, model = work / "ma_b.npz", work / "ma_b.lrnav"
+        subprocess.run([exe, "--progress", "none", "dataset", str(img), str(labels), "--class-field", "class",
+                        "--classes", "1=building", "--method", "B", "--background", "other", "--count", "30000",
+                        "--split", "halves", "--seed", "0", "-o", str(data), "--no-quicklook"],
+                       check=True, stdout=subprocess.DEVNULL)
+        extra = []
+    subprocess.run([exe, "--progress", "none", "train", str(data), "-o", str(model), "--seed", "0", "--threads",
+                    str(threads)] + extra, check=True, stdout=subprocess.DEVNULL)
     return model
 
 
@@ -215,6 +233,13 @@ def main(argv=None) -> None:
     ap.add_argument("--connectivity", type=int, default=8)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--train", choices=("chips", "patches"), default="chips",
+                    help="without --model: train the context network on a chips set (the default) or the "
+                         "reference CNN on a patch set")
+    ap.add_argument("--train-budget", type=float, default=0.0,
+                    help="minutes of context-network training (--time-budget; wall clock, so a loaded machine "
+                         "trains less); 0 (default): train's own stopping rule, the same on any machine")
+    ap.add_argument("--save-model", default=None, help="keep the trained model at this path")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     lambdas = [float(v) for v in args.lambdas.split(",")]
@@ -225,7 +250,11 @@ def main(argv=None) -> None:
     result = {"targets": {}, "args": vars(args)}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        model = Path(args.model) if args.model else train_default_model(work, args.threads)
+        model = Path(args.model) if args.model else train_default_model(
+            work, args.threads, kind=args.train, budget_min=args.train_budget or None)
+        if args.save_model and not args.model:
+            import shutil
+            shutil.copyfile(model, args.save_model)
         print(f"model: {model if args.model else 'trained with the current defaults'}", flush=True)
         for t in args.targets.split(","):
             probs, grid, truth, names = prepare_target(t, model, work)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 
@@ -55,6 +56,15 @@ def scene(tmp_path_factory):
         crs = ds.crs
     return dict(dir=d, img=img, bundle=bundle, engine=engine, cost=d / "cost.tif", cache=cache, classify=res,
                 ll=lambda r, c: to_ll.transform(*xy(r, c)), xy=xy, crs=crs)
+
+
+def _without_hazards(tmp_path):
+    """The demo profile without its ``[cost.hazards]`` (for comparisons that are not about hazards: the
+    fast mode's and a per-image model's probabilities put the test's goal on a building p >= 0.8)."""
+    text = re.sub(r"\[cost\.hazards\]\n(?:[^\[\n].*\n)*", "", PROFILE.read_text(encoding="utf-8"))
+    assert "[cost.hazards]" not in text
+    (tmp_path / "mission.toml").write_text(text, encoding="utf-8")
+    return tmp_path / "mission.toml"
 
 
 def _pair(scene, ref, lazy):
@@ -149,9 +159,10 @@ def test_fast_mode_equals_classify_fast_then_route(scene, tmp_path):
     from geonav.pipeline.route import route_on_raster
     from geonav.io.profiles import load_profile
 
+    plain = _without_hazards(tmp_path)
     classify_image(scene["bundle"], scene["img"], tmp_path / "p.tif", mode="fast", cost_path=tmp_path / "c.tif",
-                   cost_profile=load_profile(PROFILE).cost, quicklook=False)
-    kw = dict(profile=PROFILE, start=scene["ll"](40, 40), goal=scene["ll"](340, 470))
+                   cost_profile=load_profile(plain).cost, quicklook=False)
+    kw = dict(profile=plain, start=scene["ll"](40, 40), goal=scene["ll"](340, 470))
     ref = route_on_raster(tmp_path / "c.tif", **kw)
     lazy = route_from_image(scene["bundle"], scene["img"], mode="fast", block_px=16, **kw)
     _pair(scene, ref, lazy)
@@ -262,8 +273,9 @@ def test_route_from_imagery_checks_and_normalises_the_image_like_classify(scene,
 
     b = copy.deepcopy(scene["bundle"])
     b.normalisation, b.mean, b.std = "per-image", np.zeros(3), np.ones(3)
+    kw["profile"] = plain = _without_hazards(tmp_path)
     classify_image(b, scene["img"], tmp_path / "p.tif", cost_path=tmp_path / "c.tif",
-                   cost_profile=load_profile(PROFILE).cost, block_px=128, quicklook=False, device="cpu")
+                   cost_profile=load_profile(plain).cost, block_px=128, quicklook=False, device="cpu")
     _pair(scene, route_on_raster(tmp_path / "c.tif", **kw), route_from_image(b, scene["img"], block_px=128, **kw))
 
 
