@@ -224,18 +224,19 @@ def test_a_rerun_opens_no_unchanged_input_and_redoes_a_changed_tile_and_the_tile
     res = run_batch(model, tiles, d, profile=PROFILE, mode="fast", dtype="uint8", precision="fp32", in_process=True)
     assert res.ok and len(res.skipped) == 9 and not res.done
     assert opened == [] and hashed[0] == 0  # nothing opened, nothing fingerprinted
-    # the centre tile changes (same size, other pixels): it and the tiles whose halo reaches into it are redone
-    centre = tiles[4]
-    with rasterio.open(centre, "r+") as ds:
+    # a corner tile changes (same size, other pixels): it and the tiles whose halo reaches into it are redone
+    # (the fast mode's halo reaches every neighbour of the centre tile of 160 x 140 px, so the corner is the test)
+    corner = tiles[0]
+    with rasterio.open(corner, "r+") as ds:
         a = ds.read()
         ds.write(np.ascontiguousarray(a[:, ::-1, ::-1]))
     time.sleep(0.01)
-    os.utime(centre)
+    os.utime(corner)
     res = run_batch(model, tiles, d, profile=PROFILE, mode="fast", dtype="uint8", precision="fp32", in_process=True)
-    assert opened == [centre]
+    assert opened == [corner]
     from geonav.pipeline.batch_plan import plan_groups
     g = plan_groups(tiles, ModeGeometry("fast", 29, 64))[0][0]
-    cw = g.tiles[4].window
+    cw = g.tiles[0].window
     halo_over = sorted(t.name for t in g.tiles if g.need_window(t, ModeGeometry("fast", 29, 64)).intersection(cw).height
                        and g.need_window(t, ModeGeometry("fast", 29, 64)).intersection(cw).width)
     assert sorted(res.done) == halo_over and "t11" in halo_over and len(halo_over) < 9
@@ -298,7 +299,8 @@ def test_tiles_gpkg_indexes_every_tile_with_its_footprint_status_seconds_and_err
     assert info["crs"] == "EPSG:4326" and "src_srs" in df.columns  # two CRSs: footprints in lon/lat
     rows = {r["name"]: r for _, r in df.iterrows()}
     assert {n: r["status"] for n, r in rows.items()} == {"t00": "ok", "t01": "ok", "other": "ok", "broken": "failed"}
-    assert rows["broken"].geometry is None or rows["broken"].geometry.is_empty
+    g = rows["broken"].geometry  # a null geometry reads back as None or NaN, depending on the readers' versions
+    assert g is None or (isinstance(g, float) and np.isnan(g)) or g.is_empty
     assert "GDAL cannot" in rows["broken"]["error"] and np.isnan(rows["broken"]["seconds"])
     assert rows["t00"]["seconds"] > 0 and rows["t00"]["probs"] == "tiles/t00.probs.tif"
     assert rows["other"]["src_srs"] == "EPSG:2953" and rows["t00"]["src_srs"] == "EPSG:26986"

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 
@@ -55,6 +56,15 @@ def scene(tmp_path_factory):
         crs = ds.crs
     return dict(dir=d, img=img, bundle=bundle, engine=engine, cost=d / "cost.tif", cache=cache, classify=res,
                 ll=lambda r, c: to_ll.transform(*xy(r, c)), xy=xy, crs=crs)
+
+
+def _without_hazards(tmp_path):
+    """The demo profile without its ``[cost.hazards]`` (for comparisons that are not about hazards: the
+    fast mode's and a per-image model's probabilities put the test's goal on a building p >= 0.8)."""
+    text = re.sub(r"\[cost\.hazards\]\n(?:[^\[\n].*\n)*", "", PROFILE.read_text(encoding="utf-8"))
+    assert "[cost.hazards]" not in text
+    (tmp_path / "mission.toml").write_text(text, encoding="utf-8")
+    return tmp_path / "mission.toml"
 
 
 def _pair(scene, ref, lazy):
@@ -149,9 +159,10 @@ def test_fast_mode_equals_classify_fast_then_route(scene, tmp_path):
     from geonav.pipeline.route import route_on_raster
     from geonav.io.profiles import load_profile
 
+    plain = _without_hazards(tmp_path)
     classify_image(scene["bundle"], scene["img"], tmp_path / "p.tif", mode="fast", cost_path=tmp_path / "c.tif",
-                   cost_profile=load_profile(PROFILE).cost, quicklook=False)
-    kw = dict(profile=PROFILE, start=scene["ll"](40, 40), goal=scene["ll"](340, 470))
+                   cost_profile=load_profile(plain).cost, quicklook=False)
+    kw = dict(profile=plain, start=scene["ll"](40, 40), goal=scene["ll"](340, 470))
     ref = route_on_raster(tmp_path / "c.tif", **kw)
     lazy = route_from_image(scene["bundle"], scene["img"], mode="fast", block_px=16, **kw)
     _pair(scene, ref, lazy)
@@ -262,8 +273,9 @@ def test_route_from_imagery_checks_and_normalises_the_image_like_classify(scene,
 
     b = copy.deepcopy(scene["bundle"])
     b.normalisation, b.mean, b.std = "per-image", np.zeros(3), np.ones(3)
+    kw["profile"] = plain = _without_hazards(tmp_path)
     classify_image(b, scene["img"], tmp_path / "p.tif", cost_path=tmp_path / "c.tif",
-                   cost_profile=load_profile(PROFILE).cost, block_px=128, quicklook=False, device="cpu")
+                   cost_profile=load_profile(plain).cost, block_px=128, quicklook=False, device="cpu")
     _pair(scene, route_on_raster(tmp_path / "c.tif", **kw), route_from_image(b, scene["img"], block_px=128, **kw))
 
 
@@ -393,3 +405,47 @@ def test_cli_prints_rounds_and_the_classify_everything_estimate(scene, tmp_path,
     # a block classified after round k was crossed by round k's route: each round's count is in the raster
     for r in per_round:
         assert (rnd[st > 0] == r["round"]).sum() == r["blocks"]
+
+
+def test_lazy_route_with_risk_and_hazards_equals_classify_then_route(scene, tmp_path):
+    """Issue 24: with a risk λ and a hazard limit on, the lazy route (its floor accounts for both) is still
+    exactly classify --cost then route, and both carry the same risk report."""
+    from geonav.pipeline.classify import classify_image
+    from geonav.pipeline.lazy_route import route_from_image
+    from geonav.pipeline.route import route_on_raster
+
+    with rasterio.open(scene["dir"] / "probs.tif") as ds:
+        b = ds.read(1)
+    limit = round(max(float(b[30, 30]), float(b[350, 480]), float(np.nanquantile(b, 0.85))) + 0.01, 3)
+    prof = tmp_path / "risk.toml"
+    prof.write_text("[cost]\nc_unknown = 30.0\nc_min = 1.0\nrisk = 1.5\n[cost.weights]\nbuilding = 30.0\n"
+                    f"other = -25.0\n[cost.hazards]\nbuilding = {limit}\n")
+    classify_image(scene["bundle"], scene["img"], tmp_path / "p.tif", cost_path=tmp_path / "c.tif", cost_profile=prof,
+                   engine=scene["engine"], cache_dir=scene["cache"], block_px=128, quicklook=False)
+    with rasterio.open(tmp_path / "c.tif") as ds:
+        c = ds.read(1)
+    assert np.isposinf(c).sum() == int((b >= np.float32(limit)).sum()) > 0
+    kw = dict(profile=prof, start=scene["ll"](30, 30), via=[scene["ll"](200, 60)], goal=scene["ll"](350, 480),
+              connectivity=16)
+    ref = route_on_raster(tmp_path / "c.tif", **kw)
+    lazy = route_from_image(scene["bundle"], scene["img"], engine=scene["engine"], **kw)
+    _pair(scene, ref, lazy)
+    assert lazy.floor > 5.0                # the risk term raised the floor above λ = 0's (5 at most)
+    assert ref.risk is not None and lazy.risk is not None
+    assert lazy.risk.legs == ref.risk.legs and lazy.risk.route == ref.risk.route
+    assert ref.risk.route.hazard_p_max < limit
+
+
+def test_cli_route_from_imagery_refuses_an_unknown_hazard_class(scene, tmp_path, run_cli):
+    from geonav.ml.bundle import save_model
+
+    model = tmp_path / "m.lrnav"
+    save_model(model, scene["bundle"])
+    prof = tmp_path / "p.toml"
+    prof.write_text("[cost]\n[cost.weights]\nbuilding = 30\nother = -25\n[cost.hazards]\nwater = 0.3\n")
+    s, g = scene["ll"](30, 30), scene["ll"](350, 480)
+    out = tmp_path / "r.geojson"
+    code, _, err = run_cli("route", "--model", model, "--image", scene["img"], "--profile", prof,
+                           "--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}", "--risk", "1", "-o", out)
+    assert code == 1 and "[cost.hazards] names class(es) ['water']" in err and err.count("\n") == 1
+    assert not out.exists()

@@ -54,6 +54,7 @@ class RunLock:
         import fcntl
 
         try:
+            os.makedirs(os.path.dirname(self.path) or ".", exist_ok=True)
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as exc:
             raise OutputError(f"cannot create the lock file {self.path} ({exc.strerror}); the output folder "

@@ -507,9 +507,7 @@ def _cause(text: str) -> str:
 
 def _lock(outdir: str):
     from geonav.io.lock import RunLock
-    work = os.path.join(outdir, ".batch")
-    os.makedirs(work, exist_ok=True)
-    return RunLock(os.path.join(work, "lock"), what=outdir).acquire()
+    return RunLock(os.path.join(outdir, ".batch", "lock"), what=outdir).acquire()  # makes .batch/ when missing
 
 
 def _crs_id(wkt: str) -> str:
