@@ -7,6 +7,11 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+# torch's CPU build comes from PyTorch's CPU wheel index; where that index cannot be reached (a machine whose pip
+# sees only its configured registries) the plain requirement is installed from pip's own indexes instead.
+# TORCH_INDEX= (empty) skips the CPU index.
+TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
+TORCH_REQUIREMENT := torch==2.13.0
 
 .PHONY: demo test venv bench clean qgis-install qgis-test qgis-plugin qgis-figure
 
@@ -15,7 +20,11 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	# the CPU build of torch first: a bare 'torch' on a clean machine pulls a several-GB CUDA build
-	$(BIN)/python -m pip install -q torch==2.13.0
+	@if [ -n "$(TORCH_INDEX)" ] && $(BIN)/python -m pip install -q --retries 1 --timeout 30 \
+	    --index-url "$(TORCH_INDEX)" "$(TORCH_REQUIREMENT)"; then echo "torch: $(TORCH_REQUIREMENT) with the CPU index $(TORCH_INDEX)"; \
+	else [ -z "$(TORCH_INDEX)" ] || echo "note: $(TORCH_INDEX) cannot be reached or has no $(TORCH_REQUIREMENT);" \
+	    "installing $(TORCH_REQUIREMENT) from pip's configured index"; \
+	  $(BIN)/python -m pip install -q "$(TORCH_REQUIREMENT)"; fi
 	$(BIN)/python -m pip install -q -e '.[test]'
 	# compile the router's numba kernels once (cached beside the sources): a first route then compiles nothing
 	$(BIN)/python -c "from geonav.core.astar import warm_up; warm_up(resume=True)"

@@ -14,7 +14,7 @@ from geonav_cli.options import no_resample_option, precision_option, progress, r
 @click.option("-o", "--output", "outdir", required=True, type=click.Path(file_okay=False),
               help="Output folder: tiles/, probs.vrt, cost.vrt, cost.qml, cost.png, manifest.jsonl.")
 @click.option("--profile", type=click.Path(dir_okay=False), default=None,
-              help="Mission profile TOML with [cost.weights] per class (default: the thesis's urban weights).")
+              help="Mission profile TOML with [cost.weights] per class (default: each class's default weight by name, e.g. building 30, other -25; see docs/profiles.md).")
 @click.option("--mode", type=click.Choice(["dense", "fast"]), default="dense", show_default=True,
               help="dense: every pixel; fast: stride 4 on a 4x coarser grid, 16x less work.")
 @click.option("--dtype", type=click.Choice(["float32", "uint8"]), default="float32", show_default=True,

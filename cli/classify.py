@@ -15,7 +15,7 @@ from geonav_cli.options import (echo_precision, format_resolution, no_resample_o
 @click.option("--cost", "cost_path", type=click.Path(dir_okay=False), default=None,
               help="Also write a cost GeoTIFF (cost per metre), with a .qml style and a .png quicklook beside it.")
 @click.option("--profile", type=click.Path(dir_okay=False), default=None,
-              help="Mission profile TOML with [cost.weights] per class (default: the thesis's urban weights).")
+              help="Mission profile TOML with [cost.weights] per class (default: each class's default weight by name, e.g. building 30, other -25; see docs/profiles.md).")
 @click.option("--mode", type=click.Choice(["dense", "fast"]), default="dense", show_default=True,
               help="dense: every pixel; fast: stride 4 on a 4x coarser grid, 16x less work.")
 @click.option("--block", "block_px", type=int, default=512, show_default=True,

@@ -9,7 +9,7 @@ from geonav_cli.options import progress
 @click.command(name="costmap")
 @click.argument("probs", type=click.Path(dir_okay=False))
 @click.option("--profile", type=click.Path(dir_okay=False), default=None,
-              help="Mission profile TOML with [cost.weights] per class (default: the thesis's urban weights).")
+              help="Mission profile TOML with [cost.weights] per class (default: each class's default weight by name, e.g. building 30, other -25; see docs/profiles.md).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Cost GeoTIFF to write (float32 cost per metre, NaN nodata), .qml and .png beside it.")
 @click.option("--block", "block_px", type=int, default=512, show_default=True, help="Block side in pixels.")

@@ -42,7 +42,7 @@ from geonav_cli.options import (echo_precision, echo_table, no_resample_option, 
 @click.option("--margin-m", type=float, default=0.0, show_default=True,
               help="Soft margin around exclusion zones, metres: cost up to x2 near them.")
 @click.option("--profile", type=click.Path(dir_okay=False), default=None,
-              help="Mission profile TOML (c_unknown, speeds, energy, battery).")
+              help="Mission profile TOML (c_unknown, speeds, energy, battery; with --model also [cost.weights], default: by class name, see docs/profiles.md).")
 @click.option("--connectivity", type=click.Choice(["8", "16"]), default="8", show_default=True,
               help="8 neighbours, or 16 (adds knight moves: less grid bias).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),

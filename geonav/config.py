@@ -28,6 +28,7 @@ Example ``mission.toml``::
 """
 from __future__ import annotations
 
+import logging
 import math
 import os
 from dataclasses import dataclass, field, fields
@@ -37,12 +38,19 @@ import numpy as np
 
 from geonav.errors import ConfigError
 
-__all__ = ["CostProfile", "MobilityProfile", "MissionProfile", "THESIS_URBAN_WEIGHTS", "THESIS_FEN_WEIGHTS"]
+__all__ = ["CostProfile", "MobilityProfile", "MissionProfile", "THESIS_URBAN_WEIGHTS", "THESIS_FEN_WEIGHTS",
+           "DEFAULT_CLASS_WEIGHTS"]
+
+log = logging.getLogger(__name__)
 
 #: The thesis's urban weights (cost per metre contributions).
 THESIS_URBAN_WEIGHTS = {"building": 30.0, "road": -30.0, "grass": -20.0, "debris": 20.0}
 #: The thesis's fen weights.
 THESIS_FEN_WEIGHTS = {"water": 30.0, "track": -30.0, "trees": 20.0}
+#: The weight of each class name known without a profile (the thesis's urban and fen weights, and the demo's
+#: ``other`` = everything unlabelled): a profile without [cost.weights] takes the model's classes from here.
+DEFAULT_CLASS_WEIGHTS = {**THESIS_URBAN_WEIGHTS, **THESIS_FEN_WEIGHTS, "other": -25.0}
+_noted: set[tuple[str, ...]] = set()
 
 
 @dataclass(frozen=True)
@@ -52,6 +60,9 @@ class CostProfile:
     weights: Mapping[str, float]
     c_unknown: float = 30.0
     c_min: float = 1.0
+    #: True where no weights were given (no profile, or one without [cost.weights]): :meth:`weights_for` then
+    #: takes each class's weight from :data:`DEFAULT_CLASS_WEIGHTS` and says so once.
+    from_classes: bool = field(default=False, kw_only=True)
 
     def __post_init__(self) -> None:
         if not self.weights:
@@ -68,7 +79,13 @@ class CostProfile:
         object.__setattr__(self, "weights", dict(self.weights))
 
     def weights_for(self, class_names: list[str] | tuple[str, ...], *, source: str = "the model") -> np.ndarray:
-        """Weights in the order of ``class_names``; refuse missing or unknown classes."""
+        """Weights in the order of ``class_names``; refuse missing or unknown classes.
+
+        A profile without weights (``from_classes``) takes them from :data:`DEFAULT_CLASS_WEIGHTS` by class name,
+        with one logged note, and refuses class names that table lacks, naming them and the fix.
+        """
+        if self.from_classes:
+            return self._default_weights_for(tuple(class_names), source)
         missing = [c for c in class_names if c not in self.weights]
         unknown = [c for c in self.weights if c not in class_names]
         if missing:
@@ -77,6 +94,27 @@ class CostProfile:
             raise ConfigError(f"profile weights name class(es) {unknown} that {source} does not have "
                               f"(it has {list(class_names)}); remove or rename them")
         return np.array([self.weights[c] for c in class_names], dtype=np.float32)
+
+    def resolved_for(self, class_names: list[str] | tuple[str, ...], *, source: str = "the model") -> "CostProfile":
+        """This profile with a weight for exactly ``class_names`` (the default weights filled in where none were given)."""
+        w = self.weights_for(class_names, source=source)
+        if not self.from_classes:
+            return self
+        return CostProfile({c: float(v) for c, v in zip(class_names, w)}, self.c_unknown, self.c_min)
+
+    def _default_weights_for(self, class_names: tuple[str, ...], source: str) -> np.ndarray:
+        missing = [c for c in class_names if c not in DEFAULT_CLASS_WEIGHTS]
+        if missing:
+            lines = ", ".join(f"{c} = ..." for c in class_names)
+            raise ConfigError(f"no cost weights for class(es) {missing} of {source}: without a `profile` only the "
+                              f"classes {sorted(DEFAULT_CLASS_WEIGHTS)} have default weights; give a profile TOML "
+                              f"with [cost.weights] {lines} (see docs/profiles.md)", param="profile")
+        if class_names not in _noted:
+            _noted.add(class_names)
+            chosen = ", ".join(f"{c} {DEFAULT_CLASS_WEIGHTS[c]:g}" for c in class_names)
+            log.warning(f"no cost weights in the `profile`: the default weights of the model's classes ({chosen}; "
+                        f"c_unknown {self.c_unknown:g}, c_min {self.c_min:g}; see docs/profiles.md)")
+        return np.array([DEFAULT_CLASS_WEIGHTS[c] for c in class_names], dtype=np.float32)
 
 
 @dataclass(frozen=True)
@@ -133,7 +171,7 @@ class MobilityProfile:
 
 @dataclass(frozen=True)
 class MissionProfile:
-    cost: CostProfile = field(default_factory=lambda: CostProfile(weights=dict(THESIS_URBAN_WEIGHTS)))
+    cost: CostProfile = field(default_factory=lambda: CostProfile(weights=dict(THESIS_URBAN_WEIGHTS), from_classes=True))
     mobility: MobilityProfile = field(default_factory=MobilityProfile)
     source: str = "<defaults>"
 
@@ -152,7 +190,8 @@ class MissionProfile:
                 if k != "weights" and (isinstance(v, bool) or not isinstance(v, (int, float))):
                     raise ConfigError(f"profile [cost] {k} = {v!r}; use a number")
             cp = CostProfile(weights=cost.get("weights", dict(THESIS_URBAN_WEIGHTS)),
-                             **{k: float(v) for k, v in cost.items() if k != "weights"})
+                             **{k: float(v) for k, v in cost.items() if k != "weights"},
+                             from_classes="weights" not in cost)
             mp = MobilityProfile(**mob)
         except ConfigError as exc:
             raise ConfigError(f"{source}: {exc}") from None

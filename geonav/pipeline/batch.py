@@ -181,7 +181,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     model_sha = file_sha256(model_path)
     model_fp = bundle_fingerprint(bundle)
     names = tuple(bundle.class_names)
-    profile.weights_for(names, source=f"the model ({', '.join(names)})")
+    profile = profile.resolved_for(names, source=f"the model ({', '.join(names)})")
     prof_fp = profile_fingerprint(profile)
     from geonav.ml.device import resolve_device
     from geonav.ml.precision import resolve_precision
