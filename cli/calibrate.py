@@ -9,8 +9,11 @@ import click
 @click.argument("dataset", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
               help="Write the recalibrated model here (default: update MODEL in place, atomically).")
-@click.option("--method", type=click.Choice(["bayes", "cdf"]), default="bayes", show_default=True,
-              help="bayes: posterior from smoothed class densities; cdf: the thesis's product of CDFs.")
+@click.option("--calibration", "method", type=click.Choice(["bayes", "cdf"]), default=None,
+              help="bayes (default): posterior from smoothed class densities; cdf: the thesis's product of CDFs "
+                   "(the same option as train --calibration).")
+@click.option("--method", "old_method", type=click.Choice(["bayes", "cdf"]), default=None, hidden=True,
+              help="Deprecated spelling of --calibration.")
 @click.option("--bins", type=int, default=64, show_default=True, help="Lookup-table points over the output range.")
 @click.option("--split", type=click.Choice(["calibration", "test", "train", "validation"]), default="calibration",
               show_default=True, help="Split of DATASET to fit on (validation: chips sets only).")
@@ -22,7 +25,7 @@ import click
                    "labelled pixels): a few hundred labelled patterns of a new area recalibrate the model for it.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the --max-patterns sample.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
-def command(model, dataset, output, method, bins, split, prior, max_patterns, seed, device):
+def command(model, dataset, output, method, old_method, bins, split, prior, max_patterns, seed, device):
     """Refit the calibration tables of MODEL on DATASET and report ECE / Brier on its test split.
 
     \b
@@ -34,8 +37,17 @@ def command(model, dataset, output, method, bins, split, prior, max_patterns, se
     calibration) and after: with DATASET from another area, that is the ECE of the model on that area
     before and after calibrating it there.
     """
+    from geonav.errors import InputError
     from geonav.pipeline.evaluate import calibrate_model
     from geonav.pipeline.outputs import refuse_overwrite
+    from geonav_cli.options import deprecated_alias
+
+    if old_method is not None:
+        if method is not None and method != old_method:
+            raise InputError(f"--method {old_method} and --calibration {method} disagree; give --calibration only")
+        deprecated_alias("--method", "--calibration")
+        method = old_method
+    method = method or "bayes"
 
     refuse_overwrite({"output": output}, {"the training set": dataset})
 

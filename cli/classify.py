@@ -30,7 +30,7 @@ from geonav_cli.options import (echo_precision, format_resolution, no_resample_o
 @click.option("--threads", type=int, default=None, help="CPU threads: compute tiles run at once (default: all cores); the output does not depend on it.")
 @click.option("--crs", "raster_crs", default=None, help="CRS to assume for an image with none (e.g. EPSG:32633).")
 @click.option("--compress", type=click.Choice(["zstd", "deflate"]), default="zstd", show_default=True,
-              help="GeoTIFF compression (with predictor); deflate for readers with GDAL older than 2.3.")
+              help="GeoTIFF compression (uint8 outputs with a predictor, float32 COGs without); deflate for readers with GDAL older than 2.3.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the cost quicklook PNG.")
 @rescale_option()
 @no_resample_option()
@@ -79,7 +79,7 @@ def command(model, image, output, cost_path, profile, mode, block_px, dtype, cac
     g = res.grid
     epsg = g.crs.to_epsg()
     rate = res.area_km2 / res.seconds if res.seconds > 0 else float("nan")
-    click.echo(f"wrote {res.probs_path}: {g.height}x{g.width} px, {format_resolution(g)}, "
+    click.echo(f"wrote {res.probs_path}: {g.width}x{g.height} px, {format_resolution(g)}, "
                f"{'EPSG:%d' % epsg if epsg else g.crs.name}, {dtype} probabilities of {', '.join(res.class_names)}")
     if res.cost_path:
         lo, hi = res.cost_range

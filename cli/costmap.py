@@ -14,7 +14,7 @@ from geonav_cli.options import progress
               help="Cost GeoTIFF to write (float32 cost per metre, NaN nodata), .qml and .png beside it.")
 @click.option("--block", "block_px", type=int, default=512, show_default=True, help="Block side in pixels.")
 @click.option("--compress", type=click.Choice(["zstd", "deflate"]), default="zstd", show_default=True,
-              help="GeoTIFF compression (with predictor); deflate for readers with GDAL older than 2.3.")
+              help="GeoTIFF compression (uint8 outputs with a predictor, float32 COGs without); deflate for readers with GDAL older than 2.3.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the quicklook PNG.")
 def command(probs, profile, output, block_px, compress, no_quicklook):
     """Recompute the cost of PROBS (written by 'lrnav-geo classify') with a mission profile.

@@ -84,14 +84,14 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
     Method A (presence, tolerant of sloppy labels):
 
     \b
-      lrnav-geo dataset 22978945_15.tif buildings_22978945_15.gpkg --class-field class
-      --classes 1=building --method A --split halves -o train_a.npz
+      lrnav-geo dataset 22978945_15.tif buildings_22978945_15.gpkg --class-field class \\
+        --classes 1=building --method A --split halves -o train_a.npz
 
     Method B (centre pixel, pixel-precise maps), with unlabelled centres as a class:
 
     \b
-      lrnav-geo dataset 22978945_15.tif buildings_22978945_15.gpkg --class-field class
-      --classes 1=building --method B --background other -o train_b.npz
+      lrnav-geo dataset 22978945_15.tif buildings_22978945_15.gpkg --class-field class \\
+        --classes 1=building --method B --background other -o train_b.npz
 
     Several images: --image IMAGE2 (same labels) or --pair IMAGE2 LABELS2 (own labels). LABELS may
     be a masks GeoTIFF from 'lrnav-geo rasterize' (or use --masks). Train, test and calibration

@@ -51,8 +51,15 @@ def command(out_dir, samples_dir, force, epochs, minutes, device):
     finally:
         for ctx in bars:
             ctx.__exit__(None, None, None)
+    render_demo(res)
+
+
+def render_demo(res) -> None:
+    """The demo's summary: steps, the classifier's rates, the route table, the battery and the outputs."""
+    from geonav_cli import units
+
     click.echo("")
-    echo_table(["step", "seconds"], [(k, round(v, 1)) for k, v in res.seconds.items()]
+    echo_table(["step", "time s"], [(k, units.seconds(v)) for k, v in res.seconds.items()]
                + [(k, "kept") for k in res.skipped], title="steps")
     m = res.metrics
     if m:
@@ -62,19 +69,19 @@ def command(out_dir, samples_dir, force, epochs, minutes, device):
                    f"balanced accuracy {_pct(m.get('balanced_accuracy'))}, ECE after calibration "
                    f"{_fmt_list(m.get('ece_after'))}")
     click.echo("")
-    echo_table(["leg", "length_m", "cost", "time_s", "energy_kj", "low-confidence", "high-cost"],
-               [(lg["name"], lg["length_m"], lg["cost"], lg["time_s"], lg["energy_kj"],
-                 f"{100 * lg['share_low_confidence']:.1f}%", f"{100 * lg['share_high_cost']:.1f}%")
-                for lg in res.legs + [res.route]], title="route")
+    echo_table(units.ROUTE_HEADERS,
+               [units.route_row(lg["name"], lg["length_m"], lg["cost"], lg["time_s"], lg["energy_kj"],
+                                lg["share_low_confidence"], lg["share_high_cost"]) for lg in res.legs + [res.route]],
+               title="route")
     r = res.route
-    click.echo(f"battery: needs {r['energy_kj']:.0f} kJ of {r['usable_kj']:.0f} kJ usable -> "
-               f"{'OK' if r['battery_ok'] else 'NOT ENOUGH'}")
+    click.echo(units.battery_line(r["energy_kj"], r["usable_kj"], r["battery_kj"], r["battery_ok"]))
     click.echo("")
     echo_table(["output", "file"], sorted(res.files.items()), title=f"outputs in {res.out_dir}")
 
 
 def _pct(v):
-    return "n/a" if v is None else f"{100 * float(v):.1f}%"
+    from geonav_cli.units import percent
+    return percent(v)
 
 
 def _fmt_list(v):

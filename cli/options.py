@@ -64,6 +64,17 @@ def as_options(text: str) -> str:
     return PARAM_REF.sub(lambda m: flag_for(m.group(1)), str(text))
 
 
+_said_deprecated: set[str] = set()
+
+
+def deprecated_alias(old: str, new: str) -> None:
+    """Say once per process that option ``old`` is now ``new`` (old spellings work for one release)."""
+    if old not in _said_deprecated:
+        _said_deprecated.add(old)
+        click.echo(f"note: {old} is now {new}; {old} still works in this release and will be removed in the next",
+                   err=True)
+
+
 def class_options(f):
     """--class-field/--classes/--label/--buffer-m/--all-touched, shared by rasterize and dataset."""
     f = click.option("--all-touched", is_flag=True, help="Burn every pixel a polygon touches (default: pixel centres).")(f)
@@ -164,11 +175,10 @@ class Progress:
                 emit_event("progress", step=self.desc, done=_finite(done * self.scale),
                            total=_finite(total * self.scale), unit=self.unit)
             return
-        from tqdm import tqdm
         if self._bar is None:
-            self._bar = tqdm(total=total * self.scale, desc=self.desc, unit=self.unit, unit_scale=False,
+            self._bar = _bar_class()(total=total * self.scale, desc=self.desc, unit=self.unit, unit_scale=False,
                              dynamic_ncols=True, leave=False, disable=None,
-                             bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} {unit} [{elapsed}<{remaining}, {rate_fmt}]")
+                             bar_format=BAR_FORMAT)
         self._bar.n = done * self.scale
         self._bar.refresh()
 
@@ -176,6 +186,27 @@ class Progress:
         if self._bar is not None:
             self._bar.close()
             self._bar = None
+
+
+#: the progress bar: counts by geonav_cli.units.progress_number, then elapsed, time left and rate
+BAR_FORMAT = "{l_bar}{bar}| {done_fmt}/{total_count_fmt} {unit} [{elapsed}<{remaining}, {rate_fmt}]"
+
+
+def _bar_class():
+    """tqdm with the counts formatted by :func:`geonav_cli.units.progress_number` (no exponents)."""
+    from tqdm import tqdm
+
+    from geonav_cli.units import progress_number
+
+    class _Bar(tqdm):
+        @property
+        def format_dict(self):
+            d = super().format_dict
+            d["done_fmt"] = progress_number(d["n"], d["total"])
+            d["total_count_fmt"] = "?" if d["total"] is None else progress_number(d["total"], d["total"])
+            return d
+
+    return _Bar
 
 
 @contextlib.contextmanager
@@ -205,8 +236,11 @@ def echo_table(headers: Sequence[str], rows: Sequence[Sequence], *, title: str |
 
 
 def _fmt(v) -> str:
+    # numbers with a unit are formatted by the caller (geonav_cli.units); a bare float keeps 4 decimals
+    # (shares and rates 0..1), thousands grouped, the same in every row of a column
     if isinstance(v, float):
-        return f"{v:.4f}" if abs(v) < 1000 else f"{v:,.0f}"
+        from geonav_cli.units import fixed
+        return fixed(v, 4)
     return str(v)
 
 

@@ -44,7 +44,7 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
                                    crs=raster_crs, quicklook_path=quicklook, progress=cb)
     g = summary.grid
     epsg = g.crs.to_epsg()
-    click.echo(f"wrote {summary.out_path}: {g.height}x{g.width} px, {format_resolution(g)}, "
+    click.echo(f"wrote {summary.out_path}: {g.width}x{g.height} px, {format_resolution(g)}, "
                f"{'EPSG:%d' % epsg if epsg else g.crs.name}, bands {', '.join(summary.class_names)}, labelled")
     echo_table(["class", "polygons", "pixels", "fraction"], summary.table_rows(),
                title=f"pixel fractions of {summary.valid_pixels} valid pixels"

@@ -118,16 +118,12 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, pre
 
 
 def render_route(summary, *, title: str) -> None:
-    r = summary.route
-    def row(name, length_m, cost, time_s, energy_kj, low, high):
-        return [name, f"{length_m:.2f}", f"{cost:.2f}", f"{time_s / 60.0:.2f}", f"{energy_kj:.2f}",
-                f"{low:.1%}", f"{high:.1%}"]
+    from geonav_cli import units
 
-    rows = [row(lg.index, lg.length_m, lg.cost, lg.time_s, lg.energy_kj, lg.share_low_confidence,
-                lg.share_high_cost) for lg in r.legs]
-    rows.append(row("all", r.total("length_m"), r.total("cost"), r.total("time_s"), r.total("energy_kj"),
-                    r.share("share_low_confidence"), r.share("share_high_cost")))
-    echo_table(["leg", "length_m", "cost", "time_min", "energy_kj", "low_conf", "high_cost"], rows, title=title)
-    verdict = "suffices" if r.battery_ok else "DOES NOT suffice"
-    click.echo(f"battery: {r.total('energy_kj'):.1f} kJ needed of {r.usable_kj:.1f} kJ usable "
-               f"({r.battery_kj:.0f} kJ minus reserve): {verdict}")
+    r = summary.route
+    rows = [units.route_row(lg.index, lg.length_m, lg.cost, lg.time_s, lg.energy_kj, lg.share_low_confidence,
+                            lg.share_high_cost) for lg in r.legs]
+    rows.append(units.route_row("all", r.total("length_m"), r.total("cost"), r.total("time_s"), r.total("energy_kj"),
+                                r.share("share_low_confidence"), r.share("share_high_cost")))
+    echo_table(units.ROUTE_HEADERS, rows, title=title)
+    click.echo(units.battery_line(r.total("energy_kj"), r.usable_kj, r.battery_kj, r.battery_ok))

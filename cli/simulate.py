@@ -42,9 +42,9 @@ def command(model, image, truth, labels_crs, class_field, classes, label_files, 
     """Simulate a robot driving MODEL's map of IMAGE, with TRUTH labels as the ground it perceives.
 
     \b
-      lrnav-geo simulate ma.lrnav 22978945_15.tif buildings_22978945_15.gpkg --class-field class
-        --classes 1=building --background other --profile mission.toml --crs EPSG:26986
-        --start 232130,902280 --goal 232330,902150 -o sim/
+      lrnav-geo simulate ma.lrnav 22978945_15.tif buildings_22978945_15.gpkg --class-field class \\
+        --classes 1=building --background other --profile mission.toml --crs EPSG:26986 \\
+        --start 229118.8,894540.3 --goal 229318.8,894470.3 -o sim/
 
     Prints the regret of each drive (update, perceive-only, static, oracle) and the per-cycle table.
     """
@@ -66,14 +66,18 @@ def command(model, image, truth, labels_crs, class_field, classes, label_files, 
         res = simulate_mission(model, image, truth, opts, profile=profile, start=parse_xy(start, "start"),
                                goal=parse_xy(goal, "goal"), via=[parse_xy(v, "via") for v in via], crs=crs,
                                out_dir=out_dir, background=background, config=cfg, progress=cb)
+    from geonav_cli import units
+
     s = res.summary
-    rows = [[m, s["true_cost"][m], f"{s['regret'][m]:.1%}", s["hazard_pixels"][m], s["length_m"][m],
-             "yes" if s["reached"][m] else "no"] for m in ("update", "perceive_only", "static", "oracle")]
+    rows = [[m, units.cost(s["true_cost"][m]), units.percent(s["regret"][m]), units.count(s["hazard_pixels"][m]),
+             units.metres(s["length_m"][m]), "yes" if s["reached"][m] else "no"]
+            for m in ("update", "perceive_only", "static", "oracle")]
     echo_table(["drive", "true cost", "regret", "hazard px", "length m", "reached"], rows,
-               title=f"mission: {s['cycles']} cycle(s), optimal true cost {s['optimal_true_cost']:.1f}")
-    cyc = [[c["cycle"], c["distance_m"], c["true_cost_so_far"], c["replan_s"], c.get("blocks_reclassified", 0),
-            "-" if not c.get("rate_before") else f"{c['rate_before']['rate']:.3f}",
-            "-" if not c.get("rate_after") else f"{c['rate_after']['rate']:.3f}"] for c in res.drives["update"].cycles]
+               title=f"mission: {s['cycles']} cycle(s), optimal true cost {units.cost(s['optimal_true_cost'])}")
+    cyc = [[c["cycle"], units.metres(c["distance_m"]), units.cost(c["true_cost_so_far"]), units.seconds(c["replan_s"]),
+            units.count(c.get("blocks_reclassified", 0)),
+            "-" if not c.get("rate_before") else units.percent(c["rate_before"]["rate"]),
+            "-" if not c.get("rate_after") else units.percent(c["rate_after"]["rate"])] for c in res.drives["update"].cycles]
     echo_table(["cycle", "distance m", "true cost", "replan s", "blocks", "rate before", "rate after"], cyc,
                title="per cycle (update drive; rates of the map on the ground perceived in the cycle)")
     click.echo(f"wrote {res.outputs['summary']}, {res.outputs['track']}, {res.outputs['cycles_csv']}, "

@@ -27,5 +27,5 @@ def command(band_files, output, names):
     refuse_overwrite({"output": output}, {"a band file": list(band_files)})
     name_list = None if names is None else [n.strip() for n in names.split(",")]
     res = stack_band_files(band_files, output, names=name_list)
-    click.echo(f"wrote {res.path}: {res.height}x{res.width} px, {len(res.band_names)} bands "
+    click.echo(f"wrote {res.path}: {res.width}x{res.height} px, {len(res.band_names)} bands "
                f"({', '.join(res.band_names)}), {res.dtype}")

@@ -42,7 +42,7 @@ def command(model, labels, image, labels_crs, class_field, classes, label_files,
     """Fine-tune MODEL on new LABELS of --image; keep a balanced memory; recalibrate.
 
     \b
-      lrnav-geo update ma.lrnav survey.gpkg --image 22978945_15.tif --class-field class
+      lrnav-geo update ma.lrnav survey.gpkg --image 22978945_15.tif --class-field class \\
         --classes 1=building --background other -o ma2.lrnav --memory robot_memory.npz
 
     Prints the rates (per class, combined, balanced accuracy) before and after on the new labels'
@@ -67,6 +67,8 @@ def command(model, labels, image, labels_crs, class_field, classes, label_files,
                      count=count, split=split_text, background=background, raster_crs=raster_crs, seed=seed)
     names = s.bundle.class_names
     chips = s.memory.meta.get("architecture") == "context"
+    from geonav_cli import units
+
     unit = "chips" if chips else "patterns"
     rows = []
     for part, label in (("new_labels", "new labels (held out)"), ("memory", "memory (before this update)")):
@@ -78,8 +80,8 @@ def command(model, labels, image, labels_crs, class_field, classes, label_files,
                 rows.append([label, when, r["pixels"], *[("-" if r["recall"][n] is None else f"{100 * r['recall'][n]:.1f}%")
                                                          for n in names], f"{100 * r['balanced_accuracy']:.1f}%"])
             else:
-                rows.append([label, when, r["patterns"], *[r["rate"][n] for n in names], r["combined_rate"],
-                             r["balanced_accuracy"]])
+                rows.append([label, when, r["patterns"], *[units.percent(r["rate"][n]) for n in names],
+                             units.percent(r["combined_rate"]), units.percent(r["balanced_accuracy"])])
     if chips:
         echo_table(["pixels of", "model", "n", *[f"recall {n}" for n in names], "balanced acc."], rows,
                    title="pixel recall before and after the update")

@@ -1,6 +1,7 @@
 """The demo pipeline end to end on the bundled Massachusetts tile (small settings)."""
 import dataclasses
 import json
+import re
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from geonav.pipeline.demo import DemoPlan, default_samples_dir, run_demo
 
 
 @pytest.mark.slow
-def test_demo_runs_end_to_end_and_resumes(tmp_path, run_cli):
+def test_demo_runs_end_to_end_and_resumes(tmp_path, run_cli, capsys):
     plan = dataclasses.replace(DemoPlan(), epochs=1, minutes=0.2)
     out = tmp_path / "demo"
     res = run_demo(out, plan=plan, device="cpu")
@@ -32,6 +33,17 @@ def test_demo_runs_end_to_end_and_resumes(tmp_path, run_cli):
     zone = shape(json.loads(zone_file.read_text())["features"][0]["geometry"])
     line = LineString(np.c_[lon, lat])
     assert not line.intersects(zone)
+
+    # the summary the command prints: cli/units.py's one format
+    from geonav_cli.demo import render_demo
+    from table_format import assert_route_table, table
+    capsys.readouterr()
+    render_demo(res)
+    text = capsys.readouterr().out
+    assert [r[0] for r in assert_route_table(text)][-1] == "route"
+    assert all(re.fullmatch(r"\d{1,3}(,\d{3})*\.\d|kept", r[1]) for r in table(text, ["step", "time s"]))
+    assert re.search(r"^battery: [\d,]+\.\d kJ needed of [\d,]+\.\d kJ usable \([\d,]+\.\d kJ minus reserve\): "
+                     r"(suffices|DOES NOT suffice)$", text, re.M)
 
     # a rerun keeps every finished step
     steps = []

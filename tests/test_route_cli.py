@@ -11,6 +11,7 @@ import shapely
 from pyproj import Geod, Transformer
 
 from conftest import MA_IMAGE
+from table_format import assert_route_table
 
 UTM = "EPSG:32633"
 ORIGIN = (500000.0, 6000000.0)
@@ -75,15 +76,17 @@ def test_route_geojson_is_rfc7946_and_estimate_agrees(cost_tif, run_cli, tmp_pat
     g2 = gpd.read_file(gpkg)
     assert g2.crs.to_epsg() == 32633 and len(g2) == 3
     assert "battery" in stdout
-    # estimate: the same numbers as the route's properties
+    assert [r[0] for r in assert_route_table(stdout)] == ["1", "2", "all"]  # cli/units.py's one format
+    # estimate: the same numbers as the route's properties, in the same table
     code, est, err = run_cli("estimate", out, cost_tif)
     assert code == 0, err
-    table = {ln.split()[0]: ln.split() for ln in est.splitlines() if ln.split() and ln.split()[0] in ("1", "2", "all")}
+    table = {r[0]: r for r in assert_route_table(est)}
+    half = 0.05 + 1e-9  # one decimal printed: within half a unit of the last digit
     for key, f in (("1", legs[0]), ("2", legs[1]), ("all", whole)):
         length, cost, time_min, energy = (float(v.replace(",", "")) for v in table[key][1:5])
         p = f["properties"]
-        assert length == pytest.approx(p["length_m"], abs=0.01) and cost == pytest.approx(p["cost"], abs=0.01)
-        assert time_min == pytest.approx(p["time_s"] / 60, abs=0.01) and energy == pytest.approx(p["energy_kj"], abs=0.01)
+        assert length == pytest.approx(p["length_m"], abs=half) and cost == pytest.approx(p["cost"], abs=half)
+        assert time_min == pytest.approx(p["time_s"] / 60, abs=half) and energy == pytest.approx(p["energy_kj"], abs=half)
     p = whole["properties"]
     assert ("suffices" in est) and (("DOES NOT" in est) != p["battery_ok"])
 

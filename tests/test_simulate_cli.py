@@ -1,7 +1,9 @@
 """``lrnav-geo simulate`` on the Massachusetts sample tile; its summary recomputed independently."""
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import json
 
 import geopandas as gpd
@@ -36,11 +38,28 @@ def sim(tmp_path_factory):
     out = d / "out"
     args = ["simulate", model, MA_IMAGE, MA_LABELS, *TRUTH, "--profile", d / "mission.toml", "--crs", "EPSG:26986",
             "--start", "{},{}".format(*START), "--goal", "{},{}".format(*GOAL), *FAST, "-o", out]
+    printed = io.StringIO()
     try:
-        cli([str(a) for a in args])
+        with contextlib.redirect_stdout(printed):
+            cli([str(a) for a in args])
     except SystemExit as exc:
         assert not exc.code, exc
+    (d / "stdout.txt").write_text(printed.getvalue())
     return d, out
+
+
+def test_simulate_tables_follow_the_one_number_format(sim):
+    from table_format import NUM, PCT, table
+    text = (sim[0] / "stdout.txt").read_text()
+    drives = table(text, ["drive", "true cost", "regret", "hazard px", "length m", "reached"])
+    assert [r[0] for r in drives] == ["update", "perceive_only", "static", "oracle"]
+    for r in drives:
+        assert NUM[1].match(r[1]) and PCT.match(r[2]) and NUM[0].match(r[3]) and NUM[1].match(r[4]), r
+    cycles = table(text, ["cycle", "distance m", "true cost", "replan s", "blocks", "rate before", "rate after"])
+    assert cycles
+    for r in cycles:
+        assert NUM[1].match(r[1]) and NUM[1].match(r[2]) and NUM[1].match(r[3]) and NUM[0].match(r[4]), r
+        assert all(c == "-" or PCT.match(c) for c in r[5:]), r
 
 
 def _truth_cost():

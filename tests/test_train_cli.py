@@ -74,10 +74,20 @@ def test_train_evaluate_calibrate_end_to_end(run_cli, synth, model_a, tmp_path):
 
     other = tmp_path / "cdf.lrnav"
     before = model_a.read_bytes()
-    code, out, err = run_cli("calibrate", model_a, synth["A"], "--method", "cdf", "-o", other)
+    code, out, err = run_cli("calibrate", model_a, synth["A"], "--calibration", "cdf", "-o", other)
     assert code == 0, err
-    assert "ECE new cal" in out and model_a.read_bytes() == before
+    assert "ECE new cal" in out and model_a.read_bytes() == before and "note:" not in err
     assert load_model(other).calibration.method == "cdf"
+    # the old spelling still works for one release, said once
+    from geonav_cli import options
+    options._said_deprecated.clear()
+    old = tmp_path / "cdf_old.lrnav"
+    code, out, err = run_cli("calibrate", model_a, synth["A"], "--method", "cdf", "-o", old)
+    assert code == 0, err
+    assert err.count("note: --method is now --calibration") == 1 and load_model(old).calibration.method == "cdf"
+    code, out, err = run_cli("calibrate", model_a, synth["A"], "--method", "cdf", "--calibration", "bayes",
+                             "-o", tmp_path / "x.lrnav")
+    assert code == 1 and "--method cdf and --calibration bayes disagree" in err and not (tmp_path / "x.lrnav").exists()
     code, out, err = run_cli("calibrate", other, synth["A"])  # in place
     assert code == 0, err
     assert load_model(other).calibration.method == "bayes"

@@ -140,7 +140,7 @@ def output_shape(height: int, width: int, geometry: ModeGeometry) -> tuple[int, 
     (22, 12)
     """
     if height < geometry.mask_px or width < geometry.mask_px:
-        raise InputError(f"raster of {height}x{width} px is smaller than the network's "
+        raise InputError(f"raster of {width}x{height} px is smaller than the network's "
                          f"{geometry.mask_px}x{geometry.mask_px} window; use a larger image")
     if geometry.mode == "dense":
         return height, width
@@ -160,7 +160,7 @@ def output_grid(grid: RasterGrid, geometry: ModeGeometry) -> RasterGrid:
         If the raster is smaller than one P x P window.
     """
     if grid.height < geometry.mask_px or grid.width < geometry.mask_px:
-        raise InputError(f"raster of {grid.height}x{grid.width} px is smaller than the network's "
+        raise InputError(f"raster of {grid.width}x{grid.height} px is smaller than the network's "
                          f"{geometry.mask_px}x{geometry.mask_px} window; use a larger image")
     if geometry.mode == "dense":
         return grid

@@ -64,7 +64,7 @@ def grid_at_gsd(grid: RasterGrid, gsd_m: float) -> RasterGrid:
     width = int(math.ceil(grid.width * rx / nx - 1e-9))
     height = int(math.ceil(grid.height * ry / ny - 1e-9))
     if width < 1 or height < 1:
-        raise InputError(f"`gsd_m` {gsd_m} m leaves less than one pixel of the {grid.height}x{grid.width} image")
+        raise InputError(f"`gsd_m` {gsd_m} m leaves less than one pixel of the {grid.width}x{grid.height} image")
     t = grid.transform
     sx = math.copysign(nx, t.a)
     sy = math.copysign(ny, t.e)

@@ -48,7 +48,7 @@ def cut_patches(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, patch_px:
     if rows.size == 0:
         return np.empty((0, c, p, p), dtype=image.dtype)
     if rows.min() < half or cols.min() < half or rows.max() >= h - half or cols.max() >= w - half:
-        raise InputError(f"a patch centre lies closer than {half} px to the edge of the {h}x{w} image")
+        raise InputError(f"a patch centre lies closer than {half} px to the edge of the {w}x{h} image")
     view = np.lib.stride_tricks.sliding_window_view(image, (p, p), axis=(1, 2))  # (C, H-P+1, W-P+1, P, P)
     out = view[:, rows - half, cols - half]  # (C, N, P, P), a copy
     return np.ascontiguousarray(out.transpose(1, 0, 2, 3))

@@ -266,7 +266,7 @@ def read_window(dataset, window: Window, *, bands: Sequence[int], boundless: boo
     if inner.height == 0 or inner.width == 0:
         return out, valid
     if not boundless and inner != window:
-        raise InputError(f"window {window} extends outside the raster ({H}x{W})")
+        raise InputError(f"window {window} extends outside the raster ({W}x{H} px)")
     r0 = inner.row_off - window.row_off
     c0 = inner.col_off - window.col_off
     sl = (slice(r0, r0 + inner.height), slice(c0, c0 + inner.width))

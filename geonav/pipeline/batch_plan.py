@@ -104,7 +104,7 @@ class TileGroup:
         resampled = "" if self.native_grid is None else (
             f" (resampled from {self.native_grid.res[0]:g} m pixels to the model's {self.gsd_m:g} m GSD)")
         return (f"{self.label}: {len(self.tiles)} tile(s), {crs}, {self.grid.res[0]:g} m pixels{resampled}, "
-                f"{self.grid.height}x{self.grid.width} px mosaic, {self.area_km2:.3f} km²")
+                f"{self.grid.width}x{self.grid.height} px mosaic, {self.area_km2:.3f} km²")
 
     def inputs_key(self, tile: BatchTile, geometry: ModeGeometry) -> str:
         """Fingerprint of everything a tile's output depends on: the input tiles under its windows'

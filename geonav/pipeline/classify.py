@@ -452,7 +452,7 @@ def open_image_for(bundle: ModelBundle, image_path: str | os.PathLike, *, crs: s
                          f"match the model's {list(bundle.bands)}")
     need = bundle.net.arch.mask_px if is_context(bundle) else bundle.patch_px
     if grid.height < need or grid.width < need:
-        raise InputError(f"{path} is {grid.height}x{grid.width} px, smaller than the model's "
+        raise InputError(f"{path} is {grid.width}x{grid.height} px, smaller than the model's "
                          f"{need}x{need} window; use a larger image")
     return open_raster(path, bands=bundle.bands, crs=crs, gsd_m=gsd_m)
 
@@ -694,7 +694,7 @@ def classify_array(model: ModelBundle, pixels: np.ndarray, valid: np.ndarray | N
                         None, cb, total)
     if stats["valid_px"] == 0:
         p = engine.geometry.mask_px
-        raise InputError(f"no pixel of the {h}x{w} image has a whole {p}x{p} window "
+        raise InputError(f"no pixel of the {w}x{h} image has a whole {p}x{p} window "
                          f"of valid pixels, so nothing was classified; check `valid`", param="valid")
     return Probabilities(out, tuple(model.class_names))
 

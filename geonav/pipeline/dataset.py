@@ -207,20 +207,20 @@ def _load(pair: ImagePair, opts: ClassOptions, cfg: DatasetConfig) -> _Loaded:
     with open_raster(pair.image, bands=cfg.bands, crs=cfg.raster_crs, gsd_m=cfg.gsd_m) as src:
         grid = src.grid
         if grid.height < cfg.patch_px or grid.width < cfg.patch_px:
-            raise InputError(f"{pair.image} is {grid.height}x{grid.width} px, smaller than one {cfg.patch_px}x{cfg.patch_px} "
+            raise InputError(f"{pair.image} is {grid.width}x{grid.height} px, smaller than one {cfg.patch_px}x{cfg.patch_px} "
                              "patch; use a smaller `patch_px` or a larger image")
         labels = None
         if grid.height * grid.width > HUGE_IMAGE_PX:
             # a huge (often sparse) image: read only the labelled area, never the whole image
             if pair.labels is not None and is_mask_file(pair.labels):
-                raise InputError(f"{pair.image} is {grid.height}x{grid.width} px, too large to read whole; give vector "
+                raise InputError(f"{pair.image} is {grid.width}x{grid.height} px, too large to read whole; give vector "
                                  "labels (only their area is read) or cut the area out first: gdal_translate -srcwin")
             labels = read_labels(grid, path=pair.labels, class_field=opts.class_field, classes=opts.classes,
                                  label_files=opts.label_files, buffer_m=opts.buffer_m,
                                  buffer_field=opts.buffer_field, labels_crs=opts.labels_crs)
             win = _labelled_window(grid, labels.bounds, cfg.patch_px)
             if win.height * win.width > HUGE_IMAGE_PX:
-                raise InputError(f"{pair.image}: the labelled area is {win.height}x{win.width} px, too large to read at "
+                raise InputError(f"{pair.image}: the labelled area is {win.width}x{win.height} px, too large to read at "
                                  f"once (limit {HUGE_IMAGE_PX:,} px); split the labels into smaller areas, or cut the "
                                  f"image into pieces: gdal_translate -srcwin")
             log.info("%s is %dx%d px: reading only the labelled area, %dx%d px at row %d, col %d", pair.image,

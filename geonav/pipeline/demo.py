@@ -167,6 +167,7 @@ def run_demo(out_dir: str | os.PathLike, *, samples_dir: str | os.PathLike | Non
     res.legs = [lg.properties() for lg in route.legs]
     res.route["battery_ok"] = bool(route.battery_ok)
     res.route["usable_kj"] = float(route.usable_kj)
+    res.route["battery_kj"] = float(route.battery_kj)
     t0 = time.perf_counter()
     write_demo_figure(f["figure"], image, f["cost"], summary, exclusion)
     res.seconds["figure"] = time.perf_counter() - t0

@@ -528,7 +528,7 @@ def simulate_mission(model: str | os.PathLike, image: str | os.PathLike, truth: 
     with open_image_for(bundle, image, crs=raster_crs, gsd_m=plan.gsd_m) as src:
         grid = src.grid
         if grid.height * grid.width > config.max_pixels:
-            raise InputError(f"{image} is {grid.height}x{grid.width} px; simulate holds the image in memory and takes "
+            raise InputError(f"{image} is {grid.width}x{grid.height} px; simulate holds the image in memory and takes "
                              f"at most {config.max_pixels} px: clip it to the mission area first (gdal_translate -srcwin)")
         pixels, valid = read_window(src.dataset, grid.full_window(), bands=bundle.bands)
     labels = read_labels(grid, path=truth, class_field=opts.class_field, classes=opts.classes,
