@@ -121,7 +121,7 @@ def test_tiles_at_another_gsd_are_resampled_as_classify_resamples_the_merged_ima
     res = run_batch(tmp_path / "m2.lrnav", [str(root / "in" / "tiles")], d, profile=PROFILE, mode=mode,
                     tile_px=tile_px, scheduler=cluster)
     assert res.ok and sorted(res.done) == ["t00", "t01", "t10", "t11"], res.failed
-    assert re.search(r"resampled from 0\.999\d* m pixels to the model's 2 m GSD\), 80x100 px", res.groups[0])
+    assert re.search(r"resampled from 0\.999\d* m pixels to the model's 2 m GSD\), 100x80 px", res.groups[0])
     classify_image(load_model(tmp_path / "m2.lrnav"), merged, tmp_path / "ref.tif", mode=mode, tile_px=tile_px,
                    device="cpu", quicklook=False)
     a, got = read_bits(tmp_path / "ref.tif"), read_bits(d / "probs.vrt")
