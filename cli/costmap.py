@@ -9,12 +9,12 @@ from geonav_cli.options import echo_pricing, progress
 @click.command(name="costmap")
 @click.argument("probs", type=click.Path(dir_okay=False))
 @click.option("--profile", type=click.Path(dir_okay=False), default=None,
-              help="Mission profile TOML with [cost.weights] per class (default: the thesis's urban weights).")
+              help="Mission profile TOML with [cost.weights] per class (default: each class's default weight by name, e.g. building 30, other -25; see docs/profiles.md).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Cost GeoTIFF to write (float32 cost per metre, NaN nodata), .qml and .png beside it.")
 @click.option("--block", "block_px", type=int, default=512, show_default=True, help="Block side in pixels.")
 @click.option("--compress", type=click.Choice(["zstd", "deflate"]), default="zstd", show_default=True,
-              help="GeoTIFF compression (with predictor); deflate for readers with GDAL older than 2.3.")
+              help="GeoTIFF compression (uint8 outputs with a predictor, float32 COGs without); deflate for readers with GDAL older than 2.3.")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the quicklook PNG.")
 @click.option("--risk", type=float, default=None, metavar="LAMBDA",
               help="Risk-averse cost: expected cost + LAMBDA standard deviations of the cost (default: the "
