@@ -190,7 +190,7 @@ def _open(scheduler, tls, w, t, tt, dashboard, *, connect_timeout: float):
             except TimeoutError:
                 client.close()
                 raise ClusterError(f"the Dask scheduler {scheduler} has no worker; start one with "
-                                   f"'dask worker {scheduler} --nthreads 1'") from None
+                                   f"'dask worker {scheduler}' (one thread per worker)") from None
             info = client.scheduler_info()
         ws = info.get("workers", {}).values()
         return client, (scheduler, len(ws), sum(x.get("nthreads", 1) for x in ws)), None
