@@ -72,14 +72,16 @@ def test_fast_equals_dense_at_window_centres_and_is_georeferenced_there(tmp_path
 def test_block_size_does_not_change_a_byte(tmp_path, bundle, engines, image, mode, blocks):
     path, _ = image
     outs = []
-    for b in blocks:
-        res = classify_image(bundle, path, tmp_path / f"p{b}.tif", mode=mode, block_px=b, engine=engines[mode],
-                             cost_path=tmp_path / f"c{b}.tif", cost_profile=PROFILE)
-        outs.append(((tmp_path / f"p{b}.tif").read_bytes(), (tmp_path / f"c{b}.tif").read_bytes(), res.n_blocks))
+    for b in blocks:  # one folder per run, same names: the cost file records its probabilities' file name
+        d = tmp_path / f"b{b}"
+        d.mkdir()
+        res = classify_image(bundle, path, d / "p.tif", mode=mode, block_px=b, engine=engines[mode],
+                             cost_path=d / "c.tif", cost_profile=PROFILE)
+        outs.append(((d / "p.tif").read_bytes(), (d / "c.tif").read_bytes(), res.n_blocks))
     assert outs[0][2] > outs[1][2] > outs[2][2] == 1
     assert all(o[:2] == outs[0][:2] for o in outs)
-    a, prof, desc, t, crs = read_all(tmp_path / f"p{blocks[0]}.tif")
-    b, prof2, desc2, t2, crs2 = read_all(tmp_path / f"p{blocks[-1]}.tif")
+    a, prof, desc, t, crs = read_all(tmp_path / f"b{blocks[0]}" / "p.tif")
+    b, prof2, desc2, t2, crs2 = read_all(tmp_path / f"b{blocks[-1]}" / "p.tif")
     assert np.array_equal(a, b, equal_nan=True) and desc == desc2 == CLASSES and t == t2 and crs == crs2
 
 

@@ -135,7 +135,9 @@ def test_a_sparse_bigtiff_costs_its_data_and_equals_the_same_run_on_a_copy_where
     assert res["sparse"].n_blocks == res["copy"].n_blocks - res["copy"].empty_blocks
     for kind in ("probs", "cost"):
         with rasterio.open(tmp_path / f"sparse.{kind}.tif") as s, rasterio.open(tmp_path / f"copy.{kind}.tif") as c:
-            assert s.shape == (3072, 3072) and c.shape == (384, 384) and s.transform == c.transform
+            # the fast mode's output grid of an N px side is the same function of N for both (stride 4)
+            assert s.transform == c.transform and s.shape[0] == s.shape[1] and c.shape[0] == c.shape[1]
+            assert (12288 - 4 * s.shape[0]) == (1536 - 4 * c.shape[0]), (s.shape, c.shape)
             a = s.read(window=RioWindow(0, 0, c.width, c.height))
             np.testing.assert_array_equal(a.view(np.uint32), c.read().view(np.uint32))
             cov = data_coverage(s)  # the output is sparse too: only blocks near the data were written

@@ -156,10 +156,12 @@ class GeoTiffWriter:
             raise InputError(f"writing {data.shape[0]} bands into a {self.count}-band file")
         window = window or self.grid.full_window()
         data = data.astype(self.dtype, copy=False)
-        if self.skip_empty and _all_nodata(data, self.nodata):
-            return  # a block of nodata is left unwritten: it reads as nodata (SPARSE_OK), in overviews too
-        self.written_px += window.height * window.width
-        self._ds.write(data, window=window.to_rasterio())
+        empty = self.skip_empty and _all_nodata(data, self.nodata)
+        if not empty:  # a block of nodata is left unwritten at full resolution: it reads as nodata (SPARSE_OK)
+            self.written_px += window.height * window.width
+            self._ds.write(data, window=window.to_rasterio())
+        # its overview pixels are still made (a few of them), so that the file's bytes do not depend on how
+        # the grid was cut into blocks (blocks outside the data never reach this writer at all)
         if self._block_ovr is not None:
             if self._block_ovr.accepts(window):
                 self._block_ovr.add(data, window)
