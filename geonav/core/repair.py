@@ -46,7 +46,7 @@ import numpy as np
 
 from geonav.core.astar import (DIRECTIONS_8, DIRECTIONS_16, PAD, SearchResult, _NO_PARENT, _Pool, _ST_EXPANDED,
                                _ST_USED, _astar_kernel, _heur, _per_row, _step_lengths, _trace)
-from geonav.core.bound import prepare_grid
+from geonav.core.bound import _finite_range, _rounded_down, prepare_grid
 from geonav.errors import InputError, NoRouteError
 
 log = logging.getLogger(__name__)
@@ -544,7 +544,7 @@ class _Bound:
         self.gb = (goal[0] // k + 1, goal[1] // k + 1)
         self.w = self._weights(padded)
         hb, wb = self.w.shape
-        lo, hi = _w_range(self.w)
+        lo, hi = _finite_range(self.w)
         self.width = lo * self.scale if hi >= lo else 1.0
         self.dist = np.full(hb * wb, np.inf)
         self.par = np.full(hb * wb, 255, dtype=np.uint8)
@@ -554,7 +554,7 @@ class _Bound:
             self.cap *= 4
             self.dist[:] = np.inf
             self.par[:] = 255
-        self.h = _rounded(self.dist).reshape(hb, wb)
+        self.h = _rounded_down(self.dist).reshape(hb, wb)
 
     def _weights(self, padded):
         t, b, l, r = self.open_sides
@@ -576,26 +576,8 @@ class _Bound:
             self.cap *= 4  # the queue's pool was too small: the repair restarts from its seeds (still exact)
             seeds = _tree_invalidate(w.ravel(), self.scale, hb, wb, self.gb[0], self.gb[1], self.dist, self.par,
                                      seeds, self.diag)
-        self.h = _rounded(self.dist).reshape(hb, wb)
+        self.h = _rounded_down(self.dist).reshape(hb, wb)
         return int(seeds.size)
-
-
-@nb.njit(cache=True)
-def _w_range(w):
-    lo, hi = np.inf, -np.inf
-    for v in w.ravel():
-        if v < np.inf:
-            lo = min(lo, v)
-            hi = max(hi, v)
-    return float(lo), float(hi)
-
-
-@nb.njit(cache=True)
-def _rounded(dist):
-    out = np.empty(dist.shape[0], dtype=np.float32)
-    for i in range(dist.shape[0]):  # float32, rounded down: stays a lower bound (as coarse_bound)
-        out[i] = np.float32(dist[i] * (1.0 - 1e-6))
-    return out
 
 
 @nb.njit(cache=True)
