@@ -94,6 +94,28 @@ def lonlat(img: str, r: int, c: int):
         return Transformer.from_crs(ds.crs, "EPSG:4326", always_xy=True).transform(x, y)
 
 
+def snap_passable(cost_path: str, lon: float, lat: float, radius: int = 64):
+    """The centre of the passable cost pixel nearest to (lon, lat): a corner of the scene may be a
+    building the profile makes impassable (a hazard limit), which no router can start on."""
+    import rasterio
+    from pyproj import Transformer
+    with rasterio.open(cost_path) as ds:
+        x, y = Transformer.from_crs("EPSG:4326", ds.crs, always_xy=True).transform(lon, lat)
+        r, c = ds.index(x, y)
+        r0, c0 = max(r - radius, 0), max(c - radius, 0)
+        win = rasterio.windows.Window(c0, r0, min(2 * radius + 1, ds.width - c0), min(2 * radius + 1, ds.height - r0))
+        a = ds.read(1, window=win, masked=True)
+        ok = ~np.ma.getmaskarray(a) & np.isfinite(a.filled(np.nan))
+        if ok[r - r0, c - c0]:
+            return lon, lat
+        rr, cc = np.nonzero(ok)
+        if rr.size == 0:
+            raise SystemExit(f"no passable pixel within {radius} px of ({lon}, {lat}) in {cost_path}")
+        i = int(np.argmin((rr - (r - r0)) ** 2 + (cc - (c - c0)) ** 2))
+        x2, y2 = ds.xy(int(rr[i]) + r0, int(cc[i]) + c0)
+        return Transformer.from_crs(ds.crs, "EPSG:4326", always_xy=True).transform(x2, y2)
+
+
 def cpu_name() -> str:
     try:
         text = Path("/proc/cpuinfo").read_text()
@@ -122,6 +144,7 @@ def run_case(name, model, img, tmp, start_rc, goal_rc, mode, block_px, figure=No
     res = classify_image(bundle, img, probs, mode=mode, cost_path=cost, cost_profile=prof.cost, engine=eng,
                          quicklook=False)
     t_cls = time.perf_counter() - t0
+    s, g = snap_passable(cost, *s), snap_passable(cost, *g)
     ref = route_on_raster(cost, start=s, goal=g, profile=prof)
     t_base = time.perf_counter() - t0
     t0 = time.perf_counter()

@@ -129,3 +129,41 @@ def test_bad_changes_are_refused():
         rs.set_costs(6, 6, np.full((2, 2), np.inf, np.float32))
     with pytest.raises(InputError, match="eps"):
         rs.run(eps=0.5)
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_the_bound_repair_stays_exact_when_most_blocks_are_searched_again(seed):
+    """Rounds on a grid whose bound has more blocks to search again than its queue's first pool holds
+    (the case of a 5000 px scene): the repaired bound equals a fresh one and every round's cost equals a
+    fresh search's (a pool that ran out mid-repair once left blocks with too-high bounds: inexact routes)."""
+    from scipy import ndimage
+
+    from geonav.core.repair import _Bound
+    rng = np.random.default_rng(seed)
+    N, B = 1000, 64
+    smooth = ndimage.gaussian_filter(rng.standard_normal((N, N)), 6)
+    true = np.where(smooth > 0.02, 60.0, 12.0 + 8.0 * rng.random((N, N))).astype(np.float32)
+    s, t = (N // 5, N // 5), (N - N // 5, N - N // 6)
+    cur = np.full((N, N), 7.5, np.float32)
+    for r, c in (s, t):
+        sl = (slice(r // B * B, (r // B + 1) * B), slice(c // B * B, (c // B + 1) * B))
+        cur[sl] = true[sl]
+    rs = RepairableSearch(cur.copy(), s, t, c_floor=7.5)
+    seeds_max = 0
+    for _ in range(60):
+        got, ref = rs.run(), search(cur, s, t, c_floor=7.5)
+        _same(got, ref)
+        b = rs._bound
+        fresh = _Bound(rs.padded, 2, N, N, rs.k, rs.goal, 1.0, rs.c_lo, 1, rs.open_sides)
+        np.testing.assert_array_equal(b.h, fresh.h)
+        seeds_max = max(seeds_max, rs.stats.bound_blocks)
+        blocks = {(int(a) // B, int(c) // B) for a, c in zip(*path_cells(got.path[:, 0], got.path[:, 1]))}
+        new = [(i, j) for i, j in blocks
+               if not np.array_equal(cur[i * B:(i + 1) * B, j * B:(j + 1) * B], true[i * B:(i + 1) * B, j * B:(j + 1) * B])]
+        if not new:
+            break
+        for i, j in new:
+            sl = (slice(i * B, (i + 1) * B), slice(j * B, (j + 1) * B))
+            cur[sl] = true[sl]
+            rs.set_costs(i * B, j * B, true[sl])
+    assert seeds_max > (1 << 14), seeds_max  # the case this test is about: more than the first pool

@@ -549,11 +549,7 @@ class _Bound:
         self.dist = np.full(hb * wb, np.inf)
         self.par = np.full(hb * wb, 255, dtype=np.uint8)
         self.cap = max(1 << 14, 64 * (hb + wb))
-        while not _tree_dijkstra(self.w.ravel(), self.scale, hb, wb, self.gb[0], self.gb[1], self.width,
-                                 self.dist, self.par, self.cap, self.diag, np.zeros(0, np.int64)):
-            self.cap *= 4
-            self.dist[:] = np.inf
-            self.par[:] = 255
+        self._full(self.w)
         self.h = _rounded_down(self.dist).reshape(hb, wb)
 
     def _weights(self, padded):
@@ -571,13 +567,25 @@ class _Bound:
             return 0
         seeds = _tree_invalidate(w.ravel(), self.scale, hb, wb, self.gb[0], self.gb[1], self.dist, self.par, changed,
                                  self.diag)
-        while not _tree_dijkstra(w.ravel(), self.scale, hb, wb, self.gb[0], self.gb[1], self.width, self.dist,
-                                 self.par, self.cap, self.diag, seeds):
-            self.cap *= 4  # the queue's pool was too small: the repair restarts from its seeds (still exact)
-            seeds = _tree_invalidate(w.ravel(), self.scale, hb, wb, self.gb[0], self.gb[1], self.dist, self.par,
-                                     seeds, self.diag)
+        self.cap = max(self.cap, 2 * int(seeds.size) + 64 * (hb + wb))
+        if not _tree_dijkstra(w.ravel(), self.scale, hb, wb, self.gb[0], self.gb[1], self.width, self.dist,
+                              self.par, self.cap, self.diag, seeds):
+            # The queue's pool ran out mid-way: blocks relaxed but not yet settled hold distances that are
+            # too high and look valid, so no repair from there is exact. Search the blocks again from the
+            # goal with a larger pool.
+            self._full(w)
         self.h = _rounded_down(self.dist).reshape(hb, wb)
         return int(seeds.size)
+
+    def _full(self, w) -> None:
+        hb, wb = w.shape
+        while True:
+            self.dist[:] = np.inf
+            self.par[:] = 255
+            if _tree_dijkstra(w.ravel(), self.scale, hb, wb, self.gb[0], self.gb[1], self.width, self.dist, self.par,
+                              self.cap, self.diag, np.zeros(0, np.int64)):
+                return
+            self.cap *= 4
 
 
 @nb.njit(cache=True)
