@@ -56,7 +56,16 @@ CLI = [sys.executable, "-m", "geonav_cli.main"]
 
 
 def timed(cmd: list[str], **kw) -> dict:
-    """Run a command; its wall time, user+system CPU and peak RSS (MB), from ``wait4``."""
+    """Run a command; its wall time, user+system CPU (from ``wait4``) and peak RSS (MB).
+
+    The peak RSS comes from ``/usr/bin/time -f %M`` where it exists: ``wait4``'s ``ru_maxrss`` of a child
+    forked from this (large) process counts this process's pages at the fork, so it only ever grows."""
+    import tempfile
+    rss_file = None
+    if os.path.exists("/usr/bin/time"):
+        fd, rss_file = tempfile.mkstemp(prefix="bench_rss_")
+        os.close(fd)
+        cmd = ["/usr/bin/time", "-f", "%M", "-o", rss_file, *cmd]
     t0 = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, text=True, **kw)
     out, err = "", ""
@@ -73,7 +82,15 @@ def timed(cmd: list[str], **kw) -> dict:
     out, err = "".join(bufs["out"]), "".join(bufs["err"])
     if p.returncode != 0:
         raise SystemExit(f"{' '.join(map(str, cmd))} failed ({p.returncode}):\n{out[-2000:]}\n{err[-3000:]}")
-    return {"wall_s": time.perf_counter() - t0, "cpu_s": ru.ru_utime + ru.ru_stime, "rss_mb": ru.ru_maxrss / 1024,
+    rss_mb = ru.ru_maxrss / 1024
+    if rss_file:
+        try:
+            rss_mb = int(Path(rss_file).read_text().split()[-1]) / 1024
+        except (OSError, ValueError, IndexError):
+            pass
+        finally:
+            os.remove(rss_file)
+    return {"wall_s": time.perf_counter() - t0, "cpu_s": ru.ru_utime + ru.ru_stime, "rss_mb": rss_mb,
             "out": out, "err": err}
 
 

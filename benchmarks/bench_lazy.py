@@ -201,6 +201,9 @@ def main() -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--models", default=None, help="folder to keep the trained models in and reuse them from")
     ap.add_argument("--figure", default=None, help="copy the short route's coverage quicklook here")
+    ap.add_argument("--route-px", type=int, default=None,
+                    help="the short route's extent in image px each way (default 0.44 x --side; fix it, e.g. 2200, "
+                         "and raise --side to see how the ratio falls as the image grows around the same route)")
     args = ap.parse_args()
     import torch
     torch.set_num_threads(args.threads)
@@ -209,7 +212,7 @@ def main() -> int:
     block = args.block or (128 if args.mode == "dense" else 64)
     side = args.side
     # ~2.5 km route at 0.8 m (3125 px) inside the scene, scaled with --side (5000 px -> 2200 px each way)
-    d = int(round(side * 0.44))
+    d = args.route_px or int(round(side * 0.44))
     r0 = int(side * 0.2)
     short = ((r0, r0 + int(side * 0.04)), (r0 + d, r0 + d))
     diag = ((20, 20), (side - 21, side - 21))
