@@ -146,6 +146,11 @@ def render_lazy_report(rep: dict) -> None:
         est = rep["classify_all_estimate_s"]
         click.echo(f"classifying all {rep['blocks_total']} blocks at this run's rate ({rep['classify_s_per_block']:.3f} s "
                    f"per block) would take about {est:.1f} s before routing: this run took {rep['seconds'] / est:.2f}x that")
+        if rep["seconds"] > est and rep["classified_share"] > 0.2:
+            click.echo("note: classifying everything first would have been faster here: this route's search had to look "
+                       "at much of the image; for routes that cross most of an image, run classify --cost once and "
+                       "route on the cost raster (route --model pays off when the image is much larger than the "
+                       "route's surroundings)")
 
 
 def render_route(summary, *, title: str) -> None:

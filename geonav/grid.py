@@ -195,6 +195,33 @@ class RasterGrid:
         steps = ground_steps(self, self.full_window() if window is None else window)
         return steps.dx_m.copy(), steps.dy_m.copy()
 
+    def search_step_lengths_m(self) -> tuple[np.ndarray, np.ndarray]:
+        """The per-row step lengths the router searches with: :meth:`step_lengths_m` of the whole grid,
+        each replaced by its mean where its rows differ by less than :data:`SEARCH_STEP_TOLERANCE`
+        (relative; 1 cm per km).
+
+        Rows whose lengths differ only in the 7th digit (a conformal projection's scale factor across a
+        tile) break the exact ties of uniform ground: the exact search then finds ever so slightly
+        cheaper paths over and over and expanded a 1 Mpx Massachusetts state-plane raster 50 times per
+        pixel (57.8 M expansions against 0.3 M with one length). The routes' lengths, costs and times
+        are measured with the exact geodesic step lengths either way (:meth:`segment_lengths_m`); only
+        the search's choice between paths within 1e-5 of each other is affected.
+
+        Examples
+        --------
+        >>> import rasterio.transform
+        >>> g = RasterGrid(100, 100, rasterio.transform.from_origin(230000, 900000, 1, 1), "EPSG:26986")
+        >>> dx, dy = g.step_lengths_m()
+        >>> bool(dx.max() > dx.min()), bool(np.ptp(g.search_step_lengths_m()[0]) == 0)
+        (True, True)
+        """
+        dx, dy = self.step_lengths_m()
+        for a in (dx, dy):
+            lo, hi = float(a.min()), float(a.max())
+            if hi - lo <= SEARCH_STEP_TOLERANCE * lo:
+                a[:] = float(a.mean())
+        return dx, dy
+
     def segment_lengths_m(self, rows, cols) -> np.ndarray:
         """Ground (geodesic) length in metres between consecutive pixel centres ``(rows[i], cols[i])``.
 
@@ -248,6 +275,8 @@ class GroundSteps:
 #: columns sampled per row to average the scale along a row; rows measured exactly up to this many,
 #: beyond it on evenly spaced rows with linear interpolation in between (the scale is smooth).
 _COL_SAMPLES = 9
+#: Relative spread of the per-row step lengths below which the router searches with one length (1 cm per km)
+SEARCH_STEP_TOLERANCE = 1e-5
 _ROW_SAMPLES = 8193
 
 

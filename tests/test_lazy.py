@@ -158,8 +158,11 @@ def test_repaired_rounds_equal_restarted_rounds_and_the_full_route(seed, connect
         assert np.array_equal(r.rows, ref.rows) and np.array_equal(r.cols, ref.cols)
         for a, b in zip(r.legs, ref.legs):
             assert (a.length_m, a.time_s, a.energy_kj) == pytest.approx((b.length_m, b.time_s, b.energy_kj), rel=1e-9)
-    if eps == 1.0:  # the same rounds, the same blocks
-        assert np.array_equal(lazy.known, old.known)
+    # both classified every block the route crosses (which other blocks an intermediate round's route
+    # crossed depends on how each search breaks exact ties between equally cheap paths)
+    for lz in (lazy, old):
+        rr, cc = path_cells(got.rows, got.cols)
+        assert lz.known[rr // 16, cc // 16].all()
     assert stats.rounds == len(stats.per_round) >= 2
     wp_blocks = len({(r // 16, c // 16) for r, c in wp})
     assert lazy.known.sum() == wp_blocks + sum(r["new_blocks"] for r in stats.per_round)
@@ -188,3 +191,19 @@ def test_the_ordinary_router_uses_the_floor_a_classified_cost_raster_records(mak
     plain = make_geotiff(np.full((8, 8), 7.0, np.float32), name="plain.tif")
     with rasterio.open(plain) as ds:
         assert _cost_floor(ds, 1.0) == 1.0
+
+
+def test_step_lengths_that_differ_in_the_seventh_digit_do_not_multiply_the_search():
+    """A state-plane raster's rows differ in ground length by ~1e-7 (the scale factor): searched with those
+    lengths, the exact ties of uniform ground break and the search re-expanded each pixel many times (a
+    lazy first round on the Massachusetts tile: 57.8 M expansions for 1.06 M pixels). The router searches
+    with one length when the rows differ by less than 1 cm per km."""
+    grid = RasterGrid(600, 700, Affine(1.0, 0, 230000.0, 0, -1.0, 905000.0), CRS.from_epsg(26986))
+    dx, _ = grid.step_lengths_m()
+    assert 0 < np.ptp(dx) / dx.min() < 1e-5  # the case: rows really differ, by less than the tolerance
+    floor = np.full((600, 700), 7.5, np.float32)
+    route = plan_route(grid, [(550, 40), (60, 650)], _full_patch(floor))
+    assert route.legs[0].expanded < 0.5 * floor.size
+    # the lengths the route reports are still the geodesic ones
+    assert route.total("length_m") == pytest.approx(float(grid.segment_lengths_m(route.rows, route.cols).sum()),
+                                                    rel=1e-12)

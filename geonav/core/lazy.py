@@ -434,7 +434,7 @@ def _leg_repaired(grid: RasterGrid, a, b, lazy: LazyCost, zones_of, i: int, leg_
                   mobility, c_unknown: float, max_full_px: int, stats: LazyStats, eps: float = 1.0) -> Leg:
     """One leg: one search, repaired after every round's classification and continued in grown windows."""
     from geonav.core.repair import RepairableSearch
-    dx_all, dy_all = grid.step_lengths_m()
+    dx_all, dy_all = grid.search_step_lengths_m()
     spread = ground_steps(grid, grid.full_window()).spread
     step_floor = (float(dx_all.min()) * (1 - spread), float(dy_all.min()) * (1 - spread))
     whole = grid.height * grid.width <= max_full_px

@@ -249,7 +249,7 @@ def plan_route(grid: RasterGrid, waypoints: Sequence[tuple[int, int]], load: Cal
     if len(waypoints) < 2:
         raise InputError("a route needs at least a start and a goal")
     names = list(names) if names is not None else [f"waypoint {i}" for i in range(len(waypoints))]
-    dx_all, dy_all = grid.step_lengths_m()
+    dx_all, dy_all = grid.search_step_lengths_m()
     spread_all = ground_steps(grid, grid.full_window()).spread
     # lower bounds of the step lengths anywhere in the raster (for windows' certification)
     step_floor = (float(dx_all.min()) * (1 - spread_all), float(dy_all.min()) * (1 - spread_all))

@@ -123,7 +123,7 @@ class _World:
         self.truth_idx, self.true_cost, self.hazard = truth_idx, true_cost, hazard
         self.prof, self.weights, self.cfg = prof, weights, cfg
         self.norm = None  # (mean, std) the image is normalised by (prepare_input); None: the model's own
-        self.dx, self.dy = grid.step_lengths_m()
+        self.dx, self.dy = grid.search_step_lengths_m()
         d = float(min(self.dx.min(), self.dy.min()))
         self.margin_px = int(math.ceil(cfg.margin_m / d))
         self._stores: dict = {}
