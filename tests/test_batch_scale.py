@@ -115,6 +115,90 @@ def test_fast_headers_are_what_rasterio_reads(tmp_path, make_geotiff):
     assert isinstance(heads[4], HeaderError) and "bad.tif" in heads[4].message
 
 
+def _gdal_header(path):
+    """A file's header as GDAL gives it (rasterio), the oracle of the XML reader."""
+    with rasterio.open(path) as ds:
+        t = ds.transform
+        return dict(shape=(ds.height, ds.width), transform=(t.a, t.b, t.c, t.d, t.e, t.f), crs=ds.crs.to_wkt(),
+                    count=ds.count, dtype=ds.dtypes[0], nodata=repr(ds.nodatavals[0]),
+                    band_nodata=len({repr(v) for v in ds.nodatavals}),
+                    ci=tuple(c.name.capitalize() for c in ds.colorinterp),
+                    files=tuple(os.path.abspath(f) for f in ds.files[1:]))
+
+
+def test_vrt_headers_read_from_their_xml_are_the_headers_gdal_reads(tmp_path, monkeypatch):
+    """The VRT tiles' headers come from their XML (no GDAL open, past the first of each SRS): for VRTs of
+    many kinds (ours with a mask band, colour names, per-band nodata, NaN, absolute, relative and
+    missing sources, ``../`` names) they are what GDAL reads; a sidecar .aux.xml goes through GDAL."""
+    import geonav.io.headers as hd
+    from xml.sax.saxutils import escape
+    from geonav.io.rasters import open_raster
+    from geonav.io.vrt import VrtSource, write_vrt
+    merged, tiles = _grid_tiles(tmp_path / "g", 1, 2)
+    with open_raster(merged) as src:
+        grid = src.grid
+    with rasterio.open(merged) as ds:
+        wkt = ds.crs.to_wkt()
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    paths = [write_vrt(tmp_path / "ours_mask.vrt", grid, [VrtSource(tiles[0], Window(0, 0, 420, 240))], count=3,
+                       dtype="uint8", mask_from_sources=True, color_interp=["Red", "Green", "Blue"]),
+             write_vrt(tmp_path / "ours_nan.vrt", grid, [VrtSource("g/t00.tif", Window(0, 0, 420, 240), relative=True)],
+                       count=3, dtype="float32", nodata=float("nan"), band_names=["a", "b", "c"])]
+
+    def tile(name, body_per_band, *, count=3, dtype="Byte", gt=None, srs=escape(wkt), folder=tmp_path):
+        gt = gt or "236000.5, 1.0, 0.0, 900000.25, 0.0, -1.0"
+        bands = "".join(f'<VRTRasterBand dataType="{dtype}" band="{b}">{body_per_band(b)}</VRTRasterBand>'
+                        for b in range(1, count + 1))
+        p = folder / name
+        p.write_text(f'<VRTDataset rasterXSize="64" rasterYSize="48"><SRS>{srs}</SRS>'
+                     f"<GeoTransform>{gt}</GeoTransform>{bands}</VRTDataset>\n")
+        return str(p)
+
+    def src(fname, rel, b):
+        return (f'<SimpleSource><SourceFilename relativeToVRT="{rel}">{fname}</SourceFilename><SourceBand>{b}'
+                f'</SourceBand><SrcRect xOff="0" yOff="0" xSize="64" ySize="48"/><DstRect xOff="0" yOff="0" '
+                f'xSize="64" ySize="48"/></SimpleSource>')
+    paths += [
+        tile("rel.vrt", lambda b: "<NoDataValue>255</NoDataValue>" + src("g/merged.tif", 1, b)),
+        tile("rel2.vrt", lambda b: "<NoDataValue>255</NoDataValue>" + src("g/merged.tif", 1, b)),
+        tile("abs.vrt", lambda b: src(tiles[1], 0, b) + "<ColorInterp>gray</ColorInterp>", count=1),
+        tile("missing.vrt", lambda b: f"<NoDataValue>{b}</NoDataValue>" + src("nothere.tif", 1, b)),
+        tile("up.vrt", lambda b: src("../g/t01.tif", 1, b) + src("../g/t00.tif", 1, b), folder=sub),
+        tile("u16.vrt", lambda b: f"<NoDataValue>{-9999 if b == 1 else 65535}</NoDataValue><ColorInterp>Alpha</ColorInterp>"
+             + src("g/merged.tif", 1, b), dtype="UInt16", count=2),
+        tile("i16.vrt", lambda b: f"<NoDataValue>{-9999 - b}</NoDataValue>" + src("g/merged.tif", 1, b), dtype="Int16"),
+        tile("epsg.vrt", lambda b: src("g/merged.tif", 1, b), srs="EPSG:26986",
+             gt="236000.5,1.0,0.0,900000.25,0.0,-1.0"),
+        tile("epsg2.vrt", lambda b: src("g/merged.tif", 1, b), srs="EPSG:26986",
+             gt="236010.5,1.0,0.0,900000.25,0.0,-1.0"),
+    ]
+    side = tile("sidecar.vrt", lambda b: "<NoDataValue>255</NoDataValue>" + src("g/merged.tif", 1, b))
+    (tmp_path / "sidecar.vrt.aux.xml").write_text(
+        '<PAMDataset><PAMRasterBand band="1"><NoDataValue>7</NoDataValue></PAMRasterBand></PAMDataset>')
+    paths.append(side)
+    hd._SRS_WKT.clear()
+    first = hd.read_headers(paths, threads=1)  # the first VRT of each SRS through GDAL, the others from XML
+    opened = []
+    real_open = rasterio.open
+
+    def counted(p, *a, **k):
+        opened.append(os.path.basename(str(p)))
+        return real_open(p, *a, **k)
+    monkeypatch.setattr(rasterio, "open", counted)
+    again = hd.read_headers(paths, threads=1)  # every SRS known now: only the sidecar's VRT and a nodata
+    monkeypatch.undo()                           # its band type cannot hold (-9999 in UInt16) open in GDAL
+    assert opened == ["u16.vrt", "sidecar.vrt"]
+    for p, a, b in zip(paths, first, again):
+        want = _gdal_header(p)
+        for h in (a, b):
+            got = dict(shape=(h.height, h.width), transform=h.transform, crs=h.crs_wkt, count=h.count, dtype=h.dtype,
+                       nodata=repr(h.nodata), band_nodata=h.band_nodata, ci=h.color_interp, files=h.source_files)
+            assert got == want, p
+        assert a.vrt_sources == b.vrt_sources and a.stat == b.stat == (os.stat(p).st_size, os.stat(p).st_mtime_ns)
+    assert [h.vrt_sources for h in again[:4]] == [1, 1, 1, 1] and again[paths.index(str(sub / "up.vrt"))].is_mosaic
+
+
 def test_the_tiles_under_a_window_are_those_a_scan_finds():
     from geonav.pipeline.batch_plan import TileIndex, _overlaps
     rng = np.random.default_rng(0)

@@ -12,6 +12,14 @@ GeoTIFF; more: a *mosaic*). Three things made reading them slow at country scale
 * headers are cached by file identity (path, size, modification time): a rerun takes an unchanged
   file's header from the manifest instead of opening it (:func:`stat_key`).
 
+* a one-source VRT tile's header is read from its XML (:func:`_vrt_header`) rather than through a
+  GDAL open (which costs about ten times as much): the VRT format spells out every field a header
+  needs. The CRS is the one exception: the first VRT of each ``<SRS>`` text is opened with GDAL and the
+  WKT GDAL gives for it is reused for the others with the same text, so the headers are the ones GDAL
+  gives. Anything the XML reader does not cover (GCPs, a VRT subclass, an unknown band type or colour
+  name, a sidecar ``.aux.xml``/``.ovr``/``.msk`` that could override a field, a ``/vsi`` or driver-prefixed
+  source) goes through GDAL as before.
+
 Nothing here builds a ``pyproj.CRS`` per file: files that share a WKT share one CRS, parsed once by
 the caller.
 """
@@ -126,27 +134,114 @@ def stat_key(path: str) -> tuple[int, int] | None:
     return (int(st.st_size), int(st.st_mtime_ns))
 
 
-def _vrt_sources(path: str) -> int:
-    """Number of sources of a VRT's first band (0 when it cannot be parsed: GDAL decides later)."""
+def _vrt_root(path: str):
+    """The parsed XML of a VRT, or None when it cannot be parsed (GDAL decides later)."""
     try:
-        root = ET.parse(path).getroot()
+        return ET.parse(path).getroot()
     except (ET.ParseError, OSError):
-        return 0
-    band = root.find("VRTRasterBand")
+        return None
+
+
+def _vrt_sources(root) -> int:
+    """Number of sources of a VRT's first band (0 when it cannot be parsed: GDAL decides later)."""
+    band = root.find("VRTRasterBand") if root is not None else None
     if band is None:
         return 0
     return sum(1 for e in band if e.tag.endswith("Source"))
 
 
+#: GDAL's band type names (a VRT's ``dataType``) -> numpy names, as rasterio reports them
+_VRT_DTYPES = {"Byte": "uint8", "Int8": "int8", "UInt16": "uint16", "Int16": "int16", "UInt32": "uint32",
+               "Int32": "int32", "UInt64": "uint64", "Int64": "int64", "Float32": "float32", "Float64": "float64"}
+_INT_RANGES = {"uint8": (0, 255), "int8": (-128, 127), "uint16": (0, 65535), "int16": (-32768, 32767),
+               "uint32": (0, 2 ** 32 - 1), "int32": (-2 ** 31, 2 ** 31 - 1), "uint64": (0, 2 ** 64 - 1),
+               "int64": (-2 ** 63, 2 ** 63 - 1)}
+#: GDAL's colour interpretation names (case-insensitive in a VRT) -> what :func:`_read_one` records
+_VRT_COLORS = {n: n.capitalize() for n in ("undefined", "gray", "palette", "red", "green", "blue", "alpha", "hue",
+                                           "saturation", "lightness", "cyan", "magenta", "yellow", "black")}
+#: a VRT's ``<SRS>`` (text and attributes) -> the WKT GDAL gives for it, learnt from the first VRT of that SRS
+#: that GDAL opened (bounded: a batch has a handful of CRSs)
+_SRS_WKT: dict[tuple, str] = {}
+_SRS_WKT_MAX = 256
+
+
+def _srs_key(root) -> tuple | None:
+    srs = root.find("SRS")
+    if srs is None or not (srs.text or "").strip():
+        return None
+    return (srs.text, tuple(sorted(srs.attrib.items())))
+
+
+def _vrt_header(path: str, st: tuple[int, int], root) -> RasterHeader | None:
+    """A VRT's header from its XML, as GDAL reads it; None where GDAL must decide (see the module docstring)."""
+    if root is None or root.tag != "VRTDataset" or root.get("subClass") or root.find("GCPList") is not None:
+        return None
+    key = _srs_key(root)
+    wkt = _SRS_WKT.get(key) if key is not None else None
+    gt = root.findtext("GeoTransform")
+    bands = root.findall("VRTRasterBand")
+    if wkt is None or gt is None or not bands:
+        return None
+    if any(os.path.exists(path + ext) for ext in (".aux.xml", ".ovr", ".msk")):
+        return None
+    try:
+        height, width = int(root.get("rasterYSize")), int(root.get("rasterXSize"))
+        parts = gt.split(",")
+        if len(parts) != 6:
+            return None
+        c, a, b, f, d, e = (float(v) for v in parts)
+        dtypes = [_VRT_DTYPES[bd.get("dataType")] for bd in bands]
+        nodatas = []
+        for bd in bands:
+            nd = bd.findtext("NoDataValue")
+            v = None if nd is None else float(nd)
+            lo_hi = _INT_RANGES.get(dtypes[0])
+            if v is not None and lo_hi is not None and not (math.isfinite(v) and v == int(v)
+                                                            and lo_hi[0] <= v <= lo_hi[1]):
+                return None  # a value the band type cannot hold: what GDAL and rasterio make of it, they decide
+            nodatas.append(v)
+        ci = tuple(_VRT_COLORS[(bd.findtext("ColorInterp") or "Undefined").strip().lower()] for bd in bands)
+    except (KeyError, TypeError, ValueError):
+        return None
+    if (a, b, c, d, e, f) == (1.0, 0.0, 0.0, 0.0, 1.0, 0.0):  # GDAL's default: a raster without a geotransform
+        return None
+    base = os.path.dirname(path)
+    files: list[str] = []
+    seen: set[str] = set()
+    for bd in bands:
+        for src in bd:
+            if not src.tag.endswith("Source"):
+                continue
+            el = src.find("SourceFilename")
+            name = el.text if el is not None else None
+            if not name:
+                continue
+            if name.startswith("/vsi") or ":" in name:
+                return None
+            full = os.path.abspath(os.path.join(base, name) if el.get("relativeToVRT") == "1" else name)
+            if full not in seen:
+                seen.add(full)
+                files.append(full)
+    distinct = {("nan" if v is not None and math.isnan(v) else v) for v in nodatas}
+    return RasterHeader(path, height, width, (a, b, c, d, e, f), wkt, len(bands), dtypes[0], nodatas[0],
+                        len(distinct), ci, 0, _vrt_sources(root), tuple(files), st)
+
+
 def _read_one(path: str) -> RasterHeader | HeaderError:
     import warnings
-
-    import rasterio
-    from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 
     st = stat_key(path)
     if st is None:
         return HeaderError(path, f"{path}: no such file; check the path")
+    root = _vrt_root(path) if path.lower().endswith(".vrt") else None
+    if root is not None:
+        head = _vrt_header(path, st, root)
+        if head is not None:
+            return head
+
+    import rasterio
+    from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", NotGeoreferencedWarning)
@@ -157,11 +252,17 @@ def _read_one(path: str) -> RasterHeader | HeaderError:
                 ci = tuple(c.name.capitalize() if c is not None else "" for c in (ds.colorinterp or ()))
                 is_vrt = ds.driver == "VRT"
                 files = tuple(os.path.abspath(f) for f in ds.files[1:]) if is_vrt else ()
+                if is_vrt and root is None:  # a VRT named otherwise
+                    root = _vrt_root(path)
                 gcps = len(ds.gcps[0]) if not crs or ds.transform.is_identity else 0
                 t = ds.transform
                 head = RasterHeader(path, ds.height, ds.width, (t.a, t.b, t.c, t.d, t.e, t.f), crs, ds.count,
                                     ds.dtypes[0] if ds.count else "uint8", None if nd is None else float(nd),
-                                    len(nodatas), ci, gcps, _vrt_sources(path) if is_vrt else 0, files, st)
+                                    len(nodatas), ci, gcps, _vrt_sources(root) if is_vrt else 0, files, st)
+            if is_vrt and crs is not None and root is not None and len(_SRS_WKT) < _SRS_WKT_MAX:
+                key = _srs_key(root)
+                if key is not None:
+                    _SRS_WKT.setdefault(key, crs)
     except RasterioIOError as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         return HeaderError(path, f"{path}: GDAL cannot open it as a raster ({first}); the file may be damaged "
