@@ -238,23 +238,33 @@ PLAN_CHILD = r'''
 import json, os, sys, time
 sys.path.insert(0, {root!r})
 t0 = time.perf_counter()
+c0 = time.process_time()
+cpu = {{}}
 from geonav.core.blocks import ModeGeometry
 from geonav.io.manifest import expand_inputs
 from geonav.io.vrt import VrtSource, write_vrt
 from geonav.io.tileindex import TileRow, write_tile_index
 from geonav.pipeline.batch_plan import plan_groups, write_group_mosaic
 t_import = time.perf_counter() - t0
+cpu['import'] = time.process_time() - c0
 t = time.perf_counter()
+c = time.process_time()
 paths = expand_inputs(["@" + {lst!r}])
 t_expand = time.perf_counter() - t
+cpu['expand'] = time.process_time() - c
 geometry = ModeGeometry("fast", 29, 64)
 t = time.perf_counter()
+c = time.process_time()
 groups, bad = plan_groups(paths, geometry)
 t_plan = time.perf_counter() - t
+cpu['plan'] = time.process_time() - c
 t = time.perf_counter()
+c = time.process_time()
 n_keys = sum(len(g.inputs_key(tl, geometry)) > 0 for g in groups for tl in g.tiles)
 t_keys = time.perf_counter() - t
+cpu['keys'] = time.process_time() - c
 t = time.perf_counter()
+c = time.process_time()
 out = {out!r}
 os.makedirs(out, exist_ok=True)
 for g in groups:
@@ -265,7 +275,9 @@ for g in groups:
     write_vrt(os.path.join(out, "cost.vrt"), g.out_grid, [VrtSource("tiles/" + tl.name + ".cost.tif", tl.out_window,
               relative=True) for tl in g.tiles], count=1, dtype="float32", nodata=float("nan"), band_names=["cost_per_m"])
 t_vrt = time.perf_counter() - t
+cpu['vrt'] = time.process_time() - c
 t = time.perf_counter()
+c = time.process_time()
 rows = []
 for g in groups:
     wkt, tr = g.grid.crs.to_wkt(), g.grid.transform
@@ -276,9 +288,10 @@ for g in groups:
         rows.append(TileRow(tl.name, tl.source, g.label, (x0, y0, x1, y1), wkt, "ok", 1.0))
 write_tile_index(os.path.join(out, "tiles.gpkg"), rows)
 t_gpkg = time.perf_counter() - t
+cpu['gpkg'] = time.process_time() - c
 print(json.dumps(dict(tiles=sum(len(g.tiles) for g in groups), groups=len(groups), import_s=t_import,
                       expand_s=t_expand, plan_s=t_plan, keys_s=t_keys, vrts_s=t_vrt, gpkg_s=t_gpkg,
-                      vrt_mb=sum(os.path.getsize(os.path.join(out, f)) for f in os.listdir(out)
+                      cpu_s=cpu, vrt_mb=sum(os.path.getsize(os.path.join(out, f)) for f in os.listdir(out)
                                  if f.endswith(".vrt")) / 2 ** 20)))
 '''
 

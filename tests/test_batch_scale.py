@@ -259,6 +259,15 @@ def test_keying_every_tile_of_a_large_plan_tests_a_bounded_number_of_windows_per
     monkeypatch.setattr(bp, "_overlaps", counted)
     keys = {t.name: g.inputs_key(t, geometry) for t in g.tiles}
     assert len(set(keys.values())) == 2500 and calls[0] <= 25 * 2500
+    # the key is the SHA-256 of this document's JSON (hashed in parts): a brute-force halo scan as its deps
+    import hashlib
+    for t in g.tiles[::97] + g.tiles[-1:]:
+        need = g.need_window(t, geometry)
+        doc = {"deps": sorted((u.name, g.fingerprint(u.name)) for u in g.tiles if real(u.window, need)),
+               "out_window": [t.out_window.row_off, t.out_window.col_off, t.out_window.height, t.out_window.width],
+               "out_transform": list(g.out_grid.transform)[:6], "out_shape": list(g.out_grid.shape),
+               "crs": g.grid.crs.to_wkt(), "mosaic": None, "geometry": ["fast", 29, 64]}
+        assert keys[t.name] == hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
     # each tile's dependencies: exactly the tiles under its halo (a brute-force scan as the oracle)
     t = g.tiles[51]
     need = g.need_window(t, geometry)

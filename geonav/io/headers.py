@@ -172,7 +172,43 @@ def _srs_key(root) -> tuple | None:
     return (srs.text, tuple(sorted(srs.attrib.items())))
 
 
-def _vrt_header(path: str, st: tuple[int, int], root) -> RasterHeader | None:
+class _Seen:
+    """What reading many VRTs of few folders repeats, done once per call of :func:`read_headers`: each
+    folder's file names (for the sidecar test) and each source name resolved to an absolute path."""
+
+    def __init__(self, list_folders: bool = True) -> None:
+        self.list_folders = list_folders
+        self.folders: dict[str, frozenset[str] | None] = {}
+        self.names: dict[tuple[str, str, bool], str | None] = {}
+
+    def has_sidecar(self, path: str) -> bool:
+        folder, base = os.path.split(path)
+        names = self.folders.get(folder, ()) if self.list_folders else None
+        if names == ():
+            try:
+                names = frozenset(os.listdir(folder))
+            except OSError:
+                names = None
+            self.folders[folder] = names
+        if names is None:
+            return any(os.path.exists(path + ext) for ext in _SIDECARS)
+        return any(base + ext in names for ext in _SIDECARS)
+
+    def source(self, folder: str, name: str, relative: bool) -> str | None:
+        key = (folder, name, relative)
+        full = self.names.get(key, "")
+        if full == "":
+            full = None if name.startswith("/vsi") or ":" in name else \
+                os.path.abspath(os.path.join(folder, name) if relative else name)
+            self.names[key] = full
+        return full
+
+
+#: files beside a raster that GDAL reads (and that may override what its own header says)
+_SIDECARS = (".aux.xml", ".ovr", ".msk")
+
+
+def _vrt_header(path: str, st: tuple[int, int], root, seen: _Seen | None = None) -> RasterHeader | None:
     """A VRT's header from its XML, as GDAL reads it; None where GDAL must decide (see the module docstring)."""
     if root is None or root.tag != "VRTDataset" or root.get("subClass") or root.find("GCPList") is not None:
         return None
@@ -182,7 +218,8 @@ def _vrt_header(path: str, st: tuple[int, int], root) -> RasterHeader | None:
     bands = root.findall("VRTRasterBand")
     if wkt is None or gt is None or not bands:
         return None
-    if any(os.path.exists(path + ext) for ext in (".aux.xml", ".ovr", ".msk")):
+    seen = seen or _Seen(list_folders=False)
+    if seen.has_sidecar(path):
         return None
     try:
         height, width = int(root.get("rasterYSize")), int(root.get("rasterXSize"))
@@ -207,7 +244,6 @@ def _vrt_header(path: str, st: tuple[int, int], root) -> RasterHeader | None:
         return None
     base = os.path.dirname(path)
     files: list[str] = []
-    seen: set[str] = set()
     for bd in bands:
         for src in bd:
             if not src.tag.endswith("Source"):
@@ -216,18 +252,17 @@ def _vrt_header(path: str, st: tuple[int, int], root) -> RasterHeader | None:
             name = el.text if el is not None else None
             if not name:
                 continue
-            if name.startswith("/vsi") or ":" in name:
+            full = seen.source(base, name, el.get("relativeToVRT") == "1")
+            if full is None:
                 return None
-            full = os.path.abspath(os.path.join(base, name) if el.get("relativeToVRT") == "1" else name)
-            if full not in seen:
-                seen.add(full)
+            if full not in files:
                 files.append(full)
     distinct = {("nan" if v is not None and math.isnan(v) else v) for v in nodatas}
     return RasterHeader(path, height, width, (a, b, c, d, e, f), wkt, len(bands), dtypes[0], nodatas[0],
                         len(distinct), ci, 0, _vrt_sources(root), tuple(files), st)
 
 
-def _read_one(path: str) -> RasterHeader | HeaderError:
+def _read_one(path: str, seen: _Seen | None = None) -> RasterHeader | HeaderError:
     import warnings
 
     st = stat_key(path)
@@ -235,7 +270,7 @@ def _read_one(path: str) -> RasterHeader | HeaderError:
         return HeaderError(path, f"{path}: no such file; check the path")
     root = _vrt_root(path) if path.lower().endswith(".vrt") else None
     if root is not None:
-        head = _vrt_header(path, st, root)
+        head = _vrt_header(path, st, root, seen)
         if head is not None:
             return head
 
@@ -299,6 +334,22 @@ def read_headers(paths: Sequence[str], *, cached: Callable[[str], RasterHeader |
             out[i] = h
         else:
             todo.append(i)
+    done = len(paths) - len(todo)
+    if todo:  # VRTs first, in this thread: parsing their XML holds the GIL (threads would only contend for it)
+        seen = _Seen()
+        rest = []
+        with rasterio.Env(**GDAL_FAST_OPEN):
+            for i in todo:
+                if paths[i].lower().endswith(".vrt"):
+                    out[i] = _read_one(paths[i], seen)
+                    done += 1
+                    if progress is not None and done % 256 == 0:
+                        progress(done, len(paths))
+                else:
+                    rest.append(i)
+        if progress is not None and len(rest) < len(todo):
+            progress(done, len(paths))
+        todo = rest
     if todo:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         n = threads or max(1, min(4, cores))
@@ -309,7 +360,6 @@ def read_headers(paths: Sequence[str], *, cached: Callable[[str], RasterHeader |
             with rasterio.Env(**GDAL_FAST_OPEN):
                 return [(i, _read_one(paths[i])) for i in batch]
 
-        done = len(paths) - len(todo)
         if n == 1 or len(batches) == 1:
             results: Iterable = map(run, batches)
         else:

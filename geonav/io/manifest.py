@@ -22,6 +22,7 @@ import json
 import logging
 import os
 import re
+import stat
 from typing import Iterable, Sequence
 
 from geonav.errors import InputError
@@ -30,7 +31,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["file_sha256", "file_fingerprint", "read_manifest", "ManifestWriter", "expand_inputs", "RASTER_EXTENSIONS",
            "remove_stale_temporaries", "prepare_outdir", "scratch_folder", "output_matches", "output_record",
-           "FingerprintCache"]
+           "FingerprintCache", "RealPaths"]
 
 #: file endings taken from folders given as INPUT
 RASTER_EXTENSIONS = (".tif", ".tiff")
@@ -74,11 +75,20 @@ class FingerprintCache:
     def __init__(self, known: dict[str, tuple[tuple[int, int], str]] | None = None) -> None:
         self.known = dict(known or {})
         self.computed = 0
+        self._stats: dict[str, tuple[int, int] | None] = {}
+
+    def stat(self, path: str) -> tuple[int, int] | None:
+        """:func:`geonav.io.headers.stat_key` of ``path``, taken once per cache (one plan): the files a
+        plan reads, e.g. the one source of 10^5 VRT tiles, are stat'ed once."""
+        if path in self._stats:
+            return self._stats[path]
+        from geonav.io.headers import stat_key
+        st = self._stats[path] = stat_key(path)
+        return st
 
     def get(self, path: str, stat: tuple[int, int] | None = None) -> str:
         """The fingerprint of ``path`` (``"missing"`` when it cannot be read)."""
-        from geonav.io.headers import stat_key
-        st = stat if stat is not None else stat_key(path)
+        st = stat if stat is not None else self.stat(path)
         if st is None:
             return "missing"
         old = self.known.get(path)
@@ -270,6 +280,23 @@ def _reopen_truncated(f, path: str, pos: int):
     return g
 
 
+class RealPaths:
+    """``os.path.realpath`` of many absolute paths in few folders: each folder resolved once, a file itself
+    only when it is a link (one ``lstat`` per file instead of one per path component)."""
+
+    def __init__(self) -> None:
+        self.folders: dict[str, str] = {}
+
+    def __call__(self, path: str) -> str:
+        folder, name = os.path.split(path)
+        if not name or name in (".", "..") or os.path.islink(path):
+            return os.path.realpath(path)
+        real = self.folders.get(folder)
+        if real is None:
+            real = self.folders[folder] = os.path.realpath(folder)
+        return os.path.join(real, name)
+
+
 def expand_inputs(items: Sequence[str]) -> list[str]:
     """Expand batch INPUT arguments into raster file paths (absolute, in order, without duplicates).
 
@@ -284,10 +311,11 @@ def expand_inputs(items: Sequence[str]) -> list[str]:
     """
     out: list[str] = []
     seen: set[str] = set()
+    real = RealPaths()
 
     def add(p: str) -> None:
         p = os.path.abspath(p)
-        key = os.path.realpath(p)
+        key = real(p)
         if key not in seen:
             seen.add(key)
             out.append(p)
@@ -314,7 +342,13 @@ def expand_inputs(items: Sequence[str]) -> list[str]:
                     raise InputError(f"{lst} line {n}: {exc}") from None
             return
         path = item if os.path.isabs(item) else os.path.join(base, item)
-        if os.path.isdir(path):
+        try:
+            mode = os.stat(path).st_mode
+        except (OSError, ValueError):
+            mode = 0
+        if stat.S_ISREG(mode):  # the common case first (a list of 10^5 files): one stat per file
+            add(path)
+        elif stat.S_ISDIR(mode):
             found = sorted(p for p in glob.glob(os.path.join(glob.escape(path), "**", "*"), recursive=True)
                            if p.lower().endswith(RASTER_EXTENSIONS) and os.path.isfile(p))
             if not found:
@@ -327,8 +361,6 @@ def expand_inputs(items: Sequence[str]) -> list[str]:
                 raise InputError(f"{item}: the pattern matches no file; check it (quote it so the shell leaves it to us)")
             for p in found:
                 add(p)
-        elif os.path.isfile(path):
-            add(path)
         else:
             raise InputError(f"{item}: no such file, folder or pattern; check the path")
 

@@ -36,9 +36,10 @@ from typing import Callable
 
 from geonav.config import CostProfile
 from geonav.errors import InputError, OutputError
-from geonav.io.headers import RasterHeader, stat_key
-from geonav.io.manifest import (FingerprintCache, ManifestWriter, expand_inputs, file_sha256, output_matches,
-                                prepare_outdir, read_manifest, remove_stale_temporaries, scratch_folder)
+from geonav.io.headers import RasterHeader
+from geonav.io.manifest import (FingerprintCache, ManifestWriter, RealPaths, expand_inputs, file_sha256,
+                                output_matches, prepare_outdir, read_manifest, remove_stale_temporaries,
+                                scratch_folder)
 from geonav.pipeline.batch_plan import TileGroup, plan_groups, tile_order, write_group_mosaic
 from geonav.pipeline.batch_tiles import TileJob
 
@@ -282,7 +283,8 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
         groups, unreadable = plan_groups(paths, geometry, gsd_m=bundle.gsd_m if resample else None,
                                          cached_header=known_headers.get, fp_cache=fps, headers_out=headers)
         real_out = os.path.realpath(outdir) + os.sep
-        inside = [p for p in paths if os.path.realpath(p).startswith(real_out)]
+        real = RealPaths()
+        inside = [p for p in paths if real(p).startswith(real_out)]
         if inside:
             raise InputError(f"input {inside[0]} lies inside the output folder {outdir}; choose an `outdir` apart "
                              f"from the inputs", param="outdir")
@@ -558,7 +560,8 @@ def _known_inputs(records: dict[str, dict], runs: list[dict]) -> tuple[dict[str,
         if isinstance(r.get("crs"), dict):
             wkts.update(r["crs"])
     headers: dict[str, RasterHeader] = {}
-    known: dict[str, tuple[tuple[int, int], str]] = {}
+    cache = FingerprintCache()
+    known = cache.known
     for rec in records.values():
         if not isinstance(rec, dict):
             continue
@@ -568,7 +571,7 @@ def _known_inputs(records: dict[str, dict], runs: list[dict]) -> tuple[dict[str,
             known[path] = ((int(fp[0]), int(fp[1])), str(fp[2]))
         h = rec.get("header")
         if isinstance(path, str) and isinstance(h, dict):
-            st = stat_key(path)
+            st = cache.stat(path)  # once: the fingerprint below compares the same stat
             try:
                 if st is not None and tuple(h["st"]) == st:
                     headers[path] = RasterHeader.from_record(path, h, wkts.get(h.get("crs")) if h.get("crs") else None)
@@ -576,7 +579,7 @@ def _known_inputs(records: dict[str, dict], runs: list[dict]) -> tuple[dict[str,
                 continue
     # a header whose CRS is not in the table cannot be used (it would look like a file without CRS)
     headers = {p: h for p, h in headers.items() if h.crs_wkt is not None}
-    return headers, FingerprintCache(known)
+    return headers, cache
 
 
 def _tile_record(name, g: TileGroup, tl, action, out, keys, geometry, headers, fps, base, norms, norm_fps, rescale,

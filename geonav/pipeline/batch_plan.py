@@ -47,7 +47,7 @@ from pyproj import CRS
 from geonav.core.blocks import ModeGeometry, output_grid
 from geonav.errors import InputError, MissingCRS, UnsupportedGeoreference
 from geonav.grid import RasterGrid, Window
-from geonav.io.headers import HeaderError, RasterHeader, read_headers, stat_key
+from geonav.io.headers import HeaderError, RasterHeader, read_headers
 from geonav.io.manifest import FingerprintCache
 from geonav.io.vrt import VrtSource, vrt_tiles, write_vrt
 
@@ -159,6 +159,7 @@ class TileGroup:
     _fps: dict[str, str] = field(default_factory=dict, repr=False)
     _crs_wkt: str | None = field(default=None, repr=False)
     _by_name: dict[str, int] | None = field(default=None, repr=False)
+    _key_parts: dict[tuple, tuple] = field(default_factory=dict, repr=False)
 
     @property
     def area_km2(self) -> float:
@@ -194,10 +195,10 @@ class TileGroup:
             fp = self.fp_cache.get(self.user_vrt) if self.user_vrt else ""
         else:
             t = self.tile(name)
-            fp = self.fp_cache.get(t.source) if os.path.isfile(t.source) else "missing"
+            fp = self.fp_cache.get(t.source)  # "missing" when it is not a readable file
             extra = self.extra_files.get(name)
-            if extra:
-                stats = ";".join(f"{os.path.basename(p)}:{stat_key(p)}" for p in extra)
+            if extra:  # a VRT tile's sources: often one file under 10^5 tiles, stat'ed once
+                stats = ";".join(f"{os.path.basename(p)}:{self.fp_cache.stat(p)}" for p in extra)
                 fp = hashlib.sha256(f"{fp}|{stats}".encode()).hexdigest()
         self._fps[name] = fp
         return fp
@@ -214,13 +215,26 @@ class TileGroup:
         """Fingerprint of everything a tile's output depends on: the input tiles under its windows'
         halos, its place on the output grid (compute tiles are aligned on it) and the mode geometry."""
         need = self.need_window(tile, geometry)
-        deps = sorted((self.tiles[i].name, self.fingerprint(self.tiles[i].name)) for i in self.index.overlapping(need))
-        if self._crs_wkt is None:
-            self._crs_wkt = self.grid.crs.to_wkt()
-        doc = {"deps": deps, "out_window": list(_w(tile.out_window)), "out_transform": list(self.out_grid.transform)[:6],
-               "out_shape": list(self.out_grid.shape), "crs": self._crs_wkt, "mosaic": self.user_vrt and
-               self.fingerprint("__vrt__"), "geometry": [geometry.mode, geometry.patch_px, geometry.tile_px]}
-        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+        tiles, fingerprint = self.tiles, self.fingerprint
+        deps = sorted((tiles[i].name, fingerprint(tiles[i].name)) for i in self.index.overlapping(need))
+        # the SHA-256 of json.dumps(doc, sort_keys=True) of the document
+        #   {"crs", "deps", "geometry", "mosaic", "out_shape", "out_transform", "out_window"}
+        # (keys in that order), its parts that are the same for every tile of the group hashed once
+        gkey = (geometry.mode, geometry.patch_px, geometry.tile_px)
+        parts = self._key_parts.get(gkey)
+        if parts is None:
+            if self._crs_wkt is None:
+                self._crs_wkt = self.grid.crs.to_wkt()
+            head = hashlib.sha256(('{"crs": ' + json.dumps(self._crs_wkt) + ', "deps": ').encode())
+            middle = (', "geometry": ' + json.dumps(list(gkey)) + ', "mosaic": '
+                      + json.dumps(self.user_vrt and self.fingerprint("__vrt__")) + ', "out_shape": '
+                      + json.dumps(list(self.out_grid.shape)) + ', "out_transform": '
+                      + json.dumps(list(self.out_grid.transform)[:6]) + ', "out_window": ')
+            parts = self._key_parts[gkey] = (head, middle)
+        h = parts[0].copy()
+        ow = tile.out_window
+        h.update(f"{json.dumps(deps)}{parts[1]}[{ow.row_off}, {ow.col_off}, {ow.height}, {ow.width}]}}".encode())
+        return h.hexdigest()
 
     def sources_for(self, tile: BatchTile, geometry: ModeGeometry) -> tuple[tuple[str, Window], ...] | None:
         """``(file, window on the mosaic grid)`` of every tile under ``tile``'s halo, in mosaic order: a VRT
