@@ -325,6 +325,8 @@ crs = {{B._crs_id(h.crs_wkt): h.crs_wkt for h in headers.values()}}
 with ManifestWriter(os.path.join(out, "manifest.jsonl")) as m:
     m.start(header)
     m.append(dict(kind="run", event="start", crs=crs))
+# the tile records as ManifestWriter.append writes them (one JSON line each), without its fsync per line
+with open(os.path.join(out, "manifest.jsonl"), "a", encoding="utf-8") as m:
     for g in groups:
         for tl in g.tiles:
             outs = {{}}
@@ -338,7 +340,7 @@ with ManifestWriter(os.path.join(out, "manifest.jsonl")) as m:
             rec = B._tile_record(tl.name, g, tl, "classify", dict(status="ok", seconds=1.0, outputs=outs,
                                  cost_min=1.0, cost_max=2.0), {{}}, geometry, headers, g.fp_cache, base, norms,
                                  norm_fps, None, {{}}, 1)
-            m.append(rec)
+            m.write(json.dumps(rec, sort_keys=True) + "\n")
 print(json.dumps(dict(records=sum(len(g.tiles) for g in groups))))
 '''
 

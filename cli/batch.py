@@ -122,10 +122,13 @@ def command(model, inputs, outdir, profile, mode, dtype, block_px, device, worke
         failed = (f", {len(res.kept_failed)} recorded as failed (--retry-failed redoes them)"
                   if res.kept_failed else "")
         where = "in this process" if res.in_process else ("on the cluster" if scheduler else "on a Dask LocalCluster")
+        import math
+        rests = (f"{res.estimate_s_per_km2:,.3g} s/km² in {mode} mode at {res.precision} on {res.estimate_machine}, "
+                 f"from {res.estimate_basis}" if math.isfinite(res.estimate_s_per_km2) else
+                 f"from {res.estimate_basis}")
         click.echo(f"dry run: {len(res.to_do)} tile(s) to classify, {len(res.cost_only)} to re-cost, "
                    f"{len(res.skipped)} to skip (done){failed}; {km2:.3f} of {res.area_km2:.3f} km² to do {where}; "
-                   f"estimated {_duration(res.estimate_s)} (from {res.estimate_basis}; planning took "
-                   f"{res.plan_seconds:.1f} s)")
+                   f"estimated {_duration(res.estimate_s)} ({rests}; planning took {res.plan_seconds:.1f} s)")
         for name in res.to_do[:20]:
             click.echo(f"  to do: {name}")
         if len(res.to_do) > 20:

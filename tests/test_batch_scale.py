@@ -199,6 +199,30 @@ def test_vrt_headers_read_from_their_xml_are_the_headers_gdal_reads(tmp_path, mo
     assert [h.vrt_sources for h in again[:4]] == [1, 1, 1, 1] and again[paths.index(str(sub / "up.vrt"))].is_mosaic
 
 
+def test_real_paths_of_many_files_are_what_os_realpath_says(tmp_path):
+    """RealPaths resolves a folder once and a file only when it is a link (learnt from one listing past
+    64 files): for plain files, links to files elsewhere, links to links, a linked folder and missing
+    files it gives what os.path.realpath gives."""
+    from geonav.io.manifest import RealPaths
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    (other / "target.tif").write_bytes(b"x")
+    many = tmp_path / "many"
+    many.mkdir()
+    for k in range(150):
+        (many / f"t{k:03d}.tif").write_bytes(b"x")
+    for k in (3, 70, 149):
+        (many / f"t{k:03d}.tif").unlink()
+        (many / f"t{k:03d}.tif").symlink_to(other / "target.tif")
+    (many / "chain.tif").symlink_to(many / "t070.tif")
+    (tmp_path / "linked").symlink_to(many, target_is_directory=True)
+    paths = [str(many / f"t{k:03d}.tif") for k in range(150)] + [str(many / "chain.tif"), str(many / "nothere.tif")]
+    paths += [str(tmp_path / "linked" / f"t{k:03d}.tif") for k in range(0, 150, 7)] + ["/", str(tmp_path)]
+    real = RealPaths()
+    assert [real(p) for p in paths] == [os.path.realpath(p) for p in paths]
+    assert real.folders[str(many)][2] == {"t003.tif", "t070.tif", "t149.tif", "chain.tif"}  # listed once
+
+
 def test_the_tiles_under_a_window_are_those_a_scan_finds():
     from geonav.pipeline.batch_plan import TileIndex, _overlaps
     rng = np.random.default_rng(0)

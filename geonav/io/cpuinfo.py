@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import functools
 
-__all__ = ["cpu_flags"]
+__all__ = ["cpu_flags", "cpu_name"]
 
 
 @functools.lru_cache(maxsize=None)
@@ -17,3 +17,20 @@ def cpu_flags() -> frozenset[str]:
     except OSError:
         pass
     return frozenset()
+
+
+@functools.lru_cache(maxsize=None)
+def cpu_name() -> str:
+    """The CPU's model name from ``/proc/cpuinfo`` (e.g. ``AMD EPYC 7763 64-Core Processor``), else what
+    :func:`platform.processor` says, else ``"unknown CPU"``."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    name = " ".join(line.split(":", 1)[1].split())
+                    if name:
+                        return name
+    except OSError:
+        pass
+    import platform
+    return platform.processor() or "unknown CPU"

@@ -95,14 +95,20 @@ class RasterHeader:
                 "gcps": self.gcps, "vs": self.vrt_sources, "sf": list(self.source_files), "st": list(self.stat)}
 
     @classmethod
-    def from_record(cls, path: str, rec: dict, crs_wkt: str | None) -> "RasterHeader":
-        """The header :meth:`to_record` stored (raises ``KeyError``/``TypeError``/``ValueError`` when damaged)."""
+    def from_record(cls, path: str, rec: dict, crs_wkt: str | None, *, shared: dict | None = None) -> "RasterHeader":
+        """The header :meth:`to_record` stored (raises ``KeyError``/``TypeError``/``ValueError`` when damaged).
+
+        ``shared``: a dict kept over many calls, so that equal type names, colour interpretations and
+        source lists of 10^5 headers are one object each."""
         t = tuple(float(v) for v in rec["t"])
         if len(t) != 6:
             raise ValueError("transform")
-        return cls(path, int(rec["h"]), int(rec["w"]), t, crs_wkt, int(rec["n"]), str(rec["dt"]),
-                   _nodata_in(rec["nd"]), int(rec["nnd"]), tuple(str(c) for c in rec["ci"]), int(rec["gcps"]),
-                   int(rec["vs"]), tuple(str(s) for s in rec["sf"]), (int(rec["st"][0]), int(rec["st"][1])))
+        dt, ci, sf = str(rec["dt"]), tuple(str(c) for c in rec["ci"]), tuple(str(s) for s in rec["sf"])
+        if shared is not None:
+            dt, ci, sf = shared.setdefault(dt, dt), shared.setdefault(ci, ci), shared.setdefault(sf, sf)
+        return cls(path, int(rec["h"]), int(rec["w"]), t, crs_wkt, int(rec["n"]), dt,
+                   _nodata_in(rec["nd"]), int(rec["nnd"]), ci, int(rec["gcps"]),
+                   int(rec["vs"]), sf, (int(rec["st"][0]), int(rec["st"][1])))
 
 
 @dataclass(frozen=True)

@@ -114,16 +114,17 @@ def output_record(path: str) -> dict:
             "bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
 
 
-def output_matches(outdir: str, out: dict | None) -> bool:
-    """Whether ``OUTDIR/tiles/<name>`` is the file a record describes.
+def output_matches(outdir: str, out: dict | None, *, tiles_dir: str | None = None) -> bool:
+    """Whether ``OUTDIR/tiles/<name>`` is the file a record describes (``tiles_dir``: that folder, if
+    the caller has it joined already).
 
     Same size and modification time: yes, without reading it (a resume over 10^5 tiles hashes
     nothing); same size, other time (e.g. a folder copied without ``cp -p``): its SHA-256 decides.
     """
     if not out or not isinstance(out.get("file"), str):
         return False
-    name = os.path.basename(out["file"])  # a name, never a path from the record
-    path = os.path.join(outdir, "tiles", name)
+    name = out["file"].rpartition("/")[2]  # a name, never a path from the record (os.path.basename)
+    path = (tiles_dir or os.path.join(outdir, "tiles")) + os.sep + name
     try:
         st = os.stat(path)
         if st.st_size != out.get("bytes"):
@@ -149,6 +150,33 @@ def read_manifest(path: str | os.PathLike, *, runs: list | None = None) -> tuple
     if not os.path.exists(path):
         return None, {}
     header, tiles = None, {}
+    with open(path, "rb") as f:
+        data = f.read()
+    # the whole file as one JSON array: one parse, the field names shared by all records (10^5 records
+    # parsed line by line hold 10^5 copies of each name); any line that is not whole JSON: line by line
+    bulk = b"[" + data.strip().replace(b"\n", b",") + b"]"
+    del data
+    try:
+        recs = json.loads(bulk.decode("utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        recs = None
+    del bulk
+    if recs is not None and all(isinstance(r, dict) for r in recs):
+        shared: dict = {}
+        for rec in recs:
+            kind = rec.get("kind")
+            if kind == "tile" and isinstance(rec.get("name"), str):
+                _share(rec, shared)
+                tiles[rec["name"]] = rec
+            elif kind == "batch":
+                header = rec
+            elif kind == "run" and runs is not None:
+                runs.append(rec)
+        if header is None and tiles:
+            raise InputError(f"{path} has tile records but no batch header; this is not a manifest written by "
+                             f"lrnav-geo batch (move it away or use another output folder)")
+        return header, tiles
+    recs = None
     with open(path, "rb") as f:
         lines = f.read().split(b"\n")
     last = len(lines) - 1
@@ -179,6 +207,27 @@ def read_manifest(path: str | os.PathLike, *, runs: list | None = None) -> tuple
         raise InputError(f"{path} has tile records but no batch header; this is not a manifest written by "
                          f"lrnav-geo batch (move it away or use another output folder)")
     return header, tiles
+
+
+#: tile record fields whose values repeat from record to record (the model, the profile, ...): one object each
+_SHARED_FIELDS = ("action", "dtype", "group", "kind", "mode", "model", "norm", "profile", "status", "precision_ran",
+                  "error_kind", "rescale")
+
+
+def _share(rec: dict, shared: dict) -> None:
+    """Let a record's repeated values be the objects earlier records hold (10^5 records in memory)."""
+    for k in _SHARED_FIELDS:
+        v = rec.get(k)
+        if type(v) is str:
+            rec[k] = shared.setdefault(v, v)
+    norm = rec.get("normalisation")
+    if type(norm) is dict:
+        key = ("normalisation", rec.get("norm"))
+        old = shared.get(key)
+        if old is None:
+            shared[key] = norm
+        elif old == norm:
+            rec["normalisation"] = old
 
 
 class ManifestWriter:
@@ -284,17 +333,34 @@ class RealPaths:
     """``os.path.realpath`` of many absolute paths in few folders: each folder resolved once, a file itself
     only when it is a link (one ``lstat`` per file instead of one per path component)."""
 
+    #: after this many files of one folder, its links are learnt from one listing instead of an lstat each
+    LIST_AFTER = 64
+
     def __init__(self) -> None:
-        self.folders: dict[str, str] = {}
+        self.folders: dict[str, list] = {}  # folder -> [its realpath, files asked for, names of links or None]
 
     def __call__(self, path: str) -> str:
         folder, name = os.path.split(path)
-        if not name or name in (".", "..") or os.path.islink(path):
+        if not name or name in (".", ".."):
             return os.path.realpath(path)
-        real = self.folders.get(folder)
-        if real is None:
-            real = self.folders[folder] = os.path.realpath(folder)
-        return os.path.join(real, name)
+        f = self.folders.get(folder)
+        if f is None:
+            f = self.folders[folder] = [os.path.realpath(folder), 0, None]
+        links = f[2]
+        if links is None:
+            f[1] += 1
+            if f[1] > self.LIST_AFTER:
+                try:
+                    with os.scandir(folder) as it:
+                        links = f[2] = {e.name for e in it if e.is_symlink()}
+                except OSError:
+                    links = f[2] = {}
+        if links is None:
+            if os.path.islink(path):
+                return os.path.realpath(path)
+        elif name in links:
+            return os.path.realpath(path)
+        return f[0] + os.sep + name if f[0] != os.sep else f[0] + name
 
 
 def expand_inputs(items: Sequence[str]) -> list[str]:

@@ -80,7 +80,13 @@ class BatchResult:
     area_km2: float = 0.0
     area_to_do_km2: float = 0.0
     estimate_s: float = 0.0
+    #: what the estimate rests on: how the rate was found, the rate (seconds per km² of output on this
+    #: machine, all its cores), and the machine, mode and precision it was found for
     estimate_basis: str = ""
+    estimate_s_per_km2: float = math.nan
+    estimate_machine: str = ""
+    #: the arithmetic the tiles run in (``fp32``, ``bf16``; ``auto`` resolved)
+    precision: str = ""
     seconds: float = 0.0
     plan_seconds: float = 0.0
     workers: int = 0
@@ -296,7 +302,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
 
         # --- what is done already ---------------------------------------------------------------------
         res = BatchResult(outdir, [g.describe() for g in groups], len(tile_of) + len(unreadable), dry_run=dry_run,
-                          notes=notes)
+                          notes=notes, precision=precision)
         res.area_km2 = sum(g.area_km2 for g in groups)
         keys: dict[str, str] = {}
         plan: dict[str, str] = {}  # name -> "classify" | "cost"
@@ -325,7 +331,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
         res.in_process = final_local
         res.plan_seconds = time.perf_counter() - t0
         if dry_run:
-            res.estimate_s, res.estimate_basis = _estimate(
+            res.estimate_s, res.estimate_basis, res.estimate_s_per_km2, res.estimate_machine = _estimate(
                 records, plan, tile_of, bundle, geometry, final_local, w, t_load, res.plan_seconds,
                 dict(model_path=model_path, model_sha=model_sha, mode=mode, block_px=block_px, dtype=dtype,
                      device=device, precision=precision, profile=profile, norms=norms, norm_fps=norm_fps))
@@ -560,6 +566,7 @@ def _known_inputs(records: dict[str, dict], runs: list[dict]) -> tuple[dict[str,
         if isinstance(r.get("crs"), dict):
             wkts.update(r["crs"])
     headers: dict[str, RasterHeader] = {}
+    shared: dict = {}  # equal values of many headers: one object
     cache = FingerprintCache()
     known = cache.known
     for rec in records.values():
@@ -569,12 +576,13 @@ def _known_inputs(records: dict[str, dict], runs: list[dict]) -> tuple[dict[str,
         fp = rec.get("file_fp")
         if isinstance(path, str) and isinstance(fp, list) and len(fp) == 3:
             known[path] = ((int(fp[0]), int(fp[1])), str(fp[2]))
-        h = rec.get("header")
+        h = rec.pop("header", None)  # only read here (10^5 of them are 150 MB)
         if isinstance(path, str) and isinstance(h, dict):
             st = cache.stat(path)  # once: the fingerprint below compares the same stat
             try:
                 if st is not None and tuple(h["st"]) == st:
-                    headers[path] = RasterHeader.from_record(path, h, wkts.get(h.get("crs")) if h.get("crs") else None)
+                    headers[path] = RasterHeader.from_record(path, h, wkts.get(h.get("crs")) if h.get("crs") else None,
+                                                             shared=shared)
             except (KeyError, TypeError, ValueError):
                 continue
     # a header whose CRS is not in the table cannot be used (it would look like a file without CRS)
@@ -642,39 +650,43 @@ def _sample_mosaic(g: TileGroup, path: str) -> str:
 
 
 def _estimate(records, plan, tile_of, bundle, geometry, local: bool, w: int, t_load: float, plan_s: float,
-              run: dict) -> tuple[float, str]:
-    """Seconds the run would take, and what the figure rests on.
+              run: dict) -> tuple[float, str, float, str]:
+    """Seconds the run would take, what the figure rests on, the rate (seconds per km² of output, on this
+    machine) and the machine it rests on (CPU model and cores, or the device).
 
-    The CNN and writing time of the tiles to do, from the seconds per output pixel of this mode's tiles
-    already in the manifest, else from a part of one tile run here now (twice: the second run is timed),
-    else from :data:`DEFAULT_S_PER_MPX_CORE`; plus the planning this dry run took, and for a cluster
-    the CPU its workers' start-up (imports, model load) takes from the tiles.
+    The CNN and writing time of the tiles to do, from the seconds per output pixel of this mode's and
+    precision's tiles already in the manifest (measured where they ran), else from a part of one tile of
+    the batch run here now with the batch's model, mode and precision (twice: the second run is timed),
+    i.e. on this machine as it is now, else from :data:`DEFAULT_S_PER_MPX_CORE`; plus the planning this dry run took, and for a cluster the CPU
+    its workers' start-up (imports, model load) takes from the tiles.
     """
+    from geonav.io.cpuinfo import cpu_name
     mode, precision = run["mode"], run["precision"]
+    cores = _cores()
+    machine = (f"{cpu_name()}, {cores} core(s)" if run["device"] == "cpu" else str(run["device"]))
     to_do = [n for n, a in plan.items() if a == "classify"]
     if not to_do:
-        return plan_s, "nothing to classify"
+        return plan_s, "nothing to classify", math.nan, machine
     out_px = sum(tile_of[n][1].out_window.height * tile_of[n][1].out_window.width for n in to_do)
-    cores = _cores()
+    km2 = sum(tile_of[n][1].area_km2 for n in to_do)
     rates = sorted(r["seconds"] * (r.get("cores") or 1) / max(1, r["out_window"][2] * r["out_window"][3])
                    for r in records.values() if r.get("status") == "ok" and r.get("mode") == mode
                    and r.get("action") == "classify" and r.get("seconds") and isinstance(r.get("out_window"), list)
                    and r.get("precision_ran", precision) == precision)
+    measured = None if rates else _time_one_tile(tile_of[to_do[0]], to_do[0], bundle, geometry, run)
     if rates:
         work = rates[len(rates) // 2] * out_px / cores
-        basis = f"the median of {len(rates)} finished tile(s) in the manifest"
+        basis = f"the median of {len(rates)} tile(s) this batch finished (manifest)"
+    elif measured is not None:
+        s_px, n_px = measured
+        work = s_px * out_px
+        basis = f"a {n_px / 1e6:.2f} Mpx part of tile {to_do[0]} timed here now"
     else:
-        measured = _time_one_tile(tile_of[to_do[0]], to_do[0], bundle, geometry, run)
-        if measured is not None:
-            s_px, n_px = measured
-            work = s_px * out_px
-            basis = f"a {n_px / 1e6:.2f} Mpx part of tile {to_do[0]} run here now"
-        else:
-            work = sum(_mpx(tile_of[n][1]) for n in to_do) * DEFAULT_S_PER_MPX_CORE.get(mode, 6.0) / cores
-            basis = "the figures in docs/benchmarks.md"
+        work = sum(_mpx(tile_of[n][1]) for n in to_do) * DEFAULT_S_PER_MPX_CORE.get(mode, 6.0) / cores
+        basis = "the fixed figures of docs/benchmarks.md (no tile could be timed here)"
     startup = 0.0 if local else t_load * w / cores + 2.0
     per_tile = 0.002 * len(plan)  # records, mosaics, index
-    return plan_s + startup + work + per_tile, basis
+    return plan_s + startup + work + per_tile, basis, (work / km2 if km2 > 0 else math.nan), machine
 
 
 def _time_one_tile(gt, name, bundle, geometry, run: dict):
@@ -731,10 +743,11 @@ def _decide(rec: dict | None, key: str | None, norm_fp: str | None, prof_fp: str
             return f"failed:{rec.get('error', 'failed')}"
         return "missing" if costmap_only else "classify"
     outs = rec.get("outputs") or {}
-    probs_ok = same_inputs and output_matches(outdir, outs.get("probs"))
+    tiles_dir = os.path.join(outdir, "tiles")
+    probs_ok = same_inputs and output_matches(outdir, outs.get("probs"), tiles_dir=tiles_dir)
     if not probs_ok:
         return "missing" if costmap_only else "classify"
-    if rec.get("profile") == prof_fp and output_matches(outdir, outs.get("cost")):
+    if rec.get("profile") == prof_fp and output_matches(outdir, outs.get("cost"), tiles_dir=tiles_dir):
         return "skip"
     return "cost"
 

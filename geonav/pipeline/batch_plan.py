@@ -57,6 +57,7 @@ __all__ = ["BatchTile", "TileGroup", "TileIndex", "UnreadableTile", "plan_groups
            "safe_name", "tile_order"]
 
 _PHASE_TOL = 1e-6
+_UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
 
 
 @dataclass(frozen=True)
@@ -272,7 +273,7 @@ def safe_name(path: str) -> str:
     manifest can place an output outside the output folder.
     """
     stem = os.path.splitext(os.path.basename(path.replace("\\", "/")))[0]
-    stem = re.sub(r"[^A-Za-z0-9._-]", "_", stem).lstrip(".")
+    stem = _UNSAFE.sub("_", stem).lstrip(".")
     return stem or "tile"
 
 
