@@ -24,6 +24,7 @@ and a lost scheduler (the run stops; a rerun resumes) are each tested (tests/tes
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -40,7 +41,7 @@ from geonav.io.headers import RasterHeader
 from geonav.io.manifest import (FingerprintCache, ManifestWriter, RealPaths, expand_inputs, file_sha256,
                                 output_matches, prepare_outdir, read_manifest, remove_stale_temporaries,
                                 scratch_folder)
-from geonav.pipeline.batch_plan import TileGroup, plan_groups, tile_order, write_group_mosaic
+from geonav.pipeline.batch_plan import TileGroup, gc_paused, plan_groups, tile_order, write_group_mosaic
 from geonav.pipeline.batch_tiles import TileJob
 
 log = logging.getLogger(__name__)
@@ -247,7 +248,9 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     lock = None
     cluster = None
     local = None
+    planning = contextlib.ExitStack()  # the garbage collector paused while the plan is made (gc_paused)
     try:
+        planning.enter_context(gc_paused())
         if not dry_run and os.path.isdir(os.path.join(outdir, ".batch")):  # an existing batch: refuse a 2nd writer now
             lock = _lock(outdir)
         runs: list[dict] = []
@@ -330,6 +333,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
             n_plan <= IN_PROCESS_MAX_TILES)
         res.in_process = final_local
         res.plan_seconds = time.perf_counter() - t0
+        planning.close()
         if dry_run:
             res.estimate_s, res.estimate_basis, res.estimate_s_per_km2, res.estimate_machine = _estimate(
                 records, plan, tile_of, bundle, geometry, final_local, w, t_load, res.plan_seconds,
@@ -485,13 +489,15 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
                                        quicklook, False)
                     except Exception:  # noqa: BLE001 - the run's own error is the one to report
                         pass
-        res.outputs = _write_outputs(outdir, groups, unreadable, records, set(plan) - fresh, profile, bundle,
-                                     quicklook, overview_cog)
+        with gc_paused():
+            res.outputs = _write_outputs(outdir, groups, unreadable, records, set(plan) - fresh, profile, bundle,
+                                         quicklook, overview_cog)
         res.seconds = time.perf_counter() - t0
         emit({"event": "done", "done": len(res.done), "skipped": len(res.skipped), "failed": len(res.failed),
               "kept_failed": len(res.kept_failed), "seconds": round(res.seconds, 3), "area_km2": res.area_to_do_km2})
         return res
     finally:
+        planning.close()
         if local is not None:
             local.close()
         if cluster is not None:

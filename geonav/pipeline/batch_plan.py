@@ -32,6 +32,8 @@ a 10^5-source file per tile.
 """
 from __future__ import annotations
 
+import contextlib
+import gc
 import hashlib
 import json
 import logging
@@ -54,10 +56,27 @@ from geonav.io.vrt import VrtSource, vrt_tiles, write_vrt
 log = logging.getLogger(__name__)
 
 __all__ = ["BatchTile", "TileGroup", "TileIndex", "UnreadableTile", "plan_groups", "write_group_mosaic",
-           "safe_name", "tile_order"]
+           "safe_name", "tile_order", "gc_paused"]
 
 _PHASE_TOL = 1e-6
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
+
+
+@contextlib.contextmanager
+def gc_paused():
+    """Python's cyclic garbage collector paused for the enclosed block, then restored.
+
+    A plan of 10^5 tiles allocates millions of small objects that all stay alive (records, headers,
+    windows): every collection the allocations trigger walks all of them again, about a third of the
+    planning time at 3x10^4 tiles. Planning makes no reference cycles worth collecting meanwhile.
+    """
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 @dataclass(frozen=True)
@@ -409,6 +428,11 @@ def plan_groups(paths: list[str], geometry: ModeGeometry, *, fingerprints: bool 
     InputError
         Inputs have different band counts, or a group's tiles disagree on dtype or nodata.
     """
+    with gc_paused():
+        return _plan_groups(paths, geometry, gsd_m, cached_header, fp_cache, progress, headers_out)
+
+
+def _plan_groups(paths, geometry, gsd_m, cached_header, fp_cache, progress, headers_out):
     fp_cache = fp_cache or FingerprintCache()
     crs = _Crs()
     infos: list[_Info] = []
