@@ -160,10 +160,12 @@ def command(model, inputs, outdir, profile, mode, dtype, block_px, device, worke
 
 
 def _duration(s: float) -> str:
+    """Seconds under 2 min, then minutes and hours with one decimal (whole minutes would round an
+    estimate of 2.6 min to 3, off by 16 % before it is wrong at all)."""
     if s < 10:
         return f"{s:.1f} s"
     if s < 120:
         return f"{s:.0f} s"
     if s < 7200:
-        return f"{s / 60:.0f} min"
+        return f"{s / 60:.1f} min"
     return f"{s / 3600:.1f} h"

@@ -469,6 +469,41 @@ def test_overview_cog_is_a_valid_cog_listed_by_the_vrts_and_the_mean_of_the_pixe
         assert v.overviews(1) == []
 
 
+# --- the dry-run estimate ----------------------------------------------------------------------------------
+def test_the_dry_run_estimate_says_what_it_rests_on(model, tmp_path, run_cli):
+    """--dry-run times a part of one tile here with the batch's model, mode and precision and says so: the
+    rate in s/km², the mode, the precision and this machine's CPU model (as /proc/cpuinfo names it) and
+    cores; the estimate is that rate times the area to do plus the planning. With finished tiles of the
+    batch in the manifest, their median rate is used instead (and named)."""
+    import re
+    _, tiles = _grid_tiles(tmp_path / "in", 1, 2)
+    d = tmp_path / "out"
+    code, out, err = run_cli("batch", model, *tiles, "-o", d, "--mode", "fast", "--dry-run", "--precision", "fp32")
+    assert code == 0 and not d.exists(), out + err
+    line = [ln for ln in out.splitlines() if ln.startswith("dry run:")][0]
+    m = re.search(r"estimated ([0-9.]+) (s|min|h) \(([0-9.,]+) s/km² in fast mode at fp32 on (.+), (\d+) core\(s\), "
+                  r"from a [0-9.]+ Mpx part of tile t00 timed here now; planning took ([0-9.]+) s\)", line)
+    assert m, line
+    cpu = "unknown CPU"
+    if os.path.exists("/proc/cpuinfo"):
+        names = [ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")]
+        cpu = " ".join(names[0].split()) if names else cpu
+    assert m.group(4) == cpu and int(m.group(5)) == len(os.sched_getaffinity(0))
+    km2 = float(re.search(r"([0-9.]+) of [0-9.]+ km² to do", line).group(1))
+    est = float(m.group(1)) * {"s": 1, "min": 60, "h": 3600}[m.group(2)]
+    rate, plan_s = float(m.group(3).replace(",", "")), float(m.group(6))
+    assert est == pytest.approx(rate * km2 + plan_s, rel=0.06, abs=0.11)  # the printed figures, rounded
+    # after a run, the manifest's tiles are the basis
+    assert run_cli("batch", model, *tiles, "-o", d, "--mode", "fast", "--precision", "fp32")[0] == 0
+    (d / "tiles" / "t01.cost.tif").unlink()
+    with rasterio.open(tiles[1], "r+") as ds:  # a changed input: t01 (and t00, under its halo) to do again
+        ds.write(np.ascontiguousarray(ds.read()[:, ::-1]))
+    code, out, err = run_cli("batch", model, *tiles, "-o", d, "--mode", "fast", "--dry-run", "--precision", "fp32")
+    line = [ln for ln in out.splitlines() if ln.startswith("dry run:")][0]
+    assert code == 0 and "s/km² in fast mode at fp32" in line and "from the median of 2 tile(s) this batch finished" \
+        in line, line
+
+
 # --- bad input ------------------------------------------------------------------------------------------
 def test_an_output_folder_that_is_a_file_and_a_list_naming_a_missing_file_are_one_line(model, tmp_path, run_cli):
     _, tiles = _grid_tiles(tmp_path / "in", 1, 2)
