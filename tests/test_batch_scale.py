@@ -379,6 +379,61 @@ def test_the_manifest_is_appended_never_rewritten_and_a_line_cut_short_is_cut_of
     assert all(json.loads(x) for x in third.splitlines())
 
 
+def test_the_manifest_read_in_pieces_is_what_reading_it_line_by_line_gives(tmp_path, monkeypatch):
+    """read_manifest parses a few MB of lines at a time as one JSON array; with pieces of 1000 bytes it
+    gives, for whole files, torn last lines (with and without a newline), blank lines, CRLF, and a bad
+    line or a non-record in the middle (the error names that line), what a line-by-line reader gives."""
+    import geonav.io.manifest as man
+    from geonav.errors import InputError
+
+    def by_lines(text: bytes):
+        header, tiles, runs = None, {}, []
+        lines = text.split(b"\n")
+        last = max([k for k, ln in enumerate(lines) if ln.strip()], default=-1)
+        for k, ln in enumerate(lines):
+            if not ln.strip():
+                continue
+            try:
+                rec = json.loads(ln)
+            except json.JSONDecodeError:
+                if k == last:
+                    continue
+                return ("error", k + 1)
+            if not isinstance(rec, dict):
+                return ("error", k + 1)
+            if rec.get("kind") == "tile":
+                tiles[rec["name"]] = rec
+            elif rec.get("kind") == "batch":
+                header = rec
+            elif rec.get("kind") == "run":
+                runs.append(rec)
+        return (header, tiles, runs)
+    recs = [{"kind": "batch", "model": "m"}] + [
+        {"kind": "tile", "name": f"t{i % 2500}", "status": "ok" if i % 7 else "failed", "model": "m", "norm": "",
+         "normalisation": {"mean": [1.0], "std": [2.0]}, "seconds": i / 3} for i in range(3000)] + [
+        {"kind": "run", "event": "end"}]
+    lines = [json.dumps(r) for r in recs]
+    cases = {"whole": "\n".join(lines) + "\n", "no final newline": "\n".join(lines),
+             "torn": "\n".join(lines) + '\n{"kind": "tile", "na', "torn + newline": "\n".join(lines) + '\n{"kind": "ti\n',
+             "blank lines": "\n".join(lines[:50]) + "\n\n\n" + "\n".join(lines[50:]) + "\n\n",
+             "crlf": "\r\n".join(lines) + "\r\n",
+             "bad line": "\n".join(lines[:700]) + "\nnot json\n" + "\n".join(lines[700:]) + "\n",
+             "not a record": "\n".join(lines[:1200]) + "\n[1]\n" + "\n".join(lines[1200:]) + "\n"}
+    monkeypatch.setattr(man, "_PIECE_BYTES", 1000)
+    path = tmp_path / "manifest.jsonl"
+    for name, text in cases.items():
+        path.write_bytes(text.encode())
+        want = by_lines(text.encode())
+        runs = []
+        try:
+            header, tiles = man.read_manifest(path, runs=runs)
+            got = (header, tiles, runs)
+        except InputError as exc:
+            got = ("error", int(str(exc).split(": line ")[1].split()[0]))
+        assert got == want, name
+    assert [want[0] == "error" for want in map(by_lines, (t.encode() for t in cases.values()))] == [False] * 6 + [True] * 2
+
+
 def test_outputs_copied_without_their_times_are_checked_by_sha256(model, tmp_path):
     _, tiles = _grid_tiles(tmp_path / "in", 1, 2)
     d = tmp_path / "out"

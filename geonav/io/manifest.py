@@ -149,66 +149,86 @@ def read_manifest(path: str | os.PathLike, *, runs: list | None = None) -> tuple
     path = os.fspath(path)
     if not os.path.exists(path):
         return None, {}
-    header, tiles = None, {}
+    state = {"header": None, "runs": [], "shared": {}}
+    tiles: dict[str, dict] = {}
+
+    def take(rec: dict) -> None:
+        kind = rec.get("kind")
+        if kind == "tile" and isinstance(rec.get("name"), str):
+            _share(rec, state["shared"])
+            tiles[rec["name"]] = rec
+        elif kind == "batch":
+            state["header"] = rec
+        elif kind == "run":
+            state["runs"].append(rec)
+
+    # a few MB of lines at a time, each piece parsed as one JSON array: one parse per piece, the field
+    # names shared by its records (10^5 records parsed line by line hold 10^5 copies of each name), the
+    # file never in memory whole; a piece with a line that is not a whole record: line by line
+    line0 = 0  # lines before the piece
     with open(path, "rb") as f:
-        data = f.read()
-    # the whole file as one JSON array: one parse, the field names shared by all records (10^5 records
-    # parsed line by line hold 10^5 copies of each name); any line that is not whole JSON: line by line
-    bulk = b"[" + data.strip().replace(b"\n", b",") + b"]"
-    del data
-    try:
-        recs = json.loads(bulk.decode("utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        recs = None
-    del bulk
-    if recs is not None and all(isinstance(r, dict) for r in recs):
-        shared: dict = {}
-        for rec in recs:
-            kind = rec.get("kind")
-            if kind == "tile" and isinstance(rec.get("name"), str):
-                _share(rec, shared)
-                tiles[rec["name"]] = rec
-            elif kind == "batch":
-                header = rec
-            elif kind == "run" and runs is not None:
-                runs.append(rec)
-        if header is None and tiles:
-            raise InputError(f"{path} has tile records but no batch header; this is not a manifest written by "
-                             f"lrnav-geo batch (move it away or use another output folder)")
-        return header, tiles
-    recs = None
-    with open(path, "rb") as f:
-        lines = f.read().split(b"\n")
+        size = os.fstat(f.fileno()).st_size
+        rest = b""
+        while True:
+            block = f.read(_PIECE_BYTES)
+            piece = rest + block
+            if block:
+                cut = piece.rfind(b"\n") + 1
+                piece, rest = piece[:cut], piece[cut:]
+            else:
+                rest = b""
+            final = not block or (f.tell() >= size and not rest.strip())  # nothing after this piece
+            recs = None
+            body = piece.strip()
+            if body:
+                try:
+                    recs = json.loads(b"[" + body.replace(b"\n", b",") + b"]")
+                except (json.JSONDecodeError, UnicodeDecodeError):
+                    recs = None
+                if recs is not None and all(isinstance(r, dict) for r in recs):
+                    for rec in recs:
+                        take(rec)
+                else:
+                    _parse_lines(path, piece, line0, final, take)
+            del recs
+            line0 += piece.count(b"\n")
+            if final:
+                break
+    header = state["header"]
+    if header is None and tiles:
+        raise InputError(f"{path} has tile records but no batch header; this is not a manifest written by "
+                         f"lrnav-geo batch (move it away or use another output folder)")
+    if runs is not None:
+        runs += state["runs"]
+    return header, tiles
+
+
+def _parse_lines(path: str, piece: bytes, line0: int, final: bool, take) -> None:
+    """The records of a piece of a manifest, line by line: a line that is not JSON is an error naming it,
+    except the file's last line (cut short by a kill), which is ignored."""
+    lines = piece.split(b"\n")
     last = len(lines) - 1
     while last >= 0 and not lines[last].strip():
         last -= 1
-    loads = json.loads
-    for n, line in enumerate(lines, 1):
+    for k, line in enumerate(lines):
         if not line.strip():
             continue
+        n = line0 + k + 1
         try:
-            rec = loads(line)
+            rec = json.loads(line)
         except (json.JSONDecodeError, UnicodeDecodeError):
-            if n - 1 == last:  # the last line, cut short by a kill
+            if final and k == last:  # the last line, cut short by a kill
                 log.warning("%s: ignoring an incomplete last line (an interrupted run)", path)
                 continue
             raise InputError(f"{path}: line {n} is not JSON; this is not a batch manifest (move it away or use "
                              f"another output folder)") from None
         if not isinstance(rec, dict):
             raise InputError(f"{path}: line {n} is not a record; this is not a batch manifest")
-        kind = rec.get("kind")
-        if kind == "tile" and isinstance(rec.get("name"), str):
-            tiles[rec["name"]] = rec
-        elif kind == "batch":
-            header = rec
-        elif kind == "run" and runs is not None:
-            runs.append(rec)
-    if header is None and tiles:
-        raise InputError(f"{path} has tile records but no batch header; this is not a manifest written by "
-                         f"lrnav-geo batch (move it away or use another output folder)")
-    return header, tiles
+        take(rec)
 
 
+#: bytes of manifest lines parsed at once (:func:`read_manifest`)
+_PIECE_BYTES = 4 << 20
 #: tile record fields whose values repeat from record to record (the model, the profile, ...): one object each
 _SHARED_FIELDS = ("action", "dtype", "group", "kind", "mode", "model", "norm", "profile", "status", "precision_ran",
                   "error_kind", "rescale")
