@@ -17,7 +17,7 @@ from geonav.errors import InputError, UnsupportedGeoreference
 __all__ = ["RasterGrid", "Window", "GroundSteps", "ground_steps", "ground_scale"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # slots: 10^5 of them in a batch plan
 class Window:
     """A rectangular pixel window: ``row_off, col_off, height, width`` (pixels), frozen.
 

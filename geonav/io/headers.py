@@ -38,7 +38,7 @@ __all__ = ["RasterHeader", "HeaderError", "read_headers", "stat_key", "GDAL_FAST
 GDAL_FAST_OPEN = {"GDAL_DISABLE_READDIR_ON_OPEN": "TRUE"}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # slots: 10^5 of them in a batch plan
 class RasterHeader:
     """What one raster file's header says (plain values; see :meth:`to_record`).
 

@@ -79,7 +79,7 @@ def gc_paused():
             gc.enable()
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # slots: 10^5 of them in a batch plan
 class BatchTile:
     """One input tile and the output pixels it owns.
 
