@@ -547,7 +547,8 @@ def test_the_dry_run_estimate_says_what_it_rests_on(model, tmp_path, run_cli):
     km2 = float(re.search(r"([0-9.]+) of [0-9.]+ km² to do", line).group(1))
     est = float(m.group(1)) * {"s": 1, "min": 60, "h": 3600}[m.group(2)]
     rate, plan_s = float(m.group(3).replace(",", "")), float(m.group(6))
-    assert est == pytest.approx(rate * km2 + plan_s, rel=0.06, abs=0.11)  # the printed figures, rounded
+    work = rate * km2 + plan_s  # from the printed figures, rounded; plus at most 1 s for the mosaics
+    assert work * 0.94 - 0.11 <= est <= work * 1.06 + 0.11 + 1.0
     # after a run, the manifest's tiles are the basis
     assert run_cli("batch", model, *tiles, "-o", d, "--mode", "fast", "--precision", "fp32")[0] == 0
     (d / "tiles" / "t01.cost.tif").unlink()

@@ -55,6 +55,9 @@ TILE_INDEX = "tiles.gpkg"
 #: holds no finished tile of the mode yet and no tile can be timed here (benchmarks/bench_batch.py on
 #: the 2-core machine, see docs/benchmarks.md; a GPU or a quieter machine is faster)
 DEFAULT_S_PER_MPX_CORE = {"dense": 68.0, "fast": 4.1}
+#: the dry-run estimate's fixed parts (seconds, measured at 16 tiles on the 2-core machine): spawning a
+#: LocalCluster's workers, closing it at the end, and writing the mosaics, quicklook and index
+_CLUSTER_START_S, _CLUSTER_CLOSE_S, _OUTPUTS_S = 2.0, 2.0, 0.5
 #: runs of at most this many tiles (and no ``workers`` or ``scheduler``) run in this process: starting
 #: worker processes would take longer than the tiles (docs/benchmarks.md, batch)
 IN_PROCESS_MAX_TILES = 4
@@ -663,8 +666,9 @@ def _estimate(records, plan, tile_of, bundle, geometry, local: bool, w: int, t_l
     The CNN and writing time of the tiles to do, from the seconds per output pixel of this mode's and
     precision's tiles already in the manifest (measured where they ran), else from a part of one tile of
     the batch run here now with the batch's model, mode and precision (twice: the second run is timed),
-    i.e. on this machine as it is now, else from :data:`DEFAULT_S_PER_MPX_CORE`; plus the planning this dry run took, and for a cluster the CPU
-    its workers' start-up (imports, model load) takes from the tiles.
+    i.e. on this machine as it is now, else from :data:`DEFAULT_S_PER_MPX_CORE`; plus the planning this
+    dry run took, the writing of the mosaics, and for a cluster the CPU its workers' start-up (imports,
+    model load) takes from the tiles, and its start and close.
     """
     from geonav.io.cpuinfo import cpu_name
     mode, precision = run["mode"], run["precision"]
@@ -690,9 +694,11 @@ def _estimate(records, plan, tile_of, bundle, geometry, local: bool, w: int, t_l
     else:
         work = sum(_mpx(tile_of[n][1]) for n in to_do) * DEFAULT_S_PER_MPX_CORE.get(mode, 6.0) / cores
         basis = "the fixed figures of docs/benchmarks.md (no tile could be timed here)"
-    startup = 0.0 if local else t_load * w / cores + 2.0
-    per_tile = 0.002 * len(plan)  # records, mosaics, index
-    return plan_s + startup + work + per_tile, basis, (work / km2 if km2 > 0 else math.nan), machine
+    # a LocalCluster: the CPU its workers' start-up (imports, model load) takes from the tiles, their
+    # spawning and their closing at the end (about 2 s each, measured on 2 cores, benchmarks/bench_batch.py)
+    cluster = 0.0 if local else t_load * w / cores + _CLUSTER_START_S + _CLUSTER_CLOSE_S
+    outputs = _OUTPUTS_S + 0.002 * len(plan)  # records, mosaics, quicklook, index
+    return plan_s + cluster + work + outputs, basis, (work / km2 if km2 > 0 else math.nan), machine
 
 
 def _time_one_tile(gt, name, bundle, geometry, run: dict):
