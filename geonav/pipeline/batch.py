@@ -684,11 +684,12 @@ def _estimate(records, plan, tile_of, bundle, geometry, local: bool, w: int, t_l
                    and r.get("action") == "classify" and r.get("seconds") and isinstance(r.get("out_window"), list)
                    and r.get("precision_ran", precision) == precision)
     measured = None if rates else _time_one_tile(tile_of[to_do[0]], to_do[0], bundle, geometry, run)
+    warm = 0.0
     if rates:
         work = rates[len(rates) // 2] * out_px / cores
         basis = f"the median of {len(rates)} tile(s) this batch finished (manifest)"
     elif measured is not None:
-        s_px, n_px = measured
+        s_px, n_px, warm = measured
         work = s_px * out_px
         basis = f"a {n_px / 1e6:.2f} Mpx part of tile {to_do[0]} timed here now"
     else:
@@ -696,14 +697,15 @@ def _estimate(records, plan, tile_of, bundle, geometry, local: bool, w: int, t_l
         basis = "the fixed figures of docs/benchmarks.md (no tile could be timed here)"
     # a LocalCluster: the CPU its workers' start-up (imports, model load) takes from the tiles, their
     # spawning and their closing at the end (about 2 s each, measured on 2 cores, benchmarks/bench_batch.py)
-    cluster = 0.0 if local else t_load * w / cores + _CLUSTER_START_S + _CLUSTER_CLOSE_S
+    # (each worker also pays the CNN's first-call set-up, ``warm``, measured by the timed part)
+    cluster = 0.0 if local else (t_load + warm) * w / cores + _CLUSTER_START_S + _CLUSTER_CLOSE_S
     outputs = _OUTPUTS_S + 0.002 * len(plan)  # records, mosaics, quicklook, index
     return plan_s + cluster + work + outputs, basis, (work / km2 if km2 > 0 else math.nan), machine
 
 
 def _time_one_tile(gt, name, bundle, geometry, run: dict):
-    """``(seconds per output pixel, pixels timed)`` of a part of one tile run here on all cores (outputs to
-    a scratch folder), or None when it cannot be timed."""
+    """``(seconds per output pixel, pixels timed, first-call set-up seconds)`` of a part of one tile run here
+    on all cores (outputs to a scratch folder), or None when it cannot be timed."""
     import dataclasses
 
     from geonav.grid import Window
@@ -727,7 +729,9 @@ def _time_one_tile(gt, name, bundle, geometry, run: dict):
             g.mosaic_path = ""
         job = dataclasses.replace(job, out_window=part)
         use_engine(job, client_engine(bundle, job))
+        t0 = time.perf_counter()
         first = classify_tile(job)  # pays the kernels' first-call set-up
+        t_first = time.perf_counter() - t0
         if first.get("status") != "ok":
             return None
         t0 = time.perf_counter()
@@ -736,7 +740,7 @@ def _time_one_tile(gt, name, bundle, geometry, run: dict):
     if out.get("status") != "ok":
         return None
     n = part.height * part.width
-    return dt / n, n
+    return dt / n, n, max(0.0, t_first - dt)
 
 
 def _decide(rec: dict | None, key: str | None, norm_fp: str | None, prof_fp: str, outdir: str, retry_failed: bool,
