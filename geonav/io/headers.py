@@ -2,23 +2,23 @@
 
 A header is a file's size, geotransform, CRS (as WKT), band count, data type, nodata value, colour
 interpretation and, for a VRT, how many sources its first band has (one: the VRT is a *tile*, like a
-GeoTIFF; more: a *mosaic*). Three things made reading them slow at country scale, and are avoided here:
+GeoTIFF; more: a *mosaic*). What made reading them slow at country scale, and is avoided here:
 
 * GDAL lists the whole folder on every open to find sidecar files (``.aux.xml``, ``.ovr``, ``.msk``):
   with 100 000 tiles in one folder each open read 100 000 names, so planning was quadratic.
   ``GDAL_DISABLE_READDIR_ON_OPEN=TRUE`` makes GDAL probe the few sidecar names it needs one by one
   instead (the same sidecars are found);
-* opens run in a few threads (GDAL releases the GIL while it opens a file);
+* GDAL opens run in a few threads (GDAL releases the GIL while it opens a file);
 * headers are cached by file identity (path, size, modification time): a rerun takes an unchanged
-  file's header from the manifest instead of opening it (:func:`stat_key`).
-
-* a one-source VRT tile's header is read from its XML (:func:`_vrt_header`) rather than through a
+  file's header from the manifest instead of opening it (:func:`stat_key`);
+* a VRT's header (a tile's or a mosaic's) is read from its XML (:func:`_vrt_header`) rather than through a
   GDAL open (which costs about ten times as much): the VRT format spells out every field a header
   needs. The CRS is the one exception: the first VRT of each ``<SRS>`` text is opened with GDAL and the
   WKT GDAL gives for it is reused for the others with the same text, so the headers are the ones GDAL
   gives. Anything the XML reader does not cover (GCPs, a VRT subclass, an unknown band type or colour
   name, a sidecar ``.aux.xml``/``.ovr``/``.msk`` that could override a field, a ``/vsi`` or driver-prefixed
-  source) goes through GDAL as before.
+  source, a nodata value its band type cannot hold) goes through GDAL as before. VRTs are read in the
+  calling thread (parsing XML holds Python's lock: threads only contended for it).
 
 Nothing here builds a ``pyproj.CRS`` per file: files that share a WKT share one CRS, parsed once by
 the caller.
@@ -327,7 +327,8 @@ def read_headers(paths: Sequence[str], *, cached: Callable[[str], RasterHeader |
         A header known from an earlier run (the caller checks it is still valid, e.g. by
         :func:`stat_key`); such files are not opened.
     threads : int, optional
-        Opening threads (default: up to 4, at most the cores).
+        Threads opening the files that are not VRTs (default: up to 4, at most the cores); VRTs are read
+        in the calling thread (their XML is parsed holding Python's lock).
     progress : callable(done, total), optional
     """
     import rasterio
