@@ -115,6 +115,114 @@ def test_fast_headers_are_what_rasterio_reads(tmp_path, make_geotiff):
     assert isinstance(heads[4], HeaderError) and "bad.tif" in heads[4].message
 
 
+def _gdal_header(path):
+    """A file's header as GDAL gives it (rasterio), the oracle of the XML reader."""
+    with rasterio.open(path) as ds:
+        t = ds.transform
+        return dict(shape=(ds.height, ds.width), transform=(t.a, t.b, t.c, t.d, t.e, t.f), crs=ds.crs.to_wkt(),
+                    count=ds.count, dtype=ds.dtypes[0], nodata=repr(ds.nodatavals[0]),
+                    band_nodata=len({repr(v) for v in ds.nodatavals}),
+                    ci=tuple(c.name.capitalize() for c in ds.colorinterp),
+                    files=tuple(os.path.abspath(f) for f in ds.files[1:]))
+
+
+def test_vrt_headers_read_from_their_xml_are_the_headers_gdal_reads(tmp_path, monkeypatch):
+    """The VRT tiles' headers come from their XML (no GDAL open, past the first of each SRS): for VRTs of
+    many kinds (ours with a mask band, colour names, per-band nodata, NaN, absolute, relative and
+    missing sources, ``../`` names) they are what GDAL reads; a sidecar .aux.xml goes through GDAL."""
+    import geonav.io.headers as hd
+    from xml.sax.saxutils import escape
+    from geonav.io.rasters import open_raster
+    from geonav.io.vrt import VrtSource, write_vrt
+    merged, tiles = _grid_tiles(tmp_path / "g", 1, 2)
+    with open_raster(merged) as src:
+        grid = src.grid
+    with rasterio.open(merged) as ds:
+        wkt = ds.crs.to_wkt()
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    paths = [write_vrt(tmp_path / "ours_mask.vrt", grid, [VrtSource(tiles[0], Window(0, 0, 420, 240))], count=3,
+                       dtype="uint8", mask_from_sources=True, color_interp=["Red", "Green", "Blue"]),
+             write_vrt(tmp_path / "ours_nan.vrt", grid, [VrtSource("g/t00.tif", Window(0, 0, 420, 240), relative=True)],
+                       count=3, dtype="float32", nodata=float("nan"), band_names=["a", "b", "c"])]
+
+    def tile(name, body_per_band, *, count=3, dtype="Byte", gt=None, srs=escape(wkt), folder=tmp_path):
+        gt = gt or "236000.5, 1.0, 0.0, 900000.25, 0.0, -1.0"
+        bands = "".join(f'<VRTRasterBand dataType="{dtype}" band="{b}">{body_per_band(b)}</VRTRasterBand>'
+                        for b in range(1, count + 1))
+        p = folder / name
+        p.write_text(f'<VRTDataset rasterXSize="64" rasterYSize="48"><SRS>{srs}</SRS>'
+                     f"<GeoTransform>{gt}</GeoTransform>{bands}</VRTDataset>\n")
+        return str(p)
+
+    def src(fname, rel, b):
+        return (f'<SimpleSource><SourceFilename relativeToVRT="{rel}">{fname}</SourceFilename><SourceBand>{b}'
+                f'</SourceBand><SrcRect xOff="0" yOff="0" xSize="64" ySize="48"/><DstRect xOff="0" yOff="0" '
+                f'xSize="64" ySize="48"/></SimpleSource>')
+    paths += [
+        tile("rel.vrt", lambda b: "<NoDataValue>255</NoDataValue>" + src("g/merged.tif", 1, b)),
+        tile("rel2.vrt", lambda b: "<NoDataValue>255</NoDataValue>" + src("g/merged.tif", 1, b)),
+        tile("abs.vrt", lambda b: src(tiles[1], 0, b) + "<ColorInterp>gray</ColorInterp>", count=1),
+        tile("missing.vrt", lambda b: f"<NoDataValue>{b}</NoDataValue>" + src("nothere.tif", 1, b)),
+        tile("up.vrt", lambda b: src("../g/t01.tif", 1, b) + src("../g/t00.tif", 1, b), folder=sub),
+        tile("u16.vrt", lambda b: f"<NoDataValue>{-9999 if b == 1 else 65535}</NoDataValue><ColorInterp>Alpha</ColorInterp>"
+             + src("g/merged.tif", 1, b), dtype="UInt16", count=2),
+        tile("i16.vrt", lambda b: f"<NoDataValue>{-9999 - b}</NoDataValue>" + src("g/merged.tif", 1, b), dtype="Int16"),
+        tile("epsg.vrt", lambda b: src("g/merged.tif", 1, b), srs="EPSG:26986",
+             gt="236000.5,1.0,0.0,900000.25,0.0,-1.0"),
+        tile("epsg2.vrt", lambda b: src("g/merged.tif", 1, b), srs="EPSG:26986",
+             gt="236010.5,1.0,0.0,900000.25,0.0,-1.0"),
+    ]
+    side = tile("sidecar.vrt", lambda b: "<NoDataValue>255</NoDataValue>" + src("g/merged.tif", 1, b))
+    (tmp_path / "sidecar.vrt.aux.xml").write_text(
+        '<PAMDataset><PAMRasterBand band="1"><NoDataValue>7</NoDataValue></PAMRasterBand></PAMDataset>')
+    paths.append(side)
+    hd._SRS_WKT.clear()
+    first = hd.read_headers(paths, threads=1)  # the first VRT of each SRS through GDAL, the others from XML
+    opened = []
+    real_open = rasterio.open
+
+    def counted(p, *a, **k):
+        opened.append(os.path.basename(str(p)))
+        return real_open(p, *a, **k)
+    monkeypatch.setattr(rasterio, "open", counted)
+    again = hd.read_headers(paths, threads=1)  # every SRS known now: only the sidecar's VRT and a nodata
+    monkeypatch.undo()                           # its band type cannot hold (-9999 in UInt16) open in GDAL
+    assert opened == ["u16.vrt", "sidecar.vrt"]
+    for p, a, b in zip(paths, first, again):
+        want = _gdal_header(p)
+        for h in (a, b):
+            got = dict(shape=(h.height, h.width), transform=h.transform, crs=h.crs_wkt, count=h.count, dtype=h.dtype,
+                       nodata=repr(h.nodata), band_nodata=h.band_nodata, ci=h.color_interp, files=h.source_files)
+            assert got == want, p
+        assert a.vrt_sources == b.vrt_sources and a.stat == b.stat == (os.stat(p).st_size, os.stat(p).st_mtime_ns)
+    assert [h.vrt_sources for h in again[:4]] == [1, 1, 1, 1] and again[paths.index(str(sub / "up.vrt"))].is_mosaic
+
+
+def test_real_paths_of_many_files_are_what_os_realpath_says(tmp_path):
+    """RealPaths resolves a folder once and a file only when it is a link (learnt from one listing past
+    64 files): for plain files, links to files elsewhere, links to links, a linked folder and missing
+    files it gives what os.path.realpath gives."""
+    from geonav.io.manifest import RealPaths
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    (other / "target.tif").write_bytes(b"x")
+    many = tmp_path / "many"
+    many.mkdir()
+    for k in range(150):
+        (many / f"t{k:03d}.tif").write_bytes(b"x")
+    for k in (3, 70, 149):
+        (many / f"t{k:03d}.tif").unlink()
+        (many / f"t{k:03d}.tif").symlink_to(other / "target.tif")
+    (many / "chain.tif").symlink_to(many / "t070.tif")
+    (tmp_path / "linked").symlink_to(many, target_is_directory=True)
+    paths = [str(many / f"t{k:03d}.tif") for k in range(150)] + [str(many / "chain.tif"), str(many / "nothere.tif")]
+    paths += [str(tmp_path / "linked" / f"t{k:03d}.tif") for k in range(0, 150, 7)] + ["/", str(tmp_path)]
+    real = RealPaths()
+    assert [real(p) for p in paths] == [os.path.realpath(p) for p in paths]
+    assert real.folders[str(many)][2] == {"t003.tif", "t070.tif", "t149.tif", "chain.tif"}  # listed once
+
+
 def test_the_tiles_under_a_window_are_those_a_scan_finds():
     from geonav.pipeline.batch_plan import TileIndex, _overlaps
     rng = np.random.default_rng(0)
@@ -175,6 +283,15 @@ def test_keying_every_tile_of_a_large_plan_tests_a_bounded_number_of_windows_per
     monkeypatch.setattr(bp, "_overlaps", counted)
     keys = {t.name: g.inputs_key(t, geometry) for t in g.tiles}
     assert len(set(keys.values())) == 2500 and calls[0] <= 25 * 2500
+    # the key is the SHA-256 of this document's JSON (hashed in parts): a brute-force halo scan as its deps
+    import hashlib
+    for t in g.tiles[::97] + g.tiles[-1:]:
+        need = g.need_window(t, geometry)
+        doc = {"deps": sorted((u.name, g.fingerprint(u.name)) for u in g.tiles if real(u.window, need)),
+               "out_window": [t.out_window.row_off, t.out_window.col_off, t.out_window.height, t.out_window.width],
+               "out_transform": list(g.out_grid.transform)[:6], "out_shape": list(g.out_grid.shape),
+               "crs": g.grid.crs.to_wkt(), "mosaic": None, "geometry": ["fast", 29, 64]}
+        assert keys[t.name] == hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
     # each tile's dependencies: exactly the tiles under its halo (a brute-force scan as the oracle)
     t = g.tiles[51]
     need = g.need_window(t, geometry)
@@ -260,6 +377,61 @@ def test_the_manifest_is_appended_never_rewritten_and_a_line_cut_short_is_cut_of
     third = (d / "manifest.jsonl").read_bytes()
     assert third.startswith(second) and b'"sta\n' not in third and b'"sta{' not in third
     assert all(json.loads(x) for x in third.splitlines())
+
+
+def test_the_manifest_read_in_pieces_is_what_reading_it_line_by_line_gives(tmp_path, monkeypatch):
+    """read_manifest parses a few MB of lines at a time as one JSON array; with pieces of 1000 bytes it
+    gives, for whole files, torn last lines (with and without a newline), blank lines, CRLF, and a bad
+    line or a non-record in the middle (the error names that line), what a line-by-line reader gives."""
+    import geonav.io.manifest as man
+    from geonav.errors import InputError
+
+    def by_lines(text: bytes):
+        header, tiles, runs = None, {}, []
+        lines = text.split(b"\n")
+        last = max([k for k, ln in enumerate(lines) if ln.strip()], default=-1)
+        for k, ln in enumerate(lines):
+            if not ln.strip():
+                continue
+            try:
+                rec = json.loads(ln)
+            except json.JSONDecodeError:
+                if k == last:
+                    continue
+                return ("error", k + 1)
+            if not isinstance(rec, dict):
+                return ("error", k + 1)
+            if rec.get("kind") == "tile":
+                tiles[rec["name"]] = rec
+            elif rec.get("kind") == "batch":
+                header = rec
+            elif rec.get("kind") == "run":
+                runs.append(rec)
+        return (header, tiles, runs)
+    recs = [{"kind": "batch", "model": "m"}] + [
+        {"kind": "tile", "name": f"t{i % 2500}", "status": "ok" if i % 7 else "failed", "model": "m", "norm": "",
+         "normalisation": {"mean": [1.0], "std": [2.0]}, "seconds": i / 3} for i in range(3000)] + [
+        {"kind": "run", "event": "end"}]
+    lines = [json.dumps(r) for r in recs]
+    cases = {"whole": "\n".join(lines) + "\n", "no final newline": "\n".join(lines),
+             "torn": "\n".join(lines) + '\n{"kind": "tile", "na', "torn + newline": "\n".join(lines) + '\n{"kind": "ti\n',
+             "blank lines": "\n".join(lines[:50]) + "\n\n\n" + "\n".join(lines[50:]) + "\n\n",
+             "crlf": "\r\n".join(lines) + "\r\n",
+             "bad line": "\n".join(lines[:700]) + "\nnot json\n" + "\n".join(lines[700:]) + "\n",
+             "not a record": "\n".join(lines[:1200]) + "\n[1]\n" + "\n".join(lines[1200:]) + "\n"}
+    monkeypatch.setattr(man, "_PIECE_BYTES", 1000)
+    path = tmp_path / "manifest.jsonl"
+    for name, text in cases.items():
+        path.write_bytes(text.encode())
+        want = by_lines(text.encode())
+        runs = []
+        try:
+            header, tiles = man.read_manifest(path, runs=runs)
+            got = (header, tiles, runs)
+        except InputError as exc:
+            got = ("error", int(str(exc).split(": line ")[1].split()[0]))
+        assert got == want, name
+    assert [want[0] == "error" for want in map(by_lines, (t.encode() for t in cases.values()))] == [False] * 6 + [True] * 2
 
 
 def test_outputs_copied_without_their_times_are_checked_by_sha256(model, tmp_path):
@@ -350,6 +522,42 @@ def test_overview_cog_is_a_valid_cog_listed_by_the_vrts_and_the_mean_of_the_pixe
     assert code == 0 and not (d / "probs.overview.tif").exists()
     with rasterio.open(d / "probs.vrt") as v:
         assert v.overviews(1) == []
+
+
+# --- the dry-run estimate ----------------------------------------------------------------------------------
+def test_the_dry_run_estimate_says_what_it_rests_on(model, tmp_path, run_cli):
+    """--dry-run times a part of one tile here with the batch's model, mode and precision and says so: the
+    rate in s/km², the mode, the precision and this machine's CPU model (as /proc/cpuinfo names it) and
+    cores; the estimate is that rate times the area to do plus the planning. With finished tiles of the
+    batch in the manifest, their median rate is used instead (and named)."""
+    import re
+    _, tiles = _grid_tiles(tmp_path / "in", 1, 2)
+    d = tmp_path / "out"
+    code, out, err = run_cli("batch", model, *tiles, "-o", d, "--mode", "fast", "--dry-run", "--precision", "fp32")
+    assert code == 0 and not d.exists(), out + err
+    line = [ln for ln in out.splitlines() if ln.startswith("dry run:")][0]
+    m = re.search(r"estimated ([0-9.]+) (s|min|h) \(([0-9.,]+) s/km² in fast mode at fp32 on (.+), (\d+) core\(s\), "
+                  r"from a [0-9.]+ Mpx part of tile t00 timed here now; planning took ([0-9.]+) s\)", line)
+    assert m, line
+    cpu = "unknown CPU"
+    if os.path.exists("/proc/cpuinfo"):
+        names = [ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")]
+        cpu = " ".join(names[0].split()) if names else cpu
+    assert m.group(4) == cpu and int(m.group(5)) == len(os.sched_getaffinity(0))
+    km2 = float(re.search(r"([0-9.]+) of [0-9.]+ km² to do", line).group(1))
+    est = float(m.group(1)) * {"s": 1, "min": 60, "h": 3600}[m.group(2)]
+    rate, plan_s = float(m.group(3).replace(",", "")), float(m.group(6))
+    work = rate * km2 + plan_s  # from the printed figures, rounded; plus at most 1 s for the mosaics
+    assert work * 0.94 - 0.11 <= est <= work * 1.06 + 0.11 + 1.0
+    # after a run, the manifest's tiles are the basis
+    assert run_cli("batch", model, *tiles, "-o", d, "--mode", "fast", "--precision", "fp32")[0] == 0
+    (d / "tiles" / "t01.cost.tif").unlink()
+    with rasterio.open(tiles[1], "r+") as ds:  # a changed input: t01 (and t00, under its halo) to do again
+        ds.write(np.ascontiguousarray(ds.read()[:, ::-1]))
+    code, out, err = run_cli("batch", model, *tiles, "-o", d, "--mode", "fast", "--dry-run", "--precision", "fp32")
+    line = [ln for ln in out.splitlines() if ln.startswith("dry run:")][0]
+    assert code == 0 and "s/km² in fast mode at fp32" in line and "from the median of 2 tile(s) this batch finished" \
+        in line, line
 
 
 # --- bad input ------------------------------------------------------------------------------------------

@@ -22,6 +22,7 @@ import json
 import logging
 import os
 import re
+import stat
 from typing import Iterable, Sequence
 
 from geonav.errors import InputError
@@ -30,7 +31,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["file_sha256", "file_fingerprint", "read_manifest", "ManifestWriter", "expand_inputs", "RASTER_EXTENSIONS",
            "remove_stale_temporaries", "prepare_outdir", "scratch_folder", "output_matches", "output_record",
-           "FingerprintCache"]
+           "FingerprintCache", "RealPaths"]
 
 #: file endings taken from folders given as INPUT
 RASTER_EXTENSIONS = (".tif", ".tiff")
@@ -74,11 +75,20 @@ class FingerprintCache:
     def __init__(self, known: dict[str, tuple[tuple[int, int], str]] | None = None) -> None:
         self.known = dict(known or {})
         self.computed = 0
+        self._stats: dict[str, tuple[int, int] | None] = {}
+
+    def stat(self, path: str) -> tuple[int, int] | None:
+        """:func:`geonav.io.headers.stat_key` of ``path``, taken once per cache (one plan): the files a
+        plan reads, e.g. the one source of 10^5 VRT tiles, are stat'ed once."""
+        if path in self._stats:
+            return self._stats[path]
+        from geonav.io.headers import stat_key
+        st = self._stats[path] = stat_key(path)
+        return st
 
     def get(self, path: str, stat: tuple[int, int] | None = None) -> str:
         """The fingerprint of ``path`` (``"missing"`` when it cannot be read)."""
-        from geonav.io.headers import stat_key
-        st = stat if stat is not None else stat_key(path)
+        st = stat if stat is not None else self.stat(path)
         if st is None:
             return "missing"
         old = self.known.get(path)
@@ -104,16 +114,17 @@ def output_record(path: str) -> dict:
             "bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
 
 
-def output_matches(outdir: str, out: dict | None) -> bool:
-    """Whether ``OUTDIR/tiles/<name>`` is the file a record describes.
+def output_matches(outdir: str, out: dict | None, *, tiles_dir: str | None = None) -> bool:
+    """Whether ``OUTDIR/tiles/<name>`` is the file a record describes (``tiles_dir``: that folder, if
+    the caller has it joined already).
 
     Same size and modification time: yes, without reading it (a resume over 10^5 tiles hashes
     nothing); same size, other time (e.g. a folder copied without ``cp -p``): its SHA-256 decides.
     """
     if not out or not isinstance(out.get("file"), str):
         return False
-    name = os.path.basename(out["file"])  # a name, never a path from the record
-    path = os.path.join(outdir, "tiles", name)
+    name = out["file"].rpartition("/")[2]  # a name, never a path from the record (os.path.basename)
+    path = (tiles_dir or os.path.join(outdir, "tiles")) + os.sep + name
     try:
         st = os.stat(path)
         if st.st_size != out.get("bytes"):
@@ -138,37 +149,105 @@ def read_manifest(path: str | os.PathLike, *, runs: list | None = None) -> tuple
     path = os.fspath(path)
     if not os.path.exists(path):
         return None, {}
-    header, tiles = None, {}
+    state = {"header": None, "runs": [], "shared": {}}
+    tiles: dict[str, dict] = {}
+
+    def take(rec: dict) -> None:
+        kind = rec.get("kind")
+        if kind == "tile" and isinstance(rec.get("name"), str):
+            _share(rec, state["shared"])
+            tiles[rec["name"]] = rec
+        elif kind == "batch":
+            state["header"] = rec
+        elif kind == "run":
+            state["runs"].append(rec)
+
+    # a few MB of lines at a time, each piece parsed as one JSON array: one parse per piece, the field
+    # names shared by its records (10^5 records parsed line by line hold 10^5 copies of each name), the
+    # file never in memory whole; a piece with a line that is not a whole record: line by line
+    line0 = 0  # lines before the piece
     with open(path, "rb") as f:
-        lines = f.read().split(b"\n")
+        size = os.fstat(f.fileno()).st_size
+        rest = b""
+        while True:
+            block = f.read(_PIECE_BYTES)
+            piece = rest + block
+            if block:
+                cut = piece.rfind(b"\n") + 1
+                piece, rest = piece[:cut], piece[cut:]
+            else:
+                rest = b""
+            final = not block or (f.tell() >= size and not rest.strip())  # nothing after this piece
+            recs = None
+            body = piece.strip()
+            if body:
+                try:
+                    recs = json.loads(b"[" + body.replace(b"\n", b",") + b"]")
+                except (json.JSONDecodeError, UnicodeDecodeError):
+                    recs = None
+                if recs is not None and all(isinstance(r, dict) for r in recs):
+                    for rec in recs:
+                        take(rec)
+                else:
+                    _parse_lines(path, piece, line0, final, take)
+            del recs
+            line0 += piece.count(b"\n")
+            if final:
+                break
+    header = state["header"]
+    if header is None and tiles:
+        raise InputError(f"{path} has tile records but no batch header; this is not a manifest written by "
+                         f"lrnav-geo batch (move it away or use another output folder)")
+    if runs is not None:
+        runs += state["runs"]
+    return header, tiles
+
+
+def _parse_lines(path: str, piece: bytes, line0: int, final: bool, take) -> None:
+    """The records of a piece of a manifest, line by line: a line that is not JSON is an error naming it,
+    except the file's last line (cut short by a kill), which is ignored."""
+    lines = piece.split(b"\n")
     last = len(lines) - 1
     while last >= 0 and not lines[last].strip():
         last -= 1
-    loads = json.loads
-    for n, line in enumerate(lines, 1):
+    for k, line in enumerate(lines):
         if not line.strip():
             continue
+        n = line0 + k + 1
         try:
-            rec = loads(line)
+            rec = json.loads(line)
         except (json.JSONDecodeError, UnicodeDecodeError):
-            if n - 1 == last:  # the last line, cut short by a kill
+            if final and k == last:  # the last line, cut short by a kill
                 log.warning("%s: ignoring an incomplete last line (an interrupted run)", path)
                 continue
             raise InputError(f"{path}: line {n} is not JSON; this is not a batch manifest (move it away or use "
                              f"another output folder)") from None
         if not isinstance(rec, dict):
             raise InputError(f"{path}: line {n} is not a record; this is not a batch manifest")
-        kind = rec.get("kind")
-        if kind == "tile" and isinstance(rec.get("name"), str):
-            tiles[rec["name"]] = rec
-        elif kind == "batch":
-            header = rec
-        elif kind == "run" and runs is not None:
-            runs.append(rec)
-    if header is None and tiles:
-        raise InputError(f"{path} has tile records but no batch header; this is not a manifest written by "
-                         f"lrnav-geo batch (move it away or use another output folder)")
-    return header, tiles
+        take(rec)
+
+
+#: bytes of manifest lines parsed at once (:func:`read_manifest`)
+_PIECE_BYTES = 4 << 20
+#: tile record fields whose values repeat from record to record (the model, the profile, ...): one object each
+_SHARED_FIELDS = ("action", "dtype", "group", "kind", "mode", "model", "norm", "profile", "status", "precision_ran",
+                  "error_kind", "rescale")
+
+
+def _share(rec: dict, shared: dict) -> None:
+    """Let a record's repeated values be the objects earlier records hold (10^5 records in memory)."""
+    for k in _SHARED_FIELDS:
+        v = rec.get(k)
+        if type(v) is str:
+            rec[k] = shared.setdefault(v, v)
+    norm = rec.get("normalisation")
+    if type(norm) is dict:
+        key = ("normalisation", rec.get("norm"))
+        old = shared.get(key)
+        if old is None:
+            shared[key] = norm
+        elif old == norm:
+            rec["normalisation"] = old
 
 
 class ManifestWriter:
@@ -270,6 +349,40 @@ def _reopen_truncated(f, path: str, pos: int):
     return g
 
 
+class RealPaths:
+    """``os.path.realpath`` of many absolute paths in few folders: each folder resolved once, a file itself
+    only when it is a link (one ``lstat`` per file instead of one per path component)."""
+
+    #: after this many files of one folder, its links are learnt from one listing instead of an lstat each
+    LIST_AFTER = 64
+
+    def __init__(self) -> None:
+        self.folders: dict[str, list] = {}  # folder -> [its realpath, files asked for, names of links or None]
+
+    def __call__(self, path: str) -> str:
+        folder, name = os.path.split(path)
+        if not name or name in (".", ".."):
+            return os.path.realpath(path)
+        f = self.folders.get(folder)
+        if f is None:
+            f = self.folders[folder] = [os.path.realpath(folder), 0, None]
+        links = f[2]
+        if links is None:
+            f[1] += 1
+            if f[1] > self.LIST_AFTER:
+                try:
+                    with os.scandir(folder) as it:
+                        links = f[2] = {e.name for e in it if e.is_symlink()}
+                except OSError:
+                    links = f[2] = {}
+        if links is None:
+            if os.path.islink(path):
+                return os.path.realpath(path)
+        elif name in links:
+            return os.path.realpath(path)
+        return f[0] + os.sep + name if f[0] != os.sep else f[0] + name
+
+
 def expand_inputs(items: Sequence[str]) -> list[str]:
     """Expand batch INPUT arguments into raster file paths (absolute, in order, without duplicates).
 
@@ -284,10 +397,11 @@ def expand_inputs(items: Sequence[str]) -> list[str]:
     """
     out: list[str] = []
     seen: set[str] = set()
+    real = RealPaths()
 
     def add(p: str) -> None:
         p = os.path.abspath(p)
-        key = os.path.realpath(p)
+        key = real(p)
         if key not in seen:
             seen.add(key)
             out.append(p)
@@ -314,7 +428,13 @@ def expand_inputs(items: Sequence[str]) -> list[str]:
                     raise InputError(f"{lst} line {n}: {exc}") from None
             return
         path = item if os.path.isabs(item) else os.path.join(base, item)
-        if os.path.isdir(path):
+        try:
+            mode = os.stat(path).st_mode
+        except (OSError, ValueError):
+            mode = 0
+        if stat.S_ISREG(mode):  # the common case first (a list of 10^5 files): one stat per file
+            add(path)
+        elif stat.S_ISDIR(mode):
             found = sorted(p for p in glob.glob(os.path.join(glob.escape(path), "**", "*"), recursive=True)
                            if p.lower().endswith(RASTER_EXTENSIONS) and os.path.isfile(p))
             if not found:
@@ -327,8 +447,6 @@ def expand_inputs(items: Sequence[str]) -> list[str]:
                 raise InputError(f"{item}: the pattern matches no file; check it (quote it so the shell leaves it to us)")
             for p in found:
                 add(p)
-        elif os.path.isfile(path):
-            add(path)
         else:
             raise InputError(f"{item}: no such file, folder or pattern; check the path")
 

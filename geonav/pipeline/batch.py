@@ -24,6 +24,7 @@ and a lost scheduler (the run stops; a rerun resumes) are each tested (tests/tes
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -36,10 +37,11 @@ from typing import Callable
 
 from geonav.config import CostProfile
 from geonav.errors import InputError, OutputError
-from geonav.io.headers import RasterHeader, stat_key
-from geonav.io.manifest import (FingerprintCache, ManifestWriter, expand_inputs, file_sha256, output_matches,
-                                prepare_outdir, read_manifest, remove_stale_temporaries, scratch_folder)
-from geonav.pipeline.batch_plan import TileGroup, plan_groups, tile_order, write_group_mosaic
+from geonav.io.headers import RasterHeader
+from geonav.io.manifest import (FingerprintCache, ManifestWriter, RealPaths, expand_inputs, file_sha256,
+                                output_matches, prepare_outdir, read_manifest, remove_stale_temporaries,
+                                scratch_folder)
+from geonav.pipeline.batch_plan import TileGroup, gc_paused, plan_groups, tile_order, write_group_mosaic
 from geonav.pipeline.batch_tiles import TileJob
 
 log = logging.getLogger(__name__)
@@ -53,6 +55,9 @@ TILE_INDEX = "tiles.gpkg"
 #: holds no finished tile of the mode yet and no tile can be timed here (benchmarks/bench_batch.py on
 #: the 2-core machine, see docs/benchmarks.md; a GPU or a quieter machine is faster)
 DEFAULT_S_PER_MPX_CORE = {"dense": 68.0, "fast": 4.1}
+#: the dry-run estimate's fixed parts (seconds, measured at 16 tiles on the 2-core machine): spawning a
+#: LocalCluster's workers, closing it at the end, and writing the mosaics, quicklook and index
+_CLUSTER_START_S, _CLUSTER_CLOSE_S, _OUTPUTS_S = 2.0, 2.0, 0.5
 #: runs of at most this many tiles (and no ``workers`` or ``scheduler``) run in this process: starting
 #: worker processes would take longer than the tiles (docs/benchmarks.md, batch)
 IN_PROCESS_MAX_TILES = 4
@@ -79,7 +84,13 @@ class BatchResult:
     area_km2: float = 0.0
     area_to_do_km2: float = 0.0
     estimate_s: float = 0.0
+    #: what the estimate rests on: how the rate was found, the rate (seconds per km² of output on this
+    #: machine, all its cores), and the machine, mode and precision it was found for
     estimate_basis: str = ""
+    estimate_s_per_km2: float = math.nan
+    estimate_machine: str = ""
+    #: the arithmetic the tiles run in (``fp32``, ``bf16``; ``auto`` resolved)
+    precision: str = ""
     seconds: float = 0.0
     plan_seconds: float = 0.0
     workers: int = 0
@@ -240,7 +251,9 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
     lock = None
     cluster = None
     local = None
+    planning = contextlib.ExitStack()  # the garbage collector paused while the plan is made (gc_paused)
     try:
+        planning.enter_context(gc_paused())
         if not dry_run and os.path.isdir(os.path.join(outdir, ".batch")):  # an existing batch: refuse a 2nd writer now
             lock = _lock(outdir)
         runs: list[dict] = []
@@ -282,7 +295,8 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
         groups, unreadable = plan_groups(paths, geometry, gsd_m=bundle.gsd_m if resample else None,
                                          cached_header=known_headers.get, fp_cache=fps, headers_out=headers)
         real_out = os.path.realpath(outdir) + os.sep
-        inside = [p for p in paths if os.path.realpath(p).startswith(real_out)]
+        real = RealPaths()
+        inside = [p for p in paths if real(p).startswith(real_out)]
         if inside:
             raise InputError(f"input {inside[0]} lies inside the output folder {outdir}; choose an `outdir` apart "
                              f"from the inputs", param="outdir")
@@ -294,7 +308,7 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
 
         # --- what is done already ---------------------------------------------------------------------
         res = BatchResult(outdir, [g.describe() for g in groups], len(tile_of) + len(unreadable), dry_run=dry_run,
-                          notes=notes)
+                          notes=notes, precision=precision)
         res.area_km2 = sum(g.area_km2 for g in groups)
         keys: dict[str, str] = {}
         plan: dict[str, str] = {}  # name -> "classify" | "cost"
@@ -322,8 +336,9 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
             n_plan <= IN_PROCESS_MAX_TILES)
         res.in_process = final_local
         res.plan_seconds = time.perf_counter() - t0
+        planning.close()
         if dry_run:
-            res.estimate_s, res.estimate_basis = _estimate(
+            res.estimate_s, res.estimate_basis, res.estimate_s_per_km2, res.estimate_machine = _estimate(
                 records, plan, tile_of, bundle, geometry, final_local, w, t_load, res.plan_seconds,
                 dict(model_path=model_path, model_sha=model_sha, mode=mode, block_px=block_px, dtype=dtype,
                      device=device, precision=precision, profile=profile, norms=norms, norm_fps=norm_fps))
@@ -477,13 +492,15 @@ def run_batch(model_path: str | os.PathLike, inputs: list[str], outdir: str | os
                                        quicklook, False)
                     except Exception:  # noqa: BLE001 - the run's own error is the one to report
                         pass
-        res.outputs = _write_outputs(outdir, groups, unreadable, records, set(plan) - fresh, profile, bundle,
-                                     quicklook, overview_cog)
+        with gc_paused():
+            res.outputs = _write_outputs(outdir, groups, unreadable, records, set(plan) - fresh, profile, bundle,
+                                         quicklook, overview_cog)
         res.seconds = time.perf_counter() - t0
         emit({"event": "done", "done": len(res.done), "skipped": len(res.skipped), "failed": len(res.failed),
               "kept_failed": len(res.kept_failed), "seconds": round(res.seconds, 3), "area_km2": res.area_to_do_km2})
         return res
     finally:
+        planning.close()
         if local is not None:
             local.close()
         if cluster is not None:
@@ -558,7 +575,9 @@ def _known_inputs(records: dict[str, dict], runs: list[dict]) -> tuple[dict[str,
         if isinstance(r.get("crs"), dict):
             wkts.update(r["crs"])
     headers: dict[str, RasterHeader] = {}
-    known: dict[str, tuple[tuple[int, int], str]] = {}
+    shared: dict = {}  # equal values of many headers: one object
+    cache = FingerprintCache()
+    known = cache.known
     for rec in records.values():
         if not isinstance(rec, dict):
             continue
@@ -566,17 +585,18 @@ def _known_inputs(records: dict[str, dict], runs: list[dict]) -> tuple[dict[str,
         fp = rec.get("file_fp")
         if isinstance(path, str) and isinstance(fp, list) and len(fp) == 3:
             known[path] = ((int(fp[0]), int(fp[1])), str(fp[2]))
-        h = rec.get("header")
+        h = rec.pop("header", None)  # only read here (10^5 of them are 150 MB)
         if isinstance(path, str) and isinstance(h, dict):
-            st = stat_key(path)
+            st = cache.stat(path)  # once: the fingerprint below compares the same stat
             try:
                 if st is not None and tuple(h["st"]) == st:
-                    headers[path] = RasterHeader.from_record(path, h, wkts.get(h.get("crs")) if h.get("crs") else None)
+                    headers[path] = RasterHeader.from_record(path, h, wkts.get(h.get("crs")) if h.get("crs") else None,
+                                                             shared=shared)
             except (KeyError, TypeError, ValueError):
                 continue
     # a header whose CRS is not in the table cannot be used (it would look like a file without CRS)
     headers = {p: h for p, h in headers.items() if h.crs_wkt is not None}
-    return headers, FingerprintCache(known)
+    return headers, cache
 
 
 def _tile_record(name, g: TileGroup, tl, action, out, keys, geometry, headers, fps, base, norms, norm_fps, rescale,
@@ -639,44 +659,53 @@ def _sample_mosaic(g: TileGroup, path: str) -> str:
 
 
 def _estimate(records, plan, tile_of, bundle, geometry, local: bool, w: int, t_load: float, plan_s: float,
-              run: dict) -> tuple[float, str]:
-    """Seconds the run would take, and what the figure rests on.
+              run: dict) -> tuple[float, str, float, str]:
+    """Seconds the run would take, what the figure rests on, the rate (seconds per km² of output, on this
+    machine) and the machine it rests on (CPU model and cores, or the device).
 
-    The CNN and writing time of the tiles to do, from the seconds per output pixel of this mode's tiles
-    already in the manifest, else from a part of one tile run here now (twice: the second run is timed),
-    else from :data:`DEFAULT_S_PER_MPX_CORE`; plus the planning this dry run took, and for a cluster
-    the CPU its workers' start-up (imports, model load) takes from the tiles.
+    The CNN and writing time of the tiles to do, from the seconds per output pixel of this mode's and
+    precision's tiles already in the manifest (measured where they ran), else from a part of one tile of
+    the batch run here now with the batch's model, mode and precision (twice: the second run is timed),
+    i.e. on this machine as it is now, else from :data:`DEFAULT_S_PER_MPX_CORE`; plus the planning this
+    dry run took, the writing of the mosaics, and for a cluster the CPU its workers' start-up (imports,
+    model load) takes from the tiles, and its start and close.
     """
+    from geonav.io.cpuinfo import cpu_name
     mode, precision = run["mode"], run["precision"]
+    cores = _cores()
+    machine = (f"{cpu_name()}, {cores} core(s)" if run["device"] == "cpu" else str(run["device"]))
     to_do = [n for n, a in plan.items() if a == "classify"]
     if not to_do:
-        return plan_s, "nothing to classify"
+        return plan_s, "nothing to classify", math.nan, machine
     out_px = sum(tile_of[n][1].out_window.height * tile_of[n][1].out_window.width for n in to_do)
-    cores = _cores()
+    km2 = sum(tile_of[n][1].area_km2 for n in to_do)
     rates = sorted(r["seconds"] * (r.get("cores") or 1) / max(1, r["out_window"][2] * r["out_window"][3])
                    for r in records.values() if r.get("status") == "ok" and r.get("mode") == mode
                    and r.get("action") == "classify" and r.get("seconds") and isinstance(r.get("out_window"), list)
                    and r.get("precision_ran", precision) == precision)
+    measured = None if rates else _time_one_tile(tile_of[to_do[0]], to_do[0], bundle, geometry, run)
+    warm = 0.0
     if rates:
         work = rates[len(rates) // 2] * out_px / cores
-        basis = f"the median of {len(rates)} finished tile(s) in the manifest"
+        basis = f"the median of {len(rates)} tile(s) this batch finished (manifest)"
+    elif measured is not None:
+        s_px, n_px, warm = measured
+        work = s_px * out_px
+        basis = f"a {n_px / 1e6:.2f} Mpx part of tile {to_do[0]} timed here now"
     else:
-        measured = _time_one_tile(tile_of[to_do[0]], to_do[0], bundle, geometry, run)
-        if measured is not None:
-            s_px, n_px = measured
-            work = s_px * out_px
-            basis = f"a {n_px / 1e6:.2f} Mpx part of tile {to_do[0]} run here now"
-        else:
-            work = sum(_mpx(tile_of[n][1]) for n in to_do) * DEFAULT_S_PER_MPX_CORE.get(mode, 6.0) / cores
-            basis = "the figures in docs/benchmarks.md"
-    startup = 0.0 if local else t_load * w / cores + 2.0
-    per_tile = 0.002 * len(plan)  # records, mosaics, index
-    return plan_s + startup + work + per_tile, basis
+        work = sum(_mpx(tile_of[n][1]) for n in to_do) * DEFAULT_S_PER_MPX_CORE.get(mode, 6.0) / cores
+        basis = "the fixed figures of docs/benchmarks.md (no tile could be timed here)"
+    # a LocalCluster: the CPU its workers' start-up (imports, model load) takes from the tiles, their
+    # spawning and their closing at the end (about 2 s each, measured on 2 cores, benchmarks/bench_batch.py)
+    # (each worker also pays the CNN's first-call set-up, ``warm``, measured by the timed part)
+    cluster = 0.0 if local else (t_load + warm) * w / cores + _CLUSTER_START_S + _CLUSTER_CLOSE_S
+    outputs = _OUTPUTS_S + 0.002 * len(plan)  # records, mosaics, quicklook, index
+    return plan_s + cluster + work + outputs, basis, (work / km2 if km2 > 0 else math.nan), machine
 
 
 def _time_one_tile(gt, name, bundle, geometry, run: dict):
-    """``(seconds per output pixel, pixels timed)`` of a part of one tile run here on all cores (outputs to
-    a scratch folder), or None when it cannot be timed."""
+    """``(seconds per output pixel, pixels timed, first-call set-up seconds)`` of a part of one tile run here
+    on all cores (outputs to a scratch folder), or None when it cannot be timed."""
     import dataclasses
 
     from geonav.grid import Window
@@ -700,7 +729,9 @@ def _time_one_tile(gt, name, bundle, geometry, run: dict):
             g.mosaic_path = ""
         job = dataclasses.replace(job, out_window=part)
         use_engine(job, client_engine(bundle, job))
+        t0 = time.perf_counter()
         first = classify_tile(job)  # pays the kernels' first-call set-up
+        t_first = time.perf_counter() - t0
         if first.get("status") != "ok":
             return None
         t0 = time.perf_counter()
@@ -709,7 +740,7 @@ def _time_one_tile(gt, name, bundle, geometry, run: dict):
     if out.get("status") != "ok":
         return None
     n = part.height * part.width
-    return dt / n, n
+    return dt / n, n, max(0.0, t_first - dt)
 
 
 def _decide(rec: dict | None, key: str | None, norm_fp: str | None, prof_fp: str, outdir: str, retry_failed: bool,
@@ -728,10 +759,11 @@ def _decide(rec: dict | None, key: str | None, norm_fp: str | None, prof_fp: str
             return f"failed:{rec.get('error', 'failed')}"
         return "missing" if costmap_only else "classify"
     outs = rec.get("outputs") or {}
-    probs_ok = same_inputs and output_matches(outdir, outs.get("probs"))
+    tiles_dir = os.path.join(outdir, "tiles")
+    probs_ok = same_inputs and output_matches(outdir, outs.get("probs"), tiles_dir=tiles_dir)
     if not probs_ok:
         return "missing" if costmap_only else "classify"
-    if rec.get("profile") == prof_fp and output_matches(outdir, outs.get("cost")):
+    if rec.get("profile") == prof_fp and output_matches(outdir, outs.get("cost"), tiles_dir=tiles_dir):
         return "skip"
     return "cost"
 

@@ -32,6 +32,8 @@ a 10^5-source file per tile.
 """
 from __future__ import annotations
 
+import contextlib
+import gc
 import hashlib
 import json
 import logging
@@ -47,19 +49,37 @@ from pyproj import CRS
 from geonav.core.blocks import ModeGeometry, output_grid
 from geonav.errors import InputError, MissingCRS, UnsupportedGeoreference
 from geonav.grid import RasterGrid, Window
-from geonav.io.headers import HeaderError, RasterHeader, read_headers, stat_key
+from geonav.io.headers import HeaderError, RasterHeader, read_headers
 from geonav.io.manifest import FingerprintCache
 from geonav.io.vrt import VrtSource, vrt_tiles, write_vrt
 
 log = logging.getLogger(__name__)
 
 __all__ = ["BatchTile", "TileGroup", "TileIndex", "UnreadableTile", "plan_groups", "write_group_mosaic",
-           "safe_name", "tile_order"]
+           "safe_name", "tile_order", "gc_paused"]
 
 _PHASE_TOL = 1e-6
+_UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
 
 
-@dataclass(frozen=True)
+@contextlib.contextmanager
+def gc_paused():
+    """Python's cyclic garbage collector paused for the enclosed block, then restored.
+
+    A plan of 10^5 tiles allocates millions of small objects that all stay alive (records, headers,
+    windows): every collection the allocations trigger walks all of them again, about a third of the
+    planning time at 3x10^4 tiles. Planning makes no reference cycles worth collecting meanwhile.
+    """
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+@dataclass(frozen=True, slots=True)  # slots: 10^5 of them in a batch plan
 class BatchTile:
     """One input tile and the output pixels it owns.
 
@@ -159,6 +179,7 @@ class TileGroup:
     _fps: dict[str, str] = field(default_factory=dict, repr=False)
     _crs_wkt: str | None = field(default=None, repr=False)
     _by_name: dict[str, int] | None = field(default=None, repr=False)
+    _key_parts: dict[tuple, tuple] = field(default_factory=dict, repr=False)
 
     @property
     def area_km2(self) -> float:
@@ -194,10 +215,10 @@ class TileGroup:
             fp = self.fp_cache.get(self.user_vrt) if self.user_vrt else ""
         else:
             t = self.tile(name)
-            fp = self.fp_cache.get(t.source) if os.path.isfile(t.source) else "missing"
+            fp = self.fp_cache.get(t.source)  # "missing" when it is not a readable file
             extra = self.extra_files.get(name)
-            if extra:
-                stats = ";".join(f"{os.path.basename(p)}:{stat_key(p)}" for p in extra)
+            if extra:  # a VRT tile's sources: often one file under 10^5 tiles, stat'ed once
+                stats = ";".join(f"{os.path.basename(p)}:{self.fp_cache.stat(p)}" for p in extra)
                 fp = hashlib.sha256(f"{fp}|{stats}".encode()).hexdigest()
         self._fps[name] = fp
         return fp
@@ -214,13 +235,26 @@ class TileGroup:
         """Fingerprint of everything a tile's output depends on: the input tiles under its windows'
         halos, its place on the output grid (compute tiles are aligned on it) and the mode geometry."""
         need = self.need_window(tile, geometry)
-        deps = sorted((self.tiles[i].name, self.fingerprint(self.tiles[i].name)) for i in self.index.overlapping(need))
-        if self._crs_wkt is None:
-            self._crs_wkt = self.grid.crs.to_wkt()
-        doc = {"deps": deps, "out_window": list(_w(tile.out_window)), "out_transform": list(self.out_grid.transform)[:6],
-               "out_shape": list(self.out_grid.shape), "crs": self._crs_wkt, "mosaic": self.user_vrt and
-               self.fingerprint("__vrt__"), "geometry": [geometry.mode, geometry.patch_px, geometry.tile_px]}
-        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+        tiles, fingerprint = self.tiles, self.fingerprint
+        deps = sorted((tiles[i].name, fingerprint(tiles[i].name)) for i in self.index.overlapping(need))
+        # the SHA-256 of json.dumps(doc, sort_keys=True) of the document
+        #   {"crs", "deps", "geometry", "mosaic", "out_shape", "out_transform", "out_window"}
+        # (keys in that order), its parts that are the same for every tile of the group hashed once
+        gkey = (geometry.mode, geometry.patch_px, geometry.tile_px)
+        parts = self._key_parts.get(gkey)
+        if parts is None:
+            if self._crs_wkt is None:
+                self._crs_wkt = self.grid.crs.to_wkt()
+            head = hashlib.sha256(('{"crs": ' + json.dumps(self._crs_wkt) + ', "deps": ').encode())
+            middle = (', "geometry": ' + json.dumps(list(gkey)) + ', "mosaic": '
+                      + json.dumps(self.user_vrt and self.fingerprint("__vrt__")) + ', "out_shape": '
+                      + json.dumps(list(self.out_grid.shape)) + ', "out_transform": '
+                      + json.dumps(list(self.out_grid.transform)[:6]) + ', "out_window": ')
+            parts = self._key_parts[gkey] = (head, middle)
+        h = parts[0].copy()
+        ow = tile.out_window
+        h.update(f"{json.dumps(deps)}{parts[1]}[{ow.row_off}, {ow.col_off}, {ow.height}, {ow.width}]}}".encode())
+        return h.hexdigest()
 
     def sources_for(self, tile: BatchTile, geometry: ModeGeometry) -> tuple[tuple[str, Window], ...] | None:
         """``(file, window on the mosaic grid)`` of every tile under ``tile``'s halo, in mosaic order: a VRT
@@ -258,7 +292,7 @@ def safe_name(path: str) -> str:
     manifest can place an output outside the output folder.
     """
     stem = os.path.splitext(os.path.basename(path.replace("\\", "/")))[0]
-    stem = re.sub(r"[^A-Za-z0-9._-]", "_", stem).lstrip(".")
+    stem = _UNSAFE.sub("_", stem).lstrip(".")
     return stem or "tile"
 
 
@@ -394,6 +428,11 @@ def plan_groups(paths: list[str], geometry: ModeGeometry, *, fingerprints: bool 
     InputError
         Inputs have different band counts, or a group's tiles disagree on dtype or nodata.
     """
+    with gc_paused():
+        return _plan_groups(paths, geometry, gsd_m, cached_header, fp_cache, progress, headers_out)
+
+
+def _plan_groups(paths, geometry, gsd_m, cached_header, fp_cache, progress, headers_out):
     fp_cache = fp_cache or FingerprintCache()
     crs = _Crs()
     infos: list[_Info] = []
