@@ -16,15 +16,18 @@ from geonav_cli.options import as_options, class_options, echo_table, progress, 
 @raster_options
 @click.option("--masks", "masks_file", default=None, type=click.Path(dir_okay=False),
               help="A masks GeoTIFF from 'lrnav-geo rasterize' for IMAGE, instead of vector LABELS.")
-@click.option("--image", "more_images", multiple=True, type=click.Path(dir_okay=False), metavar="IMAGE2",
-              help="Another image labelled by the same LABELS / --label files (repeatable).")
+@click.option("--extra-image", "more_images", multiple=True, type=click.Path(dir_okay=False), metavar="IMAGE2",
+              help="Another image labelled by the same LABELS / --label files, e.g. another tile under the same "
+                   "building layer (repeatable).")
+@click.option("--image", "old_images", multiple=True, type=click.Path(dir_okay=False), hidden=True,
+              help="Deprecated spelling of --extra-image.")
 @click.option("--pair", "pairs", multiple=True, nargs=2, type=click.Path(dir_okay=False), metavar="IMAGE2 LABELS2",
               help="Another image with its own labels: a vector file or a masks GeoTIFF (repeatable).")
 @click.option("--list", "list_file", default=None, type=click.Path(dir_okay=False),
               help="A text file of image/label pairs, one per line: IMAGE LABELS [AREA] (paths relative to the "
                    "list's folder; '#' starts a comment). Adds to IMAGE LABELS if those are given.")
 @click.option("--area", "areas", multiple=True, metavar="NAME",
-              help="The area of each image, in the order IMAGE, --image ..., --pair ... (repeatable; default: the "
+              help="The area of each image, in the order IMAGE, --extra-image ..., --pair ... (repeatable; default: the "
                    "image's file name). Chips sets balance training over areas and can be split by area.")
 @click.option("--method", type=click.Choice(["auto", "chips", "A", "B", "a", "b"]), default="auto", show_default=True,
               help="chips: S x S chips with a label on every pixel (dense labels, the context network); "
@@ -65,7 +68,7 @@ from geonav_cli.options import as_options, class_options, echo_table, progress, 
               help="PNG of splits and sampled centres (default: OUTPUT with .png).")
 @click.option("--no-quicklook", is_flag=True, help="Do not write the quicklook PNG.")
 def command(image, labels, labels_crs, class_field, classes, label_files, buffer_m, buffer_field, all_touched,
-            bands, raster_crs, masks_file, more_images, pairs, list_file, areas, method, count, chip_px,
+            bands, raster_crs, masks_file, more_images, old_images, pairs, list_file, areas, method, count, chip_px,
             validation_share, split_text, test_share, calibration_share, seed, patch_px, min_pixels, unlabelled,
             background, balance, max_nodata, gsd_m, output, quicklook, no_quicklook):
     """Cut a training set from IMAGE and its LABELS: dense chips, or P x P patches.
@@ -93,7 +96,7 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
       lrnav-geo dataset 22978945_15.tif buildings_22978945_15.gpkg --class-field class \\
         --classes 1=building --method B --background other -o train_b.npz
 
-    Several images: --image IMAGE2 (same labels) or --pair IMAGE2 LABELS2 (own labels). LABELS may
+    Several images: --extra-image IMAGE2 (same labels) or --pair IMAGE2 LABELS2 (own labels). LABELS may
     be a masks GeoTIFF from 'lrnav-geo rasterize' (or use --masks). Train, test and calibration
     patches never share a pixel.
     """
@@ -102,6 +105,9 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
     from geonav.pipeline.dataset import ClassOptions, DatasetConfig, ImagePair, make_dataset, pairs_from_folder, \
         pairs_from_list
 
+    from geonav_cli.options import renamed
+    more_images = renamed(more_images, old_images, "--image", "--extra-image", unset=(),
+                          why="an image more, with the same labels; update's and route's --image is the image")
     listed = pairs_from_list(list_file) if list_file else []
     if image is None and not listed:
         raise InputError("no image given: pass IMAGE LABELS, a folder of images and labels, or --list pairs.txt")
@@ -113,7 +119,7 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
     if image is None:
         all_pairs = listed
         if more_images:
-            raise InputError("--image shares the labels of IMAGE: give IMAGE LABELS, or use --pair")
+            raise InputError("--extra-image shares the labels of IMAGE: give IMAGE LABELS, or use --pair")
         all_pairs = all_pairs + [ImagePair(i, l) for i, l in pairs]
         return _build(all_pairs, areas, list_file, method, count, chip_px, validation_share, split_text, test_share,
                       calibration_share, seed, patch_px, min_pixels, unlabelled, background, balance, max_nodata,
@@ -126,7 +132,7 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
     if labels is None and not label_files:
         raise InputError(f"no labels for {image}: pass LABELS (vector file or masks GeoTIFF), --masks or --label NAME=FILE")
     if more_images and labels is not None and labels.lower().endswith((".tif", ".tiff", ".vrt")):
-        raise InputError(f"--image shares the labels of {image}, but {labels} is a masks GeoTIFF of that image's grid; "
+        raise InputError(f"--extra-image shares the labels of {image}, but {labels} is a masks GeoTIFF of that image's grid; "
                          "use --pair IMAGE2 MASKS2 instead")
     all_pairs = [ImagePair(image, labels)] + [ImagePair(i, labels) for i in more_images] + [ImagePair(i, l) for i, l in pairs]
     all_pairs += listed
@@ -146,7 +152,7 @@ def _build(all_pairs, areas, list_file, method, count, chip_px, validation_share
     if areas:
         if len(areas) != len(all_pairs):
             raise InputError(f"--area was given {len(areas)} time(s) for {len(all_pairs)} image(s); give one --area "
-                             f"per image, in the order IMAGE, --image ..., --pair ... (or areas in the --list file)")
+                             f"per image, in the order IMAGE, --extra-image ..., --pair ... (or areas in the --list file)")
         all_pairs = [replace(p, area=a) for p, a in zip(all_pairs, areas)]
     image = all_pairs[0].image
     more_images = [p.image for p in all_pairs[1:]]

@@ -44,9 +44,10 @@ def _notes(notes) -> None:
               help="Cost per metre from which a cell is occupied (default: the profile's high_cost_per_m, 45).")
 @click.option("--profile", type=click.Path(dir_okay=False), default=None,
               help="Mission profile TOML (its high_cost_per_m and weights give the default costs).")
-@click.option("--crs", default="auto", show_default=True,
-              help="Map frame CRS: auto (the cost raster's own if projected in metres, else the UTM zone of its "
-                   "centre), utm, or a projected CRS in metres (e.g. EPSG:32619).")
+@click.option("--map-crs", "crs", default=None,
+              help="Map frame CRS: auto (default: the cost raster's own if projected in metres, else the UTM zone "
+                   "of its centre), utm, or a projected CRS in metres (e.g. EPSG:32619).")
+@click.option("--crs", "old_crs", default=None, hidden=True, help="Deprecated spelling of --map-crs.")
 @click.option("--resolution-m", type=float, default=None,
               help="Cell size in metres (default: the cost raster's; coarser cells take the most severe pixel).")
 @click.option("--spacing-m", type=float, default=5.0, show_default=True,
@@ -55,7 +56,7 @@ def _notes(notes) -> None:
               help="Refuse larger maps (Nav2 loads the whole map into memory).")
 @click.option("-o", "--output", "outdir", required=True, type=click.Path(file_okay=False),
               help="Folder for map.yaml, map.pgm, keepout.*, waypoints.yaml, frame.json (created if missing).")
-def nav2(cost, route, exclude, safety, zones_crs, mode, free_cost, occupied_cost, profile, crs, resolution_m,
+def nav2(cost, route, exclude, safety, zones_crs, mode, free_cost, occupied_cost, profile, crs, old_crs, resolution_m,
          spacing_m, max_cells, outdir):
     """A ROS 2 Nav2 map of COST (cost per metre): map.yaml + map.pgm, keepout mask, waypoint poses.
 
@@ -68,7 +69,11 @@ def nav2(cost, route, exclude, safety, zones_crs, mode, free_cost, occupied_cost
     whose origin (its lower-left corner) frame.json gives in the frame's CRS.
     """
     from geonav.pipeline.export import check_nav2_outputs, export_nav2
+    from geonav_cli.options import renamed, use_flags
 
+    use_flags({"crs": "--map-crs"})
+    crs = renamed(crs, old_crs, "--crs", "--map-crs", why="the CRS of the map written; --crs names an input "
+                                                           "image's CRS in the other commands") or "auto"
     check_nav2_outputs(outdir, {"the cost raster": cost, "the route": route, "an exclusion zone file": list(exclude),
                                 "a safety zone file": list(safety), "the profile": profile}, mode=mode)
     with progress("nav2 map", unit="row") as cb:

@@ -78,8 +78,9 @@ def group(ctx: click.Context, verbose: int, progress_mode: str) -> None:
 
     Typical run: rasterize -> dataset -> train -> classify -> route. See docs/ for a user guide.
     """
-    from geonav_cli.options import set_progress_mode
+    from geonav_cli.options import reset_command_state, set_progress_mode
 
+    reset_command_state()
     ctx.ensure_object(dict)
     ctx.obj["verbose"] = verbose
     set_progress_mode(progress_mode)

@@ -53,8 +53,26 @@ PARAM_FLAGS: dict[str, str] = {
 }
 
 
+#: this command's own options for library parameters, where they differ from :data:`PARAM_FLAGS` (route and
+#: simulate: the waypoints' ``crs`` is ``--waypoints-crs``); set by :func:`use_flags`, cleared per command
+_command_flags: dict[str, str] = {}
+
+
+def use_flags(mapping: dict[str, str]) -> None:
+    """Name this command's options for the library parameters in ``mapping`` (e.g. ``{"crs": "--waypoints-crs"}``)."""
+    _command_flags.update(mapping)
+
+
+def reset_command_state() -> None:
+    """Forget the previous command's :func:`use_flags` and deprecation notes (one command = one run)."""
+    _command_flags.clear()
+    _said_deprecated.clear()
+
+
 def flag_for(param: str) -> str:
     """The option of a library parameter: ``labels_crs`` -> ``--labels-crs`` (see :data:`PARAM_FLAGS`)."""
+    if param in _command_flags:
+        return _command_flags[param]
     return PARAM_FLAGS.get(param, "--" + param.replace("_", "-"))
 
 
@@ -67,12 +85,32 @@ def as_options(text: str) -> str:
 _said_deprecated: set[str] = set()
 
 
-def deprecated_alias(old: str, new: str) -> None:
-    """Say once per process that option ``old`` is now ``new`` (old spellings work for one release)."""
+def deprecated_alias(old: str, new: str, why: str = "") -> None:
+    """Say once per run that option ``old`` is now ``new`` (old spellings work for one release)."""
     if old not in _said_deprecated:
         _said_deprecated.add(old)
-        click.echo(f"note: {old} is now {new}; {old} still works in this release and will be removed in the next",
-                   err=True)
+        click.echo(f"note: {old} is now {new}{' (' + why + ')' if why else ''}; {old} still works in this release "
+                   "and will be removed in the next", err=True)
+
+
+def renamed(new_value, old_value, old: str, new: str, *, why: str = "", unset=None):
+    """The value of option ``new`` given either as ``new`` or as its deprecated spelling ``old``.
+
+    Says once that ``old`` is now ``new`` when ``old`` was used; refuses both with different values.
+    ``unset`` is the value an option has when not given (``None``, or ``()`` for a repeatable one).
+    """
+    from geonav.errors import InputError
+
+    if old_value == unset or old_value is None:
+        return new_value
+    if new_value != unset and new_value is not None and new_value != old_value:
+        raise InputError(f"{old} {_show(old_value)} and {new} {_show(new_value)} disagree; give {new} only")
+    deprecated_alias(old, new, why)
+    return old_value
+
+
+def _show(v) -> str:
+    return " ".join(map(str, v)) if isinstance(v, (tuple, list)) else str(v)
 
 
 def class_options(f):

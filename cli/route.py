@@ -8,6 +8,11 @@ from geonav_cli.options import (echo_precision, echo_table, no_resample_option, 
                                 rescale_option)
 
 
+#: route's and simulate's option for the library's waypoint ``crs`` (``--crs`` names an image's CRS elsewhere)
+WAYPOINT_FLAGS = {"crs": "--waypoints-crs"}
+WAYPOINTS_WHY = "the CRS of --start/--via/--goal; --crs names an image's CRS in the other commands"
+
+
 @click.command(name="route")
 @click.argument("cost", type=click.Path(dir_okay=False), required=False)
 @click.option("--model", default=None, type=click.Path(dir_okay=False),
@@ -27,10 +32,14 @@ from geonav_cli.options import (echo_precision, echo_table, no_resample_option, 
 @precision_option()
 @rescale_option()
 @no_resample_option()
-@click.option("--start", default=None, metavar="X,Y", help="Start point in --crs (lon,lat by default).")
+@click.option("--start", default=None, metavar="X,Y", help="Start point in --waypoints-crs (lon,lat by default).")
 @click.option("--via", multiple=True, metavar="X,Y", help="Via point, in visiting order (repeatable).")
-@click.option("--goal", default=None, metavar="X,Y", help="Goal point in --crs.")
-@click.option("--crs", default="EPSG:4326", show_default=True, help="CRS of --start/--via/--goal.")
+@click.option("--goal", default=None, metavar="X,Y", help="Goal point in --waypoints-crs.")
+@click.option("--waypoints-crs", "crs", default=None,
+              help="CRS of --start/--via/--goal (default lon/lat, EPSG:4326).")
+@click.option("--crs", "old_crs", default=None, hidden=True, help="Deprecated spelling of --waypoints-crs.")
+@click.option("--image-crs", default=None,
+              help="With --model: CRS to assume for an image with none (e.g. EPSG:32633; classify's --crs).")
 @click.option("--points", type=click.Path(dir_okay=False), default=None,
               help="Point file with the waypoints instead of --start/--via/--goal.")
 @click.option("--order-field", default=None, help="Field of --points giving the visiting order.")
@@ -61,7 +70,8 @@ from geonav_cli.options import (echo_precision, echo_table, no_resample_option, 
 @click.option("--risk-points", type=int, default=0, show_default=True, metavar="N",
               help="Also write the N riskiest spots of the route (highest hazard probability, >= 20 m apart) "
                    "to OUTPUT_risk.geojson with a QGIS style.")
-def command(cost, model, image, mode, block_px, cache_dir, coverage, device, precision, rescale, no_resample, start, via, goal, crs, points,
+def command(cost, model, image, mode, block_px, cache_dir, coverage, device, precision, rescale, no_resample, start, via, goal, crs,
+            old_crs, image_crs, points,
             order_field, exclude, safety, zones_crs, margin_m, profile, connectivity, output, gpkg, allow_low_cost,
             probs, risk, risk_points):
     """Plan the least-cost route on COST (cost per metre) through the waypoints.
@@ -83,7 +93,10 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, pre
     """
     from geonav.pipeline.outputs import refuse_overwrite
     from geonav.pipeline.route import parse_xy, route_on_raster
+    from geonav_cli.options import renamed, use_flags
 
+    use_flags(WAYPOINT_FLAGS)
+    crs = renamed(crs, old_crs, "--crs", "--waypoints-crs", why=WAYPOINTS_WHY) or "EPSG:4326"
     lazy = model is not None or image is not None
     if lazy and cost is not None:
         raise click.UsageError("give either COST or --model MODEL --image IMAGE, not both")
@@ -91,8 +104,9 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, pre
         raise click.UsageError("planning from imagery needs both --model MODEL and --image IMAGE")
     if not lazy and cost is None:
         raise click.UsageError("give a cost raster COST, or --model MODEL --image IMAGE")
-    if not lazy and (cache_dir or coverage or rescale is not None or no_resample):
-        raise click.UsageError("--cache, --coverage, --rescale and --no-resample work with --model/--image only")
+    if not lazy and (cache_dir or coverage or rescale is not None or no_resample or image_crs):
+        raise click.UsageError("--cache, --coverage, --rescale, --no-resample and --image-crs work with "
+                               "--model/--image only")
     if lazy and probs:
         raise click.UsageError("--probs goes with a cost raster COST; --model/--image classify their own")
     from geonav.pipeline.route import risk_points_path
@@ -112,7 +126,7 @@ def command(cost, model, image, mode, block_px, cache_dir, coverage, device, pre
                                        order_field=order_field, exclude=exclude, safety=safety,
                                        zones_crs=zones_crs, margin_m=margin_m, profile=profile,
                                        connectivity=int(connectivity), mode=mode, block_px=block_px,
-                                       cache_dir=cache_dir, device=device, precision=precision,
+                                       cache_dir=cache_dir, device=device, precision=precision, image_crs=image_crs,
                                        out=output, gpkg=gpkg,
                                        coverage=coverage, progress=cb, rescale=rescale,
                                        resample=not no_resample, risk=risk, risk_points=risk_points)

@@ -15,17 +15,22 @@ from geonav_cli.options import class_options, echo_table, progress
               help="Truth class of pixels no label covers (as in 'dataset'), e.g. other.")
 @click.option("--profile", required=True, type=click.Path(dir_okay=False),
               help="Mission profile (TOML): weights (true and believed cost), c_unknown, c_min, high_cost_per_m (hazards).")
-@click.option("--start", required=True, metavar="X,Y", help="Start point in --crs (lon,lat by default).")
-@click.option("--goal", required=True, metavar="X,Y", help="Goal point in --crs.")
+@click.option("--start", required=True, metavar="X,Y", help="Start point in --waypoints-crs (lon,lat by default).")
+@click.option("--goal", required=True, metavar="X,Y", help="Goal point in --waypoints-crs.")
 @click.option("--via", multiple=True, metavar="X,Y", help="Via point, in visiting order (repeatable).")
-@click.option("--crs", default="EPSG:4326", show_default=True, help="CRS of --start/--via/--goal.")
+@click.option("--waypoints-crs", "crs", default=None,
+              help="CRS of --start/--via/--goal (default lon/lat, EPSG:4326).")
+@click.option("--crs", "old_crs", default=None, hidden=True, help="Deprecated spelling of --waypoints-crs.")
 @click.option("--sensor-m", type=float, default=30.0, show_default=True, help="Sensor range in metres.")
 @click.option("--cycle-m", type=float, default=100.0, show_default=True,
               help="Metres driven between learning cycles (fine-tune, recalibrate, re-cost, replan).")
 @click.option("--perceive-every-m", type=float, default=None,
               help="Metres between perceptions (incremental replans) inside a cycle (default: sensor range / 3).")
-@click.option("--margin-m", type=float, default=60.0, show_default=True,
-              help="Search-window margin around the robot and the remaining waypoints.")
+@click.option("--window-margin-m", "margin_m", type=float, default=None,
+              help="Metres of ground around the robot and the remaining waypoints that each replan searches "
+                   "(default 60; route's --margin-m is another thing: a soft margin around exclusion zones).")
+@click.option("--margin-m", "old_margin_m", type=float, default=None, hidden=True,
+              help="Deprecated spelling of --window-margin-m.")
 @click.option("--epochs", type=int, default=2, show_default=True, help="Fine-tuning epochs per cycle.")
 @click.option("--patterns-per-class", type=int, default=150, show_default=True,
               help="Most new patterns per class taken from each cycle's perceived ground.")
@@ -37,13 +42,14 @@ from geonav_cli.options import class_options, echo_table, progress
 @click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Output folder (created): track.geojson, cycles.csv/.json, mission.png, summary.json, memory.npz, model_final.lrnav.")
 def command(model, image, truth, labels_crs, class_field, classes, label_files, buffer_m, buffer_field, all_touched,
-            background, profile, start, goal, via, crs, sensor_m, cycle_m, perceive_every_m, margin_m, epochs,
+            background, profile, start, goal, via, crs, old_crs, sensor_m, cycle_m, perceive_every_m, margin_m,
+            old_margin_m, epochs,
             patterns_per_class, per_class, max_cycles, seed, device, out_dir):
     """Simulate a robot driving MODEL's map of IMAGE, with TRUTH labels as the ground it perceives.
 
     \b
       lrnav-geo simulate ma.lrnav 22978945_15.tif buildings_22978945_15.gpkg --class-field class \\
-        --classes 1=building --background other --profile mission.toml --crs EPSG:26986 \\
+        --classes 1=building --background other --profile mission.toml --waypoints-crs EPSG:26986 \\
         --start 229118.8,894540.3 --goal 229318.8,894470.3 -o sim/
 
     Prints the regret of each drive (update, perceive-only, static, oracle) and the per-cycle table.
@@ -53,6 +59,14 @@ def command(model, image, truth, labels_crs, class_field, classes, label_files, 
     from geonav.pipeline.dataset import ClassOptions
     from geonav.pipeline.route import parse_xy
     from geonav.pipeline.simulate import SimulateConfig, simulate_mission
+    from geonav_cli.options import renamed, use_flags
+    from geonav_cli.route import WAYPOINT_FLAGS, WAYPOINTS_WHY
+
+    use_flags({**WAYPOINT_FLAGS, "margin_m": "--window-margin-m"})
+    crs = renamed(crs, old_crs, "--crs", "--waypoints-crs", why=WAYPOINTS_WHY) or "EPSG:4326"
+    margin_m = renamed(margin_m, old_margin_m, "--margin-m", "--window-margin-m",
+                       why="the search window of each replan; route's --margin-m is a soft margin around zones")
+    margin_m = 60.0 if margin_m is None else margin_m
 
     if truth is None and not label_files:
         raise InputError("no truth labels: pass TRUTH (a vector file) or --label NAME=FILE")

@@ -848,6 +848,9 @@ def _write_mosaics(outdir: str, groups: list[TileGroup], records: dict[str, dict
                  default=math.nan)
         ptags, pdtype, names = raster_metadata(os.path.join(outdir, "tiles", f"{ok[0].name}.probs.tif"))
         ctags = raster_metadata(os.path.join(outdir, "tiles", f"{ok[0].name}.cost.tif"))[0]
+        probs_vrt = os.path.join(outdir, f"probs{suffix}.vrt")
+        if "lrnav_probs" in ctags:  # the mosaic's cost is made from the mosaic's probabilities, not the first tile's
+            ctags = {**ctags, "lrnav_probs": os.path.basename(probs_vrt)}
         k = len(names)
         uint8 = pdtype == "uint8"
         pkw = dict(count=k, dtype=pdtype, nodata=UINT8_NODATA if uint8 else float("nan"), band_names=names,
@@ -855,7 +858,6 @@ def _write_mosaics(outdir: str, groups: list[TileGroup], records: dict[str, dict
         ckw = dict(count=1, dtype="float32", nodata=float("nan"), band_names=["cost_per_m"], metadata=ctags)
         psrc = [VrtSource(f"tiles/{tl.name}.probs.tif", tl.out_window, relative=True) for tl in ok]
         csrc = [VrtSource(f"tiles/{tl.name}.cost.tif", tl.out_window, relative=True) for tl in ok]
-        probs_vrt = os.path.join(outdir, f"probs{suffix}.vrt")
         cost_vrt = os.path.join(outdir, f"cost{suffix}.vrt")
         write_vrt(probs_vrt, g.out_grid, psrc, **pkw)
         write_vrt(cost_vrt, g.out_grid, csrc, **ckw)

@@ -80,7 +80,7 @@ class SimulateConfig:
         for name in ("sensor_m", "cycle_m", "margin_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
-                raise InputError(f"{name} = {v!r} must be a distance > 0 in metres")
+                raise InputError(f"`{name}` {v!r} must be a distance > 0 in metres", param=name)
         if self.perceive_every_m is not None and not self.perceive_every_m > 0:
             raise InputError(f"perceive_every_m = {self.perceive_every_m!r} must be > 0")
         if int(self.max_cycles) < 1 or int(self.patterns_per_class) < 1 or int(self.per_class) < 1:

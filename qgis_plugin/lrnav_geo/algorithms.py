@@ -440,7 +440,7 @@ def _route_results(path):
 
 class Route(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "route", "Plan a least-cost route", "routes"
-    FLAGS = {"--start": "START", "--goal": "GOAL", "--via": "VIA", "--points": "POINTS", "--order-field": "ORDER_FIELD", "--exclude": "EXCLUDE", "--safety": "SAFETY", "--margin-m": "MARGIN_M", "--profile": "PROFILE", "--gpkg": "GPKG", "-o": "OUTPUT"}
+    FLAGS = {"--start": "START", "--goal": "GOAL", "--waypoints-crs": "START", "--via": "VIA", "--points": "POINTS", "--order-field": "ORDER_FIELD", "--exclude": "EXCLUDE", "--safety": "SAFETY", "--margin-m": "MARGIN_M", "--profile": "PROFILE", "--gpkg": "GPKG", "-o": "OUTPUT"}
     HELP = ("Plans the least-cost route on a cost raster through start, via and goal points picked on the map "
             "(or a point layer with an order field), never entering nodata or exclusion zones (lrnav-geo route). "
             "Writes a GeoJSON (EPSG:4326) with one line per leg plus the whole route: length_m, cost, time_s, "
@@ -490,7 +490,7 @@ class Route(LrnavAlgorithm):
                 flag = {"START": "--start", "GOAL": "--goal"}.get(n, "--via")
                 args += [flag, f"{p.x()!r},{p.y()!r}"]
             if crs.isValid():
-                args += ["--crs", self.crs_text(crs)]
+                args += ["--waypoints-crs", self.crs_text(crs)]
         points = self.vector_param(parameters, "POINTS", context)
         if points:
             args += ["--points", points]
@@ -630,7 +630,7 @@ NAV2_MODES = ["trinary", "scale"]
 class ExportNav2(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "export_nav2", "Export a Nav2 map, keepout mask and waypoints", "export"
     FLAGS = {"--route": "ROUTE", "--exclude": "EXCLUDE", "--safety": "SAFETY", "--mode": "MODE",
-             "--free-cost": "FREE_COST", "--occupied-cost": "OCCUPIED_COST", "--profile": "PROFILE", "--crs": "CRS",
+             "--free-cost": "FREE_COST", "--occupied-cost": "OCCUPIED_COST", "--profile": "PROFILE", "--map-crs": "CRS",
              "--resolution-m": "RESOLUTION_M", "--spacing-m": "SPACING_M", "--max-cells": "MAX_CELLS", "-o": "OUTPUT"}
     HELP = ("Writes a ROS 2 Nav2 map of a cost raster into a folder (lrnav-geo export nav2): map.yaml + map.pgm "
             "(map.png in scale mode) for the map_server, keepout.yaml + keepout.pgm (a keepout filter mask of the "
@@ -690,7 +690,7 @@ class ExportNav2(LrnavAlgorithm):
             args += ["--profile", profile]
         crs = self.crs_text(self.parameterAsCrs(parameters, "CRS", context))
         if crs:
-            args += ["--crs", crs]
+            args += ["--map-crs", crs]
         self.run_command("export", args, feedback)
         return {"OUTPUT": out}
 
