@@ -14,9 +14,10 @@ from geonav_cli.options import class_options, echo_table, format_resolution, pro
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Mask GeoTIFF to write: one uint8 band per class, last band 'labelled'.")
 @click.option("--quicklook", type=click.Path(dir_okay=False), default=None,
-              help="Also write a PNG of the image with the masks coloured.")
+              help="The PNG of the image with the masks coloured (default: OUTPUT with .png).")
+@click.option("--no-quicklook", is_flag=True, help="Do not write the quicklook PNG.")
 def command(image, labels, labels_crs, class_field, classes, label_files, buffer_m, buffer_field,
-            all_touched, bands, raster_crs, output, quicklook):
+            all_touched, bands, raster_crs, output, quicklook, no_quicklook):
     """Burn vector LABELS into class masks on the grid of IMAGE.
 
     Classes come either from one LABELS file with an attribute field, or from one file per class
@@ -29,11 +30,17 @@ def command(image, labels, labels_crs, class_field, classes, label_files, buffer
           --label road=roads.shp --buffer-m 6 -o masks.tif
 
     The output has the image's exact grid, one band per class in the order given (band description =
-    class name, 1 = present), a last band 'labelled', and 255 where the image has no data.
+    class name, 1 = present), a last band 'labelled', and 255 where the image has no data. A PNG
+    quicklook (the image with the masks coloured) is written beside it unless --no-quicklook.
     """
     from geonav.pipeline.outputs import refuse_overwrite
     from geonav.pipeline.rasterize import rasterize_labels
 
+    if no_quicklook:
+        quicklook = None
+    elif quicklook is None:  # written by default, as every command's quicklook (docs/vocabulary.md)
+        import os
+        quicklook = os.path.splitext(output)[0] + ".png"
     refuse_overwrite({"output": output, "quicklook": quicklook},
                      {"the input image": image, "the labels": [labels, *(_label_file(x) for x in label_files)]})
 

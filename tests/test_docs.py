@@ -113,7 +113,14 @@ def test_runnable_blocks_are_found_fenced_or_indented():
     assert runnable_blocks(text) == ["mkdir -p out\necho \\\n    x\n", "echo y\n"]
 
 
-MARKED = [p for p in PAGES if MARKER in p.read_text()]
+#: pages whose runnable blocks their own test runs (and checks the outputs of): not run twice
+OWN_TEST = {"guide-your-data.md": "tests/test_guide_your_data.py"}
+MARKED = [p for p in PAGES if MARKER in p.read_text() and p.name not in OWN_TEST]
+
+
+def test_pages_with_their_own_test_have_it():
+    for page, test in OWN_TEST.items():
+        assert MARKER in (ROOT / "docs" / page).read_text() and (ROOT / test).is_file()
 
 
 def test_some_examples_are_marked_runnable():
