@@ -104,7 +104,7 @@ CASES = [
                              "{out}/r.geojson"], r"outside"),
     ("route-raster-coords-without-crs", ["route", "{cost}", "--start", "500002,5999998", "--goal", "500070,5999930",
                                          "-o", "{out}/r.geojson"], r"not a longitude,latitude.*EPSG:32633"),
-    ("route-bad-crs", ["route", "{cost}", "--start", "1,1", "--goal", "2,2", "--crs", "EPSG:nonsense", "-o",
+    ("route-bad-crs", ["route", "{cost}", "--start", "1,1", "--goal", "2,2", "--waypoints-crs", "EPSG:nonsense", "-o",
                        "{out}/r.geojson"], r"crs"),
     ("route-cost-looks-like-probabilities", ["route", "{probs01}", "--start", _lonlat(3, 3), "--goal", _lonlat(90, 90),
                                              "-o", "{out}/r.geojson"], r"probabilit"),

@@ -203,7 +203,7 @@ def test_route_across_tiles_equals_the_route_on_the_merged_raster(oracle, batche
     routes = {}
     for name, raster in (("merged", cost), ("tiles", batches["dense"] / "cost.vrt")):
         out = tmp_path / f"{name}.geojson"
-        code, _, err = run_cli("route", raster, "--crs", "EPSG:26986", "--start", f"{start[0]},{start[1]}",
+        code, _, err = run_cli("route", raster, "--waypoints-crs", "EPSG:26986", "--start", f"{start[0]},{start[1]}",
                                "--goal", f"{goal[0]},{goal[1]}", "-o", out)
         assert code == 0, err
         fc = json.loads(out.read_text())

@@ -82,7 +82,7 @@ def test_simulate_with_the_context_network(ctx_model, run_cli, tmp_path):
     prof = tmp_path / "mission.toml"
     prof.write_text("[cost]\nc_unknown = 30.0\nc_min = 1.0\n[cost.weights]\nbuilding = 30.0\nother = -20.0\n")
     out = tmp_path / "sim"
-    code, stdout, err = run_cli("simulate", model, MA_IMAGE, MA_LABELS, *TRUTH, "--profile", prof, "--crs", "EPSG:26986",
+    code, stdout, err = run_cli("simulate", model, MA_IMAGE, MA_LABELS, *TRUTH, "--profile", prof, "--waypoints-crs", "EPSG:26986",
                                 "--start", "229118.8,894540.3", "--goal", "229318.8,894470.3", "--epochs", "1",
                                 "--cycle-m", "90", "--device", "cpu", "-o", out)
     assert code == 0, err

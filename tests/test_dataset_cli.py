@@ -10,7 +10,7 @@ from conftest import MA_IMAGE, MA_LABELS, NB1, NB2, NB_CLASSES, NB_LABELS
 from geonav.io.datasetfile import read_dataset
 
 MA = [MA_IMAGE, MA_LABELS, "--class-field", "class", "--classes", "1=building"]
-NB = [NB1, NB_LABELS, "--image", NB2, "--class-field", "Cinqclasses", "--classes", NB_CLASSES]
+NB = [NB1, NB_LABELS, "--extra-image", NB2, "--class-field", "Cinqclasses", "--classes", NB_CLASSES]
 
 
 def _coverage(ts, split_codes, shape, image=0):

@@ -360,8 +360,8 @@ def test_every_refusal_is_one_line_exit_1(demo, run_cli, tmp_path):
     err = _one_line_error(run_cli, "export", "nav2", demo["cost"], "--max-cells", "1000", "-o", tmp_path / "big")
     assert "--max-cells" in err and "--resolution-m" in err and "million" in err
     assert not (tmp_path / "big").exists()  # nothing written, not even the folder
-    err = _one_line_error(run_cli, "export", "nav2", demo["cost"], "--crs", "EPSG:4326", "-o", tmp_path / "x")
-    assert "--crs" in err and "metres" in err
+    err = _one_line_error(run_cli, "export", "nav2", demo["cost"], "--map-crs", "EPSG:4326", "-o", tmp_path / "x")
+    assert "--map-crs" in err and "metres" in err
     err = _one_line_error(run_cli, "export", "nav2", demo["cost"], "--mode", "scale", "--free-cost", "50",
                           "-o", tmp_path / "x")
     assert "--free-cost" in err and "--occupied-cost" in err

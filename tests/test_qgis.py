@@ -126,7 +126,7 @@ def outputs(tmp_path_factory) -> dict:
     cli("rasterize", crop, MA_LABELS, "--class-field", "class", "--classes", "1=building", "-o", f["masks"])
     cli("classify", model, crop, "-o", f["probs"], "--cost", f["cost"])
     cli("route", f["cost"], "--start", "%r,%r" % START, "--via", "%r,%r" % VIA, "--goal", "%r,%r" % GOAL,
-        "--crs", "EPSG:26986", "--profile", PROFILE, "-o", f["route"], "--gpkg", f["gpkg"])
+        "--waypoints-crs", "EPSG:26986", "--profile", PROFILE, "-o", f["route"], "--gpkg", f["gpkg"])
     if has_batch():  # the crop cut into two tiles, classified by the batch runner into VRT mosaics
         tiles = []
         for i, col in enumerate((0, CROP[2] // 2)):
@@ -396,7 +396,7 @@ def test_bad_input_from_the_toolbox_reaches_the_log_as_the_cli_one_line_message(
     out = plugin_run["out"]
     nocrs_msg = cli_error("classify", outputs["model"], plugin_run["nocrs"], "-o", out / "bad" / "cli.tif")
     outside_msg = cli_error("route", out / "cost.tif", "--start", "0.0,0.0", "--goal", "%r,%r" % GOAL,
-                            "--crs", "EPSG:26986", "-o", out / "bad" / "cli.geojson")
+                            "--waypoints-crs", "EPSG:26986", "-o", out / "bad" / "cli.geojson")
     assert "CRS" in nocrs_msg and "outside" in outside_msg
     for key, msg in (("bad_nocrs", nocrs_msg), ("bad_outside", outside_msg)):
         r = plugin_run[key]

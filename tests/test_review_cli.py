@@ -63,7 +63,7 @@ def test_dataset_refuses_to_overwrite_labels_and_the_same_image_twice_for_split_
     # the same file under another spelling: train and test would be the same pixels
     alias = os.path.join(os.path.dirname(MA_IMAGE), "..", os.path.basename(os.path.dirname(MA_IMAGE)),
                          os.path.basename(MA_IMAGE))
-    _refused(run_cli, "dataset", MA_IMAGE, ma_shapefile, *MA_CLASSES, "--image", alias, "--split", "images",
+    _refused(run_cli, "dataset", MA_IMAGE, ma_shapefile, *MA_CLASSES, "--extra-image", alias, "--split", "images",
              "-o", tmp_path / "d.npz", must=("--split images", "given twice", "same pixels"))
     assert not (tmp_path / "d.npz").exists()
 
@@ -82,7 +82,7 @@ def test_classify_costmap_route_refuse_to_overwrite_their_inputs(run_cli, model,
              must=("would overwrite the probability GeoTIFF",))
     with rasterio.open(tmp_path / "c.tif") as ds:
         x, y = ds.xy(30, 30)
-    _refused(run_cli, "route", tmp_path / "c.tif", "--crs", "EPSG:32633", "--start", f"{x},{y}",
+    _refused(run_cli, "route", tmp_path / "c.tif", "--waypoints-crs", "EPSG:32633", "--start", f"{x},{y}",
              "--goal", f"{x + 10},{y - 10}", "-o", tmp_path / "c.tif", must=("would overwrite the cost raster",))
     assert (tmp_path / "p.tif").read_bytes() == probs and (tmp_path / "c.tif").read_bytes() == cost
 
@@ -135,7 +135,7 @@ def test_route_and_estimate_refuse_a_probability_or_multiband_raster(run_cli, mo
     assert run_cli("classify", model, image, "-o", tmp_path / "p.tif", "--device", "cpu")[0] == 0
     with rasterio.open(tmp_path / "p.tif") as ds:
         x, y = ds.xy(30, 30)
-    pts = ("--crs", "EPSG:32633", "--start", f"{x},{y}", "--goal", f"{x + 10},{y - 10}")
+    pts = ("--waypoints-crs", "EPSG:32633", "--start", f"{x},{y}", "--goal", f"{x + 10},{y - 10}")
     _refused(run_cli, "route", tmp_path / "p.tif", *pts, "-o", tmp_path / "r.geojson",
              must=("p.tif is a probability GeoTIFF", "lrnav-geo costmap"))
     _refused(run_cli, "route", image, *pts, "-o", tmp_path / "r.geojson", must=("img.tif is 3 bands",))

@@ -99,7 +99,7 @@ def outputs(tmp_path_factory):
     with rasterio.open(d / "c.tif") as ds:
         start, goal = ds.xy(100, 100), ds.xy(600, 500)
     try:
-        cli(["route", str(d / "c.tif"), "--crs", "EPSG:32633", "--start", "%f,%f" % start,
+        cli(["route", str(d / "c.tif"), "--waypoints-crs", "EPSG:32633", "--start", "%f,%f" % start,
              "--goal", "%f,%f" % goal, "-o", str(d / "r.geojson")])
     except SystemExit as exc:
         assert not exc.code

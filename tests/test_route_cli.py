@@ -149,7 +149,7 @@ def test_real_looking_cost_from_sample_tile(make_geotiff, run_cli, tmp_path):
     x0, y0 = t @ (20.5, 20.5)
     x1, y1 = t @ (380.5, 280.5)
     out = tmp_path / "ma.geojson"
-    code, _, err = run_cli("route", tif, "--crs", "EPSG:26986", "--start", f"{x0},{y0}", "--goal", f"{x1},{y1}",
+    code, _, err = run_cli("route", tif, "--waypoints-crs", "EPSG:26986", "--start", f"{x0},{y0}", "--goal", f"{x1},{y1}",
                            "-o", out)
     assert code == 0, err
     p = json.loads(out.read_text())["features"][-1]["properties"]

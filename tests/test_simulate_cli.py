@@ -36,7 +36,7 @@ def sim(tmp_path_factory):
     model = write_ma_model(d / "ma.lrnav")
     (d / "mission.toml").write_text(PROFILE)
     out = d / "out"
-    args = ["simulate", model, MA_IMAGE, MA_LABELS, *TRUTH, "--profile", d / "mission.toml", "--crs", "EPSG:26986",
+    args = ["simulate", model, MA_IMAGE, MA_LABELS, *TRUTH, "--profile", d / "mission.toml", "--waypoints-crs", "EPSG:26986",
             "--start", "{},{}".format(*START), "--goal", "{},{}".format(*GOAL), *FAST, "-o", out]
     printed = io.StringIO()
     try:
@@ -122,7 +122,7 @@ def test_simulate_reaches_goal_and_summary_recomputes(sim):
 def test_simulate_refuses_truth_classes_the_model_lacks_and_bad_points(run_cli, sim, tmp_path):
     d, _ = sim
     base = ["simulate", d / "ma.lrnav", MA_IMAGE, MA_LABELS, "--class-field", "class", "--profile", d / "mission.toml",
-            "--crs", "EPSG:26986", *FAST, "-o", tmp_path / "o"]
+            "--waypoints-crs", "EPSG:26986", *FAST, "-o", tmp_path / "o"]
     code, _, err = run_cli(*base, "--classes", "1=roof", "--background", "other",
                            "--start", "{},{}".format(*START), "--goal", "{},{}".format(*GOAL))
     assert code == 1 and "'roof'" in err and "Traceback" not in err
