@@ -200,7 +200,7 @@ def test_route_across_tiles_equals_the_route_on_the_merged_raster(oracle, batche
     with rasterio.open(cost) as ds:
         t = ds.transform
     start, goal = t @ (20, 20), t @ (180, 140)  # corner to corner: crosses both seams
-    routes = {}
+    routes, risk = {}, {}
     for name, raster in (("merged", cost), ("tiles", batches["dense"] / "cost.vrt")):
         out = tmp_path / f"{name}.geojson"
         code, _, err = run_cli("route", raster, "--waypoints-crs", "EPSG:26986", "--start", f"{start[0]},{start[1]}",
@@ -208,7 +208,11 @@ def test_route_across_tiles_equals_the_route_on_the_merged_raster(oracle, batche
         assert code == 0, err
         fc = json.loads(out.read_text())
         routes[name] = [f["geometry"]["coordinates"] for f in fc["features"]]
+        risk[name] = {k: v for k, v in fc["features"][-1]["properties"].items() if k.startswith("expected_m_")}
     assert routes["tiles"] == routes["merged"] and len(routes["merged"][-1]) > 50
+    # cost.vrt names probs.vrt as its probabilities (not a tile's), so the route on the mosaic has the same
+    # risk report as the route on the merged raster
+    assert risk["tiles"] and risk["tiles"] == pytest.approx(risk["merged"], rel=1e-6)
 
 
 def test_rerun_skips_dry_run_and_costmap_only(data, oracle, batches, cluster, run_cli, tmp_path):
