@@ -46,10 +46,31 @@ def _waypoints(block: str) -> tuple[tuple[float, float], tuple[float, float]]:
     return xy("start"), xy("goal")
 
 
+SRCWIN = re.compile(r"^gdal_translate -q -srcwin +(\d+) +(\d+) +(\d+) +(\d+) +\$T +(\S+)$", flags=re.M)
+
+
+def _cut_with_rasterio(block: str, work: Path) -> str:
+    """Where GDAL's command-line tools are missing: the block without its gdal_translate lines, whose
+    cuts (``-srcwin`` of ``$T``) are made here with rasterio instead (the same window, its transform)."""
+    import rasterio
+    from rasterio.windows import Window
+
+    src_path = work / re.search(r"^T=(\S+)$", block, flags=re.M).group(1)
+    cuts = SRCWIN.findall(block)
+    assert len(cuts) == 4, block
+    rest = SRCWIN.sub("", block)
+    subprocess.run(["bash", "-e", "-c", rest], cwd=work, check=True)
+    with rasterio.open(src_path) as src:
+        for x, y, w, h, out in cuts:
+            win = Window(int(x), int(y), int(w), int(h))
+            prof = {**src.profile, "width": win.width, "height": win.height, "transform": src.window_transform(win)}
+            with rasterio.open(work / out, "w", **prof) as dst:
+                dst.write(src.read(window=win))
+    return rest
+
+
 @pytest.fixture(scope="module")
 def guide(tmp_path_factory):
-    if shutil.which("gdal_translate") is None:
-        pytest.skip("the guide cuts its tiles with gdal_translate (GDAL's command-line tools), not installed here")
     work = tmp_path_factory.mktemp("guide")
     (work / "sample_tiles").symlink_to(ROOT / "sample_tiles")
     (work / ".venv").symlink_to(Path(sys.prefix))
@@ -58,6 +79,9 @@ def guide(tmp_path_factory):
     blocks = runnable_blocks(text)
     outs = {}
     for k, block in enumerate(blocks):
+        if k == 0 and shutil.which("gdal_translate") is None:
+            _cut_with_rasterio(block, work)
+            continue
         out = subprocess.run(["bash", "-e", "-c", block], cwd=work, capture_output=True, text=True, env=env)
         assert out.returncode == 0, f"{PAGE.name} runnable block {k + 1} failed:\n{block}\n{out.stderr[-3000:]}"
         m = re.search(r"lrnav-geo (\w+) ", block)
