@@ -21,6 +21,8 @@ from geonav_cli.options import class_options, echo_table, progress
 @click.option("--waypoints-crs", "crs", default=None,
               help="CRS of --start/--via/--goal (default lon/lat, EPSG:4326).")
 @click.option("--crs", "old_crs", default=None, hidden=True, help="Deprecated spelling of --waypoints-crs.")
+@click.option("--image-crs", default=None,
+              help="CRS to assume for IMAGE when it has none (e.g. EPSG:32633; classify's --crs).")
 @click.option("--sensor-m", type=float, default=30.0, show_default=True, help="Sensor range in metres.")
 @click.option("--cycle-m", type=float, default=100.0, show_default=True,
               help="Metres driven between learning cycles (fine-tune, recalibrate, re-cost, replan).")
@@ -42,7 +44,7 @@ from geonav_cli.options import class_options, echo_table, progress
 @click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Output folder (created): track.geojson, cycles.csv/.json, mission.png, summary.json, memory.npz, model_final.lrnav.")
 def command(model, image, truth, labels_crs, class_field, classes, label_files, buffer_m, buffer_field, all_touched,
-            background, profile, start, goal, via, crs, old_crs, sensor_m, cycle_m, perceive_every_m, margin_m,
+            background, profile, start, goal, via, crs, old_crs, image_crs, sensor_m, cycle_m, perceive_every_m, margin_m,
             old_margin_m, epochs,
             patterns_per_class, per_class, max_cycles, seed, device, out_dir):
     """Simulate a robot driving MODEL's map of IMAGE, with TRUTH labels as the ground it perceives.
@@ -62,7 +64,7 @@ def command(model, image, truth, labels_crs, class_field, classes, label_files, 
     from geonav_cli.options import renamed, use_flags
     from geonav_cli.route import WAYPOINT_FLAGS, WAYPOINTS_WHY
 
-    use_flags({**WAYPOINT_FLAGS, "margin_m": "--window-margin-m"})
+    use_flags({**WAYPOINT_FLAGS, "margin_m": "--window-margin-m", "raster_crs": "--image-crs"})
     crs = renamed(crs, old_crs, "--crs", "--waypoints-crs", why=WAYPOINTS_WHY) or "EPSG:4326"
     margin_m = renamed(margin_m, old_margin_m, "--margin-m", "--window-margin-m",
                        why="the search window of each replan; route's --margin-m is a soft margin around zones")
@@ -79,7 +81,8 @@ def command(model, image, truth, labels_crs, class_field, classes, label_files, 
     with progress("driving", unit="m") as cb:
         res = simulate_mission(model, image, truth, opts, profile=profile, start=parse_xy(start, "start"),
                                goal=parse_xy(goal, "goal"), via=[parse_xy(v, "via") for v in via], crs=crs,
-                               out_dir=out_dir, background=background, config=cfg, progress=cb)
+                               out_dir=out_dir, background=background, config=cfg, progress=cb,
+                               raster_crs=image_crs)
     from geonav_cli import units
 
     s = res.summary

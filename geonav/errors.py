@@ -26,7 +26,8 @@ from typing import Callable
 
 __all__ = ["GeonavError", "InputError", "RasterReadError", "VectorReadError", "MissingCRS",
            "UnsupportedGeoreference", "ExtentError", "ClassNameError", "DatasetError", "ModelFileError",
-           "ConfigError", "NoRouteError", "CacheError", "OutputError", "PARAM_REF"]
+           "ConfigError", "NoRouteError", "CacheError", "OutputError", "PARAM_REF",
+           "with_param_renamed"]
 
 #: A parameter reference inside a message: a Python name between single backticks (not a ``:role:`x```).
 PARAM_REF = re.compile(r"(?<![:`\w])`([A-Za-z_][A-Za-z0-9_]*)`(?!`)")
@@ -68,6 +69,15 @@ class GeonavError(Exception):
 
 def _rebuild(cls, args, param):
     return cls(*args, param=param)
+
+
+def with_param_renamed(exc: GeonavError, old: str, new: str) -> GeonavError:
+    """``exc`` with its ```old``` references (and ``param``) as ```new```: a function that passes its own
+    parameter ``new`` on as a callee's ``old`` (``image_crs`` as the image opener's ``crs``) names its own."""
+    if old not in exc.params():
+        return exc
+    text = PARAM_REF.sub(lambda m: f"`{new}`" if m.group(1) == old else m.group(0), str(exc))
+    return type(exc)(text, param=new if exc.param in (None, old) else exc.param)
 
 
 class InputError(GeonavError, ValueError):

@@ -203,3 +203,11 @@ def test_rasterize_writes_its_quicklook_by_default_as_every_command(run_cli, tmp
                              "--no-quicklook")
     assert code == 0, err
     assert not (tmp_path / "n.png").exists() and sorted(p.name for p in tmp_path.iterdir()) == ["m.png", "m.tif", "n.tif"]
+
+
+def test_simulate_names_image_crs_for_an_image_without_one(crops, run_cli, tmp_path):
+    code, out, err = run_cli("simulate", crops["model"], crops["without"], MA_LABELS, *SIM, "--waypoints-crs",
+                             "EPSG:26986", "-o", tmp_path / "sim")
+    line = _one_line(code, err)
+    assert "without.tif has no CRS; pass --image-crs EPSG:xxxx" in line, line
+    assert not (tmp_path / "sim").exists()

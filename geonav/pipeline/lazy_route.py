@@ -24,7 +24,7 @@ from pyproj import CRS
 
 from geonav.config import MissionProfile
 from geonav.core.lazy import NO_ZONES, LazyCost, LazyStats, WindowZones, cost_floor, probability_range, route_lazily
-from geonav.errors import ConfigError, GeonavError, InputError
+from geonav.errors import ConfigError, GeonavError, InputError, with_param_renamed
 from geonav.grid import RasterGrid, Window
 from geonav.io.profiles import load_profile
 from geonav.pipeline.cache import DEFAULT_CACHE_LIMIT_BYTES, BlockCache
@@ -260,7 +260,7 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
     try:
         plan = prepare_input(bundle, image_path, crs=image_crs, rescale=rescale, resample=resample)
     except GeonavError as exc:  # the image's `crs` is this function's `image_crs` (its `crs` is the waypoints')
-        raise _image_crs_named(exc) from None
+        raise with_param_renamed(exc, "crs", "image_crs") from None
     engine.normalise_as(plan.mean, plan.std)  # (prepare_input has logged its notes)
     cache = BlockCache(cache_dir, limit_bytes=cache_limit_bytes) if cache_dir is not None else None
     c_u, c_min = prof.cost.c_unknown, prof.cost.c_min
@@ -366,12 +366,3 @@ def _route(model, image_path, *, start, goal, via, crs, points, order_field, exc
              image_path, 100 * share, counts[CLASSIFIED], counts[FROM_CACHE], stats.seconds)
     return summary
 
-
-def _image_crs_named(exc: "GeonavError") -> "GeonavError":
-    """``exc`` with its ```crs``` references (the image opener's name for the image's CRS) as ```image_crs```."""
-    from geonav.errors import PARAM_REF
-    if "crs" not in exc.params():
-        return exc
-    text = PARAM_REF.sub(lambda m: "`image_crs`" if m.group(1) == "crs" else m.group(0), str(exc))
-    new = type(exc)(text, param="image_crs" if exc.param in (None, "crs") else exc.param)
-    return new

@@ -41,7 +41,7 @@ from geonav.core.chips import IGNORE as IGNORE_LABEL, NODATA as NODATA_LABEL
 from geonav.core.lazy import path_cells
 from geonav.core.memory import PatternMemory
 from geonav.core.mission import advance, dedupe_track, sensor_cells, true_cost_map, truth_index
-from geonav.errors import ClassNameError, ExtentError, InputError, NoRouteError
+from geonav.errors import ClassNameError, ExtentError, GeonavError, InputError, NoRouteError, with_param_renamed
 from geonav.grid import RasterGrid, Window
 from geonav.io.atomic import ensure_folder
 from geonav.ml.train import TrainConfig
@@ -605,7 +605,10 @@ def simulate_mission(model: str | os.PathLike, image: str | os.PathLike, truth: 
         log.warning("%s: simulate prices the expected cost; the profile's [cost] risk and [cost.hazards] are not "
                     "applied to the simulated robot's map", prof.source)
     # value range, a per-image model's statistics and the model's GSD as classify decides them
-    plan = prepare_input(bundle, image, crs=raster_crs)
+    try:
+        plan = prepare_input(bundle, image, crs=raster_crs)
+    except GeonavError as exc:  # the image's `crs` is this function's `raster_crs` (its `crs` is the waypoints')
+        raise with_param_renamed(exc, "crs", "raster_crs") from None
     with open_image_for(bundle, image, crs=raster_crs, gsd_m=plan.gsd_m) as src:
         grid = src.grid
         if grid.height * grid.width > config.max_pixels:
