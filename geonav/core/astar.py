@@ -39,6 +39,7 @@ import numba as nb
 import numpy as np
 
 from geonav.core.bound import coarse_bound, prepare_grid
+from geonav.core.prefetch import prefetch
 from geonav.errors import InputError, NoRouteError
 
 log = logging.getLogger(__name__)
@@ -568,7 +569,25 @@ def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, d
                 border[0] = border_f
                 return -1
             e = head[slot]
-            head[slot] = p_next[e]
+            nx = p_next[e]
+            head[slot] = nx
+            if nx != -1:  # the next nodes' rows: fetched while this one is expanded (memory-bound)
+                nx2 = p_next[nx]
+                if nx2 != -1:
+                    w_ = p_node[nx2]
+                    prefetch(g, w_ - Wp)
+                    prefetch(g, w_)
+                    prefetch(g, w_ + Wp)
+                    prefetch(cost, w_ - Wp)
+                    prefetch(cost, w_)
+                    prefetch(cost, w_ + Wp)
+                w_ = p_node[nx]
+                prefetch(g, w_ - Wp)
+                prefetch(g, w_)
+                prefetch(g, w_ + Wp)
+                prefetch(cost, w_ - Wp)
+                prefetch(cost, w_)
+                prefetch(cost, w_ + Wp)
             u = p_node[e]
             gu = p_g[e]
             eb = p_b[e]
