@@ -39,7 +39,7 @@ import numba as nb
 import numpy as np
 
 from geonav.core.bound import coarse_bound, prepare_grid
-from geonav.core.prefetch import prefetch
+from geonav.core.prefetch import prefetch, prefetch_write
 from geonav.errors import InputError, NoRouteError
 
 log = logging.getLogger(__name__)
@@ -538,6 +538,8 @@ def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, d
     c_lo2 = c_lo * c_lo
     mask = ring - 1
     inv_w = 1.0 / width
+    hflat = hblock.ravel()
+    hw = hblock.shape[1]
     if st[5] == 0:  # a fresh search
         sr, sc = s // Wp - P, s % Wp - P
         f0 = eps * _heur(sr, sc, hblock, shift, c_lo2, dx_lo, dy_lo, gr, gc)
@@ -588,6 +590,12 @@ def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, d
                 prefetch(cost, w_ - Wp)
                 prefetch(cost, w_)
                 prefetch(cost, w_ + Wp)
+                prefetch_write(parent, w_ - Wp)
+                prefetch_write(parent, w_ + Wp)
+                wr_ = w_ // Wp - P
+                wc_ = ((w_ - (wr_ + P) * Wp - P) >> shift) + 1
+                prefetch(hflat, (((wr_ - 1) >> shift) + 1) * hw + wc_)
+                prefetch(hflat, (((wr_ + 1) >> shift) + 1) * hw + wc_)
             u = p_node[e]
             gu = p_g[e]
             eb = p_b[e]

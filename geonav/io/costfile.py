@@ -182,10 +182,13 @@ def write_cost_extras(cost_path: str, lo: float, hi: float, profile: CostProfile
     return (lo, hi), qml, png
 
 
-def check_cost_raster(dataset, cost_path: str, *, c_min: float | None = None, allow_low_cost: bool = False) -> None:
+def check_cost_raster(dataset, cost_path: str, *, c_min: float | None = None, allow_low_cost: bool = False,
+                      values: np.ndarray | None = None, valid: np.ndarray | None = None) -> None:
     """Refuse rasters that are plainly not a cost raster: several bands, a probability GeoTIFF, or values
     that look like probabilities (all in [0, 1], some below the profile's cost floor ``c_min``), read on a
-    decimated view (the overviews, at most 512 x 512 pixels)."""
+    decimated view (the overviews, at most 512 x 512 pixels) — or judged on ``values`` (the whole band,
+    where ``valid``) when the caller has read them already: a decimated read of a raster without
+    overviews decodes all of it a second time."""
     tags = dataset.tags()
     probs = "lrnav_mode" in tags and "lrnav_weights" not in tags
     if dataset.count != 1 or probs:
@@ -196,14 +199,19 @@ def check_cost_raster(dataset, cost_path: str, *, c_min: float | None = None, al
                          f"or classify with a cost output (`cost_path`)")
     if c_min is None:
         return
-    step = max(1, -(-max(dataset.height, dataset.width) // 512))
-    shape = (max(1, dataset.height // step), max(1, dataset.width // step))
-    with np.errstate(invalid="ignore"):
-        v = dataset.read(1, out_shape=shape, masked=True).astype(np.float64).filled(np.nan)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return
-    lo, hi = float(v.min()), float(v.max())
+    if values is not None:
+        lo, hi = _finite_min_max(values, valid)
+        if not lo <= hi:
+            return
+    else:
+        step = max(1, -(-max(dataset.height, dataset.width) // 512))
+        shape = (max(1, dataset.height // step), max(1, dataset.width // step))
+        with np.errstate(invalid="ignore"):
+            v = dataset.read(1, out_shape=shape, masked=True).astype(np.float64).filled(np.nan)
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            return
+        lo, hi = float(v.min()), float(v.max())
     if lo < c_min and lo >= 0 and hi <= 1 and not allow_low_cost:
         raise InputError(f"{cost_path}: every cost lies in 0..1 ({lo:.3g}..{hi:.3g}) and some are below the profile's "
                          f"cost floor c_min = {c_min:g}: this looks like a probability raster, not cost per metre; "
@@ -211,3 +219,11 @@ def check_cost_raster(dataset, cost_path: str, *, c_min: float | None = None, al
                          "or pass `allow_low_cost` if these really are costs per metre", param="allow_low_cost")
     if lo < c_min:
         log.warning("%s: costs as low as %.3g per metre, below the profile's cost floor c_min = %g", cost_path, lo, c_min)
+
+
+def _finite_min_max(values: np.ndarray, valid: np.ndarray | None) -> tuple[float, float]:
+    """Smallest and largest finite value where ``valid`` (``(inf, -inf)`` when there is none), no copy."""
+    ok = np.isfinite(values)
+    if valid is not None:
+        ok &= valid
+    return (float(np.min(values, where=ok, initial=np.inf)), float(np.max(values, where=ok, initial=-np.inf)))

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 from typing import Any
 
 import numpy as np
@@ -51,6 +52,21 @@ def _feature(rows, cols, props, grid: RasterGrid, to_ll: Transformer) -> dict:
     if len(coords) == 1:  # start == goal: a degenerate but valid LineString needs two positions
         coords = coords * 2
     return {"type": "Feature", "geometry": {"type": "LineString", "coordinates": coords}, "properties": props}
+
+
+def _dumps(fc: dict) -> str:
+    """``json.dumps(fc, indent=1)``, except that each geometry's coordinates are one line: the same JSON
+    values, written by the C encoder (an indented dump of a long route's vertices is the pure-Python
+    encoder, one call per number: most of the time ``route`` spends writing its output)."""
+    coords, feats = [], []
+    for ft in fc.get("features", []):
+        geom = ft.get("geometry") or {}
+        if "coordinates" in geom:
+            ft = {**ft, "geometry": {**geom, "coordinates": f"@@lrnav-coordinates-{len(coords)}@@"}}
+            coords.append(json.dumps(geom["coordinates"]))
+        feats.append(ft)
+    text = json.dumps({**fc, "features": feats}, indent=1)
+    return re.sub(r'"@@lrnav-coordinates-(\d+)@@"', lambda m: coords[int(m.group(1))], text)
 
 
 def write_route(path: str | os.PathLike, route: Route, grid: RasterGrid, *, meta: dict | None = None,
@@ -94,7 +110,7 @@ def write_route(path: str | os.PathLike, route: Route, grid: RasterGrid, *, meta
     fc = route_feature_collection(route, grid, meta=meta)
     with atomic_path(path) as tmp:
         with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(fc, f, indent=1)
+            f.write(_dumps(fc))
     if gpkg is not None:
         import geopandas as gpd
         import shapely

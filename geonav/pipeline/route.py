@@ -222,8 +222,12 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
                                         order_field=order_field, zones_crs=zones_crs)
     _warm_up_search()  # not joined: the first search waits on numba's compiler lock if it must
     with open_raster(cost_path, bands=[1]) as src, contextlib.ExitStack() as stack:
-        _check_cost_raster(src.dataset, cost_path, c_min=prof.cost.c_min, allow_low_cost=allow_low_cost)
         grid = src.grid
+        # a raster searched whole is read once: the check judges those pixels (no decimated second
+        # decode of the file) and every leg's search gets them (read straight into a search buffer)
+        whole = read_whole(src.dataset, grid, max_full_px, risk)
+        _check_cost_raster(src.dataset, cost_path, c_min=prof.cost.c_min, allow_low_cost=allow_low_cost,
+                           values=None if whole is None else whole[0][0], valid=None if whole is None else whole[1])
         tags = src.dataset.tags()
         try:
             recorded = pricing_of_tags(tags)
@@ -260,6 +264,8 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
             read_px[0] += win.height * win.width
             if pricing is not None:  # re-priced from the probabilities behind the cost raster
                 return _patch(lambda w: sampler.window_cost(pricing, w), grid, cost_path, win, excl, safe, margin_m)
+            if whole is not None and win == grid.full_window():
+                return _patch(lambda w, out=None: whole, grid, cost_path, win, excl, safe, margin_m)
             return _patch(lambda w, out=None: read_window(src.dataset, w, bands=[1], out=out), grid, cost_path,
                           win, excl, safe, margin_m, into_buffer=src.dataset.dtypes[0] == "float32")
 
@@ -519,6 +525,19 @@ def warn_margin(margin_m: float, grid: RasterGrid, excl, cells) -> None:
 
 def _fmt_m(v: float) -> str:
     return f"{v / 1000:.1f} km" if v >= 1000 else f"{v:.0f} m"
+
+
+def read_whole(dataset, grid: RasterGrid, max_full_px: int, risk):
+    """``(data (1, H, W), valid)`` of a cost raster that :func:`plan_route` will search whole (at most
+    ``max_full_px`` pixels, costs taken as they are: no ``risk`` re-pricing), read once into a search
+    buffer for a float32 raster; else None (windows are read per leg)."""
+    if risk is not None or grid.height * grid.width > max_full_px:
+        return None
+    out = None
+    if dataset.dtypes[0] == "float32":
+        from geonav.core.astar import cost_buffer
+        out = cost_buffer(grid.height, grid.width)[None]
+    return read_window(dataset, grid.full_window(), bands=[1], out=out)
 
 
 def _warm_up_search():
