@@ -164,7 +164,7 @@ def module() -> types.ModuleType:
              "QgsProcessingParameterFolderDestination", "QgsProcessingParameterMultipleLayers",
              "QgsProcessingParameterNumber", "QgsProcessingParameterPoint", "QgsProcessingParameterRasterDestination",
              "QgsProcessingParameterRasterLayer", "QgsProcessingParameterString", "QgsProcessingParameterVectorLayer",
-             "QgsProcessingOutputBoolean", "QgsProcessingOutputNumber"]
+             "QgsProcessingOutputBoolean", "QgsProcessingOutputFile", "QgsProcessingOutputNumber"]
     for n in names:
         setattr(core, n, _param_class(n))
     core.QgsProcessing = types.SimpleNamespace(TypeVectorAnyGeometry=-1, TypeVectorPoint=0, TypeVectorLine=1,

@@ -118,3 +118,71 @@ def test_export_algorithms_write_the_bytes_the_command_line_writes(plan, run_cli
     import zipfile
     with zipfile.ZipFile(d / "qgis.kmz") as a, zipfile.ZipFile(d / "cli.kmz") as b:
         assert {n: a.read(n) for n in a.namelist()} == {n: b.read(n) for n in b.namelist()}
+
+
+from test_risk import ma_risk  # noqa: E402,F401 - the fixture: probabilities and a hazard-limited cost raster
+
+
+def _run_in_process(calls):
+    from geonav_cli.main import cli
+
+    def run_lrnav(command, args, feedback):  # the real command, in-process, as runner.run_lrnav starts it
+        argv = [command] + [str(a) for a in args]
+        calls.append(argv)
+        try:
+            cli(argv)
+        except SystemExit as exc:
+            if exc.code not in (0, None):
+                raise qgis_stub.QgsProcessingException(f"exit {exc.code}") from None
+        return []
+    return run_lrnav
+
+
+def test_route_and_costmap_algorithms_pass_risk_probs_and_risk_points_as_the_command_line(ma_risk, tmp_path, run_cli,
+                                                                                          monkeypatch):
+    """The Toolbox's risk λ, probabilities and riskiest-spots count reach the commands: the same files as the
+    command line with the same options, the risk points returned and their style beside them."""
+    import rasterio
+    d, ll = ma_risk["dir"], ma_risk["ll"]
+    s, g = ll(10, 5), ll(140, 195)
+    pts = tmp_path / "points.geojson"
+    pts.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"order": i}, "geometry": {"type": "Point", "coordinates": list(p)}}
+        for i, p in enumerate((s, g))]}))
+    calls, ctx = [], qgis_stub._Context()  # a context without a project: nothing to load
+    with qgis_stub.installed(PLUGIN) as algorithms:
+        monkeypatch.setattr(algorithms, "run_lrnav", _run_in_process(calls))
+        route = algorithms.Route()
+        route.initAlgorithm()
+        res = route.processAlgorithm({"INPUT": d / "cost.tif", "POINTS": pts, "ORDER_FIELD": "order",
+                                      "PROBS": d / "probs.tif", "RISK": 2.0, "RISK_POINTS": 3,
+                                      "OUTPUT": tmp_path / "qgis.geojson"}, ctx, None)
+        costmap = algorithms.Costmap()
+        costmap.initAlgorithm()
+        costmap.processAlgorithm({"INPUT": d / "probs.tif", "RISK": 1.5, "OUTPUT": tmp_path / "qgis_cost.tif"},
+                                 ctx, None)
+        plain = algorithms.Route()
+        plain.initAlgorithm()
+        res_plain = plain.processAlgorithm({"INPUT": d / "cost.tif", "POINTS": pts, "ORDER_FIELD": "order",
+                                            "OUTPUT": tmp_path / "plain.geojson"}, ctx, None)
+    route_argv, costmap_argv, plain_argv = calls
+    assert route_argv[route_argv.index("--risk") + 1] == "2.0" and route_argv[route_argv.index("--risk-points") + 1] == "3"
+    assert route_argv[route_argv.index("--probs") + 1] == str(d / "probs.tif")
+    assert costmap_argv[costmap_argv.index("--risk") + 1] == "1.5"
+    assert not {"--risk", "--risk-points", "--probs"} & set(plain_argv)  # empty parameters pass nothing
+    assert res["RISK_POINTS_OUTPUT"] == str(tmp_path / "qgis_risk.geojson") and res_plain["RISK_POINTS_OUTPUT"] is None
+    assert (tmp_path / "qgis_risk.qml").exists()
+    code, _, err = run_cli("route", d / "cost.tif", "--points", pts, "--order-field", "order", "--probs", d / "probs.tif", "--risk", "2", "--risk-points", "3",
+                           "-o", tmp_path / "cli.geojson")
+    assert code == 0, err
+    code, _, err = run_cli("costmap", d / "probs.tif", "--risk", "1.5", "-o", tmp_path / "cli_cost.tif")
+    assert code == 0, err
+    a, b = json.loads((tmp_path / "qgis.geojson").read_text()), json.loads((tmp_path / "cli.geojson").read_text())
+    assert a["features"] == b["features"] and a["lrnav"]["risk"] == 2.0 == b["lrnav"]["risk"]
+    pa = json.loads((tmp_path / "qgis_risk.geojson").read_text())["features"]
+    assert pa == json.loads((tmp_path / "cli_risk.geojson").read_text())["features"] and len(pa) == 3
+    # the re-priced route is not the plain one's cost (λ = 2 against the raster's λ = 1)
+    assert a["features"][-1]["properties"]["cost"] != json.loads((tmp_path / "plain.geojson").read_text())[
+        "features"][-1]["properties"]["cost"]
+    with rasterio.open(tmp_path / "qgis_cost.tif") as x, rasterio.open(tmp_path / "cli_cost.tif") as y:
+        assert np.array_equal(x.read(), y.read(), equal_nan=True) and x.tags()["lrnav_risk"] == y.tags()["lrnav_risk"]

@@ -17,6 +17,7 @@ from qgis.core import (
     QgsProcessingException,
     QgsProcessingLayerPostProcessorInterface,
     QgsProcessingOutputBoolean,
+    QgsProcessingOutputFile,
     QgsProcessingOutputNumber,
     QgsProcessingParameterBoolean,
     QgsProcessingParameterCrs,
@@ -194,6 +195,19 @@ def _empty(value):
     return value is None or (isinstance(value, str) and value.strip() == "")
 
 
+def _add_risk(alg, what):
+    """The risk λ of the mission profile, overridable here (--risk); hazard limits come from the profile."""
+    alg.addParameter(QgsProcessingParameterNumber("RISK", f"Risk λ: {what} expected cost + λ standard deviations "
+                                                  "(empty: the profile's [cost] risk, 0)",
+                                                  QgsProcessingParameterNumber.Double, optional=True, minValue=0.0))
+
+
+def _risk_args(alg, parameters, context):
+    if _empty(parameters.get("RISK")):
+        return []
+    return ["--risk", repr(alg.parameterAsDouble(parameters, "RISK", context))]
+
+
 def _qml_beside(path):
     return os.path.splitext(path)[0] + ".qml" if path else None
 
@@ -354,10 +368,12 @@ class Train(LrnavAlgorithm):
 
 class Classify(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "classify", "Classify an image (probabilities and cost)", "maps"
-    FLAGS = {"--crs": "RASTER_CRS", "--profile": "PROFILE", "--mode": "MODE", "--dtype": "DTYPE", "--cost": "COST", "--device": "DEVICE", "-o": "OUTPUT"}
+    FLAGS = {"--crs": "RASTER_CRS", "--profile": "PROFILE", "--mode": "MODE", "--dtype": "DTYPE", "--cost": "COST", "--device": "DEVICE", "--risk": "RISK", "-o": "OUTPUT"}
     HELP = ("Writes a probability GeoTIFF (one band per class) and, optionally, a cost GeoTIFF (cost per metre) "
             "with its QGIS style, block by block (lrnav-geo classify). Pixels within 14 px of the image edge or "
-            "near nodata are nodata. The mission profile (TOML) holds the class weights.")
+            "near nodata are nodata. The mission profile (TOML) holds the class weights, the risk λ and the "
+            "hazard limits ([cost.hazards]: pixels at or above a class's probability limit are impassable); "
+            "the risk λ can be set here too.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.addParameter(QgsProcessingParameterFile("MODEL", "Model (.lrnav)", extension="lrnav"))
@@ -371,6 +387,7 @@ class Classify(LrnavAlgorithm):
         self.addParameter(QgsProcessingParameterCrs("RASTER_CRS", "CRS to assume for an image without one",
                                                     optional=True))
         self.addParameter(QgsProcessingParameterEnum("DEVICE", "Device", DEVICES, defaultValue=0))
+        _add_risk(self, "the cost is the")
         self.addParameter(QgsProcessingParameterRasterDestination("OUTPUT", "Probabilities"))
         self.addParameter(QgsProcessingParameterRasterDestination("COST", "Cost per metre", optional=True,
                                                                   createByDefault=True))
@@ -387,6 +404,7 @@ class Classify(LrnavAlgorithm):
         profile = self.file_param(parameters, "PROFILE", context)
         if profile:
             args += ["--profile", profile]
+        args += _risk_args(self, parameters, context)
         crs = self.crs_text(self.parameterAsCrs(parameters, "RASTER_CRS", context))
         if crs:
             args += ["--crs", crs]
@@ -398,14 +416,16 @@ class Classify(LrnavAlgorithm):
 
 class Costmap(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "costmap", "Recompute a cost map", "maps"
-    FLAGS = {"--profile": "PROFILE", "-o": "OUTPUT"}
-    HELP = ("Recomputes the cost GeoTIFF of a probability GeoTIFF with a mission profile's class weights, "
-            "without running the classifier again (lrnav-geo costmap). Writes the QGIS style beside it.")
+    FLAGS = {"--profile": "PROFILE", "--risk": "RISK", "-o": "OUTPUT"}
+    HELP = ("Recomputes the cost GeoTIFF of a probability GeoTIFF with a mission profile's class weights, risk λ "
+            "and hazard limits, without running the classifier again (lrnav-geo costmap). Writes the QGIS style "
+            "beside it. Set the risk λ here to try a more cautious cost without editing the profile.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.addParameter(QgsProcessingParameterRasterLayer("INPUT", "Probabilities (from Classify)"))
         self.addParameter(QgsProcessingParameterFile("PROFILE", "Mission profile (.toml)", extension="toml",
                                                      optional=True))
+        _add_risk(self, "the cost is the")
         self.addParameter(QgsProcessingParameterRasterDestination("OUTPUT", "Cost per metre"))
 
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
@@ -414,6 +434,7 @@ class Costmap(LrnavAlgorithm):
         profile = self.file_param(parameters, "PROFILE", context)
         if profile:
             args += ["--profile", profile]
+        args += _risk_args(self, parameters, context)
         self.run_command("costmap", args, feedback)
         self.load_on_completion(context, out, "cost per metre", "OUTPUT", qml=_qml_beside(out))
         return {"OUTPUT": out}
@@ -440,11 +461,15 @@ def _route_results(path):
 
 class Route(LrnavAlgorithm):
     NAME, DISPLAY, GROUP = "route", "Plan a least-cost route", "routes"
-    FLAGS = {"--start": "START", "--goal": "GOAL", "--via": "VIA", "--points": "POINTS", "--order-field": "ORDER_FIELD", "--exclude": "EXCLUDE", "--safety": "SAFETY", "--margin-m": "MARGIN_M", "--profile": "PROFILE", "--gpkg": "GPKG", "-o": "OUTPUT"}
+    FLAGS = {"--start": "START", "--goal": "GOAL", "--via": "VIA", "--points": "POINTS", "--order-field": "ORDER_FIELD", "--exclude": "EXCLUDE", "--safety": "SAFETY", "--margin-m": "MARGIN_M", "--profile": "PROFILE", "--gpkg": "GPKG", "--probs": "PROBS", "--risk": "RISK", "--risk-points": "RISK_POINTS", "-o": "OUTPUT"}
     HELP = ("Plans the least-cost route on a cost raster through start, via and goal points picked on the map "
             "(or a point layer with an order field), never entering nodata or exclusion zones (lrnav-geo route). "
             "Writes a GeoJSON (EPSG:4326) with one line per leg plus the whole route: length_m, cost, time_s, "
-            "energy_kj, shares over low-confidence and high-cost ground, and the battery verdict.")
+            "energy_kj, shares over low-confidence and high-cost ground, and the battery verdict. With the "
+            "probabilities behind the cost raster (recorded by Classify, or given here) each line also carries a "
+            "risk report (expected metres per class, the highest hazard probability met); a risk λ re-prices the "
+            "cost from them, and 'Riskiest spots' writes that many points to check on the orthophoto "
+            "(<route>_risk.geojson, styled).")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.addParameter(QgsProcessingParameterRasterLayer("INPUT", "Cost raster (cost per metre)"))
@@ -466,11 +491,18 @@ class Route(LrnavAlgorithm):
         self.addParameter(QgsProcessingParameterFile("PROFILE", "Mission profile (.toml)", extension="toml",
                                                      optional=True))
         self.addParameter(QgsProcessingParameterEnum("CONNECTIVITY", "Neighbours", ["8", "16"], defaultValue=0))
+        self.addParameter(QgsProcessingParameterRasterLayer("PROBS", "Probabilities behind the cost raster (empty: "
+                                                            "the ones it records)", optional=True))
+        _add_risk(self, "re-price the cost from the probabilities:")
+        self.addParameter(QgsProcessingParameterNumber("RISK_POINTS", "Riskiest spots to write (0: none)",
+                                                       QgsProcessingParameterNumber.Integer, defaultValue=0,
+                                                       minValue=0))
         self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Route", "GeoJSON (*.geojson)"))
         self.addParameter(QgsProcessingParameterFileDestination("GPKG", "Route in the raster CRS",
                                                                 "GeoPackage (*.gpkg)", optional=True,
                                                                 createByDefault=False))
         _add_route_outputs(self)
+        self.addOutput(QgsProcessingOutputFile("RISK_POINTS_OUTPUT", "Riskiest spots (GeoJSON)"))
 
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
         out = self.out_path(parameters, "OUTPUT", context)
@@ -509,9 +541,21 @@ class Route(LrnavAlgorithm):
         args += ["--connectivity", ["8", "16"][self.parameterAsEnum(parameters, "CONNECTIVITY", context)]]
         if gpkg:
             args += ["--gpkg", gpkg]
+        probs = self.raster_file(parameters, "PROBS", context)
+        if probs:
+            args += ["--probs", probs]
+        args += _risk_args(self, parameters, context)
+        n_points = self.parameterAsInt(parameters, "RISK_POINTS", context)
+        if n_points > 0:
+            args += ["--risk-points", n_points]
         self.run_command("route", args, feedback)
         self.load_on_completion(context, out, "route", "OUTPUT", route=True, force=True)
-        return {"OUTPUT": out, "GPKG": gpkg, **_route_results(out)}
+        points = os.path.splitext(out)[0] + "_risk.geojson" if n_points > 0 else None  # the command's name for it
+        if points and os.path.exists(points):
+            self.load_on_completion(context, points, "riskiest spots", "OUTPUT", qml=_qml_beside(points), force=True)
+        else:
+            points = None
+        return {"OUTPUT": out, "GPKG": gpkg, "RISK_POINTS_OUTPUT": points, **_route_results(out)}
 
 
 class Estimate(LrnavAlgorithm):
