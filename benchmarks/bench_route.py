@@ -17,7 +17,8 @@ is the optimum), the share of pixels geonav expanded, and geonav's peak search s
 With ``--cli N``: the whole ``lrnav-geo route`` process (start-up, imports, numba cache load, reading
 the cost GeoTIFF, coarse bound, search, writing the GeoJSON) on an N x N blocky cost GeoTIFF (1 m
 pixels, EPSG:32633), against MCP_Geometric's in-process ``find_costs`` on the same array, interleaved
-``--repeat`` times (median of the ratios). Also: the process with an empty numba cache (a fresh clone:
+``--repeat`` times (median of the ratios), in wall seconds and in CPU seconds (the process's user +
+system time against MCP's ``process_time``: the figure that holds on a shared machine). Also: the process with an empty numba cache (a fresh clone:
 compile + write the cache) and a start-up-only process (``route --help`` after importing what the
 command imports), and the leg's cost from the GeoJSON against MCP's.
 
@@ -128,7 +129,7 @@ def cli_route(n: int, repeat: int) -> dict:
     s, t = (0, 0), (n - 1, n - 1)
     start = f"{500000.5},{6000000 - 0.5}"
     goal = f"{500000.5 + n - 1},{6000000 - 0.5 - (n - 1)}"
-    out = {"n": n, "cli_s": [], "mcp_s": [], "ratio": [], "cli_cpu": []}
+    out = {"n": n, "cli_s": [], "mcp_s": [], "ratio": [], "cli_cpu": [], "mcp_cpu": [], "cpu_ratio": []}
     with tempfile.TemporaryDirectory() as tmp:
         tif = os.path.join(tmp, "cost.tif")
         write_cost_tif(tif, c)
@@ -177,13 +178,15 @@ def cli_route(n: int, repeat: int) -> dict:
         out["sampling"] = sampling
         for _ in range(repeat):
             tc = run_cli()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             m = MCP_Geometric(arr, fully_connected=True, sampling=sampling)
             cum, _ = m.find_costs([s], [t])
-            tm = time.perf_counter() - t0
+            tm, cm = time.perf_counter() - t0, time.process_time() - c0
             out["cli_s"].append(tc)
             out["mcp_s"].append(tm)
             out["ratio"].append(tc / tm)
+            out["mcp_cpu"].append(cm)
+            out["cpu_ratio"].append(sum(out["cli_cpu"][-1]) / cm)
             out["mcp_cost"] = float(cum[t])
         with open(os.path.join(tmp, "r.geojson")) as f:
             feats = json.load(f)["features"]
@@ -302,6 +305,10 @@ def main(argv=None) -> int:
               f"target <= 0.3")
         print(f"  CLI CPU, user / system s per run: {', '.join(f'{u:.2f}/{k:.2f}' for u, k in o['cli_cpu'])} "
               f"(system time is mostly first touches of fresh memory: it swings with the VM's memory state)")
+        print(f"  MCP CPU (process_time) per run: {', '.join(f'{v:.2f}' for v in o['mcp_cpu'])} s")
+        print(f"  CPU ratio, CLI (user + system) / MCP: median {_med(o['cpu_ratio']):.3f} "
+              f"(runs {', '.join(f'{v:.3f}' for v in o['cpu_ratio'])}); target <= 0.3 "
+              f"(the figure to trust on a shared machine)")
         print(f"  fresh numba cache: first process {o['cold_s']:.2f} s (compiles, writes the cache), "
               f"second {o['cold_again_s']:.2f} s; imports alone {o['imports_s']:.2f} s; "
               f"search() in process {o['kernel_s']:.2f} s (queue grown in place {o['queue_grown']}x)")

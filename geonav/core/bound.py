@@ -10,6 +10,8 @@ import math
 import numba as nb
 import numpy as np
 
+from geonav.core.prefetch import prefetch
+
 __all__ = ["prepare_grid", "coarse_bound"]
 
 
@@ -161,6 +163,7 @@ def _rounded_down(dist):
 @nb.njit(cache=True, error_model="numpy")
 def _block_kernel(w, scale, hb, wb, gr, gc, width, ring, dist, cap, diag):
     mask = ring - 1
+    n = hb * wb
     head = np.full(ring, -1, dtype=np.int32)
     p_node = np.empty(cap, dtype=np.int32)
     p_next = np.empty(cap, dtype=np.int32)
@@ -184,7 +187,15 @@ def _block_kernel(w, scale, hb, wb, gr, gc, width, ring, dist, cap, diag):
         slot = cur & mask
         while head[slot] != -1:
             e = head[slot]
-            head[slot] = p_next[e]
+            nx = p_next[e]
+            head[slot] = nx
+            if nx != -1:  # the next block's rows, fetched while this one is settled (memory-bound)
+                x = np.int64(p_node[nx])
+                for a in range(-1, 2):
+                    y = x + a * wb
+                    if 0 <= y < n:
+                        prefetch(dist, y)
+                        prefetch(w, y)
             u = p_node[e]
             p_next[e] = free
             free = e

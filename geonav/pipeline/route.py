@@ -265,9 +265,9 @@ def route_on_raster(cost_path: str | os.PathLike, *, start: tuple[float, float] 
             if pricing is not None:  # re-priced from the probabilities behind the cost raster
                 return _patch(lambda w: sampler.window_cost(pricing, w), grid, cost_path, win, excl, safe, margin_m)
             if whole is not None and win == grid.full_window():
-                return _patch(lambda w, out=None: whole, grid, cost_path, win, excl, safe, margin_m)
+                return _patch(lambda w, out=None: whole, grid, cost_path, win, excl, safe, margin_m, finite_valid=True)
             return _patch(lambda w, out=None: read_window(src.dataset, w, bands=[1], out=out), grid, cost_path,
-                          win, excl, safe, margin_m, into_buffer=src.dataset.dtypes[0] == "float32")
+                          win, excl, safe, margin_m, into_buffer=src.dataset.dtypes[0] == "float32", finite_valid=True)
 
         hazards_on = (pricing or recorded).hazards if (pricing or recorded) is not None else {}
         with hazard_hint(hazards_on):
@@ -557,42 +557,48 @@ def _zones(paths, grid: RasterGrid, kind: str, zones_crs) -> np.ndarray | None:
 
 
 def _patch(read, grid: RasterGrid, cost_path: str, win: Window, excl, safe, margin_m: float, *,
-           into_buffer: bool = False) -> CostPatch:
+           into_buffer: bool = False, finite_valid: bool = False) -> CostPatch:
     """The searchable costs of a window: ``read(win[, out]) -> (data (1, h, w), valid (h, w))`` boundless.
 
     ``into_buffer``: a float32 raster is read straight into a search :func:`~geonav.core.astar.cost_buffer`
-    (``read`` takes ``out=``), so the search needs no padded copy of it."""
+    (``read`` takes ``out=``), so the search needs no padded copy of it. ``finite_valid``: ``valid`` is
+    False on every non-finite pixel already (:func:`~geonav.io.rasters.read_window`'s is)."""
     if into_buffer:
         from geonav.core.astar import cost_buffer
         data, valid = read(win, out=cost_buffer(win.height, win.width)[None])
     else:
         data, valid = read(win)
     raw = data[0] if data.dtype == np.float32 else data[0].astype(np.float32)
-    ground = ~(valid & np.isfinite(raw))
-    bad = ~ground & (raw <= 0)
-    if not bad.any() and ground.any():
+    ground = ~valid
+    if not finite_valid:
+        ground |= ~np.isfinite(raw)
+    bad = valid & (raw <= 0)
+    if bad.any():
+        return zoned_patch(raw, ground, grid, win, excl, safe, margin_m, source=cost_path)  # raises, naming them
+    if ground.any():
         np.copyto(raw, np.float32(np.inf), where=ground)  # our own buffer: no copy
-    return zoned_patch(raw, ground, grid, win, excl, safe, margin_m, source=cost_path)
+    return zoned_patch(raw, ground, grid, win, excl, safe, margin_m, source=cost_path, checked=True)
 
 
 def zoned_patch(raw: np.ndarray, ground: np.ndarray, grid: RasterGrid, win: Window, excl, safe, margin_m: float, *,
-                source: str = "the cost raster") -> CostPatch:
+                source: str = "the cost raster", checked: bool = False) -> CostPatch:
     """The searchable :class:`CostPatch` of window ``win`` of ``grid``: raw costs ``(h, w)`` float32 with
     ``ground`` (h, w) impassable, exclusion/safety polygons (in the grid CRS) and the soft margin applied.
-    ``raw`` is not modified (it may be a view of a larger array).
+    ``raw`` is not modified (it may be a view of a larger array). ``checked``: the caller has made sure
+    that no passable cost is <= 0 and that ``raw`` is ``inf`` wherever ``ground`` is (skips both passes).
 
     Raises
     ------
     InputError
         A passable cost <= 0.
     """
-    bad = ~ground & (raw <= 0)
-    if bad.any():
+    bad = None if checked else ~ground & (raw <= 0)
+    if bad is not None and bad.any():
         r, c = (int(v[0]) for v in np.nonzero(bad))
         raise InputError(f"{source}: cost <= 0 at {int(bad.sum())} pixel(s) of the part read for the route "
                          f"(smallest {float(raw[bad].min()):g}, e.g. row {win.row_off + r}, col {win.col_off + c}); "
                          "costs must be > 0 per metre: rebuild it with a cost floor c_min (lrnav-geo costmap applies it) or set them to nodata")
-    if ground.any() and not np.all(np.isposinf(raw[ground])):
+    if not checked and ground.any() and not np.all(np.isposinf(raw[ground])):
         raw = np.where(ground, np.float32(np.inf), raw).astype(np.float32, copy=False)
     if excl is None and safe is None:  # no zones: the raster's cost as it is, no copies
         none = np.broadcast_to(np.False_, raw.shape)
