@@ -218,3 +218,33 @@ def test_large_raster_is_read_in_windows_only(make_geotiff, tmp_path):
 
 def _xy(r, c):
     return ORIGIN[0] + c + 0.5, ORIGIN[1] - r - 0.5
+
+
+@pytest.mark.parametrize("whole", [True, False])
+def test_probability_looking_raster_refused_and_low_costs_warned_read_whole_or_in_windows(make_geotiff, run_cli,
+                                                                                          tmp_path, whole, caplog):
+    """The cost-raster check judges the pixels read for a raster searched whole (no second decoded view)
+    and the decimated view for one read in windows: the same refusal and the same warning either way."""
+    import logging
+    from geonav.errors import InputError
+    from geonav.pipeline.route import route_on_raster
+    rng = np.random.default_rng(4)
+    probs_like = rng.uniform(0.05, 0.95, (300, 300)).astype(np.float32)
+    tif = make_geotiff(probs_like, name="p.tif")
+    kw = dict(start=_xy(10, 10), goal=_xy(250, 280), crs=UTM, max_full_px=10**8 if whole else 10_000)
+    with pytest.raises(InputError, match=r"every cost lies in 0\.\.1 .*looks like a probability raster"):
+        route_on_raster(tif, **kw)
+    if whole:  # through the CLI: one line, exit 1, nothing written
+        out = tmp_path / "r.geojson"
+        code, _, err = run_cli("route", tif, "--start", ",".join(map(str, kw["start"])), "--goal",
+                               ",".join(map(str, kw["goal"])), "--crs", UTM, "-o", out)
+        assert code == 1 and "looks like a probability raster" in err and "--allow-low-cost" in err
+        assert len(err.strip().splitlines()) == 1 and not out.exists()
+    low = _blocky(300, seed=2)
+    low[100:140, 100:140] = 0.5  # below the default c_min = 1: routed, with a warning naming the lowest cost
+    tif2 = make_geotiff(low, name="low.tif")
+    with caplog.at_level(logging.WARNING, logger="geonav"):
+        r = route_on_raster(tif2, **kw)
+    assert r.route.total("cost") > 0
+    assert sum("costs as low as 0.5 per metre, below the profile's cost floor c_min = 1" in m
+               for m in caplog.messages) == 1
