@@ -134,7 +134,7 @@ def _block_dijkstra(w: np.ndarray, scale: float, gr: int, gc: int, diag: float =
     cap = max(1 << 14, 64 * (hb + wb))
     while True:
         dist = np.full(hb * wb, np.inf)
-        ok = _block_kernel(w.ravel(), scale, hb, wb, gr, gc, width, ring, dist, cap, diag)
+        ok = block_search(w.ravel(), scale, hb, wb, gr, gc, width, ring, dist, cap, diag, NO_PARENTS, NO_SEEDS)
         if ok:
             return _rounded_down(dist).reshape(hb, wb)
         cap *= 4
@@ -160,29 +160,110 @@ def _rounded_down(dist):
     return out
 
 
+#: ``block_search``'s ``par`` / ``seeds`` when it keeps no block tree and starts afresh
+NO_PARENTS = np.zeros(0, dtype=np.uint8)
+NO_SEEDS = np.zeros(0, dtype=np.int64)
+
+
+def ring_for(w: np.ndarray, scale: float, diag: float, width: float) -> int:
+    """The bucket ring of :func:`block_search` for weights ``w`` and bucket ``width`` (no cap)."""
+    _, hi = _finite_range(w)
+    need = max(hi, 0.0) * scale * diag / width + 4
+    ring = 16
+    while ring < need:
+        ring *= 2
+    return ring
+
+
 @nb.njit(cache=True, error_model="numpy")
-def _block_kernel(w, scale, hb, wb, gr, gc, width, ring, dist, cap, diag):
+def block_search(w, scale, hb, wb, gr, gc, width, ring, dist, cap, diag, par, seeds):
+    """Dijkstra over ``hb x wb`` blocks from the 3 x 3 blocks around ``(gr, gc)`` (the goal's), in a ring
+    of ``ring`` buckets of ``width``; a step out of block ``A`` costs ``w[A] × scale`` (``× diag``
+    diagonally). Fills ``dist``; returns False when the entry pool (``cap``) ran out (call again with a
+    larger one).
+
+    ``par``: an array of ``hb × wb`` to record each block's parent, the neighbour its distance came from
+    (code ``(a + 1) * 3 + (b + 1)``; 255: a source), or :data:`NO_PARENTS`. ``seeds`` (blocks reset by
+    :mod:`geonav.core.repair` after weights rose; with ``par``): continue instead of starting afresh —
+    each seed is offered its best valid neighbour, then the search runs as usual (costs only rose, so
+    no valid block can improve). :data:`NO_SEEDS`: a fresh search. One kernel for the coarse bound
+    (:func:`coarse_bound`) and its repairable form (``repair._Bound``).
+    """
     mask = ring - 1
     n = hb * wb
+    track = par.shape[0] > 0
     head = np.full(ring, -1, dtype=np.int32)
     p_node = np.empty(cap, dtype=np.int32)
     p_next = np.empty(cap, dtype=np.int32)
     free = -1
     used = 0
     count = 0
-    for a in range(-1, 2):
-        for b in range(-1, 2):
-            r, c = gr + a, gc + b
-            if 0 <= r < hb and 0 <= c < wb:
-                v = r * wb + c
-                dist[v] = 0.0
-                p_node[used] = v
-                p_next[used] = head[0]
-                head[0] = used
-                used += 1
-                count += 1
     inv_w = 1.0 / width
     cur = 0
+    if seeds.shape[0] == 0:
+        for a in range(-1, 2):
+            for b in range(-1, 2):
+                r, c = gr + a, gc + b
+                if 0 <= r < hb and 0 <= c < wb:
+                    v = r * wb + c
+                    dist[v] = 0.0
+                    if track:
+                        par[v] = 255
+                    p_node[used] = v
+                    p_next[used] = head[0]
+                    head[0] = used
+                    used += 1
+                    count += 1
+    else:
+        cur = 1 << 62
+        for i in range(seeds.shape[0]):
+            v = seeds[i]
+            vr = v // wb
+            vc = v - vr * wb
+            if abs(vr - gr) <= 1 and abs(vc - gc) <= 1:  # a source
+                dist[v] = 0.0
+                par[v] = 255
+            else:
+                wv = np.float64(w[v]) * scale
+                if not (wv < np.inf):
+                    continue
+                best = np.inf
+                bp = 255
+                for a in range(-1, 2):
+                    r = vr + a
+                    if r < 0 or r >= hb:
+                        continue
+                    for b in range(-1, 2):
+                        c = vc + b
+                        if (a == 0 and b == 0) or c < 0 or c >= wb:
+                            continue
+                        du = dist[r * wb + c]
+                        nd = du + (wv if a == 0 or b == 0 else wv * diag)
+                        if nd < best:
+                            best = nd
+                            bp = (a + 1) * 3 + (b + 1)
+                if not (best < np.inf):
+                    continue
+                dist[v] = best
+                par[v] = bp
+            if used == cap:
+                return False
+            bk = int(dist[v] * inv_w)
+            if bk < cur:
+                cur = bk
+            p_node[used] = v
+            p_next[used] = -1
+            used += 1
+            count += 1
+        if count == 0:
+            return True
+        for e in range(used):  # link them into the ring from ``cur``
+            v = p_node[e]
+            bk = int(dist[v] * inv_w)
+            if bk - cur >= ring:
+                bk = cur + ring - 1
+            p_next[e] = head[bk & mask]
+            head[bk & mask] = e
     while count > 0:
         slot = cur & mask
         while head[slot] != -1:
@@ -228,6 +309,8 @@ def _block_kernel(w, scale, hb, wb, gr, gc, width, ring, dist, cap, diag):
                     nd = du + (wv if a == 0 or b == 0 else wv * diag)
                     if nd < dist[v]:
                         dist[v] = nd
+                        if track:
+                            par[v] = (1 - a) * 3 + (1 - b)  # v's parent is u: the step from v back to u
                         bk = int(nd * inv_w)
                         if bk - cur >= ring:
                             bk = cur + ring - 1

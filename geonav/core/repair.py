@@ -46,7 +46,7 @@ import numpy as np
 
 from geonav.core.astar import (DIRECTIONS_8, DIRECTIONS_16, PAD, SearchResult, _NO_PARENT, _Pool, _ST_EXPANDED,
                                _ST_USED, _astar_kernel, _heur, _per_row, _step_lengths, _trace)
-from geonav.core.bound import _finite_range, _rounded_down, prepare_grid
+from geonav.core.bound import NO_SEEDS, _finite_range, _rounded_down, block_search, prepare_grid, ring_for
 from geonav.errors import InputError, NoRouteError
 
 log = logging.getLogger(__name__)
@@ -549,8 +549,9 @@ class _Bound:
         self.dist = np.full(hb * wb, np.inf)
         self.par = np.full(hb * wb, 255, dtype=np.uint8)
         self.cap = max(1 << 14, 64 * (hb + wb))
-        while not _tree_dijkstra(self.w.ravel(), self.scale, hb, wb, self.gb[0], self.gb[1], self.width,
-                                 self.dist, self.par, self.cap, self.diag, np.zeros(0, np.int64)):
+        while not block_search(self.w.ravel(), self.scale, hb, wb, self.gb[0], self.gb[1], self.width,
+                               ring_for(self.w, self.scale, self.diag, self.width), self.dist, self.cap, self.diag,
+                               self.par, NO_SEEDS):
             self.cap *= 4
             self.dist[:] = np.inf
             self.par[:] = 255
@@ -571,8 +572,9 @@ class _Bound:
             return 0
         seeds = _tree_invalidate(w.ravel(), self.scale, hb, wb, self.gb[0], self.gb[1], self.dist, self.par, changed,
                                  self.diag)
-        while not _tree_dijkstra(w.ravel(), self.scale, hb, wb, self.gb[0], self.gb[1], self.width, self.dist,
-                                 self.par, self.cap, self.diag, seeds):
+        ring = ring_for(w, self.scale, self.diag, self.width)
+        while not block_search(w.ravel(), self.scale, hb, wb, self.gb[0], self.gb[1], self.width, ring, self.dist,
+                               self.cap, self.diag, self.par, seeds):
             self.cap *= 4  # the queue's pool was too small: the repair restarts from its seeds (still exact)
             seeds = _tree_invalidate(w.ravel(), self.scale, hb, wb, self.gb[0], self.gb[1], self.dist, self.par,
                                      seeds, self.diag)
@@ -634,147 +636,3 @@ def _tree_invalidate(w, scale, hb, wb, gr, gc, dist, par, changed, diag):
             out[n_out] = v
             n_out += 1
     return out[:n_out].copy()
-
-
-@nb.njit(cache=True, error_model="numpy")
-def _tree_dijkstra(w, scale, hb, wb, gr, gc, width, dist, par, cap, diag, seeds):
-    """The block Dijkstra of :func:`geonav.core.bound._block_kernel`, recording each block's parent (the
-    neighbour its distance came from, code ``(a + 1) * 3 + (b + 1)``). With ``seeds`` (reset blocks), it
-    continues instead: each seed is offered its best valid neighbour, then the search runs as usual
-    (costs only rose, so no valid block can improve)."""
-    mask_ring = 1
-    wmax = 0.0
-    for i in range(w.shape[0]):
-        if w[i] < np.inf and w[i] > wmax:
-            wmax = w[i]
-    need = wmax * scale * diag / width + 4
-    while mask_ring < need or mask_ring < 16:
-        mask_ring *= 2
-    ring = mask_ring
-    mask = ring - 1
-    head = np.full(ring, -1, dtype=np.int32)
-    p_node = np.empty(cap, dtype=np.int32)
-    p_next = np.empty(cap, dtype=np.int32)
-    free = -1
-    used = 0
-    count = 0
-    inv_w = 1.0 / width
-    cur = 0
-    if seeds.shape[0] == 0:
-        for a in range(-1, 2):
-            for b in range(-1, 2):
-                r, c = gr + a, gc + b
-                if 0 <= r < hb and 0 <= c < wb:
-                    v = r * wb + c
-                    dist[v] = 0.0
-                    par[v] = 255
-                    p_node[used] = v
-                    p_next[used] = head[0]
-                    head[0] = used
-                    used += 1
-                    count += 1
-    else:
-        cur = 1 << 62
-        for i in range(seeds.shape[0]):
-            v = seeds[i]
-            vr = v // wb
-            vc = v - vr * wb
-            if abs(vr - gr) <= 1 and abs(vc - gc) <= 1:  # a source
-                dist[v] = 0.0
-                par[v] = 255
-            else:
-                wv = np.float64(w[v]) * scale
-                if not (wv < np.inf):
-                    continue
-                best = np.inf
-                bp = 255
-                for a in range(-1, 2):
-                    r = vr + a
-                    if r < 0 or r >= hb:
-                        continue
-                    for b in range(-1, 2):
-                        c = vc + b
-                        if (a == 0 and b == 0) or c < 0 or c >= wb:
-                            continue
-                        du = dist[r * wb + c]
-                        nd = du + (wv if a == 0 or b == 0 else wv * diag)
-                        if nd < best:
-                            best = nd
-                            bp = (a + 1) * 3 + (b + 1)
-                if not (best < np.inf):
-                    continue
-                dist[v] = best
-                par[v] = bp
-            if used == cap:
-                return False
-            bk = int(dist[v] * inv_w)
-            if bk < cur:
-                cur = bk
-            p_node[used] = v
-            p_next[used] = -1
-            used += 1
-            count += 1
-        if count == 0:
-            return True
-        for e in range(used):  # link them into the ring from ``cur``
-            v = p_node[e]
-            bk = int(dist[v] * inv_w)
-            if bk - cur >= ring:
-                bk = cur + ring - 1
-            p_next[e] = head[bk & mask]
-            head[bk & mask] = e
-    while count > 0:
-        slot = cur & mask
-        while head[slot] != -1:
-            e = head[slot]
-            head[slot] = p_next[e]
-            u = p_node[e]
-            p_next[e] = free
-            free = e
-            count -= 1
-            du = dist[u]
-            bu = int(du * inv_w)
-            if bu < cur:
-                continue
-            if bu > cur:
-                bk = bu if bu - cur < ring else cur + ring - 1
-                e2 = free
-                free = p_next[e2]
-                p_node[e2] = u
-                p_next[e2] = head[bk & mask]
-                head[bk & mask] = e2
-                count += 1
-                continue
-            ur = u // wb
-            uc = u - ur * wb
-            for a in range(-1, 2):
-                r = ur + a
-                if r < 0 or r >= hb:
-                    continue
-                for b in range(-1, 2):
-                    c = uc + b
-                    if (a == 0 and b == 0) or c < 0 or c >= wb:
-                        continue
-                    v = r * wb + c
-                    wv = np.float64(w[v]) * scale
-                    nd = du + (wv if a == 0 or b == 0 else wv * diag)
-                    if nd < dist[v]:
-                        dist[v] = nd
-                        par[v] = (1 - a) * 3 + (1 - b)  # v's parent is u: the step from v back to u
-                        bk = int(nd * inv_w)
-                        if bk - cur >= ring:
-                            bk = cur + ring - 1
-                        if free != -1:
-                            e2 = free
-                            free = p_next[e2]
-                        else:
-                            if used == cap:
-                                return False
-                            e2 = used
-                            used += 1
-                        p_node[e2] = v
-                        p_next[e2] = head[bk & mask]
-                        head[bk & mask] = e2
-                        count += 1
-        cur += 1
-    return True
