@@ -386,6 +386,21 @@ def test_plugin_reports_progress_and_loads_outputs_with_their_styles(plugin_run)
     assert route["valid"] and route["renderer"] == "singleSymbol" and route["color"] == "#e61e1e"
 
 
+def test_plugin_route_risk_options_reach_the_command_and_load_the_riskiest_spots_styled(plugin_run):
+    """Risk λ and riskiest spots from the Toolbox: the route is re-priced (its GeoJSON records λ), the
+    spots file is returned, written with its style, and loaded with that style (graduated circles)."""
+    out = plugin_run["out"]
+    r = plugin_run["route_risk"]
+    assert any(kind == "command" and "--risk 0.5" in text and "--risk-points 2" in text for kind, text in r["log"])
+    fc = json.loads((out / "risky.geojson").read_text())
+    assert fc["lrnav"]["risk"] == 0.5 and "hazard_p_max" in fc["features"][-1]["properties"]
+    spots = out / "risky_risk.geojson"
+    assert r["results"]["RISK_POINTS_OUTPUT"] == str(spots) and (out / "risky_risk.qml").exists()
+    assert 1 <= len(json.loads(spots.read_text())["features"]) <= 2
+    layer = {lay["name"]: lay for lay in plugin_run["layers"]}["riskiest spots"]
+    assert layer["valid"] and layer["renderer"] != "singleSymbol"  # the .qml's renderer, not QGIS's default
+
+
 def test_bad_input_from_the_toolbox_reaches_the_log_as_the_cli_one_line_message(plugin_run, outputs, run_cli):
     def cli_error(*args) -> str:
         code, _, err = run_cli(*args)

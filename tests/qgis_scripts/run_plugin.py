@@ -125,6 +125,12 @@ def main(args):
         "GOAL": pt(args["goal"]), "PROFILE": args["profile_toml"], "OUTPUT": os.path.join(out, "route.geojson"),
         "GPKG": os.path.join(out, "route.gpkg")}, feedback=fb)
     report["route"] = {"results": route, **fb.report()}
+    # the risk options: a risk λ re-prices from the probabilities classify recorded; the riskiest spots
+    fb = Recorder()
+    risky = processing.runAndLoadResults("lrnavgeo:route", {
+        "INPUT": os.path.join(out, "cost.tif"), "START": pt(args["start"]), "GOAL": pt(args["goal"]),
+        "RISK": 0.5, "RISK_POINTS": 2, "OUTPUT": os.path.join(out, "risky.geojson")}, feedback=fb)
+    report["route_risk"] = {"results": risky, **fb.report()}
     report["layers"] = project_layers()
 
     # bad input, the Toolbox way (QGIS catches the exception and logs its message) ...
