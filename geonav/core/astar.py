@@ -573,16 +573,14 @@ def _astar_kernel(cost, H, W, P, s, t, dirs, lens, hblock, shift, c_lo, dx_lo, d
             e = head[slot]
             nx = p_next[e]
             head[slot] = nx
-            if nx != -1:  # the next nodes' rows: fetched while this one is expanded (memory-bound)
+            if nx != -1:  # fetched while this node is expanded (the kernel waits on memory): the next
+                # node's rows of g, cost, parents and bound, and the queue entry after it (its links)
                 nx2 = p_next[nx]
                 if nx2 != -1:
-                    w_ = p_node[nx2]
-                    prefetch(g, w_ - Wp)
-                    prefetch(g, w_)
-                    prefetch(g, w_ + Wp)
-                    prefetch(cost, w_ - Wp)
-                    prefetch(cost, w_)
-                    prefetch(cost, w_ + Wp)
+                    prefetch(p_next, nx2)
+                    prefetch(p_node, nx2)
+                    prefetch(p_g, nx2)
+                    prefetch(p_b, nx2)
                 w_ = p_node[nx]
                 prefetch(g, w_ - Wp)
                 prefetch(g, w_)

@@ -270,7 +270,12 @@ def block_search(w, scale, hb, wb, gr, gc, width, ring, dist, cap, diag, par, se
             e = head[slot]
             nx = p_next[e]
             head[slot] = nx
-            if nx != -1:  # the next block's rows, fetched while this one is settled (memory-bound)
+            if nx != -1:  # fetched while this block is settled (memory-bound): the next block's rows and
+                # the queue entry after it
+                nx2 = p_next[nx]
+                if nx2 != -1:
+                    prefetch(p_next, nx2)
+                    prefetch(p_node, nx2)
                 x = np.int64(p_node[nx])
                 for a in range(-1, 2):
                     y = x + a * wb
