@@ -330,3 +330,24 @@ def test_coarse_bound_is_tight_on_uniform_ground():
     along_row = hb[1, 23 // 2 + 1] / to_goal[0, 23]
     diagonal = hb[23 // 2 + 1, 23 // 2 + 1] / to_goal[23, 23]
     assert 0.85 <= along_row <= 1.0 and 0.7 <= diagonal <= 1.0
+
+
+def test_prefetch_hint_compiles_and_changes_no_value():
+    """The kernels' prefetch hint (LLVM's ``prefetch``) in a numba function: same result as without it,
+    for read and write hints, whatever the index (a hint never faults)."""
+    import numba as nb
+    from geonav.core.prefetch import prefetch, prefetch_write
+
+    @nb.njit
+    def hinted(a, out):
+        s = 0.0
+        for i in range(a.shape[0]):
+            prefetch(a, i + 64)  # past the end on the last rows: a hint only
+            prefetch_write(out, i - 64)
+            out[i] = a[i] * 2.0
+            s += a[i]
+        return s
+
+    a = np.random.default_rng(0).random(1000)
+    out = np.zeros_like(a)
+    assert hinted(a, out) == pytest.approx(float(np.sum(a)), rel=1e-12) and np.array_equal(out, a * 2.0)
