@@ -237,7 +237,7 @@ def test_probability_looking_raster_refused_and_low_costs_warned_read_whole_or_i
     if whole:  # through the CLI: one line, exit 1, nothing written
         out = tmp_path / "r.geojson"
         code, _, err = run_cli("route", tif, "--start", ",".join(map(str, kw["start"])), "--goal",
-                               ",".join(map(str, kw["goal"])), "--crs", UTM, "-o", out)
+                               ",".join(map(str, kw["goal"])), "--waypoints-crs", UTM, "-o", out)
         assert code == 1 and "looks like a probability raster" in err and "--allow-low-cost" in err
         assert len(err.strip().splitlines()) == 1 and not out.exists()
     low = _blocky(300, seed=2)
